@@ -1,0 +1,7 @@
+"""CLI commands of the anatomy stage."""
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    """Add this stage's commands to the endonav CLI."""

@@ -1,0 +1,95 @@
+"""The ``endonav`` command line.
+
+Each pipeline stage registers its own commands from its ``commands`` module;
+this module only assembles them and turns user mistakes into one line on
+stderr (``error: ...``, exit code 2) instead of a traceback.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+import typer
+
+try:  # typer >= 0.20 vendors click
+    from typer._click import exceptions as click_exc
+except ImportError:  # pragma: no cover - older typer depends on click
+    from click import exceptions as click_exc
+
+from endonav.errors import EndoNavError
+
+# Stage modules that define ``register(app)``, in pipeline order.
+COMMAND_MODULES = (
+    "endonav.anatomy.commands",
+    "endonav.scene.commands",
+    "endonav.command.commands",
+    "endonav.camera.commands",
+    "endonav.viewpoint.commands",
+    "endonav.planning.commands",
+    "endonav.sim.commands",
+    "endonav.exam.commands",
+    "endonav.evaluation.commands",
+    "endonav.web.commands",
+)
+
+
+def build_app() -> typer.Typer:
+    """The typer application with every stage's commands."""
+    app = typer.Typer(
+        name="endonav",
+        help="Language-directed robotic nasal endoscopy on patient-specific anatomy.",
+        no_args_is_help=True,
+        add_completion=False,
+        pretty_exceptions_enable=False,
+    )
+
+    @app.callback()
+    def _root() -> None:
+        """Language-directed robotic nasal endoscopy on patient-specific anatomy."""
+
+    @app.command()
+    def version() -> None:
+        """Print the endonav version."""
+        from endonav import __version__
+
+        print(__version__)
+
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(app)
+    return app
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; returns the exit code (0 ok, 1 failed check, 2 user error)."""
+    app = build_app()
+    command = typer.main.get_command(app)
+    try:
+        rv = command.main(args=argv, prog_name="endonav", standalone_mode=False)
+    except EndoNavError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except (typer.Exit, getattr(click_exc, "Exit", typer.Exit)) as exc:
+        return exc.exit_code
+    except (typer.Abort, getattr(click_exc, "Abort", typer.Abort)):
+        print("error: aborted", file=sys.stderr)
+        return 130
+    except click_exc.NoArgsIsHelpError as exc:
+        print(exc.ctx.get_help() if exc.ctx else str(exc))
+        return 0
+    except click_exc.UsageError as exc:
+        msg = exc.format_message().replace("\n", " ")
+        hint = f" (see '{exc.ctx.command_path} --help')" if exc.ctx else ""
+        print(f"error: {msg}{hint}", file=sys.stderr)
+        return 2
+    except click_exc.ClickException as exc:
+        print(f"error: {exc.format_message()}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+    return rv if isinstance(rv, int) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Rigid endoscope model and tip/camera frame conventions."""

@@ -1,0 +1,165 @@
+"""Rigid endoscope and its pose: the frame conventions, defined once.
+
+Frames
+------
+``tip`` frame (origin at the distal tip):
+    * ``z_tip`` = shaft axis, pointing distally (from the nostril toward the
+      tip, the direction the scope advances);
+    * ``y_tip`` = minus the *roll reference* ``roll_up`` (the side of the shaft
+      the image's up points to; for a 30° scope the side the optics look to);
+    * ``x_tip`` = ``y_tip × z_tip``.
+``camera`` frame (OpenCV convention, origin at the tip):
+    * ``z_cam`` = optical forward: the shaft axis tilted by the optics angle
+      toward ``roll_up`` (0° scope: forward = shaft axis);
+    * ``y_cam`` = image down, ``x_cam`` = image right; image up = ``-y_cam``.
+
+So a 0° scope's camera frame equals its tip frame, and rolling the scope
+about its shaft (changing ``roll_up``) turns a 30° scope's view direction on
+a cone of half-angle 30° around the shaft.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from endonav.errors import EndoNavError
+
+
+@dataclass(frozen=True)
+class Endoscope:
+    """A rigid, straight endoscope.
+
+    Attributes
+    ----------
+    diameter_mm : float
+        Shaft diameter (default 4 mm, a common sinus scope).
+    working_length_mm : float
+        Length of shaft that can enter the patient.
+    optics_deg : float
+        Angle between optical forward and the shaft axis (0 or 30).
+    """
+
+    diameter_mm: float = 4.0
+    working_length_mm: float = 175.0
+    optics_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (0 < self.diameter_mm < 20):
+            raise EndoNavError(f"scope diameter {self.diameter_mm} mm is out of range; expected 0-20 mm")
+        if not (0 <= self.optics_deg < 90):
+            raise EndoNavError(f"optics angle {self.optics_deg}° is out of range; expected 0 (or 30, 45, 70)")
+
+    @property
+    def radius_mm(self) -> float:
+        return 0.5 * self.diameter_mm
+
+
+def _unit(v: np.ndarray, what: str) -> np.ndarray:
+    v = np.asarray(v, dtype=float).reshape(3)
+    n = np.linalg.norm(v)
+    if not np.isfinite(n) or n < 1e-12:
+        raise EndoNavError(f"{what} must be a non-zero 3-vector, got {v.tolist()}")
+    return v / n
+
+
+@dataclass(frozen=True)
+class ScopePose:
+    """Pose of the endoscope tip, in world mm.
+
+    Attributes
+    ----------
+    position_mm : ndarray, shape (3,)
+        Tip position.
+    shaft_axis : ndarray, shape (3,)
+        Unit shaft direction, pointing distally (nostril → tip).
+    roll_up : ndarray, shape (3,)
+        Unit vector perpendicular to the shaft fixing the roll (see module doc).
+    optics_deg : float
+        Optics angle of the scope.
+    """
+
+    position_mm: np.ndarray
+    shaft_axis: np.ndarray
+    roll_up: np.ndarray
+    optics_deg: float = 0.0
+
+    @staticmethod
+    def from_axis(position_mm, shaft_axis, up_hint=(0.0, 0.0, 1.0), optics_deg: float = 0.0) -> "ScopePose":
+        """Pose from a tip position, a shaft direction and a roll hint.
+
+        The hint is projected onto the plane perpendicular to the shaft; when
+        it is (nearly) parallel to the shaft, another axis is used.
+        """
+        z = _unit(shaft_axis, "shaft axis")
+        hint = np.asarray(up_hint, dtype=float).reshape(3)
+        up = hint - (hint @ z) * z
+        if np.linalg.norm(up) < 1e-6:
+            for alt in (np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0]), np.array([1.0, 0.0, 0.0])):
+                up = alt - (alt @ z) * z
+                if np.linalg.norm(up) > 1e-3:
+                    break
+        return ScopePose(np.asarray(position_mm, dtype=float).reshape(3).copy(), z, up / np.linalg.norm(up),
+                         float(optics_deg))
+
+    @staticmethod
+    def from_matrix(world_T_tip: np.ndarray, optics_deg: float = 0.0) -> "ScopePose":
+        """Pose from a 4×4 tip frame (see module doc for axes)."""
+        T = np.asarray(world_T_tip, dtype=float)
+        return ScopePose.from_axis(T[:3, 3], T[:3, 2], -T[:3, 1], optics_deg)
+
+    @property
+    def forward(self) -> np.ndarray:
+        """Optical forward direction, shape (3,)."""
+        a = np.deg2rad(self.optics_deg)
+        return np.cos(a) * self.shaft_axis + np.sin(a) * self.roll_up
+
+    @property
+    def up(self) -> np.ndarray:
+        """Image-up direction, perpendicular to forward, shape (3,)."""
+        a = np.deg2rad(self.optics_deg)
+        return -np.sin(a) * self.shaft_axis + np.cos(a) * self.roll_up
+
+    @property
+    def world_T_tip(self) -> np.ndarray:
+        """Tip frame as a 4×4 homogeneous transform."""
+        z = self.shaft_axis
+        y = -self.roll_up
+        x = np.cross(y, z)
+        T = np.eye(4)
+        T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, self.position_mm
+        return T
+
+    @property
+    def world_T_camera(self) -> np.ndarray:
+        """Camera frame (OpenCV: x right, y down, z forward) as a 4×4 transform."""
+        z = self.forward
+        y = -self.up
+        x = np.cross(y, z)
+        T = np.eye(4)
+        T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, self.position_mm
+        return T
+
+    def shaft_points(self, length_mm: float, step_mm: float = 0.5) -> np.ndarray:
+        """Points on the shaft axis from the tip back ``length_mm``, shape (N, 3)."""
+        s = np.arange(0.0, length_mm + 1e-9, step_mm)
+        return self.position_mm[None] - s[:, None] * self.shaft_axis[None]
+
+    def to_json(self) -> dict:
+        return {
+            "position_mm": [float(v) for v in self.position_mm],
+            "forward": [float(v) for v in self.forward],
+            "up": [float(v) for v in self.up],
+            "shaft_axis": [float(v) for v in self.shaft_axis],
+            "roll_up": [float(v) for v in self.roll_up],
+            "optics_deg": self.optics_deg,
+        }
+
+    @staticmethod
+    def from_json(d: dict) -> "ScopePose":
+        try:
+            return ScopePose.from_axis(d["position_mm"], d["shaft_axis"], d.get("roll_up", d.get("up")),
+                                       float(d.get("optics_deg", 0.0)))
+        except KeyError as exc:
+            raise EndoNavError(f"pose lacks {exc.args[0]!r}; expected position_mm, shaft_axis, roll_up") from None

@@ -1,0 +1,11 @@
+"""The one exception type for user mistakes.
+
+Anything raised as :class:`EndoNavError` is a problem with the user's input
+(a file, a command, a head) and is shown by the CLI as a single line
+``error: <message>`` with exit code 2; anything else is a bug and keeps its
+traceback.
+"""
+
+
+class EndoNavError(ValueError):
+    """A clear, one-line problem with user input: say what is wrong and what was expected."""

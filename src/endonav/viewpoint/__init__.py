@@ -1,0 +1,1 @@
+"""viewpoint stage."""
