@@ -287,6 +287,13 @@ class Anatomy:
         half = 0.5 * float(min(spacing))
         return np.where(air, d_in - half, -(d_out - half)).astype(np.float32)
 
+    @cached_property
+    def wall(self):
+        """The labelled air–tissue interface (:class:`endonav.anatomy.wall.AirwayWall`), built once."""
+        from endonav.anatomy.wall import airway_wall
+
+        return airway_wall(self)
+
     def sdf_at(self, p_mm: np.ndarray, outside_mm: float = -10.0) -> np.ndarray:
         """Trilinear SDF at world points, shape (N,); ``outside_mm`` beyond the volume."""
         ijk = self.world_to_voxel(p_mm)
