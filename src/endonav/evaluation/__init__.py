@@ -1,1 +1,1 @@
-"""evaluation stage."""
+"""Examination evaluation: surface samples, what the camera observed, coverage, agreement, registration."""
