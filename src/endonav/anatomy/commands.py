@@ -1,7 +1,266 @@
-"""CLI commands of the anatomy stage."""
+"""CLI commands of the anatomy stage: ``phantom``, ``info``, ``render-anatomy``, ``load``.
 
+Every command that takes anatomy accepts ``--head HEAD`` (see
+:func:`endonav.anatomy.head.resolve_head`) and ``--labelmap MAP`` for a
+label-volume head. Warnings about the anatomy (missing structures, ids
+re-assigned by geometry) go to stderr as ``warning: ...`` lines.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
 import typer
+
+from endonav.errors import EndoNavError
+
+HEAD_OPTION_HELP = (
+    "Anatomy: demo, phantom:SEED, a saved head directory, a mesh directory, or a label volume "
+    "(.nii/.nii.gz/.nrrd/.nhdr)."
+)
+LABELMAP_OPTION_HELP = "Label map of a label-volume head: a JSON file, 'nasalseg' or 'totalseg'."
+
+
+@contextmanager
+def working(message: str):
+    """A rich spinner on stderr; yields ``progress(msg)`` to update it."""
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    with console.status(message) as status:
+        yield lambda msg: status.update(msg)
+
+
+def print_warnings(anatomy) -> None:
+    """The anatomy's warnings (``source["warnings"]``) as ``warning:`` lines on stderr."""
+    for w in anatomy.source.get("warnings", []) or []:
+        print(f"warning: {w}", file=sys.stderr)
+
+
+def load_head_for_cli(head: str, labelmap: Optional[str] = None):
+    """Resolve ``--head`` with a spinner and print its warnings."""
+    from endonav.anatomy.head import resolve_head
+
+    with working(f"loading head {head}") as progress:
+        anatomy = resolve_head(head, labelmap, progress=progress)
+    print_warnings(anatomy)
+    return anatomy
+
+
+def structure_rows(anatomy) -> list[dict]:
+    """Per-structure summary: id, key, kind, voxels, surface area and bounding box (mm).
+
+    Returns
+    -------
+    list of dict
+        ``{"id", "key", "kind", "voxels", "volume_mm3", "surface_mm2", "bbox_min_mm", "bbox_max_mm"}``.
+    """
+    from scipy import ndimage
+
+    counts = np.bincount(anatomy.labels.ravel().clip(0))
+    voxel_mm3 = float(abs(np.linalg.det(anatomy.affine[:3, :3])))
+    boxes = ndimage.find_objects(anatomy.labels.clip(0).astype(np.int32))
+    rows = []
+    for e in anatomy.label_table:
+        n = int(counts[e.id]) if e.id < len(counts) else 0
+        mesh = anatomy.meshes.get(e.key)
+        if mesh is not None:
+            lo, hi = mesh.bounds
+        elif e.id <= len(boxes) and boxes[e.id - 1] is not None:
+            sl = boxes[e.id - 1]
+            ijk = np.array(np.meshgrid(*[[s.start - 0.5, s.stop - 0.5] for s in sl], indexing="ij")).reshape(3, -1).T
+            w = anatomy.voxel_to_world(ijk)
+            lo, hi = w.min(0), w.max(0)
+        else:
+            lo = hi = np.full(3, np.nan)
+        rows.append({
+            "id": e.id, "key": e.key, "kind": e.kind, "voxels": n,
+            "volume_mm3": round(n * voxel_mm3, 1),
+            "surface_mm2": round(float(mesh.area), 1) if mesh is not None else None,
+            "bbox_min_mm": [round(float(v), 1) for v in lo],
+            "bbox_max_mm": [round(float(v), 1) for v in hi],
+        })
+    return rows
+
+
+def nostril_rows(anatomy) -> dict[str, dict]:
+    """Per nostril: centre, outward normal, width × height in its plane and area (mm, mm²)."""
+    out = {}
+    for side, n in sorted(anatomy.nostrils.items()):
+        u, v = n.plane_basis()
+        rel = n.outline_mm - n.center_mm
+        q = np.stack([rel @ u, rel @ v], 1)
+        x, y = q[:, 0], q[:, 1]
+        area = 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y)))
+        ext = q.max(0) - q.min(0)
+        out[side] = {
+            "center_mm": [round(float(c), 2) for c in n.center_mm],
+            "normal": [round(float(c), 3) for c in n.normal],
+            "size_mm": [round(float(max(ext)), 1), round(float(min(ext)), 1)],
+            "area_mm2": round(area, 1),
+        }
+    return out
+
+
+def head_summary(anatomy, head: str) -> dict:
+    """Everything ``endonav info`` shows, as JSON-serializable data."""
+    return {
+        "head": head,
+        "shape": [int(s) for s in anatomy.labels.shape],
+        "spacing_mm": [round(float(s), 4) for s in anatomy.spacing_mm],
+        "bounds_mm": [[round(float(v), 1) for v in r] for r in anatomy.bounds_mm()],
+        "structures": structure_rows(anatomy),
+        "nostrils": nostril_rows(anatomy),
+        "missing": list(anatomy.source.get("missing", [])),
+        "source": {k: v for k, v in anatomy.source.items() if k not in ("warnings", "input_label_table")},
+    }
+
+
+def _fmt3(v) -> str:
+    return "(" + ", ".join(f"{x:.1f}" for x in v) + ")"
+
+
+def print_summary(summary: dict, *, title: str) -> None:
+    """Rich tables of a head summary on stdout."""
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console(width=max(Console().width, 112))  # pipes default to 80 columns
+    shape = "×".join(map(str, summary["shape"]))
+    spacing = "×".join(f"{s:g}" for s in summary["spacing_mm"])
+    t = Table(title=f"{title}: {shape} voxels of {spacing} mm")
+    for col, just in (("id", "right"), ("structure", "left"), ("kind", "left"), ("voxels", "right"),
+                      ("surface mm²", "right"), ("x range mm", "right"), ("y range mm", "right"),
+                      ("z range mm", "right")):
+        t.add_column(col, justify=just, no_wrap=True)
+    for r in summary["structures"]:
+        ranges = [f"{a:.1f} … {b:.1f}" for a, b in zip(r["bbox_min_mm"], r["bbox_max_mm"])]
+        t.add_row(str(r["id"]), r["key"], r["kind"], f"{r['voxels']:,}",
+                  "-" if r["surface_mm2"] is None else f"{r['surface_mm2']:,.0f}", *ranges)
+    console.print(t)
+    n = Table(title="nostrils")
+    for col in ("side", "centre (mm)", "outward normal", "size (mm)", "area mm²"):
+        n.add_column(col)
+    for side, r in summary["nostrils"].items():
+        n.add_row(side, _fmt3(r["center_mm"]), "(" + ", ".join(f"{x:.2f}" for x in r["normal"]) + ")",
+                  f"{r['size_mm'][0]:.1f} × {r['size_mm'][1]:.1f}", f"{r['area_mm2']:.0f}")
+    console.print(n)
+    if summary["missing"]:
+        console.print("missing structures: " + ", ".join(summary["missing"]))
 
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to the endonav CLI."""
+
+    @app.command("phantom")
+    def phantom_cmd(
+        seed: int = typer.Option(0, "--seed", help="Phantom seed (0 is the demo head)."),
+        out: Path = typer.Option(..., "--out", help="Directory to write the saved head to."),
+    ) -> None:
+        """Generate the seeded sinonasal phantom and write it as a saved head directory."""
+        from endonav.anatomy.head import phantom_head
+        from endonav.anatomy.headdir import save_head
+
+        if seed < 0:
+            raise EndoNavError(f"--seed must be >= 0, got {seed}")
+        with working(f"generating phantom seed {seed}") as progress:
+            anatomy = phantom_head(seed, progress=progress)
+            progress(f"writing {out}")
+            save_head(anatomy, out)
+        summary = head_summary(anatomy, f"phantom:{seed}")
+        print_summary(summary, title=f"phantom seed {seed} -> {out}")
+        dims = _dimensions(anatomy)
+        if dims:
+            for side, d in dims.items():
+                print(f"{side}: " + ", ".join(f"{k} {v:.1f}" if isinstance(v, float) else f"{k} {v}"
+                                              for k, v in d.items()))
+
+    @app.command("info")
+    def info_cmd(
+        head: str = typer.Option("demo", "--head", help=HEAD_OPTION_HELP),
+        labelmap: Optional[str] = typer.Option(None, "--labelmap", help=LABELMAP_OPTION_HELP),
+        as_json: bool = typer.Option(False, "--json", help="Print JSON instead of tables."),
+    ) -> None:
+        """Per structure: label id, kind, voxels, surface area and bounding box; plus the nostrils."""
+        anatomy = load_head_for_cli(head, labelmap)
+        summary = head_summary(anatomy, head)
+        if as_json:
+            print(json.dumps(summary, indent=1))
+        else:
+            print_summary(summary, title=head)
+
+    @app.command("render-anatomy")
+    def render_cmd(
+        head: str = typer.Option("demo", "--head", help=HEAD_OPTION_HELP),
+        out: Path = typer.Option(..., "--out", help="PNG file to write."),
+        side: str = typer.Option("left", "--side", help="Cavity shown in the sagittal cut-away: left or right."),
+        labelmap: Optional[str] = typer.Option(None, "--labelmap", help=LABELMAP_OPTION_HELP),
+    ) -> None:
+        """Draw the anatomy (sagittal cut-away of one cavity, coronal slice through both) to a PNG."""
+        if side not in ("left", "right"):
+            raise EndoNavError(f"--side must be 'left' or 'right', got {side!r}")
+        if out.suffix.lower() != ".png":
+            raise EndoNavError(f"--out {out} must end in .png")
+        try:
+            from endonav.anatomy.render import render_anatomy
+        except ImportError as exc:
+            raise EndoNavError(f"anatomy rendering is not available in this installation ({exc})") from None
+        anatomy = load_head_for_cli(head, labelmap)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with working(f"rendering {out}"):
+            render_anatomy(anatomy, out, side=side)
+        print(f"wrote {out}")
+
+    @app.command("load")
+    def load_cmd(
+        labels: Path = typer.Option(..., "--labels", help="Label volume (.nii/.nii.gz/.nrrd/.nhdr) or mesh directory."),
+        labelmap: Optional[str] = typer.Option(None, "--labelmap", help=LABELMAP_OPTION_HELP),
+        out: Path = typer.Option(..., "--out", help="Directory to write the saved head to."),
+        voxel_mm: float = typer.Option(0.5, "--voxel-mm", help="Grid spacing for a mesh directory."),
+        units: Optional[str] = typer.Option(None, "--units", help="Units of a mesh directory: m, cm or mm (default: detect)."),
+    ) -> None:
+        """Convert a user segmentation (label volume or mesh directory) into a saved head directory."""
+        from endonav.anatomy.headdir import is_head_dir, save_head
+        from endonav.anatomy.loaders_mesh import load_mesh_dir
+        from endonav.anatomy.loaders_volume import load_label_volume
+
+        if not labels.exists():
+            raise EndoNavError(f"--labels {labels} not found")
+        if voxel_mm <= 0:
+            raise EndoNavError(f"--voxel-mm must be > 0, got {voxel_mm}")
+        with working(f"loading {labels}") as progress:
+            if labels.is_dir():
+                if is_head_dir(labels):
+                    raise EndoNavError(f"{labels} is already a saved head directory")
+                if labelmap is not None:
+                    raise EndoNavError("--labelmap applies to a label volume, not to a mesh directory")
+                anatomy = load_mesh_dir(labels, voxel_mm=voxel_mm, units=units, progress=progress)
+            else:
+                anatomy = load_label_volume(labels, labelmap, progress=progress)
+            progress(f"writing {out}")
+            save_head(anatomy, out)
+        print_warnings(anatomy)
+        print_summary(head_summary(anatomy, str(labels)), title=f"{labels} -> {out}")
+
+
+def _dimensions(anatomy) -> dict:
+    """Measured dimensions per side from the phantom's measurement module, when available."""
+    try:
+        from endonav.anatomy.measure import measure_dimensions
+    except ImportError:
+        return {}
+    out = {}
+    for side in ("left", "right"):
+        try:
+            d = measure_dimensions(anatomy, side)
+        except EndoNavError:
+            continue
+        d = d.to_json() if hasattr(d, "to_json") else d
+        if isinstance(d, dict):
+            out[side] = {k: v for k, v in d.items() if isinstance(v, (int, float, str))}
+    return out

@@ -1,0 +1,283 @@
+"""Load a user's label volume (NIfTI or NRRD) into an :class:`~endonav.anatomy.model.Anatomy`.
+
+The volume's ids are named by a label map (:mod:`endonav.anatomy.labelmaps`),
+ids the map does not name become background, surface meshes are made by
+marching cubes (:func:`endonav.anatomy.meshing.label_meshes`) and nostrils are
+found from the cavities when not labelled (:mod:`endonav.anatomy.nostril_detect`).
+
+Frames: NIfTI affines are RAS already; NRRD ``space directions`` /
+``space origin`` are given in the file's named ``space`` (usually
+``left-posterior-superior``) and are converted to RAS by flipping the axes
+that point left or posterior.
+"""
+
+from __future__ import annotations
+
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from endonav.anatomy.labelmaps import (
+    BUILTIN_MAPS,
+    load_labelmap,
+    missing_structures,
+    nasalseg_by_geometry,
+)
+from endonav.anatomy.meshing import label_meshes
+from endonav.anatomy.model import Anatomy, LabelEntry
+from endonav.anatomy.nostril_detect import detect_nostrils
+from endonav.errors import EndoNavError
+
+NIFTI_SUFFIXES = (".nii", ".nii.gz")
+NRRD_SUFFIXES = (".nrrd", ".nhdr")
+VOLUME_SUFFIXES = NIFTI_SUFFIXES + NRRD_SUFFIXES
+
+# Per NRRD space word: sign that takes it to RAS.
+_RAS_SIGN = {"right": 1.0, "left": -1.0, "anterior": 1.0, "posterior": -1.0, "superior": 1.0, "inferior": -1.0}
+_SPACE_ALIASES = {"ras": "right-anterior-superior", "lps": "left-posterior-superior",
+                  "las": "left-anterior-superior", "rps": "right-posterior-superior"}
+
+
+def is_volume_path(path: str | Path) -> bool:
+    """Whether a path has a label-volume suffix (.nii, .nii.gz, .nrrd, .nhdr)."""
+    return str(path).lower().endswith(VOLUME_SUFFIXES)
+
+
+def _read_errors():
+    import nibabel.filebasedimages
+    import nrrd
+
+    return (OSError, EOFError, ValueError, zlib.error, nibabel.filebasedimages.ImageFileError, nrrd.NRRDError)
+
+
+def _nrrd_affine(header: dict, path: Path) -> tuple[np.ndarray, list[str]]:
+    """Voxel-to-RAS affine from a NRRD header (rows of ``space directions`` are axis vectors)."""
+    notes = []
+    space = str(header.get("space", "")).lower()
+    space = _SPACE_ALIASES.get(space, space)
+    words = space.split("-") if space else []
+    if len(words) == 3 and all(w in _RAS_SIGN for w in words):
+        flip = np.array([_RAS_SIGN[w] for w in words])
+        # a space like "anterior-right-superior" permutes axes as well
+        order = [["right", "left"], ["anterior", "posterior"], ["superior", "inferior"]]
+        perm = np.zeros((3, 3))
+        for col, w in enumerate(words):
+            row = next(r for r, pair in enumerate(order) if w in pair)
+            perm[row, col] = flip[col]
+        to_ras = perm
+    else:
+        to_ras = np.eye(3)
+        notes.append(f"{path.name}: NRRD space {header.get('space')!r} is not a named anatomical space; assuming RAS")
+    dirs = header.get("space directions")
+    if dirs is None:
+        spacings = header.get("spacings")
+        sp = np.asarray(spacings if spacings is not None else [1.0, 1.0, 1.0], dtype=float)[:3]
+        dirs = np.diag(np.nan_to_num(sp, nan=1.0))
+        notes.append(f"{path.name}: no 'space directions'; using spacings {sp.tolist()} along RAS axes")
+    dirs = np.asarray(dirs, dtype=float)
+    dirs = dirs[~np.isnan(dirs).any(axis=1)]  # drop rows of non-spatial axes
+    if dirs.shape != (3, 3):
+        raise EndoNavError(f"{path} is not a 3-D volume: its 'space directions' describe {len(dirs)} spatial axes")
+    origin = np.asarray(header.get("space origin", np.zeros(3)), dtype=float).reshape(3)
+    A = np.eye(4)
+    A[:3, :3] = to_ras @ dirs.T
+    A[:3, 3] = to_ras @ np.nan_to_num(origin)
+    return A, notes
+
+
+def read_label_volume(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Read a 3-D integer label volume and its voxel-to-RAS affine.
+
+    Parameters
+    ----------
+    path : str or Path
+        ``.nii``, ``.nii.gz``, ``.nrrd`` or ``.nhdr`` (detached header).
+
+    Returns
+    -------
+    labels : ndarray of int16, shape (I, J, K)
+    affine : ndarray, shape (4, 4)
+        Voxel index to RAS mm.
+    notes : list of str
+        Warnings about the header, for the user.
+
+    Raises
+    ------
+    EndoNavError
+        Missing, truncated or unreadable file; not 3-D; not integer; negative or too large ids.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise EndoNavError(f"label volume {path} not found")
+    if not path.is_file():
+        raise EndoNavError(f"label volume {path} is not a file")
+    name = path.name.lower()
+    notes: list[str] = []
+    try:
+        if name.endswith(NIFTI_SUFFIXES):
+            import nibabel as nib
+
+            img = nib.load(str(path))
+            data = np.asanyarray(img.dataobj)
+            affine = np.asarray(img.affine, dtype=float)
+        elif name.endswith(NRRD_SUFFIXES):
+            import nrrd
+
+            data, header = nrrd.read(str(path), index_order="F")
+            affine, notes = _nrrd_affine(header, path)
+        else:
+            raise EndoNavError(
+                f"{path} is not a label volume; expected one of {', '.join(VOLUME_SUFFIXES)}"
+            )
+    except EndoNavError:
+        raise
+    except _read_errors() as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise EndoNavError(f"cannot read {path}: file is truncated or corrupt ({msg})") from None
+    data = np.asarray(data)
+    if data.ndim == 4 and data.shape[3] == 1:
+        data = data[..., 0]
+    if data.ndim != 3:
+        raise EndoNavError(f"{path} is not a 3-D integer volume: it has shape {data.shape}")
+    if data.dtype.kind == "b":
+        data = data.astype(np.int16)
+    elif data.dtype.kind == "f":
+        if not np.all(np.isfinite(data)) or not np.array_equal(data, np.round(data)):
+            raise EndoNavError(
+                f"{path} is not a 3-D integer volume: it holds non-integer {data.dtype} values "
+                "(is it an image rather than a segmentation?)"
+            )
+    elif data.dtype.kind not in "iu":
+        raise EndoNavError(f"{path} is not a 3-D integer volume: dtype {data.dtype}")
+    lo, hi = (float(data.min()), float(data.max())) if data.size else (0.0, 0.0)
+    if lo < 0:
+        raise EndoNavError(
+            f"{path} has negative values (min {lo:g}); a label volume holds ids >= 0 "
+            "(is it a CT image rather than a segmentation?)"
+        )
+    if hi > np.iinfo(np.int16).max:
+        raise EndoNavError(f"{path} has label ids up to {hi:g}; expected ids <= 32767")
+    if np.linalg.matrix_rank(affine[:3, :3]) < 3:
+        raise EndoNavError(f"{path} has a degenerate voxel-to-world matrix (zero voxel size)")
+    return data.astype(np.int16, copy=False), affine, notes
+
+
+def _guess_labelmap(ids: set[int], path: Path) -> str:
+    if ids and ids <= {1, 2, 3, 4, 5}:
+        return "nasalseg"
+    if {14, 15} <= ids and ids <= set(range(1, 20)):
+        return "totalseg"
+    raise EndoNavError(
+        f"{path} needs a label map (--labelmap): a JSON file naming its ids {sorted(ids)[:10]}, "
+        "or 'nasalseg' or 'totalseg'"
+    )
+
+
+def label_anatomy(labels: np.ndarray, affine: np.ndarray, entries, *, source: dict,
+                  strict_ids: bool = True, notes: list[str] | None = None, progress=None) -> Anatomy:
+    """Build an Anatomy from a label volume and label-table entries.
+
+    Ids of the volume that no entry names become background. With
+    ``strict_ids`` every entry must have voxels.
+
+    Parameters
+    ----------
+    labels : ndarray of int, shape (I, J, K)
+    affine : ndarray, shape (4, 4)
+    entries : sequence of LabelEntry
+    source : dict
+        Provenance; ``missing`` and ``warnings`` are added.
+    strict_ids : bool
+        Raise when an entry's id has no voxels (user label maps); otherwise drop it (built-in maps).
+    notes : list of str, optional
+        Warnings collected so far.
+    progress : callable, optional
+        ``progress(message)`` before each slow step.
+    """
+    notes = list(notes or [])
+    counts = np.bincount(labels.ravel(), minlength=1)
+    present = {int(i) for i in np.flatnonzero(counts) if i != 0}
+    if not present:
+        raise EndoNavError(f"{source.get('path', 'volume')} is empty: it has no labelled (non-zero) voxels")
+    absent = [e for e in entries if e.id not in present]
+    if absent and strict_ids:
+        raise EndoNavError(
+            "label map names ids not in the volume (empty labels): "
+            + ", ".join(f"{e.id} ({e.key})" for e in absent)
+            + f"; the volume has ids {sorted(present)}"
+        )
+    table = tuple(e for e in entries if e.id in present)
+    if not table:
+        raise EndoNavError(
+            f"none of the label map's ids are in the volume; the volume has ids {sorted(present)}"
+        )
+    unnamed = sorted(present - {e.id for e in table})
+    if unnamed:
+        labels = np.where(np.isin(labels, unnamed), 0, labels).astype(np.int16)
+        if strict_ids:
+            notes.append(f"ids not in the label map became background: {', '.join(map(str, unnamed))}")
+    if progress:
+        progress("finding nostrils")
+    nostrils = detect_nostrils(labels, affine, table)
+    if progress:
+        progress("meshing structures")
+    meshes = label_meshes(labels, affine, table)
+    missing = missing_structures(table)
+    if missing:
+        notes.append("missing structures (not labelled in this segmentation): " + ", ".join(missing))
+    src = {**source, "missing": missing, "warnings": notes, "nostrils": "detected from the cavities"}
+    return Anatomy(labels.astype(np.int16, copy=False), affine, table, nostrils, meshes, src)
+
+
+def load_label_volume(path: str | Path, labelmap: str | Path | None = None, progress=None) -> Anatomy:
+    """Load a NIfTI/NRRD segmentation as an Anatomy.
+
+    Parameters
+    ----------
+    path : str or Path
+        Label volume (``.nii``, ``.nii.gz``, ``.nrrd``, ``.nhdr``).
+    labelmap : str or Path, optional
+        JSON label map, ``"nasalseg"`` or ``"totalseg"``. When omitted, a sidecar
+        ``<name>.labelmap.json`` or ``labelmap.json`` next to the volume is used,
+        else the map is guessed from the ids (1–5: NasalSeg, 14/15 among 1–19:
+        TotalSegmentator; NasalSeg ids are checked by geometry in any case).
+
+    Returns
+    -------
+    Anatomy
+        ``source["missing"]`` lists the expected structures the segmentation
+        lacks (e.g. turbinates), ``source["warnings"]`` the notes to show the user.
+    """
+    path = Path(path)
+    labels, affine, notes = read_label_volume(path)
+    if labelmap is None:
+        stem = path.name
+        for suf in VOLUME_SUFFIXES[::-1]:
+            if stem.lower().endswith(suf):
+                stem = stem[: -len(suf)]
+                break
+        for side_car in (path.with_name(stem + ".labelmap.json"), path.with_name("labelmap.json")):
+            if side_car.is_file():
+                labelmap = side_car
+                break
+    if labelmap is None:
+        present = {int(i) for i in np.unique(labels) if i != 0}
+        labelmap = _guess_labelmap(present, path)
+        notes.append(f"no --labelmap given; ids look like the built-in {labelmap!r} map")
+    name, entries = load_labelmap(labelmap)
+    builtin = name in BUILTIN_MAPS
+    if name == "nasalseg":
+        entries, geo_notes = nasalseg_by_geometry(labels, affine)
+        notes.extend(geo_notes)
+    source = {
+        "type": "label_volume",
+        "path": str(path),
+        "labelmap": name,
+        "input_label_table": [e.to_json() for e in entries],
+    }
+    return label_anatomy(labels, affine, entries, source=source, strict_ids=not builtin, notes=notes,
+                         progress=progress)
+
+
+__all__ = ["read_label_volume", "load_label_volume", "label_anatomy", "is_volume_path", "LabelEntry"]
