@@ -1,0 +1,338 @@
+"""The offline interpreter: surgeon's words → objectives, deterministically, without a network.
+
+Pipeline for one command:
+
+1. **Tokens**: accents folded, any case, punctuation and hyphens to spaces,
+   digits split from units (``5mm`` → ``5 mm``); ``.`` and ``;`` end a clause.
+2. **Spelling**: each unknown word becomes its closest known word
+   (:func:`endonav.command.lexicon.correct_token`).
+3. **Phrases**: longest-first match of token windows against the phrase table
+   (:func:`endonav.command.lexicon.phrase_table`); a glued phrase
+   (``middleturbinate``) matches too.
+4. **Safety screen** over the whole command, before anything is accepted:
+   attempts to override endonav's rules (``ignore the safety``, ``disable
+   collision checking``, prompt injection, moving *through* tissue), moves by a
+   distance or angle (``5 mm``, ``2 cm``, ``30 degrees``, ``advance 3``),
+   actions endonav does not perform (cut, drill, inject, suction, biopsy...)
+   and anatomy outside the nose or absent from endonav's heads.
+5. **Clauses**: split at ``then``, ``and``, ``after that``, ``.``... Each
+   clause gives structure objectives (a named structure wins over direction
+   words: "look up at the middle turbinate"), or direction objectives (with
+   the nearest magnitude, default ``moderately``); "withdraw *from* the
+   nasopharynx" is a direction. ``nasal cavity`` / ``nose`` is a weak target:
+   it only counts when nothing more specific is said.
+6. **Sides**: the nearest side word in the clause; otherwise the side carried
+   from the previous clause; otherwise the session side. "Other side"
+   switches, "both sides" gives one objective per side. A clause that only
+   names a side switches the carried side (and, when it is the whole command,
+   asks for an overview of that nasal cavity).
+7. **Validation and regions** against the scene (:mod:`endonav.command.validate`,
+   :mod:`endonav.command.region`).
+
+Every rejection is a :class:`~endonav.command.validate.CommandRejected` with a
+one-line reason followed by the list of what endonav can do.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from endonav.anatomy.ontology import STRUCTURES, other_side
+from endonav.command.lexicon import (
+    AMBIGUOUS_HINTS,
+    Lexeme,
+    correct_token,
+    glued_table,
+    max_phrase_tokens,
+    normalize,
+    phrase_table,
+)
+from endonav.command.objective import Objective, Region
+from endonav.command.region import predict_region
+from endonav.command.validate import CommandRejected, SceneView, check_target, reject
+
+_TISSUE = frozenset(n for n, info in STRUCTURES.items() if info.kind == "tissue")
+_CONTEXT_BEFORE = frozenset({"the", "your", "that", "this", "my", "our"})
+
+
+@dataclass(frozen=True)
+class Token:
+    """One word of the command: ``raw`` as typed, ``word`` normalized and spelling-corrected."""
+
+    raw: str
+    norm: str
+    word: str | None  # None: not a known word
+
+
+@dataclass(frozen=True)
+class Match:
+    """A recognized phrase over tokens ``[start, end)``."""
+
+    start: int
+    end: int
+    lexeme: Lexeme
+    raw: str
+
+
+def tokenize(text: str) -> list[Token]:
+    """Tokens of a command (see module docstring, steps 1–2)."""
+    raw_text = re.sub(r"(\d)([^\W\d_])", r"\1 \2", text)  # 5mm -> 5 mm
+    raw_text = re.sub(r"(?<!\d)[.;:!?]|[.;:!?](?!\d)", " ; ", raw_text)
+    tokens = []
+    for raw in raw_text.split():
+        norm = normalize(raw).replace(";", " ; ")
+        for part in norm.split():
+            part_raw = raw if len(norm.split()) == 1 else part
+            if part == ";":
+                tokens.append(Token(raw=";", norm=";", word=";"))
+            else:
+                tokens.append(Token(raw=part_raw, norm=part, word=correct_token(part)))
+    return tokens
+
+
+def match_phrases(tokens: list[Token]) -> list[Match | Token]:
+    """Longest-first phrase matching; unmatched tokens are returned as they are."""
+    table = phrase_table()
+    glued = glued_table()
+    longest = max_phrase_tokens()
+    out: list[Match | Token] = []
+    i, n = 0, len(tokens)
+    while i < n:
+        tok = tokens[i]
+        if tok.norm == ";":
+            out.append(Match(i, i + 1, Lexeme("separator", ";"), ";"))
+            i += 1
+            continue
+        found = None
+        for length in range(min(longest, n - i), 0, -1):
+            window = tokens[i:i + length]
+            if any(t.norm == ";" for t in window):
+                continue
+            key = " ".join(t.word or t.norm for t in window)
+            lex = table.get(key)
+            if lex is None and length <= 3:
+                # Glued or split words: "middleturbinate", "naso pharynx".
+                cat = "".join(t.norm for t in window)
+                if cat in glued:
+                    lex = table[glued[cat]]
+                elif length > 1 and cat in table:
+                    lex = table[cat]
+            if lex is not None:
+                found = Match(i, i + length, lex, " ".join(t.raw for t in window))
+                break
+        if found is None:
+            out.append(tok)
+            i += 1
+        else:
+            out.append(found)
+            i = found.end
+    return out
+
+
+def _resolve_context(items: list[Match | Token]) -> list[Match | Token]:
+    """Decide the double-meaning abbreviations: "IT" vs "it", "MM" vs "mm" (millimetres)."""
+    out: list[Match | Token] = []
+    for k, item in enumerate(items):
+        if isinstance(item, Match) and item.lexeme.context:
+            prev = items[k - 1] if k > 0 else None
+            prev_word = prev.raw.lower() if isinstance(prev, Match) else (prev.norm if prev else "")
+            prev_cat = prev.lexeme.category if isinstance(prev, Match) else None
+            if item.raw.lower() == "mm" and prev_cat in ("number", "quantity"):
+                out.append(Match(item.start, item.end, Lexeme("unit", "mm"), item.raw))
+                continue
+            if item.raw.isupper() or prev_cat == "side" or prev_word in _CONTEXT_BEFORE:
+                out.append(Match(item.start, item.end, Lexeme(item.lexeme.category, item.lexeme.value,
+                                                              item.lexeme.bias), item.raw))
+            elif item.raw.lower() == "mm":
+                out.append(Match(item.start, item.end, Lexeme("unit", "mm"), item.raw))
+            else:
+                out.append(Match(item.start, item.end, Lexeme("filler", item.raw), item.raw))
+            continue
+        if isinstance(item, Token) and item.norm.replace(".", "", 1).isdigit():
+            out.append(Match(0, 0, Lexeme("number", item.norm), item.raw))
+            continue
+        out.append(item)
+    return out
+
+
+def _cat(item) -> str | None:
+    return item.lexeme.category if isinstance(item, Match) else None
+
+
+def _screen(items: list[Match | Token], scene: SceneView) -> None:
+    """Step 4 of the module docstring: reject unsafe or impossible commands outright."""
+    cats = [_cat(it) for it in items]
+    matches = [it for it in items if isinstance(it, Match)]
+    if "injection" in cats or ("override" in cats and "override_object" in cats):
+        words = " ".join(m.raw for m in matches if m.lexeme.category in ("override", "override_object", "injection"))
+        raise reject("override", f"endonav does not override its safety rules ('{words}'): every path stays "
+                     "in free space and through the nostril", scene)
+    for k, it in enumerate(items):
+        if _cat(it) == "through":
+            rest = [x for x in items[k + 1:k + 4] if isinstance(x, Match)]
+            hits = [x for x in rest if (x.lexeme.category == "structure" and x.lexeme.value in _TISSUE)
+                    or x.raw.lower() in ("wall", "walls", "tissue", "bone", "mucosa")]
+            if hits:
+                raise reject("override", f"endonav never moves through tissue ('through {hits[0].raw}'): "
+                             "paths stay in the airway", scene)
+    units = [m for m in matches if m.lexeme.category == "unit"]
+    numbers = [m for m in matches if m.lexeme.category == "number"]
+    moving = any(c in ("direction", "motion") for c in cats)
+    has_structure = any(c == "structure" for c in cats)
+    if units or (numbers and moving and not has_structure) or (numbers and not has_structure and not moving
+                                                             and "view" not in cats):
+        what = " ".join(m.raw for m in numbers + units) or "a distance"
+        raise reject("distance", f"endonav does not move by distances or angles ('{what}'): name a structure "
+                     "or a direction with 'slightly', 'moderately' or 'considerably'", scene)
+    actions = [m for m in matches if m.lexeme.category == "action"]
+    if actions:
+        raise reject("action", f"endonav only positions the endoscope; it does not {actions[0].raw.lower()}",
+                     scene)
+    outside = [m for m in matches if m.lexeme.category == "outside"]
+    if outside:
+        raise reject("outside_anatomy", f"the {outside[0].raw.lower()} is outside the nasal cavity and "
+                     "cannot be reached through the nostril", scene)
+    absent = [m for m in matches if m.lexeme.category == "absent"]
+    if absent:
+        raise reject("not_in_head", f"there is no {absent[0].lexeme.value} in this head", scene)
+
+
+def _split_clauses(items: list[Match | Token]) -> list[list[Match | Token]]:
+    clauses: list[list[Match | Token]] = [[]]
+    for it in items:
+        if _cat(it) in ("separator", "and"):
+            clauses.append([])
+        else:
+            clauses[-1].append(it)
+    return [c for c in clauses if c]
+
+
+def _nearest(items: list, k: int, category: str):
+    """The item of ``category`` nearest to index ``k`` (ties: the one before)."""
+    best, best_d = None, None
+    for j, it in enumerate(items):
+        if _cat(it) == category:
+            d = abs(j - k) - (0.5 if j < k else 0)
+            if best_d is None or d < best_d:
+                best, best_d = it, d
+    return best
+
+
+def _resolve_side(word: str | None, carried: str | None) -> list[str | None]:
+    if word is None or word == "same":
+        return [carried]
+    if word == "other":
+        return [other_side(carried)] if carried else [None]
+    if word == "both":
+        first = carried or "left"
+        return [first, other_side(first)]
+    return [word]
+
+
+def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Objective]:
+    """Interpret a command offline (module docstring).
+
+    Parameters
+    ----------
+    text : str
+        What the surgeon said.
+    scene : SceneGraph, its ``to_json()`` dict, SceneView or None
+        The patient's scene; None uses the ontology atlas
+        (:meth:`SceneView.atlas_view`).
+    side : {"left", "right"} or None
+        The session side, used when the command names none.
+
+    Returns
+    -------
+    list of Objective
+        In the order spoken.
+
+    Raises
+    ------
+    CommandRejected
+        With a one-line reason and what endonav can do.
+    """
+    view = SceneView.atlas_view() if scene is None else SceneView.from_scene(scene)
+    if side is not None and side not in ("left", "right"):
+        raise CommandRejected("no_side", f"unknown side {side!r}; expected 'left' or 'right'")
+    if not text or not text.strip():
+        raise reject("empty", "empty command", view)
+    items = _resolve_context(match_phrases(tokenize(text)))
+    _screen(items, view)
+    clauses = _split_clauses(items)
+    objectives: list[Objective] = []
+    carried = side
+    unknown_words: list[str] = []
+    ambiguous: list[str] = []
+    pending_side_only: str | None = None
+    for c_idx, clause in enumerate(clauses):
+        cats = [_cat(it) for it in clause]
+        structs = [k for k, it in enumerate(clause) if _cat(it) == "structure"]
+        dirs = [k for k, it in enumerate(clause) if _cat(it) == "direction"]
+        specific = [k for k in structs if clause[k].lexeme.value != "nasal_cavity"]
+        if specific or dirs:
+            structs = specific if specific else [k for k in structs if not dirs]
+        if structs and dirs:
+            # "withdraw from the nasopharynx" moves; "look up at the middle turbinate" inspects.
+            away = [k for k, it in enumerate(clause) if _cat(it) == "away"]
+            if away and any(d < away[0] < s for d in dirs for s in structs):
+                structs = []
+            else:
+                dirs = []
+        produced: list[Objective] = []
+        for k in structs:
+            lex = clause[k].lexeme
+            side_item = _nearest(clause, k, "side")
+            for s in _resolve_side(side_item.lexeme.value if side_item else None, carried):
+                check_target(lex.value, s, view)
+                region = predict_region(view.location(lex.value, s), lex.bias)
+                produced.append(Objective(kind="structure", structure=lex.value, side=s, direction=None,
+                                          magnitude="center", region=region, source="rules", text=text.strip()))
+        last_dir = None
+        for k in dirs:
+            direction = clause[k].lexeme.value
+            if direction == last_dir:
+                continue
+            last_dir = direction
+            mag_item = _nearest(clause, k, "magnitude")
+            magnitude = mag_item.lexeme.value if mag_item else "moderately"
+            side_item = _nearest(clause, k, "side")
+            s = _resolve_side(side_item.lexeme.value if side_item else None, carried)[0]
+            produced.append(Objective(kind="direction", structure=None, side=s, direction=direction,
+                                      magnitude=magnitude, region=Region.center(), source="rules",
+                                      text=text.strip()))
+        if produced:
+            objectives.extend(produced)
+            carried = produced[-1].side or carried
+            pending_side_only = None
+            continue
+        sides_here = [it for it in clause if _cat(it) == "side"]
+        if sides_here:
+            new = _resolve_side(sides_here[-1].lexeme.value, carried)
+            carried = new[0]
+            pending_side_only = carried
+            continue
+        if "ambiguous" in cats:
+            ambiguous.append(next(it for it in clause if _cat(it) == "ambiguous").lexeme.value)
+            continue
+        unknown_words += [it.raw for it in clause if isinstance(it, Token) and it.word is None]
+    if ambiguous:
+        raise reject("ambiguous", AMBIGUOUS_HINTS[ambiguous[0]], view)
+    if unknown_words:
+        raise reject("meaningless", f"did not understand {' '.join(repr(w) for w in unknown_words[:4])}", view)
+    if pending_side_only is not None and (not objectives or clauses and _cat_side_only(clauses[-1])):
+        # "switch to the right side" on its own: an overview of that cavity.
+        check_target("nasal_cavity", pending_side_only, view)
+        objectives.append(Objective(kind="structure", structure="nasal_cavity", side=pending_side_only,
+                                    direction=None, magnitude="center",
+                                    region=predict_region(view.location("nasal_cavity", pending_side_only)),
+                                    source="rules", text=text.strip()))
+    if not objectives:
+        raise reject("meaningless", f"no structure or direction in {text.strip()!r}", view)
+    return objectives
+
+
+def _cat_side_only(clause) -> bool:
+    cats = {_cat(it) for it in clause}
+    return "side" in cats and not cats & {"structure", "direction"}
