@@ -1,0 +1,323 @@
+"""The patient-specific semantic scene graph (paper, Methodology §B).
+
+``G = {F_i}_{i∈I_L} ∪ {F_i}_{i∈I_R} ∪ {F_i}_{i∈I_shared}``: every structure's
+ellipsoid and descriptors, expressed in its nasal cavity's labelled frame.
+
+Conventions
+-----------
+* Sided structures are described in their own side's cavity frame.
+* **Shared structures** (septum, nasopharynx) are described once *per cavity
+  frame*: there is one :class:`StructureNode` per side, whose ``side`` is the
+  cavity side it is expressed in (so ``graph.structure("septum", "left")`` is
+  the septum as seen from the left cavity). :attr:`StructureNode.shared` tells
+  them apart.
+* The nasal cavity itself is the frame (``graph.cavity(side)``), not a node.
+  Structures that are not inspection targets (air outside the face, sinuses,
+  palate) are left out, except the nostril, which is the entry.
+* A side whose nasal cavity is not labelled has no frame and no nodes; a
+  structure that is not labelled has no node. An anatomy lacking structures
+  (a NasalSeg-style volume) thus gives the graph of what it has.
+
+Facing: samples are exposed to the side's ``nasal_cavity`` label (the paper's
+cavity SDF). Structures that do not touch it (the Eustachian tube in the
+nasopharynx, a nasopharynx behind a thick choana) fall back to the airway
+reachable from that nostril (that side's air and the shared air, without
+the structure itself and the air outside the face); failing that, to the
+direction from the structure toward the cavity centre.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from endonav.anatomy.ontology import SIDES, STRUCTURES, structure_info
+from endonav.errors import EndoNavError
+from endonav.scene.buckets import bucket_of
+from endonav.scene.describe import describe_scene, structure_sentence
+from endonav.scene.descriptors import facing_direction, location, span
+from endonav.scene.ellipsoid import label_moments
+from endonav.scene.exposure import LAMBDA_MAX_MM, SurfaceSamples, facing_vector, region_sdf
+from endonav.scene.frames import AXIS_NAMES, CavityFrame, cavity_frames
+
+EXCLUDED_STRUCTURES = frozenset({"nasal_cavity"})
+"""Structures that are frames rather than nodes."""
+
+INCLUDED_NON_TARGETS = frozenset({"nostril"})
+"""Non-target structures that are still described (the entry)."""
+
+
+def is_described(structure: str) -> bool:
+    """Whether a structure gets a node in the scene graph."""
+    info = structure_info(structure)
+    return structure not in EXCLUDED_STRUCTURES and (info.target or structure in INCLUDED_NON_TARGETS)
+
+
+@dataclass(frozen=True)
+class StructureNode:
+    """One structure expressed in one cavity frame.
+
+    Attributes
+    ----------
+    structure : str
+        Canonical name (``"middle_turbinate"``).
+    side : {"left", "right"}
+        The cavity frame it is expressed in (its own side when sided).
+    shared : bool
+        True for a shared structure (septum, nasopharynx).
+    center_mm : ndarray, shape (3,)
+        Ellipsoid centre (world mm).
+    axes : ndarray, shape (3, 3)
+        Principal axes as rows, longest first, each signed to agree with the
+        cavity axis it is closest to.
+    radii_mm : ndarray, shape (3,)
+        Semi-axis lengths, descending.
+    location : dict of axis -> float
+        Signed normalized location of the surface point closest to the
+        cavity centre (positive toward nasopharynx, septum, floor).
+    closest_point_mm : ndarray, shape (3,)
+        That surface point.
+    facing : str
+        One of entry, nasopharynx, lateral, septal, roof, floor.
+    facing_vector : ndarray, shape (3,)
+        Unit mean exposed normal (world).
+    facing_source : {"cavity", "airway", "centre"}
+        What the normals were exposed to (see module docstring).
+    span : tuple of float
+        Normalized EN coordinates of the ends of the longest axis (entry-most first).
+    text : str
+        The descriptive sentence.
+    """
+
+    structure: str
+    side: str
+    shared: bool
+    center_mm: np.ndarray
+    axes: np.ndarray
+    radii_mm: np.ndarray
+    location: dict
+    closest_point_mm: np.ndarray
+    facing: str
+    facing_vector: np.ndarray
+    facing_source: str
+    span: tuple[float, float]
+    text: str
+
+    @property
+    def location_buckets(self) -> dict[str, str]:
+        """Bucket per axis, e.g. ``{"EN": "slightly_nasopharynx", "LS": "center", "RF": "moderately_roof"}``."""
+        return {k: bucket_of(k, v) for k, v in self.location.items()}
+
+    @property
+    def span_buckets(self) -> tuple[str, str]:
+        """EN buckets of the two span ends."""
+        return bucket_of("EN", self.span[0]), bucket_of("EN", self.span[1])
+
+    def to_json(self) -> dict:
+        return {
+            "structure": self.structure,
+            "side": self.side,
+            "center_mm": [float(v) for v in self.center_mm],
+            "axes": [[float(v) for v in a] for a in self.axes],
+            "radii_mm": [float(v) for v in self.radii_mm],
+            "location": {k: float(v) for k, v in self.location.items()},
+            "facing": self.facing,
+            "span": [float(self.span[0]), float(self.span[1])],
+            "text": self.text,
+        }
+
+    @staticmethod
+    def from_json(d: dict) -> "StructureNode":
+        try:
+            structure = str(d["structure"])
+            info = structure_info(structure)
+            return StructureNode(
+                structure=structure, side=str(d["side"]), shared=not info.sided,
+                center_mm=np.asarray(d["center_mm"], dtype=float).reshape(3),
+                axes=np.asarray(d["axes"], dtype=float).reshape(3, 3),
+                radii_mm=np.asarray(d["radii_mm"], dtype=float).reshape(3),
+                location={k: float(d["location"][k]) for k in AXIS_NAMES},
+                closest_point_mm=np.full(3, np.nan), facing=str(d["facing"]),
+                facing_vector=np.full(3, np.nan), facing_source="unknown",
+                span=(float(d["span"][0]), float(d["span"][1])), text=str(d["text"]),
+            )
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise EndoNavError(f"scene-graph structure entry is malformed ({exc!r}); see SceneGraph.to_json") from None
+
+
+@dataclass(frozen=True)
+class SceneGraph:
+    """Cavity frames and structure nodes of one head.
+
+    Attributes
+    ----------
+    cavities : dict of side -> CavityFrame
+    structures : tuple of StructureNode
+        Left cavity first, then right; within a cavity in ontology order.
+    """
+
+    cavities: dict
+    structures: tuple
+
+    def cavity(self, side: str) -> CavityFrame:
+        """The frame of one nasal cavity."""
+        if side not in SIDES:
+            raise EndoNavError(f"side must be 'left' or 'right', got {side!r}")
+        if side not in self.cavities:
+            raise EndoNavError(f"this head has no {side} nasal cavity; it has: {', '.join(self.cavities) or 'none'}")
+        return self.cavities[side]
+
+    def in_cavity(self, side: str) -> tuple[StructureNode, ...]:
+        """Nodes expressed in one cavity frame (sided ones of that side and the shared ones)."""
+        return tuple(n for n in self.structures if n.side == side)
+
+    def has(self, structure: str, side: str | None = None) -> bool:
+        try:
+            self.structure(structure, side)
+        except EndoNavError:
+            return False
+        return True
+
+    def structure(self, structure: str, side: str | None = None) -> StructureNode:
+        """The node of a structure in a cavity frame.
+
+        Parameters
+        ----------
+        structure : str
+            Canonical name (``"middle_turbinate"``, ``"septum"``).
+        side : {"left", "right"}, optional
+            The cavity. May be omitted for a shared structure when the head
+            has a single cavity.
+
+        Raises
+        ------
+        EndoNavError
+            Unknown structure, missing side, or a structure this head lacks.
+        """
+        info = structure_info(structure)
+        if side is None:
+            if info.sided or len(self.cavities) != 1:
+                raise EndoNavError(f"{info.display} needs a side (which cavity); expected 'left' or 'right'")
+            side = next(iter(self.cavities))
+        if side not in SIDES:
+            raise EndoNavError(f"side must be 'left' or 'right', got {side!r}")
+        for n in self.structures:
+            if n.structure == structure and n.side == side:
+                return n
+        present = ", ".join(sorted({n.structure for n in self.in_cavity(side)})) or "none"
+        raise EndoNavError(f"the {side} cavity of this head has no {info.display}; it has: {present}")
+
+    def description(self) -> str:
+        """Whole-head description text (see :func:`endonav.scene.describe.describe_scene`)."""
+        return describe_scene(self)
+
+    def to_json(self) -> dict:
+        return {
+            "cavities": {side: f.to_json() for side, f in self.cavities.items()},
+            "structures": [n.to_json() for n in self.structures],
+        }
+
+    @staticmethod
+    def from_json(d: dict) -> "SceneGraph":
+        if not isinstance(d, dict) or "cavities" not in d or "structures" not in d:
+            raise EndoNavError("a scene graph needs 'cavities' and 'structures' (see SceneGraph.to_json)")
+        cav = {side: CavityFrame.from_json(side, f) for side, f in d["cavities"].items()}
+        return SceneGraph(cav, tuple(StructureNode.from_json(n) for n in d["structures"]))
+
+
+def _surface(anatomy, entry):
+    """Mesh of a label (the anatomy's, else meshed here at half resolution)."""
+    mesh = anatomy.meshes.get(entry.key)
+    if mesh is None or len(mesh.faces) == 0:
+        from endonav.anatomy.meshing import mask_surface
+
+        mesh = mask_surface(anatomy.labels == entry.id, anatomy.affine, faces_air=(entry.kind == "air"), step=2)
+    return mesh
+
+
+def _sign_axes(axes: np.ndarray, frame: CavityFrame) -> np.ndarray:
+    """Sign each principal axis to agree with the cavity axis it is closest to (rigid-equivariant)."""
+    c = axes @ frame.axes.T  # [principal, cavity axis]
+    k = np.argmax(np.abs(c), axis=1)
+    s = np.sign(c[np.arange(3), k])
+    s[s == 0] = 1.0
+    return axes * s[:, None]
+
+
+def build_scene_graph(anatomy, *, lambda_max_mm: float = LAMBDA_MAX_MM) -> SceneGraph:
+    """Build the scene graph of a head.
+
+    Parameters
+    ----------
+    anatomy : Anatomy
+    lambda_max_mm : float
+        How far along ± a surface normal the exposed-normal test looks for the cavity.
+
+    Returns
+    -------
+    SceneGraph
+
+    Raises
+    ------
+    EndoNavError
+        When the anatomy has no nasal cavity label.
+    """
+    labels, affine = anatomy.labels, anatomy.affine
+    moments = label_moments(labels)
+    frames = cavity_frames(anatomy, moments)
+    boxes = ndimage.find_objects(labels)
+    step = 0.5 * float(anatomy.spacing_mm.min())
+    margin = lambda_max_mm + 2 * step
+
+    cavity_phi = {
+        side: region_sdf(labels, affine, anatomy.ids(structures=("nasal_cavity",), side=side), margin, boxes)
+        for side in frames
+    }
+    exterior = set(anatomy.ids(structures=("exterior",)))
+
+    def airway_phi(side, own_id):
+        ids = [e.id for e in anatomy.label_table
+               if e.kind == "air" and e.side in (side, None) and e.id != own_id and e.id not in exterior]
+        return region_sdf(labels, affine, ids, margin, boxes)
+
+    by_name = {e.structure: [] for e in anatomy.label_table}
+    for e in anatomy.label_table:
+        by_name[e.structure].append(e)
+
+    nodes = []
+    for side, frame in frames.items():
+        for structure in STRUCTURES:
+            if structure not in by_name or not is_described(structure):
+                continue
+            info = STRUCTURES[structure]
+            entries = [e for e in by_name[structure] if (e.side == side if info.sided else e.side is None)]
+            for e in entries:
+                if e.id not in moments:
+                    continue  # listed in the table but no voxels
+                ell = moments[e.id].ellipsoid(affine)
+                mesh = _surface(anatomy, e)
+                loc, q = location(frame, np.asarray(mesh.vertices))
+                samples = SurfaceSamples.from_mesh(mesh)
+                source = "cavity"
+                g, area = (np.zeros(3), 0.0)
+                if cavity_phi[side] is not None:
+                    g, area = facing_vector(samples, cavity_phi[side], step, lambda_max_mm)
+                if area <= 0 or np.linalg.norm(g) < 1e-9:
+                    source = "airway"
+                    phi = airway_phi(side, e.id)
+                    g, area = facing_vector(samples, phi, step, lambda_max_mm) if phi is not None else (np.zeros(3), 0.0)
+                if area <= 0 or np.linalg.norm(g) < 1e-9:
+                    source = "centre"
+                    g = frame.center_mm - q
+                g = g / max(np.linalg.norm(g), 1e-12)
+                facing = facing_direction(frame, g)
+                sp = span(frame, ell)
+                text = structure_sentence(structure, side if info.sided else None, side, loc, facing, sp)
+                nodes.append(StructureNode(
+                    structure=structure, side=side, shared=not info.sided, center_mm=ell.center_mm,
+                    axes=_sign_axes(ell.axes, frame), radii_mm=ell.radii_mm, location=loc,
+                    closest_point_mm=q, facing=facing, facing_vector=g, facing_source=source, span=sp, text=text,
+                ))
+    return SceneGraph(frames, tuple(nodes))
