@@ -1,0 +1,121 @@
+"""A* over the free-space graph, with the Euclidean distance as heuristic.
+
+The heuristic is admissible and consistent (edge weights are Euclidean
+lengths), so the first time the goal is popped its cost is the shortest
+graph distance; :func:`graph_distance` (scipy's Dijkstra) is the reference
+the tests compare against.
+"""
+
+from __future__ import annotations
+
+import heapq
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import csgraph
+
+from endonav.errors import EndoNavError
+from endonav.planning.freespace import FreeSpace, project_to_graph
+
+
+@dataclass(frozen=True)
+class GraphPath:
+    """A tip path found on the graph.
+
+    Attributes
+    ----------
+    nodes : ndarray of int, shape (M,)
+        Graph nodes from start to goal.
+    points_mm : ndarray, shape (M + 2, 3)
+        The exact start, the node positions, the exact goal.
+    cost_mm : float
+        Graph length between the projected start and goal nodes.
+    expanded : int
+        Nodes popped by A*.
+    """
+
+    nodes: np.ndarray
+    points_mm: np.ndarray
+    cost_mm: float
+    expanded: int
+
+    @property
+    def length_mm(self) -> float:
+        return float(np.linalg.norm(np.diff(self.points_mm, axis=0), axis=1).sum())
+
+    def to_json(self) -> dict:
+        return {"n_nodes": int(len(self.nodes)), "cost_mm": self.cost_mm, "length_mm": self.length_mm,
+                "expanded": self.expanded, "points_mm": self.points_mm.round(3).tolist()}
+
+
+def astar_nodes(fs: FreeSpace, start: int, goal: int) -> tuple[list[int], float, int]:
+    """Shortest node sequence from ``start`` to ``goal`` by A*.
+
+    Returns
+    -------
+    nodes : list of int
+    cost_mm : float
+    expanded : int
+
+    Raises
+    ------
+    EndoNavError
+        When the goal is not connected to the start.
+    """
+    indptr, indices, weights = fs.adjacency_lists
+    h = np.linalg.norm(fs.nodes_mm - fs.nodes_mm[goal], axis=1).tolist()
+    inf = float("inf")
+    n = fs.n_nodes
+    g = [inf] * n
+    g[start] = 0.0
+    parent = [-1] * n
+    closed = bytearray(n)
+    heap = [(h[start], 0.0, start)]
+    expanded = 0
+    while heap:
+        _, gu, u = heapq.heappop(heap)
+        if closed[u]:
+            continue
+        closed[u] = 1
+        expanded += 1
+        if u == goal:
+            path = [u]
+            while parent[path[-1]] >= 0:
+                path.append(parent[path[-1]])
+            return path[::-1], gu, expanded
+        for e in range(indptr[u], indptr[u + 1]):
+            v = indices[e]
+            gv = gu + weights[e]
+            if gv < g[v]:
+                g[v] = gv
+                parent[v] = u
+                heapq.heappush(heap, (gv + h[v], gv, v))
+    raise EndoNavError("the goal is not connected to the start in the free space; "
+                       "expected both in the same airway")
+
+
+def graph_distance(fs: FreeSpace, start: int, goal: int) -> float:
+    """Shortest graph distance by scipy's Dijkstra (reference for A*)."""
+    return float(csgraph.dijkstra(fs.graph, directed=False, indices=start)[goal])
+
+
+def plan_tip_path(anatomy, fs: FreeSpace, p_start_mm: np.ndarray, p_goal_mm: np.ndarray) -> GraphPath:
+    """Collision-free tip path from ``p_start_mm`` to ``p_goal_mm``.
+
+    Both ends are projected onto the graph (nearest node reachable by a
+    straight segment with clearance), then A* connects the projections.
+
+    Raises
+    ------
+    EndoNavError
+        When either end lacks clearance or cannot be reached from the nostril.
+    """
+    p0 = np.asarray(p_start_mm, dtype=float).reshape(3)
+    p1 = np.asarray(p_goal_mm, dtype=float).reshape(3)
+    s = project_to_graph(anatomy, fs, p0, "start tip position")
+    t = project_to_graph(anatomy, fs, p1, "goal tip position")
+    nodes, cost, expanded = astar_nodes(fs, s, t)
+    pts = np.concatenate([p0[None], fs.nodes_mm[nodes], p1[None]])
+    # Drop duplicates where an end sits exactly on its node.
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9])
+    return GraphPath(np.asarray(nodes), pts[keep], float(cost), expanded)

@@ -1,0 +1,200 @@
+"""A full examination pass: entry, each objective's viewpoint in order, exit — one pose trajectory.
+
+The scope starts outside the face in the exterior slab with its shaft on the
+nostril axis, advances straight along that axis just past the opening, then
+visits each target viewpoint in turn (one :func:`plan_to_pose` leg each),
+returns to the nostril and withdraws along the axis. The joined trajectory is
+checked again, as a whole, by the independent safety check.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from endonav.endoscope.scope import Endoscope, ScopePose
+from endonav.errors import EndoNavError
+from endonav.planning.planner import Plan, PlannerConfig, plan_to_pose
+from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
+from endonav.planning.smoothing import resample
+from endonav.planning.trajectory import PoseTrajectory
+from endonav.viewpoint.orientations import ROOF_UP, roll_for, sdf_at
+
+
+@dataclass(frozen=True)
+class EntryAxis:
+    """The straight entry/exit stretch on the nostril axis.
+
+    Attributes
+    ----------
+    outside : ScopePose
+        Tip in the exterior slab, shaft along the inward nostril axis.
+    inside : ScopePose
+        Tip just past the opening, same shaft.
+    """
+
+    outside: ScopePose
+    inside: ScopePose
+
+    def to_json(self) -> dict:
+        return {"outside": self.outside.to_json(), "inside": self.inside.to_json()}
+
+
+def entry_axis(anatomy, side: str, scope: Endoscope, clearance_mm: float, outside_mm: float = 10.0,
+               inside_mm: float = 3.0, up=ROOF_UP) -> EntryAxis:
+    """Entry start (outside the nostril) and entry end (inside it) on the nostril axis.
+
+    Each distance is reduced (in 0.5 mm steps, to at least 0.5 mm) until the
+    axis segment from it to the opening centre keeps ``φ ≥ clearance_mm``.
+
+    Raises
+    ------
+    EndoNavError
+        When the scope cannot pass the nostril on its axis.
+    """
+    if side not in anatomy.nostrils:
+        raise EndoNavError(f"this anatomy has no {side} nostril; it has: {', '.join(anatomy.nostrils) or 'none'}")
+    nos = anatomy.nostrils[side]
+    c, n = np.asarray(nos.center_mm, dtype=float), np.asarray(nos.normal, dtype=float)
+    step = 0.25 * float(anatomy.spacing_mm.min())
+
+    def clear(a, b):
+        k = max(2, int(np.ceil(np.linalg.norm(b - a) / step)))
+        t = np.linspace(0, 1, k + 1)
+        return float(sdf_at(anatomy, a + t[:, None] * (b - a)).min()) >= clearance_mm
+
+    def longest(direction, dist):
+        d = dist
+        while d >= 0.5:
+            if clear(c, c + direction * d):
+                return d
+            d -= 0.5
+        raise EndoNavError(
+            f"the scope (clearance {clearance_mm:.2f} mm) cannot pass the {side} nostril along its axis; "
+            "expected a thinner scope or a smaller margin")
+
+    d_out = longest(n, outside_mm)
+    d_in = longest(-n, inside_mm)
+    axis = -n
+    roll = roll_for(axis, None, np.asarray(up, dtype=float))
+    mk = lambda p: ScopePose(p, axis.copy(), roll.copy(), scope.optics_deg)  # noqa: E731
+    return EntryAxis(mk(c + d_out * n), mk(c - d_in * n))
+
+
+def _straight(a: ScopePose, b: ScopePose, spacing_mm: float, label: str, side: str, scope) -> PoseTrajectory:
+    pts = resample(np.stack([a.position_mm, b.position_mm]), spacing_mm)
+    poses = tuple(ScopePose(p.copy(), a.shaft_axis.copy(), a.roll_up.copy(), a.optics_deg) for p in pts)
+    return PoseTrajectory(poses, side, scope.optics_deg, (label,) * len(poses), scope)
+
+
+@dataclass(frozen=True)
+class PassPlan:
+    """A planned examination pass.
+
+    Attributes
+    ----------
+    side : str
+    names : tuple of str
+        Objective names in visiting order.
+    trajectory : PoseTrajectory
+        Entry, legs and exit joined; labels ``entry``, ``to:<name>``, ``exit``.
+    legs : tuple of Plan
+        One per objective plus the return to the nostril.
+    entry : EntryAxis
+    safety : SafetyReport
+        Of the whole joined trajectory.
+    timings_s : dict
+    """
+
+    side: str
+    names: tuple[str, ...]
+    trajectory: PoseTrajectory
+    legs: tuple[Plan, ...]
+    entry: EntryAxis
+    safety: SafetyReport
+    timings_s: dict
+
+    @property
+    def path_length_mm(self) -> float:
+        return self.trajectory.length_mm
+
+    def viewpoint_indices(self) -> list[int]:
+        """Index in ``trajectory`` of each objective's viewpoint (the last pose of its leg)."""
+        out = []
+        for lab, _, last in self.trajectory.segments():
+            if lab.startswith("to:") and lab != "to:nostril":
+                out.append(last)
+        return out
+
+    def to_json(self, with_legs: bool = True) -> dict:
+        d = {
+            "side": self.side,
+            "objectives": list(self.names),
+            "path_length_mm": self.path_length_mm,
+            "n_poses": len(self.trajectory),
+            "viewpoint_indices": self.viewpoint_indices(),
+            "entry": self.entry.to_json(),
+            "safety": self.safety.to_json(),
+            "timings_s": {k: round(float(v), 5) for k, v in self.timings_s.items()},
+            "trajectory": self.trajectory.to_json(),
+        }
+        if with_legs:
+            d["legs"] = [{k: v for k, v in leg.to_json().items() if k != "trajectory"} for leg in self.legs]
+        return d
+
+
+def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope | None = None,
+              config: PlannerConfig | None = None, names: list[str] | None = None) -> PassPlan:
+    """Plan entry → each viewpoint in order → exit as one checked trajectory.
+
+    Parameters
+    ----------
+    viewpoints : list of ScopePose
+        Target viewpoints of the pass's objectives, in visiting order.
+    names : list of str, optional
+        Objective names (labels ``to:<name>``); default ``objective1``, ...
+
+    Raises
+    ------
+    EndoNavError
+        When an objective is unreachable (the message names it).
+    UnsafePlanError
+        When the joined trajectory fails the safety check.
+    """
+    scope = scope or Endoscope(optics_deg=viewpoints[0].optics_deg if viewpoints else 0.0)
+    cfg = config or PlannerConfig()
+    if not viewpoints:
+        raise EndoNavError("a pass needs at least one objective")
+    names = list(names or [f"objective{i + 1}" for i in range(len(viewpoints))])
+    if len(names) != len(viewpoints):
+        raise EndoNavError(f"{len(names)} names for {len(viewpoints)} viewpoints")
+    d_min = cfg.clearance_mm(scope)
+    t_all = time.perf_counter()
+    times: dict[str, float] = {}
+    ent = entry_axis(anatomy, side, scope, d_min)
+    traj = _straight(ent.outside, ent.inside, cfg.waypoint_spacing_mm, "entry", side, scope)
+    legs = []
+    current = ent.inside
+    for name, vp in zip(names + ["nostril"], list(viewpoints) + [ent.inside]):
+        try:
+            leg = plan_to_pose(anatomy, side, current, vp, scope, cfg, label=f"to:{name}")
+        except UnsafePlanError:
+            raise
+        except EndoNavError as exc:  # say which objective failed
+            raise EndoNavError(f"cannot reach {name}: {exc}") from None
+        legs.append(leg)
+        for k, v in leg.timings_s.items():
+            times[k] = times.get(k, 0.0) + v
+        traj = traj.concat(leg.trajectory)
+        current = vp
+    traj = traj.concat(_straight(ent.inside, ent.outside, cfg.waypoint_spacing_mm, "exit", side, scope))
+    # The joined pass is checked again as a whole (junctions included).
+    t = time.perf_counter()
+    report = check_trajectory(anatomy, side, traj, scope, d_min, max_orientation_step_deg=cfg.max_orientation_step_deg)
+    times["pass_safety"] = time.perf_counter() - t
+    times["total"] = time.perf_counter() - t_all
+    if not report.ok:
+        raise UnsafePlanError(report, "pass plan")
+    return PassPlan(side, tuple(names), traj, tuple(legs), ent, report, times)

@@ -1,0 +1,255 @@
+"""The planner's front door: one collision-free pose trajectory from a start pose to a goal pose.
+
+Stages (each timed; see :class:`Plan`):
+
+1. free space — the navigation graph of the side (cached per anatomy);
+2. A* — tip path between the projected start and goal;
+3. smoothing — shortcuts under the same clearance, never longer;
+4. resampling — waypoints every ``waypoint_spacing_mm``;
+5. proposals — nostril-pivot shaft orientations at every waypoint
+   (:mod:`endonav.viewpoint.orientations`, one batch);
+6. DP — global orientation selection against a slerped baseline of view
+   directions, first pose = start, last pose = goal;
+7. safety — the independent check (:mod:`endonav.planning.safety`); a plan
+   that fails it is never returned.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from endonav.endoscope.scope import Endoscope, ScopePose
+from endonav.errors import EndoNavError
+from endonav.planning.astar import plan_tip_path
+from endonav.planning.freespace import free_space
+from endonav.planning.orientation_dp import OrientationChoice, baseline_directions, select_orientations
+from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
+from endonav.planning.smoothing import polyline_length, refine_corners, resample, shortcut
+from endonav.planning.trajectory import PoseTrajectory
+from endonav.viewpoint.orientations import ROOF_UP, poses_from_shafts, rotate_about, shaft_proposals_batch
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Planner settings.
+
+    Attributes
+    ----------
+    margin_mm : float
+        Clearance beyond the scope radius: ``d_min = radius + margin``.
+    grid_step_mm : float
+        Lattice spacing of the navigation graph.
+    waypoint_spacing_mm : float
+        Largest tip step between waypoints.
+    n_proposals : int
+        Nostril opening points tested per waypoint.
+    w_loc, w_goal : float
+        DP weights: smoothness between waypoints, consistency with the baseline.
+    max_orientation_step_deg : float
+        Largest rotation between consecutive poses the safety check accepts.
+    n_rolls : int
+        Rolls enumerated per shaft for angled optics (0° optics use one).
+    """
+
+    margin_mm: float = 0.5
+    grid_step_mm: float = 1.0
+    waypoint_spacing_mm: float = 1.0
+    n_proposals: int = 64
+    w_loc: float = 1.0
+    w_goal: float = 0.5
+    max_orientation_step_deg: float = 15.0
+    n_rolls: int = 6
+
+    def __post_init__(self) -> None:
+        if not (0 <= self.margin_mm < 10):
+            raise EndoNavError(f"margin {self.margin_mm} mm is out of range; expected 0-10 mm")
+        if not (0.1 <= self.grid_step_mm <= 5):
+            raise EndoNavError(f"grid step {self.grid_step_mm} mm is out of range; expected 0.1-5 mm")
+        if not (0.1 <= self.waypoint_spacing_mm <= 20):
+            raise EndoNavError(f"waypoint spacing {self.waypoint_spacing_mm} mm is out of range; expected 0.1-20 mm")
+        if self.n_proposals < 4:
+            raise EndoNavError(f"n_proposals must be at least 4, got {self.n_proposals}")
+
+    def clearance_mm(self, scope: Endoscope) -> float:
+        return scope.radius_mm + self.margin_mm
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A checked plan from a start pose to a goal pose.
+
+    Attributes
+    ----------
+    side : str
+    waypoints_mm : ndarray, shape (N + 1, 3)
+        Tip waypoints (start to goal).
+    trajectory : PoseTrajectory
+        One pose per waypoint; the last equals the goal pose.
+    raw_length_mm, smoothed_length_mm : float
+        Tip path length before and after smoothing (smoothed ≤ raw).
+    safety : SafetyReport
+    timings_s : dict of str -> float
+        Per stage, plus ``total``.
+    choice : OrientationChoice
+    n_candidates : ndarray of int, shape (N + 1,)
+        Orientation candidates per waypoint.
+    """
+
+    side: str
+    waypoints_mm: np.ndarray
+    trajectory: PoseTrajectory
+    raw_length_mm: float
+    smoothed_length_mm: float
+    safety: SafetyReport
+    timings_s: dict
+    choice: OrientationChoice
+    n_candidates: np.ndarray
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def path_length_mm(self) -> float:
+        return self.smoothed_length_mm
+
+    @property
+    def poses(self) -> tuple[ScopePose, ...]:
+        return self.trajectory.poses
+
+    def to_json(self) -> dict:
+        return {
+            "side": self.side,
+            "path_length_mm": self.path_length_mm,
+            "raw_length_mm": self.raw_length_mm,
+            "n_waypoints": int(len(self.waypoints_mm)),
+            "waypoints_mm": np.round(self.waypoints_mm, 3).tolist(),
+            "n_candidates": [int(k) for k in self.n_candidates],
+            "orientation_choice": self.choice.to_json(),
+            "safety": self.safety.to_json(),
+            "timings_s": {k: round(float(v), 5) for k, v in self.timings_s.items()},
+            "trajectory": self.trajectory.to_json(),
+            **self.extra,
+        }
+
+
+def _transport_rolls(axes: np.ndarray, roll0: np.ndarray, roll_goal: np.ndarray) -> np.ndarray:
+    """Roll references along a sequence of shaft axes: carried over with the least twist, then
+    the residual twist at the end spread evenly so the last roll equals ``roll_goal``."""
+    n = len(axes)
+    rolls = np.zeros_like(axes)
+    r = roll0 - (roll0 @ axes[0]) * axes[0]
+    rolls[0] = r / np.linalg.norm(r)
+    for i in range(1, n):
+        r = rolls[i - 1] - (rolls[i - 1] @ axes[i]) * axes[i]
+        nr = np.linalg.norm(r)
+        if nr < 1e-6:  # shaft turned onto the old roll: fall back to the image-up convention
+            r = ROOF_UP - (ROOF_UP @ axes[i]) * axes[i]
+            nr = np.linalg.norm(r)
+        rolls[i] = r / nr
+    # Signed residual twist about the final shaft.
+    z = axes[-1]
+    g = roll_goal - (roll_goal @ z) * z
+    g /= np.linalg.norm(g)
+    twist = math.atan2(float(np.cross(rolls[-1], g) @ z), float(rolls[-1] @ g))
+    if n > 1:
+        for i in range(1, n):
+            rolls[i] = rotate_about(rolls[i], axes[i], twist * i / (n - 1))
+    return rolls
+
+
+def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: Endoscope | None = None,
+                 config: PlannerConfig | None = None, label: str = "to:goal") -> Plan:
+    """Collision-free, nostril-constrained pose trajectory from ``start`` to ``goal``.
+
+    Parameters
+    ----------
+    anatomy : Anatomy
+    side : {"left", "right"}
+        The nostril the scope is in.
+    start, goal : ScopePose
+        Current pose and target viewpoint; the trajectory begins and ends exactly there.
+    scope : Endoscope
+    config : PlannerConfig
+    label : str
+        Segment label for the poses.
+
+    Raises
+    ------
+    EndoNavError
+        Unreachable goal, no free space, or no shaft orientation at some waypoint.
+    UnsafePlanError
+        The independent safety check failed (the plan is not returned).
+    """
+    scope = scope or Endoscope(optics_deg=start.optics_deg)
+    cfg = config or PlannerConfig()
+    d_min = cfg.clearance_mm(scope)
+    times: dict[str, float] = {}
+    t_all = time.perf_counter()
+
+    t = time.perf_counter()
+    fs = free_space(anatomy, side, d_min, cfg.grid_step_mm)
+    times["freespace"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    path = plan_tip_path(anatomy, fs, start.position_mm, goal.position_mm)
+    times["astar"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    smooth = shortcut(anatomy, path.points_mm, d_min)
+    smooth = refine_corners(anatomy, smooth, d_min)
+    raw_len, smooth_len = path.length_mm, polyline_length(smooth)
+    if smooth_len > raw_len + 1e-9:  # cannot happen (triangle inequality); keep the raw path if it did
+        smooth, smooth_len = path.points_mm, raw_len
+    times["smoothing"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    wps = resample(smooth, cfg.waypoint_spacing_mm)
+    times["resample"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    n = len(wps)
+    props = shaft_proposals_batch(anatomy, side, wps[1:-1], scope, d_min, cfg.n_proposals) if n > 2 else []
+    missing = [i + 1 for i, p in enumerate(props) if len(p) == 0]
+    if missing:
+        p = wps[missing[0]]
+        raise EndoNavError(
+            f"no straight shaft through the {side} nostril reaches waypoint {missing[0]} at "
+            f"({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm with clearance {d_min:.2f} mm "
+            f"({len(missing)} of {n} waypoints); expected a goal the rigid scope can reach")
+    n_rolls = 1 if scope.optics_deg == 0 else cfg.n_rolls
+    cand_poses: list[list[ScopePose]] = [[start]]
+    cand_poses += [poses_from_shafts(p, scope, None, ROOF_UP, n_rolls) for p in props]
+    cand_poses.append([goal])
+    candidates = [np.array([q.forward for q in c]) for c in cand_poses]
+    times["proposals"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    seg = np.linalg.norm(np.diff(wps, axis=0), axis=1)
+    frac = np.concatenate([[0.0], np.cumsum(seg)]) / max(float(seg.sum()), 1e-12)
+    baseline = baseline_directions(start.forward, goal.forward, frac)
+    choice = select_orientations(candidates, baseline, cfg.w_loc, cfg.w_goal)
+    chosen = [cand_poses[i][k] for i, k in enumerate(choice.indices)]
+    if scope.optics_deg == 0:
+        # Roll does not change a 0° view: carry it over smoothly and end at the goal's roll.
+        axes = np.array([q.shaft_axis for q in chosen])
+        rolls = _transport_rolls(axes, start.roll_up, goal.roll_up)
+        chosen = [ScopePose(wps[i].copy(), axes[i], rolls[i], scope.optics_deg) for i in range(n)]
+    chosen[0], chosen[-1] = start, goal
+    traj = PoseTrajectory(tuple(chosen), side, scope.optics_deg, (label,) * n, scope)
+    times["dp"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    report = check_trajectory(anatomy, side, traj, scope, d_min,
+                              max_orientation_step_deg=cfg.max_orientation_step_deg)
+    times["safety"] = time.perf_counter() - t
+    times["total"] = time.perf_counter() - t_all
+    if not report.ok:
+        raise UnsafePlanError(report)
+    return Plan(side, wps, traj, raw_len, smooth_len, report, times, choice,
+                np.array([len(c) for c in candidates]),
+                {"free_space": fs.to_json(), "astar": {"expanded": path.expanded, "cost_mm": path.cost_mm}})

@@ -1,0 +1,391 @@
+"""Nostril-pivot orientation proposals: which shaft directions a tip position allows.
+
+The scope is rigid and straight, so with the tip at ``p`` the shaft is the
+segment from ``p`` back through the nostril opening. The paper finds the
+possible shafts with a backward-facing depth camera at the tip that looks
+toward the nostril and back-projects the visible opening into shaft
+directions. This module computes the geometric equivalent directly:
+
+1. sample points ``q`` of the nostril opening shrunk by the scope radius
+   (its shrunk outline and a sunflower spiral filling it, in the opening plane);
+2. cast rays from the tip toward each ``q`` against the airway wall
+   (``anatomy.wall.mesh``, Embree); an unobstructed ray is a *visible*
+   opening point and its reverse ``(p − q)/|p − q|`` a candidate shaft axis
+   (distal, nostril → tip);
+3. when no opening point is visible (the smoothed wall mesh can cut a corner
+   the voxel SDF leaves open), fall back to the *periphery plane*: a dense
+   grid over the nostril plane inside the shrunk opening, judged by the SDF
+   alone;
+4. keep only candidates whose shaft segment from the tip to its nostril-plane
+   crossing keeps SDF clearance ≥ ``d_min`` everywhere (one batched trilinear
+   SDF sample for all candidates, refined to ¼ voxel where the coarse samples
+   cannot certify the interval, using that the trilinear SDF changes by at
+   most √3 mm per mm).
+
+A tip outside the nostril plane (entry and exit, in the exterior slab) has
+one proposal: the shaft along the inward nostril axis.
+
+Roll is resolved by continuity with a previous ``roll_up`` when given, else
+by the image-up convention (``roll_up`` as close as possible to the anatomy's
+up, the roof, +z superior in RAS); for an angled (30°) scope a few rolls
+around that are enumerated because roll then changes the view direction.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+
+from endonav.endoscope.scope import Endoscope, ScopePose
+from endonav.errors import EndoNavError
+
+ROOF_UP = np.array([0.0, 0.0, 1.0])  # RAS superior: the image-up convention's reference
+
+
+@dataclass(frozen=True)
+class ShaftProposals:
+    """Feasible shaft axes at one tip position.
+
+    Attributes
+    ----------
+    p_tip_mm : ndarray, shape (3,)
+    shaft_axes : ndarray, shape (K, 3)
+        Unit distal shaft directions (nostril → tip).
+    crossing_mm : ndarray, shape (K, 3)
+        Where each shaft crosses the nostril plane.
+    clearance_mm : ndarray, shape (K,)
+        Minimum SDF sampled along each shaft from the tip to its crossing.
+    source : {"boundary", "periphery", "outside", "none"}
+        How they were found: visible nostril opening (ray cast), the
+        periphery-plane fallback, the tip outside the nostril, or nothing feasible.
+    n_tested : int
+        Candidate directions examined.
+    """
+
+    p_tip_mm: np.ndarray
+    shaft_axes: np.ndarray
+    crossing_mm: np.ndarray
+    clearance_mm: np.ndarray
+    source: str
+    n_tested: int
+
+    def __len__(self) -> int:
+        return len(self.shaft_axes)
+
+    def to_json(self) -> dict:
+        return {
+            "p_tip_mm": [float(v) for v in self.p_tip_mm],
+            "shaft_axes": np.round(self.shaft_axes, 6).tolist(),
+            "crossing_mm": np.round(self.crossing_mm, 4).tolist(),
+            "clearance_mm": np.round(self.clearance_mm, 4).tolist(),
+            "source": self.source,
+            "n_tested": self.n_tested,
+        }
+
+
+# ----------------------------------------------------------------- caches
+_RAYS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_SAMPLES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _wall_caster(anatomy):
+    if anatomy not in _RAYS:
+        from endonav.camera.rays import RayCaster
+
+        _RAYS[anatomy] = RayCaster({"wall": anatomy.wall.mesh})
+    return _RAYS[anatomy]
+
+
+def opening_samples(anatomy, side: str, margin_mm: float, n_max: int = 64,
+                    periphery: bool = False) -> np.ndarray:
+    """Points of the nostril opening shrunk by ``margin_mm``, in its plane, shape (S, 3).
+
+    ``periphery=False``: the shrunk outline (the boundary the backward camera
+    sees, ¼ of the points) and a sunflower spiral filling it, ``n_max`` in all.
+    ``periphery=True``: a dense square grid over the plane kept inside the
+    shrunk opening (the fallback).
+    """
+    key = (side, round(margin_mm, 6), n_max, periphery)
+    per = _SAMPLES.setdefault(anatomy, {})
+    if key in per:
+        return per[key]
+    nostril = anatomy.nostrils[side]
+    c = nostril.center_mm
+    u, v = nostril.plane_basis()
+    rel = nostril.outline_mm - c
+    rim2 = np.stack([rel @ u, rel @ v], axis=1)  # outline in plane coordinates
+    if not periphery:
+        # The shrunk rim (the boundary the backward camera sees) and a sunflower
+        # spiral filling the shrunk opening evenly, scaled to the rim at each angle.
+        r = np.linalg.norm(rim2, axis=1)
+        ang = np.arctan2(rim2[:, 1], rim2[:, 0])
+        order = np.argsort(ang)
+        ang, r = ang[order], r[order]
+        n_rim = max(8, n_max // 4)
+        n_in = max(1, n_max - n_rim)
+        a_rim = np.linspace(-np.pi, np.pi, n_rim, endpoint=False)
+        k = np.arange(n_in)
+        a_in = np.mod(k * np.pi * (3.0 - math.sqrt(5.0)), 2 * np.pi) - np.pi
+        f_in = np.sqrt((k + 0.5) / n_in)
+        a = np.concatenate([a_rim, a_in])
+        f = np.concatenate([np.ones(n_rim), f_in])
+        rad = np.maximum(np.interp(a, ang, r, period=2 * np.pi) - margin_mm, 0.0) * f
+        pts2 = np.stack([rad * np.cos(a), rad * np.sin(a)], axis=1)
+    else:
+        ext = np.abs(rim2).max()
+        g = np.linspace(-ext, ext, 25)
+        pts2 = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    pts = c + pts2[:, :1] * u + pts2[:, 1:] * v
+    inside = nostril.contains(pts, margin_mm)
+    pts = pts[inside] if inside.any() else c[None]
+    per[key] = pts
+    return pts
+
+
+def sdf_at(anatomy, p_mm: np.ndarray) -> np.ndarray:
+    """Trilinear SDF at world points (N, 3) → (N,), as ``Anatomy.sdf_at`` but laid out for speed.
+
+    The voxel coordinates are built as a contiguous (3, N) array, which is
+    what ``map_coordinates`` wants; ``−10`` mm outside the volume.
+    """
+    from scipy import ndimage
+
+    p = np.asarray(p_mm, dtype=float).reshape(-1, 3)
+    inv = np.linalg.inv(anatomy.affine)
+    ijk = inv[:3, :3] @ p.T + inv[:3, 3:4]
+    return ndimage.map_coordinates(anatomy.sdf, ijk, order=1, mode="constant", cval=-10.0)
+
+
+def _certified_min_sdf(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm: float,
+                       coarse_mm: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum sampled SDF on segments ``a → b`` and whether ``φ ≥ clearance`` holds all along.
+
+    Coarse samples every ``coarse_mm``; an interval between two coarse samples
+    is refined at ¼ voxel only when the Lipschitz bound ``(φ_i + φ_j − √3 h)/2``
+    cannot certify it.
+
+    Returns
+    -------
+    min_mm : ndarray, shape (M,)
+    ok : ndarray of bool, shape (M,)
+    """
+    a = np.atleast_2d(a_mm)
+    b = np.atleast_2d(b_mm)
+    m = len(a)
+    if m == 0:
+        return np.zeros(0), np.zeros(0, dtype=bool)
+    length = np.linalg.norm(b - a, axis=1)
+    n = np.maximum(1, np.ceil(length / coarse_mm).astype(int))
+    seg = np.repeat(np.arange(m), n + 1)
+    first = np.concatenate([[0], np.cumsum(n + 1)[:-1]])
+    k = np.arange(len(seg)) - first[seg]
+    t = k / n[seg]
+    pts = a[seg] + t[:, None] * (b - a)[seg]
+    phi = sdf_at(anatomy, pts)
+    out = np.full(m, np.inf)
+    np.minimum.at(out, seg, phi)
+    ok = out >= clearance_mm
+    # Intervals (sample s, s+1 of the same segment) the bound cannot certify.
+    h = (length / n)[seg[:-1]]
+    same = seg[1:] == seg[:-1]
+    lb = 0.5 * (phi[:-1] + phi[1:] - math.sqrt(3.0) * h)
+    unsure = np.flatnonzero(same & (lb < clearance_mm) & ok[seg[:-1]])
+    if len(unsure):
+        fine = 0.25 * float(anatomy.spacing_mm.min())
+        q = max(2, int(math.ceil(float(h[unsure].max()) / fine)))
+        tt = np.arange(1, q) / q
+        p0, p1 = pts[unsure], pts[unsure + 1]
+        fpts = p0[:, None, :] + tt[None, :, None] * (p1 - p0)[:, None, :]
+        fphi = sdf_at(anatomy, fpts.reshape(-1, 3)).reshape(len(unsure), -1).min(axis=1)
+        np.minimum.at(out, seg[unsure], fphi)
+        ok = out >= clearance_mm
+    return out, ok
+
+
+def _crossings(nostril, p_tip: np.ndarray, axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance back along each shaft to the nostril plane, and the crossing points."""
+    h = (p_tip - nostril.center_mm) @ nostril.normal  # < 0: tip inside
+    an = axes @ nostril.normal
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(an < -1e-9, h / an, np.inf)
+    q = p_tip[None] - np.where(np.isfinite(s), s, 0.0)[:, None] * axes
+    return s, q
+
+
+def shaft_proposals_batch(anatomy, side: str, p_tips_mm: np.ndarray, scope: Endoscope, clearance_mm: float,
+                          n_max: int = 64, max_tilt_deg: float = 80.0) -> list[ShaftProposals]:
+    """:func:`shaft_proposals` for many tip positions with one ray cast and one SDF batch.
+
+    Parameters
+    ----------
+    p_tips_mm : ndarray, shape (N, 3)
+    max_tilt_deg : float
+        Largest angle between the shaft and the inward nostril axis (the face
+        limits how far a straight scope can tilt in the nostril).
+
+    Returns
+    -------
+    list of ShaftProposals, length N
+    """
+    if side not in anatomy.nostrils:
+        raise EndoNavError(f"this anatomy has no {side} nostril; it has: {', '.join(anatomy.nostrils) or 'none'}")
+    nostril = anatomy.nostrils[side]
+    P = np.atleast_2d(np.asarray(p_tips_mm, dtype=float))
+    inward = -nostril.normal
+    heights = (P - nostril.center_mm) @ nostril.normal
+    phi_tip = sdf_at(anatomy, P)
+    results: list[ShaftProposals | None] = [None] * len(P)
+    empty3 = np.zeros((0, 3))
+
+    def _none(i, n_tested=0):
+        return ShaftProposals(P[i].copy(), empty3, empty3, np.zeros(0), "none", n_tested)
+
+    # Tips outside the opening plane: the shaft lies along the nostril axis.
+    inside_idx = []
+    for i, p in enumerate(P):
+        if phi_tip[i] < clearance_mm:
+            results[i] = _none(i)
+        elif heights[i] >= -1e-6:
+            q = p - heights[i] * nostril.normal
+            if nostril.contains(q, scope.radius_mm)[0]:
+                results[i] = ShaftProposals(p.copy(), inward[None].copy(), q[None], np.array([phi_tip[i]]),
+                                            "outside", 1)
+            else:
+                results[i] = _none(i, 1)
+        else:
+            inside_idx.append(i)
+    if not inside_idx:
+        return results  # type: ignore[return-value]
+
+    cos_tilt = math.cos(math.radians(max_tilt_deg))
+
+    def _evaluate(idx: list[int], samples: np.ndarray, cast: bool):
+        """Candidates tip × sample → (tip index, axis, crossing, clearance) that pass."""
+        T = P[idx]
+        d = T[:, None, :] - samples[None, :, :]  # crossing → tip: the distal axis
+        dist = np.linalg.norm(d, axis=2)
+        axes = d / np.maximum(dist, 1e-12)[..., None]
+        tip_i = np.repeat(np.arange(len(idx)), len(samples))
+        axes_f = axes.reshape(-1, 3)
+        q_f = np.broadcast_to(samples[None], d.shape).reshape(-1, 3)
+        dist_f = dist.reshape(-1)
+        keep = (axes_f @ inward) >= cos_tilt
+        visible = keep.copy()
+        if cast and keep.any():
+            hits = _wall_caster(anatomy).cast(T[tip_i[keep]], -axes_f[keep])
+            vis = hits.distance_mm >= dist_f[keep] - 1e-3
+            visible[np.flatnonzero(keep)] = vis
+        cand = np.flatnonzero(visible)
+        mins, ok = _certified_min_sdf(anatomy, T[tip_i[cand]], q_f[cand], clearance_mm)
+        good = cand[ok]
+        return tip_i, axes_f, q_f, visible, good, dict(zip(cand[ok].tolist(), mins[ok].tolist()))
+
+    samples = opening_samples(anatomy, side, scope.radius_mm, n_max)
+    tip_i, axes_f, q_f, visible, good, mins = _evaluate(inside_idx, samples, cast=True)
+    any_visible = np.zeros(len(inside_idx), dtype=bool)
+    any_visible[np.unique(tip_i[visible])] = True
+    fallback = []
+    for j, i in enumerate(inside_idx):
+        sel = good[tip_i[good] == j]
+        if any_visible[j]:
+            results[i] = ShaftProposals(P[i].copy(), axes_f[sel], q_f[sel], np.array([mins[s] for s in sel]),
+                                        "boundary" if len(sel) else "none", len(samples))
+        else:
+            fallback.append(i)
+    if fallback:
+        plane = opening_samples(anatomy, side, scope.radius_mm, n_max, periphery=True)
+        tip_i, axes_f, q_f, _, good, mins = _evaluate(fallback, plane, cast=False)
+        for j, i in enumerate(fallback):
+            sel = good[tip_i[good] == j]
+            if len(sel) > n_max:  # evenly thinned, keeping the spread of directions
+                sel = sel[np.linspace(0, len(sel) - 1, n_max).round().astype(int)]
+            results[i] = ShaftProposals(P[i].copy(), axes_f[sel], q_f[sel], np.array([mins[s] for s in sel]),
+                                        "periphery" if len(sel) else "none", len(plane))
+    return results  # type: ignore[return-value]
+
+
+def shaft_proposals(anatomy, side: str, p_tip_mm, scope: Endoscope, clearance_mm: float,
+                    n_max: int = 64, max_tilt_deg: float = 80.0) -> ShaftProposals:
+    """Feasible shaft axes through the ``side`` nostril for a tip at ``p_tip_mm``.
+
+    Parameters
+    ----------
+    anatomy : Anatomy
+    side : {"left", "right"}
+    p_tip_mm : array_like, shape (3,)
+    scope : Endoscope
+        Its radius shrinks the nostril opening.
+    clearance_mm : float
+        ``d_min``: SDF required along the whole shaft inside the anatomy.
+    n_max : int
+        About how many opening points to test (the most proposals returned).
+    """
+    return shaft_proposals_batch(anatomy, side, np.asarray(p_tip_mm, dtype=float).reshape(1, 3), scope,
+                                 clearance_mm, n_max, max_tilt_deg)[0]
+
+
+def roll_for(shaft_axis: np.ndarray, prev_roll_up: np.ndarray | None = None,
+             up: np.ndarray = ROOF_UP) -> np.ndarray:
+    """``roll_up`` for a shaft: the previous one carried over (continuity), else image-up.
+
+    Both are the reference projected onto the plane perpendicular to the shaft
+    (the smallest roll change); a reference parallel to the shaft falls back
+    to the other one, then to the anterior axis.
+    """
+    z = np.asarray(shaft_axis, dtype=float)
+    for ref in ((prev_roll_up, up, np.array([0.0, 1.0, 0.0])) if prev_roll_up is not None
+                else (up, np.array([0.0, 1.0, 0.0]))):
+        if ref is None:
+            continue
+        r = np.asarray(ref, dtype=float) - (np.asarray(ref, dtype=float) @ z) * z
+        n = np.linalg.norm(r)
+        if n > 1e-6:
+            return r / n
+    x = np.cross(z, [1.0, 0.0, 0.0])
+    return x / np.linalg.norm(x)
+
+
+def rotate_about(v: np.ndarray, axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    """Rodrigues rotation of ``v`` (3,) about unit ``axis`` (3,)."""
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return v * c + np.cross(axis, v) * s + axis * (axis @ v) * (1 - c)
+
+
+def poses_from_shafts(props: ShaftProposals, scope: Endoscope, prev_roll_up=None, up=ROOF_UP,
+                      n_rolls: int | None = None) -> list[ScopePose]:
+    """Scope poses for each proposed shaft axis (several rolls each for angled optics)."""
+    if n_rolls is None:
+        n_rolls = 1 if scope.optics_deg == 0 else 6
+    poses = []
+    for z in props.shaft_axes:
+        base = roll_for(z, prev_roll_up, up)
+        for r in range(n_rolls):
+            ru = rotate_about(base, z, 2 * math.pi * r / n_rolls) if r else base
+            poses.append(ScopePose(props.p_tip_mm.copy(), z.copy(), ru / np.linalg.norm(ru), scope.optics_deg))
+    return poses
+
+
+def orientation_proposals(anatomy, side: str, p_tip_mm, scope: Endoscope, clearance_mm: float,
+                          n_max: int = 64, prev_roll_up=None, up=ROOF_UP,
+                          n_rolls: int | None = None) -> list[ScopePose]:
+    """Feasible scope poses at a tip position: shaft through the nostril with clearance, roll resolved.
+
+    Parameters
+    ----------
+    prev_roll_up : array_like, shape (3,), optional
+        Roll of the previous pose, carried over for continuity.
+    up : array_like, shape (3,)
+        The anatomy's up (roof) for the image-up convention when there is no previous roll.
+    n_rolls : int, optional
+        Rolls enumerated per shaft (default 1 for 0° optics, 6 for angled optics).
+
+    Returns
+    -------
+    list of ScopePose
+        Empty when no straight shaft through the nostril reaches the tip with clearance.
+    """
+    props = shaft_proposals(anatomy, side, p_tip_mm, scope, clearance_mm, n_max)
+    return poses_from_shafts(props, scope, prev_roll_up, up, n_rolls)
