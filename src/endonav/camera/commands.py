@@ -1,7 +1,81 @@
-"""CLI commands of the camera stage."""
+"""CLI commands of the camera stage: ``endonav view``."""
 
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
 import typer
+
+from endonav.errors import EndoNavError
+
+
+def parse_point(text: str, what: str) -> np.ndarray:
+    """``"X,Y,Z"`` (mm) to a 3-vector; a clear error otherwise."""
+    parts = [p for p in text.replace(" ", "").split(",") if p != ""]
+    try:
+        v = np.array([float(p) for p in parts])
+    except ValueError:
+        v = np.zeros(0)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise EndoNavError(f"{what} {text!r} is not a point; expected X,Y,Z in mm, e.g. -8,60,5")
+    return v
 
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to the endonav CLI."""
+
+    @app.command()
+    def view(
+        head: str = typer.Option("demo", "--head", help="Head: demo, phantom:SEED, or a saved head dir / label volume."),
+        tip: str = typer.Option(..., "--tip", help="Scope tip position X,Y,Z in world (RAS) mm."),
+        look: str = typer.Option(..., "--look", help="Point X,Y,Z (mm) the shaft points at."),
+        scope: float = typer.Option(0.0, "--scope", help="Optics angle in degrees: 0 or 30."),
+        roll: float = typer.Option(0.0, "--roll", help="Roll about the shaft (degrees; 0 = image up superior)."),
+        labels: bool = typer.Option(False, "--labels", help="Overlay structure labels and a legend."),
+        depth: Optional[Path] = typer.Option(None, "--depth", help="Also write a 16-bit depth PNG (0.01 mm units)."),
+        calibration: Optional[Path] = typer.Option(None, "--calibration",
+                                                   help="Camera intrinsics JSON (fx, fy, cx, cy, width, "
+                                                        "height, aperture_radius_px)."),
+        out: Path = typer.Option(Path("view.png"), "--out", help="Colour PNG to write."),
+        json_out: Optional[Path] = typer.Option(None, "--json", help="Also write the view summary JSON."),
+    ) -> None:
+        """Render the endoscope view from a tip position looking along the shaft."""
+        from endonav.camera.render import render_view
+        from endonav.endoscope.calibration import CameraIntrinsics
+        from endonav.endoscope.scope import Endoscope, ScopePose
+
+        p_tip = parse_point(tip, "--tip")
+        p_look = parse_point(look, "--look")
+        if scope not in (0.0, 30.0):
+            raise EndoNavError(f"--scope {scope:g} is not available; expected 0 or 30")
+        Endoscope(optics_deg=scope)  # validates
+        K = CameraIntrinsics.from_json(calibration) if calibration else CameraIntrinsics.default()
+        if out.suffix.lower() != ".png":
+            raise EndoNavError(f"--out {out} must end in .png")
+        pose = ScopePose.looking_at(p_tip, p_look, roll_deg=roll, optics_deg=scope)
+
+        from endonav.anatomy.head import resolve_head  # lazily: heavy, and written by the anatomy stage
+
+        anatomy = resolve_head(head)
+        lo, hi = anatomy.bounds_mm()
+        if np.any(p_tip < lo) or np.any(p_tip > hi):
+            raise EndoNavError(f"--tip {tip} is outside the head volume "
+                               f"[{', '.join(f'{a:.0f}..{b:.0f}' for a, b in zip(lo, hi))}] mm")
+        clearance = float(anatomy.sdf_at(p_tip[None])[0])
+        if clearance < 0:
+            raise EndoNavError(f"--tip {tip} is inside tissue ({-clearance:.1f} mm deep); "
+                               "expected a point in the airway")
+        view_ = render_view(anatomy, pose, K)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        view_.save_png(out, labels=labels)
+        if depth is not None:
+            depth.parent.mkdir(parents=True, exist_ok=True)
+            view_.save_depth_png(depth)
+        summary = view_.to_json()
+        if json_out is not None:
+            json_out.write_text(json.dumps(summary, indent=2))
+        seen = ", ".join(f"{k} {100 * v:.0f}%" for k, v in list(summary["pixel_fraction"].items())[:5])
+        print(f"wrote {out}" + (f" and {depth}" if depth else "") + f"; in view: {seen}")

@@ -55,6 +55,42 @@ class Endoscope:
     def radius_mm(self) -> float:
         return 0.5 * self.diameter_mm
 
+    def to_json(self) -> dict:
+        return {"diameter_mm": self.diameter_mm, "working_length_mm": self.working_length_mm,
+                "optics_deg": self.optics_deg}
+
+    @staticmethod
+    def from_json(source) -> "Endoscope":
+        """Scope from a dict or a JSON file (top level or under ``"scope"``); missing keys take defaults."""
+        import json
+        from pathlib import Path
+
+        d = source
+        if not isinstance(source, dict):
+            path = Path(source)
+            if not path.is_file():
+                raise EndoNavError(f"scope file {path} does not exist")
+            try:
+                d = json.loads(path.read_text())
+            except json.JSONDecodeError as exc:
+                raise EndoNavError(f"scope file {path} is not valid JSON ({exc.msg})") from None
+        if isinstance(d, dict) and isinstance(d.get("scope"), dict):
+            d = d["scope"]
+        if not isinstance(d, dict):
+            raise EndoNavError("scope must be a JSON object with diameter_mm, working_length_mm, optics_deg")
+        known = {"diameter_mm", "working_length_mm", "optics_deg"}
+        unknown = sorted(set(d) - known - {"camera"})
+        if unknown:
+            raise EndoNavError(f"unknown scope keys {unknown}; expected {sorted(known)}")
+        try:
+            return Endoscope(**{k: float(v) for k, v in d.items() if k in known})
+        except (TypeError, ValueError):
+            raise EndoNavError(f"scope values must be numbers, got {d}") from None
+
+    def pose(self, position_mm, shaft_axis, up_hint=(0.0, 0.0, 1.0)) -> "ScopePose":
+        """A pose of this scope (its optics angle) at a tip position and shaft direction."""
+        return ScopePose.from_axis(position_mm, shaft_axis, up_hint, self.optics_deg)
+
 
 def _unit(v: np.ndarray, what: str) -> np.ndarray:
     v = np.asarray(v, dtype=float).reshape(3)
@@ -104,10 +140,38 @@ class ScopePose:
                          float(optics_deg))
 
     @staticmethod
+    def looking_at(position_mm, look_at_mm, roll_deg: float = 0.0, optics_deg: float = 0.0,
+                   up_hint=(0.0, 0.0, 1.0)) -> "ScopePose":
+        """Pose with the shaft pointing from the tip toward ``look_at_mm``.
+
+        Roll 0 puts ``roll_up`` toward ``up_hint`` (superior by default), so
+        image up is superior for a 0° scope; ``roll_deg`` then rolls the scope
+        about its shaft (see :meth:`rolled`). For an angled scope the view is
+        tilted from the shaft toward ``roll_up``.
+        """
+        p = np.asarray(position_mm, dtype=float).reshape(3)
+        axis = np.asarray(look_at_mm, dtype=float).reshape(3) - p
+        if np.linalg.norm(axis) < 1e-9:
+            raise EndoNavError("the look-at point coincides with the tip; expected a point the shaft points at")
+        return ScopePose.from_axis(p, axis, up_hint, optics_deg).rolled(roll_deg)
+
+    @staticmethod
     def from_matrix(world_T_tip: np.ndarray, optics_deg: float = 0.0) -> "ScopePose":
         """Pose from a 4×4 tip frame (see module doc for axes)."""
         T = np.asarray(world_T_tip, dtype=float)
         return ScopePose.from_axis(T[:3, 3], T[:3, 2], -T[:3, 1], optics_deg)
+
+    def rolled(self, roll_deg: float) -> "ScopePose":
+        """The same tip and shaft, rolled about the shaft by ``roll_deg``.
+
+        Positive roll turns ``roll_up`` counter-clockwise about the distal
+        shaft axis (right-hand rule), so a 30° scope's view direction moves
+        by the same angle around its cone.
+        """
+        a = np.deg2rad(roll_deg)
+        z, u = self.shaft_axis, self.roll_up
+        return ScopePose(self.position_mm.copy(), z.copy(), np.cos(a) * u + np.sin(a) * np.cross(z, u),
+                         self.optics_deg)
 
     @property
     def forward(self) -> np.ndarray:
