@@ -251,6 +251,8 @@ def load_label_volume(path: str | Path, labelmap: str | Path | None = None, prog
     """
     path = Path(path)
     labels, affine, notes = read_label_volume(path)
+    if not labels.any():
+        raise EndoNavError(f"{path} is empty: it has no labelled (non-zero) voxels")
     if labelmap is None:
         stem = path.name
         for suf in VOLUME_SUFFIXES[::-1]:
