@@ -1,0 +1,262 @@
+"""Inverse kinematics of the scope tip: damped least squares on the full 6-D pose.
+
+The roll about the shaft is part of the target (it turns a 30° scope's view
+and the image), so every solve matches position, shaft axis and roll.
+
+One solve iterates the Gauss-Newton step of pinocchio's ``log6`` error with
+Levenberg damping; joints are clamped inside their limits (minus a small
+margin) and a joint pressed against a limit is removed from the step
+(active set), while the redundant degree of freedom drifts away from the
+limits through the null space. Along a trajectory each solve is warm-started
+from the previous solution, and large pose steps are split into sub-steps, so
+consecutive configurations stay close (no jumps, no branch switches).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from endonav.endoscope.scope import ScopePose
+from endonav.errors import EndoNavError
+from endonav.robot.model import MM_PER_M, RobotSetup, world_pose_to_base_m
+
+
+@dataclass(frozen=True)
+class IKOptions:
+    """Tolerances and gains of the DLS solver.
+
+    Attributes
+    ----------
+    tol_mm, tol_deg : float
+        Convergence: tip position and orientation residuals.
+    max_iterations : int
+        Per solve (per sub-step along a trajectory).
+    damping : float
+        Levenberg damping (m^2, rad^2) of ``J J^T + damping I``.
+    limit_margin_rad : float
+        Solutions stay this far inside the joint limits.
+    nullspace_gain : float
+        Gain of the null-space motion toward mid-range of the joints.
+    max_substep_mm, max_substep_deg : float
+        Along a trajectory, pose steps larger than this are split.
+    restarts : int
+        Extra seeds (random, seeded) tried for a cold start.
+    """
+
+    tol_mm: float = 0.01
+    tol_deg: float = 0.01
+    max_iterations: int = 100
+    damping: float = 1e-10
+    limit_margin_rad: float = 0.02
+    nullspace_gain: float = 0.05
+    max_substep_mm: float = 2.0
+    max_substep_deg: float = 2.0
+    restarts: int = 12
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Outcome of one solve.
+
+    Attributes
+    ----------
+    q : ndarray, shape (nq,)
+    converged : bool
+    iterations : int
+    error_mm, error_deg : float
+        Residual tip position / orientation error.
+    """
+
+    q: np.ndarray
+    converged: bool
+    iterations: int
+    error_mm: float
+    error_deg: float
+
+    def to_json(self) -> dict:
+        return {"q": self.q.tolist(), "converged": self.converged, "iterations": self.iterations,
+                "error_mm": self.error_mm, "error_deg": self.error_deg}
+
+
+@dataclass(frozen=True)
+class IKTrajectory:
+    """Joint solutions along a pose trajectory.
+
+    Attributes
+    ----------
+    q : ndarray, shape (N, nq)
+        One configuration per pose.
+    iterations : ndarray of int, shape (N,)
+        DLS iterations spent on each pose (all sub-steps).
+    error_mm, error_deg : ndarray, shape (N,)
+        Residuals at each pose.
+    """
+
+    q: np.ndarray
+    iterations: np.ndarray
+    error_mm: np.ndarray
+    error_deg: np.ndarray
+
+    def max_joint_step(self) -> float:
+        """Largest joint change between consecutive poses (rad)."""
+        return float(np.abs(np.diff(self.q, axis=0)).max()) if len(self.q) > 1 else 0.0
+
+    def to_json(self) -> dict:
+        return {"q": self.q.tolist(), "iterations": self.iterations.tolist(),
+                "max_error_mm": float(self.error_mm.max()), "max_error_deg": float(self.error_deg.max()),
+                "max_joint_step_rad": self.max_joint_step()}
+
+
+def _limits(setup: RobotSetup, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    return setup.q_lower + margin, setup.q_upper - margin
+
+
+def solve_ik(setup: RobotSetup, target_m: pin.SE3, q0: np.ndarray, options: IKOptions = IKOptions(),
+             data: pin.Data | None = None) -> IKResult:
+    """Solve for joint positions placing the scope tip at ``target_m`` (base frame, metres).
+
+    Parameters
+    ----------
+    setup : RobotSetup
+    target_m : pinocchio.SE3
+        Desired tip frame in the robot base frame (see :func:`world_pose_to_base_m`).
+    q0 : ndarray, shape (nq,)
+        Initial guess (the previous solution along a trajectory).
+    options : IKOptions
+    data : pinocchio.Data, optional
+        Reused across calls for speed.
+    """
+    model = setup.model
+    data = data or model.createData()
+    fid = setup.tip_frame_id
+    lo, hi = _limits(setup, options.limit_margin_rad)
+    mid, half_range = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    tol_m, tol_rad = options.tol_mm / MM_PER_M, np.deg2rad(options.tol_deg)
+    q = np.clip(np.asarray(q0, dtype=float), lo, hi)
+    eye6 = np.eye(6)
+    err_p = err_r = np.inf
+    best_err, best_it = np.inf, 0
+    for it in range(options.max_iterations + 1):
+        pin.framesForwardKinematics(model, data, q)
+        tip_M_target = data.oMf[fid].actInv(target_m)
+        err = pin.log6(tip_M_target).vector  # (v, w) in the tip frame
+        err_p, err_r = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
+        if err_p < tol_m and err_r < tol_rad:
+            return IKResult(q, True, it, err_p * MM_PER_M, float(np.rad2deg(err_r)))
+        # Give up when the error has stopped shrinking (stuck at a limit or out of reach).
+        e = err_p + 0.1 * err_r
+        if e < 0.99 * best_err:
+            best_err, best_it = e, it
+        if it == options.max_iterations or it - best_it > 15:
+            break
+        J = pin.computeFrameJacobian(model, data, q, fid, pin.ReferenceFrame.LOCAL)
+        J = pin.Jlog6(tip_M_target.inverse()) @ J
+        # Joints pressed against a limit and pushed outward drop out of the step.
+        active = np.ones(model.nv)
+        lam = options.damping + 1e-3 * min(err_p ** 2 + err_r ** 2, 1e-4)
+        for _ in range(3):
+            Ja = J * active
+            J_pinv = Ja.T @ np.linalg.inv(Ja @ Ja.T + lam * eye6)  # damped pseudo-inverse, (nv, 6)
+            # Null space: move the redundancy toward mid-range, harder the closer a joint is to a limit.
+            z = -options.nullspace_gain * ((q - mid) / half_range) ** 3 * active
+            dq = J_pinv @ err + z - J_pinv @ (Ja @ z)
+            blocked = (((q <= lo + 1e-9) & (dq < 0)) | ((q >= hi - 1e-9) & (dq > 0))) & (active > 0)
+            if not blocked.any():
+                break
+            active[blocked] = 0.0
+        # Keep each Newton step modest, so the solve stays on the current IK branch.
+        step = np.abs(dq).max()
+        if step > 0.3:
+            dq *= 0.3 / step
+        q = np.clip(pin.integrate(model, q, dq), lo, hi)
+    return IKResult(q, False, it, err_p * MM_PER_M, float(np.rad2deg(err_r)))
+
+
+def _joint_margin(setup: RobotSetup, q: np.ndarray) -> float:
+    """Smallest distance to a joint limit as a fraction of the joint's range."""
+    rng = setup.q_upper - setup.q_lower
+    return float(np.min(np.minimum(q - setup.q_lower, setup.q_upper - q) / rng))
+
+
+def solve_ik_cold(setup: RobotSetup, target_m: pin.SE3, options: IKOptions = IKOptions(),
+                  data: pin.Data | None = None, seed: int = 0, q_seeds: list | None = None) -> IKResult:
+    """Solve without a previous solution: try ``q_home`` and seeded random starts.
+
+    Returns the converged solution with the largest joint-limit margin (or the
+    best failure).
+    """
+    data = data or setup.model.createData()
+    rng = np.random.default_rng(seed)
+    lo, hi = _limits(setup, options.limit_margin_rad)
+    # The home configuration, also turned about the first joint to face the target.
+    facing = setup.q_home.copy()
+    facing[0] = np.clip(np.arctan2(target_m.translation[1], target_m.translation[0]), lo[0], hi[0])
+    seeds = [q for q in (q_seeds or []) if q is not None] + [facing, setup.q_home]
+    seeds += [lo + rng.random(len(lo)) * (hi - lo) for _ in range(options.restarts)]
+    best, best_key = None, None
+    for q0 in seeds:
+        r = solve_ik(setup, target_m, q0, options, data)
+        key = (r.converged, _joint_margin(setup, r.q) if r.converged else -r.error_mm - r.error_deg)
+        if best_key is None or key > best_key:
+            best, best_key = r, key
+        if r.converged and key[1] > 0.15:  # comfortably inside the limits: good enough
+            break
+    return best
+
+
+def _interpolate(a: pin.SE3, b: pin.SE3, n: int) -> list[pin.SE3]:
+    """``n`` poses from ``a`` to ``b`` (excluding ``a``, including ``b``): geodesic on SE(3)."""
+    d = pin.log6(a.actInv(b)).vector
+    return [a * pin.exp6(d * (k / n)) for k in range(1, n + 1)]
+
+
+def solve_trajectory(setup: RobotSetup, poses: list[ScopePose], q_start: np.ndarray | None = None,
+                     options: IKOptions = IKOptions()) -> IKTrajectory:
+    """Sequential IK along a pose trajectory, warm-started from the previous solution.
+
+    Parameters
+    ----------
+    setup : RobotSetup
+    poses : list of ScopePose
+        World poses (mm), consecutive poses close to each other.
+    q_start : ndarray, shape (nq,), optional
+        Seed for the first pose (default: multi-start from ``q_home``).
+    options : IKOptions
+
+    Raises
+    ------
+    EndoNavError
+        When a pose cannot be reached, naming its index and the residual.
+    """
+    if len(poses) == 0:
+        raise EndoNavError("pose trajectory is empty; expected at least one pose")
+    data = setup.model.createData()
+    targets = [world_pose_to_base_m(setup, p) for p in poses]
+    first = solve_ik(setup, targets[0], q_start, options, data) if q_start is not None else None
+    if first is None or not first.converged:
+        first = solve_ik_cold(setup, targets[0], options, data)
+    if not first.converged:
+        raise EndoNavError(f"pose 0 is out of the robot's reach: residual {first.error_mm:.2f} mm, "
+                           f"{first.error_deg:.2f}°; move the robot base or the plan")
+    qs, iters, e_mm, e_deg = [first.q], [first.iterations], [first.error_mm], [first.error_deg]
+    for i in range(1, len(targets)):
+        prev, goal = targets[i - 1], targets[i]
+        d = pin.log6(prev.actInv(goal)).vector
+        n = max(1, int(np.ceil(max(np.linalg.norm(d[:3]) * MM_PER_M / options.max_substep_mm,
+                                   np.rad2deg(np.linalg.norm(d[3:])) / options.max_substep_deg))))
+        q, spent = qs[-1], 0
+        for k, sub in enumerate(_interpolate(prev, goal, n) if n > 1 else [goal]):
+            r = solve_ik(setup, sub, q, options, data)
+            q, spent = r.q, spent + r.iterations
+            if not r.converged and k == n - 1:
+                raise EndoNavError(
+                    f"pose {i} is unreachable: residual {r.error_mm:.2f} mm, {r.error_deg:.2f}° "
+                    f"(joint limits or reach); move the robot base or the plan")
+        qs.append(q)
+        iters.append(spent)
+        e_mm.append(r.error_mm)
+        e_deg.append(r.error_deg)
+    return IKTrajectory(np.array(qs), np.array(iters), np.array(e_mm), np.array(e_deg))

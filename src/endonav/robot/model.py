@@ -1,0 +1,271 @@
+"""The robot arm holding the endoscope: a pinocchio model plus the scope mount.
+
+Units and frames
+----------------
+pinocchio works in **metres** in the robot's ``base`` frame; the anatomy works
+in **millimetres** in the patient's RAS ``world`` frame. The conversion happens
+in exactly one place, :func:`world_pose_to_base_m` / :func:`base_m_to_world_pose`,
+and variable names carry the unit (``p_tip_mm``, ``p_m``).
+
+* ``world_T_base_mm``: where the robot base sits in the world (rotation and a
+  translation in mm).
+* ``flange_T_tip_m``: the rigid endoscope mount: the scope's tip frame
+  (:mod:`endonav.endoscope.scope`: z = shaft axis, distal) relative to the
+  flange, translation in metres. By default the shaft runs along the flange z
+  axis, the tip ``holder_offset + working_length`` in front of the flange.
+* The model gets an extra operational frame ``scope_tip`` at the tip, so IK
+  and FK act on the tip directly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from endonav.endoscope.scope import Endoscope, ScopePose
+from endonav.errors import EndoNavError
+
+MM_PER_M = 1000.0
+TIP_FRAME = "scope_tip"
+PANDA_FLANGE = "panda_link8"
+
+#: Franka Emika Panda joint acceleration limits (rad/s^2) from Franka's
+#: "Robot and interface specifications" (FCI documentation); the URDF only
+#: carries velocity limits.
+PANDA_ACCELERATION_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
+#: The Panda's usual "ready" configuration, a good IK seed.
+PANDA_READY = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
+#: Acceleration limit used for URDFs other than the Panda (rad/s^2 or m/s^2), conservative.
+DEFAULT_ACCELERATION_LIMIT = 5.0
+#: Default distance between the flange and where the scope's working length begins (holder + camera head).
+DEFAULT_HOLDER_OFFSET_MM = 50.0
+
+
+def panda_urdf_path() -> Path:
+    """Path of the Franka Panda URDF shipped by the ``example-robot-data`` package."""
+    import importlib.metadata as md
+
+    try:
+        dist = md.distribution("example-robot-data")
+    except md.PackageNotFoundError:  # pragma: no cover - it is a dependency
+        raise EndoNavError("example-robot-data is not installed; install it or pass --urdf") from None
+    for f in dist.files or ():
+        if str(f).endswith("panda_description/urdf/panda.urdf"):
+            return Path(f.locate())
+    raise EndoNavError("example-robot-data does not ship panda_description/urdf/panda.urdf; pass a URDF")
+
+
+def default_flange_T_tip_m(endoscope: Endoscope = Endoscope(),
+                           holder_offset_mm: float = DEFAULT_HOLDER_OFFSET_MM) -> np.ndarray:
+    """Scope mount along the flange z axis: tip at ``holder_offset + working_length``, shape (4, 4), metres."""
+    T = np.eye(4)
+    T[2, 3] = (holder_offset_mm + endoscope.working_length_mm) / MM_PER_M
+    return T
+
+
+@dataclass(frozen=True, eq=False)
+class RobotSetup:
+    """A robot arm with an endoscope mounted at its flange, placed relative to the patient.
+
+    Attributes
+    ----------
+    model : pinocchio.Model
+        Reduced model (joints not driving the flange locked), with the
+        ``scope_tip`` frame added.
+    flange_frame : str
+        Name of the flange frame in the URDF.
+    flange_T_tip_m : ndarray, shape (4, 4)
+        Scope mount, translation in metres.
+    world_T_base_mm : ndarray, shape (4, 4)
+        Robot base in the world (patient RAS), translation in mm.
+    acceleration_limit : ndarray, shape (nv,)
+        Joint acceleration limits (rad/s^2); velocity limits come from the URDF.
+    q_home : ndarray, shape (nq,)
+        A comfortable configuration used to seed IK.
+    urdf : str
+        Where the model came from.
+    endoscope : Endoscope
+        The scope that is mounted.
+    """
+
+    model: pin.Model
+    flange_frame: str
+    flange_T_tip_m: np.ndarray
+    world_T_base_mm: np.ndarray
+    acceleration_limit: np.ndarray
+    q_home: np.ndarray
+    urdf: str
+    endoscope: Endoscope = field(default_factory=Endoscope)
+
+    # ------------------------------------------------------------- properties
+    @property
+    def tip_frame_id(self) -> int:
+        return self.model.getFrameId(TIP_FRAME)
+
+    @property
+    def q_lower(self) -> np.ndarray:
+        return np.asarray(self.model.lowerPositionLimit, dtype=float)
+
+    @property
+    def q_upper(self) -> np.ndarray:
+        return np.asarray(self.model.upperPositionLimit, dtype=float)
+
+    @property
+    def velocity_limit(self) -> np.ndarray:
+        return np.asarray(self.model.velocityLimit, dtype=float)
+
+    @property
+    def joint_names(self) -> list[str]:
+        return [self.model.names[i] for i in range(1, self.model.njoints)]
+
+    def with_base(self, world_T_base_mm: np.ndarray) -> "RobotSetup":
+        """The same robot with its base moved."""
+        return dataclasses.replace(self, world_T_base_mm=_rigid(world_T_base_mm, "world_T_base"))
+
+    def to_json(self) -> dict:
+        return {
+            "urdf": self.urdf,
+            "flange_frame": self.flange_frame,
+            "flange_T_tip_m": np.round(self.flange_T_tip_m, 9).tolist(),
+            "world_T_base_mm": np.round(self.world_T_base_mm, 6).tolist(),
+            "joint_names": self.joint_names,
+            "q_lower": self.q_lower.tolist(),
+            "q_upper": self.q_upper.tolist(),
+            "velocity_limit": self.velocity_limit.tolist(),
+            "acceleration_limit": self.acceleration_limit.tolist(),
+            "endoscope": dataclasses.asdict(self.endoscope),
+        }
+
+
+def _rigid(T, what: str) -> np.ndarray:
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise EndoNavError(f"{what} must be a finite 4x4 matrix, got shape {T.shape}")
+    R = T[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise EndoNavError(f"{what} must be a rigid transform (rotation + translation)")
+    return T.copy()
+
+
+def load_robot(urdf: str | Path | None = None, flange_frame: str | None = None, *,
+               flange_T_tip_m: np.ndarray | None = None, world_T_base_mm: np.ndarray | None = None,
+               endoscope: Endoscope = Endoscope(), holder_offset_mm: float = DEFAULT_HOLDER_OFFSET_MM,
+               acceleration_limit: np.ndarray | float | None = None) -> RobotSetup:
+    """Load an arm from a URDF and mount the endoscope at its flange.
+
+    Parameters
+    ----------
+    urdf : str or Path, optional
+        URDF file; default the Franka Panda of ``example-robot-data``.
+    flange_frame : str, optional
+        Frame the scope is mounted on; default ``panda_link8`` for the Panda.
+    flange_T_tip_m : ndarray, shape (4, 4), optional
+        Mount transform (metres); default :func:`default_flange_T_tip_m`.
+    world_T_base_mm : ndarray, shape (4, 4), optional
+        Base placement in world mm; default identity (see :mod:`endonav.robot.placement`).
+    endoscope : Endoscope
+    holder_offset_mm : float
+        Used by the default mount only.
+    acceleration_limit : array or float, optional
+        Joint acceleration limits; default Franka's datasheet for the Panda,
+        ``DEFAULT_ACCELERATION_LIMIT`` otherwise.
+
+    Joints that do not move the flange (e.g. the Panda's fingers) are locked
+    at their neutral position with ``pinocchio.buildReducedModel``.
+    """
+    is_panda = urdf is None
+    path = panda_urdf_path() if urdf is None else Path(urdf)
+    if not path.is_file():
+        raise EndoNavError(f"URDF {path} does not exist; expected a robot description file")
+    try:
+        full = pin.buildModelFromUrdf(str(path))
+    except (RuntimeError, ValueError) as exc:
+        raise EndoNavError(f"cannot read URDF {path}: {str(exc).splitlines()[0]}") from None
+    flange = flange_frame or (PANDA_FLANGE if is_panda or full.existFrame(PANDA_FLANGE) else None)
+    if flange is None or not full.existFrame(flange):
+        names = [f.name for f in full.frames][-8:]
+        raise EndoNavError(f"flange frame {flange!r} is not in {path.name}; expected one of e.g. {names}")
+
+    # Lock every joint that is not an ancestor of the flange (grippers, fingers).
+    fid = full.getFrameId(flange)
+    chain, j = set(), full.frames[fid].parentJoint
+    while j > 0:
+        chain.add(j)
+        j = full.parents[j]
+    locked = [j for j in range(1, full.njoints) if j not in chain]
+    q_lock = np.clip(pin.neutral(full), full.lowerPositionLimit, full.upperPositionLimit)
+    model = pin.buildReducedModel(full, locked, q_lock) if locked else full
+
+    mount = default_flange_T_tip_m(endoscope, holder_offset_mm) if flange_T_tip_m is None else \
+        _rigid(flange_T_tip_m, "flange_T_tip")
+    f = model.frames[model.getFrameId(flange)]
+    tip_placement = f.placement * pin.SE3(mount[:3, :3].copy(), mount[:3, 3].copy())
+    model.addFrame(pin.Frame(TIP_FRAME, f.parentJoint, model.getFrameId(flange), tip_placement,
+                             pin.FrameType.OP_FRAME))
+
+    if acceleration_limit is None:
+        acc = PANDA_ACCELERATION_LIMITS.copy() if (is_panda and model.nv == 7) else \
+            np.full(model.nv, DEFAULT_ACCELERATION_LIMIT)
+    else:
+        acc = np.broadcast_to(np.asarray(acceleration_limit, dtype=float), (model.nv,)).copy()
+    if (is_panda or flange == PANDA_FLANGE) and model.nq == 7:
+        q_home = PANDA_READY.copy()
+    else:
+        lo, hi = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
+        q_home = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0)
+    base = np.eye(4) if world_T_base_mm is None else _rigid(world_T_base_mm, "world_T_base")
+    return RobotSetup(model, flange, mount, base, acc, q_home, str(path), endoscope)
+
+
+# ------------------------------------------------------------- the mm/m boundary
+def world_pose_to_base_m(setup: RobotSetup, pose: ScopePose) -> pin.SE3:
+    """A scope pose in world mm as the tip target in the robot base frame (metres)."""
+    world_T_tip_mm = pose.world_T_tip
+    base_T_world_mm = np.linalg.inv(setup.world_T_base_mm)
+    base_T_tip_mm = base_T_world_mm @ world_T_tip_mm
+    R = base_T_tip_mm[:3, :3]
+    U, _, Vt = np.linalg.svd(R)  # re-orthonormalize (ScopePose axes are unit but not exactly orthogonal)
+    return pin.SE3(U @ Vt, base_T_tip_mm[:3, 3] / MM_PER_M)
+
+
+def base_m_to_world_T_tip_mm(setup: RobotSetup, base_T_tip_m: pin.SE3) -> np.ndarray:
+    """A tip placement in the base frame (metres) as a world 4x4 (mm), shape (4, 4)."""
+    T = np.eye(4)
+    T[:3, :3] = base_T_tip_m.rotation
+    T[:3, 3] = base_T_tip_m.translation * MM_PER_M
+    return setup.world_T_base_mm @ T
+
+
+def base_m_to_world_pose(setup: RobotSetup, base_T_tip_m: pin.SE3, optics_deg: float = 0.0) -> ScopePose:
+    """A tip placement in the base frame (metres) as a world :class:`ScopePose` (mm)."""
+    return ScopePose.from_matrix(base_m_to_world_T_tip_mm(setup, base_T_tip_m), optics_deg)
+
+
+# ------------------------------------------------------------ forward kinematics
+def tip_placement_m(setup: RobotSetup, data: pin.Data, q: np.ndarray) -> pin.SE3:
+    """Tip frame in the base frame (metres) for joint positions ``q`` (updates ``data``)."""
+    pin.framesForwardKinematics(setup.model, data, np.asarray(q, dtype=float))
+    return data.oMf[setup.tip_frame_id]
+
+
+def forward_kinematics_mm(setup: RobotSetup, q: np.ndarray, data: pin.Data | None = None) -> np.ndarray:
+    """World tip frames (mm) for one or many joint configurations.
+
+    Parameters
+    ----------
+    q : ndarray, shape (nq,) or (N, nq)
+
+    Returns
+    -------
+    ndarray, shape (4, 4) or (N, 4, 4)
+    """
+    data = data or setup.model.createData()
+    qs = np.atleast_2d(np.asarray(q, dtype=float))
+    out = np.empty((len(qs), 4, 4))
+    for i, qi in enumerate(qs):
+        out[i] = base_m_to_world_T_tip_mm(setup, tip_placement_m(setup, data, qi))
+    return out[0] if np.ndim(q) == 1 else out

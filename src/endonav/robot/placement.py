@@ -1,0 +1,210 @@
+"""Where to put the robot base so a full bilateral examination stays inside the joint limits.
+
+The search tries a small set of base poses around the head (beside it on
+either side, at the head end, between them; several distances and heights),
+each with the base's z axis pointing "up" in the room (the patient's anterior
+for a supine patient) and its x axis facing the nose. Each candidate is scored
+on representative scope poses of both nostrils: the shaft through the nostril
+centre pointing posteriorly, tilted ±30° left/right and up/down, tip outside
+and at two depths, and rolled ±45° at depth; solved by sequential IK as the
+examination would. The best candidate reaches every pose with the largest
+smallest joint-limit margin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from endonav.endoscope.scope import ScopePose
+from endonav.errors import EndoNavError
+from endonav.robot.ik import IKOptions, _interpolate, _joint_margin, solve_ik, solve_ik_cold
+from endonav.robot.model import MM_PER_M, RobotSetup, world_pose_to_base_m
+
+#: Smallest joint-limit margin (fraction of each joint's range) a good placement keeps.
+DEFAULT_MIN_MARGIN = 0.05
+
+
+@dataclass(frozen=True)
+class BasePlacement:
+    """The chosen robot base pose and how well it serves the examination.
+
+    Attributes
+    ----------
+    world_T_base_mm : ndarray, shape (4, 4)
+    description : str
+        Where the base stands, in words.
+    reached, total : int
+        Representative poses reached / tried.
+    min_margin : float
+        Smallest joint-limit margin over the reached poses (fraction of range).
+    ok : bool
+        All poses reached with at least the required margin.
+    candidates : int
+        How many base poses were evaluated (0 for a user-given base).
+    """
+
+    world_T_base_mm: np.ndarray
+    description: str
+    reached: int
+    total: int
+    min_margin: float
+    ok: bool
+    candidates: int = 0
+
+    def to_json(self) -> dict:
+        return {"world_T_base_mm": np.round(self.world_T_base_mm, 6).tolist(), "description": self.description,
+                "reached": self.reached, "total": self.total, "min_margin": self.min_margin, "ok": self.ok,
+                "candidates": self.candidates}
+
+
+def _rotate(v, axis, angle_deg):
+    a = np.deg2rad(angle_deg)
+    axis = axis / np.linalg.norm(axis)
+    return v * np.cos(a) + np.cross(axis, v) * np.sin(a) + axis * (axis @ v) * (1 - np.cos(a))
+
+
+def representative_poses(anatomy, side: str, optics_deg: float = 0.0) -> list[ScopePose]:
+    """Scope poses one nostril's examination needs, ordered so each follows the last closely.
+
+    The shaft passes the nostril centre, pointing posteriorly (−normal), and
+    tilted ±30° about the vertical and lateral axes; tips 10 mm outside and
+    40 / 80 mm inside; rolls ±45° at depth.
+    """
+    n = anatomy.nostrils[side]
+    c, inward = n.center_mm, -n.normal
+    up = np.array([0.0, 0.0, 1.0])
+    lateral = np.cross(inward, up)
+    poses = []
+
+    def add(direction, depth, roll=0.0):
+        p = ScopePose.from_axis(c + depth * direction, direction, up, optics_deg)
+        if roll:
+            p = ScopePose(p.position_mm, p.shaft_axis, _rotate(p.roll_up, p.shaft_axis, roll), optics_deg)
+        poses.append(p)
+
+    add(inward, -10.0)
+    add(inward, 40.0)
+    add(inward, 80.0)
+    add(inward, 80.0, 45.0)
+    add(inward, 80.0, -45.0)
+    for axis in (up, lateral):
+        for tilt in (30.0, -30.0):
+            d = _rotate(inward, axis, tilt)
+            add(d, 40.0)
+            add(d, 80.0)
+            add(inward, 40.0)
+    add(inward, -10.0)
+    return poses
+
+
+def evaluate_base(setup: RobotSetup, poses: list[ScopePose], options: IKOptions = IKOptions(),
+                  max_substep_mm: float = 10.0, max_substep_deg: float = 10.0,
+                  max_failures: int | None = None) -> tuple[int, float]:
+    """Poses reached (sequentially, warm-started) and the smallest joint margin over them.
+
+    Stops early (returning what it has) after ``max_failures`` unreachable poses.
+    """
+    data = setup.model.createData()
+    targets = [world_pose_to_base_m(setup, p) for p in poses]
+    reached, margin, q, prev = 0, 1.0, None, None
+    for i, target in enumerate(targets):
+        r = None
+        if q is not None:
+            d = pin.log6(prev.actInv(target)).vector
+            n = max(1, int(np.ceil(max(np.linalg.norm(d[:3]) * MM_PER_M / max_substep_mm,
+                                       np.rad2deg(np.linalg.norm(d[3:])) / max_substep_deg))))
+            qq = q
+            for sub in _interpolate(prev, target, n):
+                r = solve_ik(setup, sub, qq, options, data)
+                qq = r.q
+        if r is None or not r.converged:
+            r = solve_ik_cold(setup, target, options, data, q_seeds=[q] if q is not None else None)
+        if r.converged:
+            reached += 1
+            margin = min(margin, _joint_margin(setup, r.q))
+            q, prev = r.q, target
+        elif max_failures is not None and (i + 1 - reached) > max_failures:
+            break
+    return reached, margin
+
+
+def _base_frame(origin_mm, up, toward_mm):
+    """Base with z = ``up`` and x facing ``toward_mm`` horizontally, shape (4, 4)."""
+    x = toward_mm - origin_mm
+    x = x - (x @ up) * up
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(up, x), up, origin_mm
+    return T
+
+
+def candidate_bases(anatomy, patient_position: str = "supine") -> list[tuple[np.ndarray, str]]:
+    """Base poses around the head, each with a description, in world mm."""
+    if patient_position not in ("supine", "upright"):
+        raise EndoNavError(f"patient position {patient_position!r} is not 'supine' or 'upright'")
+    nose = np.mean([n.center_mm for n in anatomy.nostrils.values()], axis=0)
+    if patient_position == "supine":  # patient's anterior is the room's up; cranial (+z) is the head end of the table
+        up, a, b = np.array([0.0, 1.0, 0.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+        names = {0: "beside the patient's right", 45: "at the head end, right", 90: "at the head end",
+                 135: "at the head end, left", 180: "beside the patient's left"}
+    else:  # sitting: the room's up is superior; the robot stands in front or beside
+        up, a, b = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+        names = {0: "at the patient's right", 45: "in front, right", 90: "in front of the patient",
+                 135: "in front, left", 180: "at the patient's left"}
+    out = []
+    for phi, where in names.items():
+        direction = np.cos(np.deg2rad(phi)) * a + np.sin(np.deg2rad(phi)) * b
+        for r_mm in (450.0, 550.0, 650.0):
+            for h_mm in (-350.0, -200.0, -50.0):
+                origin = nose + r_mm * direction + h_mm * up
+                out.append((_base_frame(origin, up, nose),
+                            f"{where}, {r_mm / 1000:.2f} m from the nose, {-h_mm / 1000:.2f} m below it"))
+    return out
+
+
+def place_base(setup: RobotSetup, anatomy, *, sides=("left", "right"), patient_position: str = "supine",
+               min_margin: float = DEFAULT_MIN_MARGIN, world_T_base_mm: np.ndarray | None = None,
+               options: IKOptions = IKOptions(restarts=6)) -> tuple[RobotSetup, BasePlacement]:
+    """Choose (or check a user-given) robot base pose for a bilateral examination.
+
+    Parameters
+    ----------
+    setup : RobotSetup
+    anatomy : Anatomy
+    sides : sequence of {"left", "right"}
+    patient_position : {"supine", "upright"}
+    min_margin : float
+        Joint-limit margin (fraction of range) a placement must keep to be ``ok``.
+    world_T_base_mm : ndarray, shape (4, 4), optional
+        A user-given base: evaluated and reported, not searched.
+
+    Returns
+    -------
+    setup : RobotSetup
+        The robot with the chosen base.
+    placement : BasePlacement
+    """
+    for side in sides:
+        if side not in anatomy.nostrils:
+            raise EndoNavError(f"the anatomy has no {side} nostril; it has {sorted(anatomy.nostrils)}")
+    poses = [p for side in sides for p in representative_poses(anatomy, side, setup.endoscope.optics_deg)]
+    if world_T_base_mm is not None:
+        s = setup.with_base(world_T_base_mm)
+        reached, margin = evaluate_base(s, poses, options)
+        return s, BasePlacement(s.world_T_base_mm, "given by the user", reached, len(poses), margin,
+                                reached == len(poses) and margin >= min_margin, 0)
+    best = None
+    candidates = candidate_bases(anatomy, patient_position)
+    for T, where in candidates:
+        s = setup.with_base(T)
+        allowed = None if best is None else len(poses) - best[0][0]
+        reached, margin = evaluate_base(s, poses, options, max_failures=allowed)
+        key = (reached, margin)
+        if best is None or key > best[0]:
+            best = (key, s, where)
+    (reached, margin), s, where = best
+    return s, BasePlacement(s.world_T_base_mm, where, reached, len(poses), margin,
+                            reached == len(poses) and margin >= min_margin, len(candidates))

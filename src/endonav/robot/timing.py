@@ -1,0 +1,290 @@
+"""Time parameterization of a joint path: TOPP-RA under tip, angular and joint limits.
+
+The joint path (IK solutions along a pose trajectory) is augmented with two
+extra coordinates, the tip's arc length ``s`` (mm) and the tip frame's
+accumulated rotation ``theta`` (deg), computed by forward kinematics. Giving
+those "virtual joints" velocity limits makes TOPP-RA enforce
+``|ds/dt| <= v_tip_max`` and ``|dtheta/dt| <= w_max`` together with the URDF
+joint velocity limits and the joint acceleration limits. The result is then
+sampled at the control rate and checked by forward kinematics; if
+interpolation between waypoints overshoots a speed limit, time is stretched
+uniformly until it does not.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from endonav.errors import EndoNavError
+from endonav.robot.model import MM_PER_M, RobotSetup, forward_kinematics_mm
+
+
+@dataclass(frozen=True)
+class SpeedLimits:
+    """Limits the timed trajectory obeys.
+
+    Attributes
+    ----------
+    tip_mm_s : float
+        Tip speed inside the nose (default 5 mm/s).
+    angular_deg_s : float
+        Rotation speed of the scope (default 10 °/s).
+    joint_velocity_scale, joint_acceleration_scale : float
+        Fractions of the robot's joint limits used (≤ 1).
+    """
+
+    tip_mm_s: float = 5.0
+    angular_deg_s: float = 10.0
+    joint_velocity_scale: float = 1.0
+    joint_acceleration_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("tip_mm_s", "angular_deg_s", "joint_velocity_scale", "joint_acceleration_scale"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise EndoNavError(f"speed limit {name}={v} must be a positive number")
+        if self.joint_velocity_scale > 1 or self.joint_acceleration_scale > 1:
+            raise EndoNavError("joint limit scales must be at most 1 (a fraction of the robot's limits)")
+
+    def to_json(self) -> dict:
+        return {"tip_mm_s": self.tip_mm_s, "angular_deg_s": self.angular_deg_s,
+                "joint_velocity_scale": self.joint_velocity_scale,
+                "joint_acceleration_scale": self.joint_acceleration_scale}
+
+
+@dataclass(frozen=True)
+class JointTrajectory:
+    """A timed joint trajectory sampled at a fixed rate.
+
+    Attributes
+    ----------
+    times : ndarray, shape (T,)
+        Seconds from the start, uniform step.
+    q : ndarray, shape (T, nq)
+        Joint positions (rad).
+    qd : ndarray, shape (T, nq)
+        Joint velocities (rad/s).
+    joint_names : tuple of str
+    stats : dict
+        Peak speeds found when sampling, limits used, time stretch applied.
+    """
+
+    times: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    joint_names: tuple = ()
+    stats: dict | None = None
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1] - self.times[0])
+
+    def sample(self, t) -> tuple[np.ndarray, np.ndarray]:
+        """Joint positions and velocities at time(s) ``t`` (cubic Hermite between samples).
+
+        Parameters
+        ----------
+        t : float or ndarray, shape (M,)
+            Clamped to ``[0, duration]``.
+
+        Returns
+        -------
+        q, qd : ndarray, shape (nq,) or (M, nq)
+        """
+        from scipy.interpolate import CubicHermiteSpline
+
+        tt = np.clip(np.asarray(t, dtype=float), self.times[0], self.times[-1])
+        if len(self.times) == 1:
+            q = np.broadcast_to(self.q[0], tt.shape + self.q.shape[1:]).copy()
+            return q, np.zeros_like(q)
+        spline = CubicHermiteSpline(self.times, self.q, self.qd, axis=0)
+        return spline(tt), spline(tt, 1)
+
+    def to_json(self) -> dict:
+        return {"type": "joint_trajectory", "duration_s": self.duration, "joint_names": list(self.joint_names),
+                "times": np.round(self.times, 6).tolist(), "q": np.round(self.q, 7).tolist(),
+                "qd": np.round(self.qd, 7).tolist(), "stats": self.stats or {}}
+
+    @staticmethod
+    def from_json(d: dict) -> "JointTrajectory":
+        try:
+            return JointTrajectory(np.asarray(d["times"], float), np.asarray(d["q"], float),
+                                   np.asarray(d["qd"], float), tuple(d.get("joint_names", ())), d.get("stats"))
+        except KeyError as exc:
+            raise EndoNavError(f"joint trajectory lacks {exc.args[0]!r}; expected times, q, qd") from None
+
+
+def _rotation_angles_deg(T: np.ndarray) -> np.ndarray:
+    """Rotation angle between consecutive frames of ``T`` (N, 4, 4), shape (N-1,)."""
+    R = T[:, :3, :3]
+    rel = np.einsum("nji,njk->nik", R[:-1], R[1:])
+    cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)
+    return np.rad2deg(np.arccos(cos))
+
+
+def tip_speeds(setup: RobotSetup, times: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tip speed (mm/s) and angular speed (°/s) between consecutive samples, by forward kinematics.
+
+    Returns
+    -------
+    v_tip_mm_s, w_deg_s : ndarray, shape (T-1,)
+    """
+    T = forward_kinematics_mm(setup, q)
+    dt = np.diff(times)
+    return np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1) / dt, _rotation_angles_deg(T) / dt
+
+
+class _TipAugmentedPath:
+    """Joint spline ``q(u)`` plus two virtual coordinates: tip arc length (mm) and rotation (deg).
+
+    Their path derivatives are the exact tip speeds per unit ``u`` from the
+    tip Jacobian, ``|J_v(q) q'(u)|`` and ``|J_w(q) q'(u)|``, so velocity limits
+    on them are the tip and angular speed limits. Their values and second
+    derivatives are not needed (only velocity limits act on them).
+    """
+
+    def __init__(self, setup: RobotSetup, u: np.ndarray, q_path: np.ndarray) -> None:
+        from scipy.interpolate import CubicSpline
+
+        self.setup, self.data = setup, setup.model.createData()
+        self.spline = CubicSpline(u, q_path, axis=0)
+        self.nq = q_path.shape[1]
+        self._u = u
+
+    @property
+    def dof(self) -> int:
+        return self.nq + 2
+
+    @property
+    def path_interval(self) -> np.ndarray:
+        return np.array([self._u[0], self._u[-1]])
+
+    @property
+    def waypoints(self):
+        return None
+
+    def _tip_rates(self, uu: np.ndarray) -> np.ndarray:
+        """|dp/du| (mm) and |dtheta/du| (deg) at path positions, shape (M, 2)."""
+        q, dq = self.spline(uu), self.spline(uu, 1)
+        out = np.empty((len(uu), 2))
+        model, fid = self.setup.model, self.setup.tip_frame_id
+        for i in range(len(uu)):
+            J = pin.computeFrameJacobian(model, self.data, q[i], fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            tw = J @ dq[i]
+            out[i] = np.linalg.norm(tw[:3]) * MM_PER_M, np.rad2deg(np.linalg.norm(tw[3:]))
+        return out
+
+    def __call__(self, path_positions, order: int = 0) -> np.ndarray:
+        uu = np.atleast_1d(np.asarray(path_positions, dtype=float))
+        qs = self.spline(uu, order)
+        extra = self._tip_rates(uu) if order == 1 else np.zeros((len(uu), 2))
+        out = np.hstack([qs, extra])
+        return out if np.ndim(path_positions) else out[0]
+
+    def eval(self, ss):
+        return self(ss, 0)
+
+    def evald(self, ss):
+        return self(ss, 1)
+
+    def evaldd(self, ss):
+        return self(ss, 2)
+
+
+def time_parameterize(setup: RobotSetup, q_path: np.ndarray, limits: SpeedLimits = SpeedLimits(),
+                      rate_hz: float = 100.0) -> JointTrajectory:
+    """Fastest timing of a joint path within the tip, angular and joint limits (TOPP-RA).
+
+    Parameters
+    ----------
+    setup : RobotSetup
+    q_path : ndarray, shape (N, nq)
+        Joint waypoints (consecutive IK solutions).
+    limits : SpeedLimits
+    rate_hz : float
+        Sampling rate of the result (the controller's rate).
+
+    Returns
+    -------
+    JointTrajectory
+        Starts and ends at rest; ``stats`` records the sampled peak speeds.
+    """
+    import toppra as ta
+    import toppra.algorithm as algo
+    import toppra.constraint as constraint
+
+    if rate_hz <= 0:
+        raise EndoNavError(f"control rate {rate_hz} Hz must be positive")
+    q_path = np.atleast_2d(np.asarray(q_path, dtype=float))
+    T = forward_kinematics_mm(setup, q_path)
+    ds = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
+    dth = _rotation_angles_deg(T)
+    dq = np.abs(np.diff(q_path, axis=0)).max(axis=1) if len(q_path) > 1 else np.zeros(0)
+    # Drop waypoints that do not move (TOPP-RA needs a strictly increasing path parameter).
+    keep = np.concatenate([[True], (ds > 1e-6) | (dth > 1e-5) | (dq > 1e-7)])
+    q_path, T = q_path[keep], T[keep]
+    names = tuple(setup.joint_names)
+    if len(q_path) < 2:
+        times = np.array([0.0])
+        return JointTrajectory(times, q_path[:1], np.zeros_like(q_path[:1]), names,
+                               {"duration_s": 0.0, "limits": limits.to_json()})
+    ds = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
+    dth = _rotation_angles_deg(T)
+    # Path parameter: tip travel plus rotation (1 mm ~ 1°), plus a little joint motion so it always grows.
+    u = np.concatenate([[0.0], np.cumsum(ds + dth + 1e-3 * np.abs(np.diff(q_path, axis=0)).sum(1))])
+    u /= u[-1]
+    path = _TipAugmentedPath(setup, u, q_path)
+    nq = q_path.shape[1]
+    vmax = np.concatenate([setup.velocity_limit * limits.joint_velocity_scale,
+                           [limits.tip_mm_s, limits.angular_deg_s]])
+    amax = np.concatenate([setup.acceleration_limit * limits.joint_acceleration_scale, [1e9, 1e9]])
+    pc_vel = constraint.JointVelocityConstraint(np.column_stack([-vmax, vmax]))
+    pc_acc = constraint.JointAccelerationConstraint(np.column_stack([-amax, amax]))
+    n_grid = int(np.clip(8 * len(u), 100, 8000))
+    instance = algo.TOPPRA([pc_vel, pc_acc], path, gridpoints=np.linspace(0, 1, n_grid),
+                           parametrizer="ParametrizeConstAccel")
+    timed = instance.compute_trajectory(0.0, 0.0)
+    if timed is None:
+        raise EndoNavError("time parameterization failed: the path is infeasible under the joint limits")
+    duration = float(timed.duration)
+
+    dt = 1.0 / rate_hz
+    stretch = 1.0
+    for _ in range(5):
+        # Sample the (possibly stretched) trajectory on the uniform control grid and check by FK.
+        n = int(np.ceil(duration * stretch / dt)) + 1
+        times = np.arange(n) * dt
+        t_orig = np.minimum(times / stretch, duration)
+        q = timed(t_orig)[:, :nq]
+        qd = timed(t_orig, 1)[:, :nq] / stretch
+        q[-1], qd[-1] = q_path[-1], 0.0
+        v_tip, w = tip_speeds(setup, times, q)
+        ratio = max(v_tip.max() / limits.tip_mm_s, w.max() / limits.angular_deg_s,
+                    float((np.abs(qd) / (setup.velocity_limit * limits.joint_velocity_scale)).max()))
+        if ratio <= 1.0:
+            break
+        stretch *= ratio * 1.01
+    stats = {
+        "duration_s": float(times[-1]),
+        "limits": limits.to_json(),
+        "toppra_duration_s": duration,
+        "time_stretch": stretch,
+        "max_tip_speed_mm_s": float(v_tip.max()),
+        "max_angular_speed_deg_s": float(w.max()),
+        "max_joint_velocity_fraction": float((np.abs(qd) / setup.velocity_limit).max()),
+        "path_length_mm": float(ds.sum()),
+        "rotation_deg": float(dth.sum()),
+        "rate_hz": rate_hz,
+    }
+    return JointTrajectory(times, q, qd, names, stats)
+
+
+def pose_errors_along(setup: RobotSetup, q: np.ndarray, world_T_tip_ref: np.ndarray) -> tuple[float, float]:
+    """Largest position (mm) / rotation (°) gap between FK of ``q`` (N, nq) and reference frames (N, 4, 4)."""
+    T = forward_kinematics_mm(setup, q)
+    d_mm = np.linalg.norm(T[:, :3, 3] - world_T_tip_ref[:, :3, 3], axis=1).max()
+    ang = [np.rad2deg(np.linalg.norm(pin.log3(a[:3, :3].T @ b[:3, :3]))) for a, b in zip(T, world_T_tip_ref)]
+    return float(d_mm), float(max(ang))

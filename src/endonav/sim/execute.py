@@ -1,0 +1,144 @@
+"""Kinematic execution of a timed joint trajectory at a fixed control rate.
+
+The simulated arm tracks the commanded joint positions exactly (kinematic
+simulation); what is logged is the robot's own state, and the tip pose is
+computed from it by forward kinematics, not copied from the plan. A
+:class:`~endonav.sim.monitor.SafetyMonitor` checks every step and the run
+stops at the first violation.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from endonav.endoscope.scope import ScopePose
+from endonav.robot.model import RobotSetup, forward_kinematics_mm
+from endonav.robot.timing import JointTrajectory
+from endonav.sim.monitor import SafetyMonitor, SafetyViolation
+
+DEFAULT_RATE_HZ = 100.0
+
+
+@dataclass(frozen=True, eq=False)
+class ExecutionLog:
+    """What the robot did during one pass.
+
+    Attributes
+    ----------
+    name : str
+        Pass name.
+    side : str
+    times : ndarray, shape (T,)
+        Control step times (s).
+    q, qd : ndarray, shape (T, nq)
+        Joint positions / velocities reached.
+    world_T_tip_mm : ndarray, shape (T, 4, 4)
+        Tip frames by forward kinematics (world mm).
+    optics_deg : float
+    rate_hz : float
+    planned_duration_s : float
+        Duration of the commanded trajectory.
+    stop : SafetyViolation or None
+        Why the run stopped early, if it did.
+    """
+
+    name: str
+    side: str
+    times: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    world_T_tip_mm: np.ndarray
+    optics_deg: float
+    rate_hz: float
+    planned_duration_s: float
+    stop: SafetyViolation | None = None
+
+    @property
+    def completed(self) -> bool:
+        return self.stop is None
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.times[-1] - self.times[0]) if len(self.times) else 0.0
+
+    @property
+    def p_tip_mm(self) -> np.ndarray:
+        """Tip positions, shape (T, 3)."""
+        return self.world_T_tip_mm[:, :3, 3]
+
+    def poses(self, every: int = 1) -> list[ScopePose]:
+        """Executed scope poses (every ``every``-th step)."""
+        return [ScopePose.from_matrix(T, self.optics_deg) for T in self.world_T_tip_mm[::every]]
+
+    def tip_speed_mm_s(self) -> np.ndarray:
+        """Tip speed between steps, shape (T-1,)."""
+        return np.linalg.norm(np.diff(self.p_tip_mm, axis=0), axis=1) / np.diff(self.times)
+
+    def to_json(self) -> dict:
+        """Summary (the arrays go to the ``.npz``)."""
+        v = self.tip_speed_mm_s() if len(self.times) > 1 else np.zeros(1)
+        return {
+            "name": self.name, "side": self.side, "completed": self.completed,
+            "steps": int(len(self.times)), "rate_hz": self.rate_hz,
+            "executed_duration_s": self.duration_s, "planned_duration_s": self.planned_duration_s,
+            "tip_path_length_mm": float(np.linalg.norm(np.diff(self.p_tip_mm, axis=0), axis=1).sum()),
+            "max_tip_speed_mm_s": float(v.max()),
+            "start_tip_mm": self.p_tip_mm[0].tolist(), "end_tip_mm": self.p_tip_mm[-1].tolist(),
+            "stop": self.stop.to_json() if self.stop else None,
+        }
+
+    def save(self, out_dir: Path | str, stem: str = "execution") -> tuple[Path, Path]:
+        """Write ``<stem>.npz`` (times, q, qd, world_T_tip_mm) and ``<stem>.json`` (summary)."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        npz = out / f"{stem}.npz"
+        np.savez_compressed(npz, times=self.times, q=self.q, qd=self.qd, world_T_tip_mm=self.world_T_tip_mm)
+        js = out / f"{stem}.json"
+        js.write_text(json.dumps(self.to_json(), indent=1))
+        return npz, js
+
+
+def execute(setup: RobotSetup, trajectory: JointTrajectory, monitor: SafetyMonitor | None = None, *,
+            rate_hz: float = DEFAULT_RATE_HZ, name: str = "", side: str = "", optics_deg: float = 0.0,
+            ) -> ExecutionLog:
+    """Run a joint trajectory kinematically, checking every control step.
+
+    Parameters
+    ----------
+    setup : RobotSetup
+    trajectory : JointTrajectory
+    monitor : SafetyMonitor, optional
+        Stops the run at its first violation (the violating step is logged).
+    rate_hz : float
+        Control rate.
+
+    Returns
+    -------
+    ExecutionLog
+    """
+    dt = 1.0 / rate_hz
+    n = int(np.floor(trajectory.duration / dt + 1e-9)) + 1
+    times = np.arange(n) * dt
+    if times[-1] < trajectory.duration - 1e-9:
+        times = np.append(times, trajectory.duration)
+    q_cmd, qd_cmd = trajectory.sample(times)
+    q_cmd, qd_cmd = np.atleast_2d(q_cmd), np.atleast_2d(qd_cmd)
+    data = setup.model.createData()
+    tips = np.empty((len(times), 4, 4))
+    stop = None
+    last = len(times) - 1
+    for k in range(len(times)):
+        # Kinematic simulation: the arm reaches the commanded state; the tip comes from its FK.
+        tips[k] = forward_kinematics_mm(setup, q_cmd[k], data)
+        if monitor is not None:
+            stop = monitor.check(k, float(times[k]), q_cmd[k], tips[k], qd_cmd[k])
+            if stop is not None:
+                last = k
+                break
+    sl = slice(0, last + 1)
+    return ExecutionLog(name, side, times[sl], q_cmd[sl], qd_cmd[sl], tips[sl], optics_deg, rate_hz,
+                        trajectory.duration, stop)

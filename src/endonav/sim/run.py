@@ -1,0 +1,287 @@
+"""From a plan to an executed, monitored, observed run: IK → TOPP-RA → execution → camera.
+
+:func:`run_pass` does one pose trajectory; :func:`execute_plan` a whole plan
+(base placement once for both nostrils, then every pass in order, each pass
+warm-started from where the last one ended) and writes the results.
+
+Output directory layout (``execute_plan(..., out_dir)``)::
+
+    report.json                  placement, robot, per-pass summaries, total time
+    pass_<k>/joint_trajectory.json   timed joint trajectory (times, q, qd)
+    pass_<k>/execution.npz|.json     executed joint states, FK tip frames, times; summary
+    pass_<k>/observations.npz        camera observations along the run (if observed)
+    pass_<k>/frames/frame_<step>.png rendered frames (with ``frames=True``)
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from endonav.endoscope.scope import Endoscope, ScopePose
+from endonav.errors import EndoNavError
+from endonav.robot.ik import IKOptions, IKTrajectory, solve_trajectory
+from endonav.robot.model import RobotSetup, load_robot
+from endonav.robot.placement import BasePlacement, place_base
+from endonav.robot.timing import JointTrajectory, SpeedLimits, time_parameterize
+from endonav.robot.trajectory import load_plan
+from endonav.sim.execute import DEFAULT_RATE_HZ, ExecutionLog, execute
+from endonav.sim.monitor import SafetyLimits, SafetyMonitor
+
+#: Pose trajectories are densified to at most this tip step / rotation step before IK.
+DENSIFY_MM, DENSIFY_DEG = 1.0, 1.0
+
+
+def densify(poses: list[ScopePose], max_step_mm: float = DENSIFY_MM,
+            max_step_deg: float = DENSIFY_DEG) -> tuple[list[ScopePose], np.ndarray]:
+    """Insert poses so consecutive ones differ by at most ``max_step_mm`` / ``max_step_deg``.
+
+    Tip positions are interpolated linearly and orientations by slerp, so the
+    shaft pivots smoothly between planned poses.
+
+    Returns
+    -------
+    poses : list of ScopePose
+    source_index : ndarray of int, shape (M,)
+        For each dense pose, the planned pose it ends at (the planned poses
+        themselves are kept).
+    """
+    out, src = [poses[0]], [0]
+    for i in range(1, len(poses)):
+        a, b = poses[i - 1], poses[i]
+        Ra, Rb = a.world_T_tip[:3, :3], b.world_T_tip[:3, :3]
+        w = pin.log3(_orthonormal(Ra.T @ Rb))
+        n = int(np.ceil(max(np.linalg.norm(b.position_mm - a.position_mm) / max_step_mm,
+                            np.rad2deg(np.linalg.norm(w)) / max_step_deg, 1.0)))
+        for k in range(1, n):
+            t = k / n
+            R = Ra @ pin.exp3(w * t)
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R, (1 - t) * a.position_mm + t * b.position_mm
+            out.append(ScopePose.from_matrix(T, b.optics_deg))
+            src.append(i)
+        out.append(b)
+        src.append(i)
+    return out, np.array(src)
+
+
+def _orthonormal(R: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(R)
+    return U @ Vt
+
+
+@dataclass(frozen=True, eq=False)
+class PassResult:
+    """One executed pass.
+
+    Attributes
+    ----------
+    name, side : str
+    n_poses, n_dense : int
+        Planned poses / poses after densification (what IK solved).
+    ik : IKTrajectory
+        Joint solutions of the dense poses.
+    ik_time_s : float
+        Wall time of the IK.
+    trajectory : JointTrajectory
+        The timed trajectory; its duration is the pass's execution time.
+    log : ExecutionLog
+    observations : Observations or None
+    """
+
+    name: str
+    side: str
+    n_poses: int
+    n_dense: int
+    ik: IKTrajectory
+    ik_time_s: float
+    trajectory: JointTrajectory
+    log: ExecutionLog
+    observations: object = None
+
+    @property
+    def completed(self) -> bool:
+        return self.log.completed
+
+    def to_json(self) -> dict:
+        return {
+            "name": self.name, "side": self.side, "poses": self.n_poses, "dense_poses": self.n_dense,
+            "ik": {"time_s": self.ik_time_s, "time_per_pose_ms": 1e3 * self.ik_time_s / max(self.n_dense, 1),
+                   "mean_iterations": float(self.ik.iterations.mean()),
+                   "max_error_mm": float(self.ik.error_mm.max()), "max_error_deg": float(self.ik.error_deg.max()),
+                   "max_joint_step_rad": self.ik.max_joint_step()},
+            "execution_time_s": self.trajectory.duration,
+            "timing": self.trajectory.stats,
+            "execution": self.log.to_json(),
+            "observations": None if self.observations is None else {
+                "frames": len(self.observations.poses), "pixels": len(self.observations),
+                "pixels_per_structure": self.observations.pixel_counts()},
+        }
+
+
+def run_pass(setup: RobotSetup, anatomy, poses: list[ScopePose], side: str, *, name: str = "",
+             endoscope: Endoscope | None = None, q_start: np.ndarray | None = None,
+             limits: SpeedLimits = SpeedLimits(), safety: SafetyLimits = SafetyLimits(),
+             rate_hz: float = DEFAULT_RATE_HZ, ik_options: IKOptions = IKOptions(),
+             observe_fps: float | None = None, intrinsics=None, frames_dir=None) -> PassResult:
+    """IK, time parameterization, monitored execution and (optionally) observation of one pass.
+
+    Parameters
+    ----------
+    setup : RobotSetup
+    anatomy : Anatomy
+    poses : list of ScopePose
+        Planned poses (world mm).
+    side : {"left", "right"}
+    endoscope : Endoscope, optional
+        The scope of this pass (default the mounted one).
+    q_start : ndarray, shape (nq,), optional
+        Where the robot is (warm start of the first IK solve).
+    observe_fps : float, optional
+        Render observations along the executed run at this rate (None: do not).
+
+    Raises
+    ------
+    EndoNavError
+        When IK cannot reach a pose (names the planned pose index and residual).
+    """
+    scope = endoscope or setup.endoscope
+    dense, src = densify(list(poses))
+    t0 = time.perf_counter()
+    try:
+        ik = solve_trajectory(setup, dense, q_start, ik_options)
+    except EndoNavError as exc:
+        m = re.match(r"pose (\d+) (.*)", str(exc))
+        if m:  # name the planned pose, not the dense one
+            raise EndoNavError(f"{name or side + ' pass'}: planned pose {src[int(m.group(1))]} "
+                               f"{m.group(2)}") from None
+        raise
+    ik_time = time.perf_counter() - t0
+    traj = time_parameterize(setup, ik.q, limits, rate_hz)
+    monitor = SafetyMonitor(anatomy, side, scope, setup.q_lower, setup.q_upper, setup.velocity_limit,
+                            setup.joint_names, safety)
+    log = execute(setup, traj, monitor, rate_hz=rate_hz, name=name, side=side, optics_deg=scope.optics_deg)
+    obs = None
+    if observe_fps:
+        from endonav.sim.render import observe_execution
+
+        obs = observe_execution(anatomy, log, observe_fps, intrinsics=intrinsics, frames_dir=frames_dir)
+    return PassResult(name, side, len(poses), len(dense), ik, ik_time, traj, log, obs)
+
+
+@dataclass(frozen=True, eq=False)
+class ExecutionReport:
+    """A whole executed plan.
+
+    Attributes
+    ----------
+    setup : RobotSetup
+    placement : BasePlacement
+    passes : list of PassResult
+    failures : list of dict
+        Passes that could not be executed (IK failure), with the reason.
+    """
+
+    setup: RobotSetup
+    placement: BasePlacement
+    passes: list
+    failures: list = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures and all(p.completed for p in self.passes)
+
+    def to_json(self) -> dict:
+        return {
+            "ok": self.ok,
+            "robot": self.setup.to_json(),
+            "placement": self.placement.to_json(),
+            "passes": [p.to_json() for p in self.passes],
+            "failures": self.failures,
+            "execution_time_s": {p.name: p.trajectory.duration for p in self.passes},
+            "total_execution_time_s": float(sum(p.trajectory.duration for p in self.passes)),
+        }
+
+
+def execute_plan(anatomy, plan, out_dir: Path | str | None = None, *, setup: RobotSetup | None = None,
+                 world_T_base_mm: np.ndarray | None = None, patient_position: str = "supine",
+                 limits: SpeedLimits = SpeedLimits(), safety: SafetyLimits = SafetyLimits(),
+                 rate_hz: float = DEFAULT_RATE_HZ, observe_fps: float | None = 2.0, frames: bool = False,
+                 intrinsics=None, progress=None) -> ExecutionReport:
+    """Execute every pass of a plan on the simulated robot, monitored, and save the results.
+
+    Parameters
+    ----------
+    anatomy : Anatomy
+    plan : path, JSON text, dict, list, PoseTrajectory or plan object
+        See :func:`endonav.robot.trajectory.load_plan`.
+    out_dir : path, optional
+        Where to write the results (nothing is written when None).
+    setup : RobotSetup, optional
+        Robot (default the Panda holding the plan's scope).
+    world_T_base_mm : ndarray, shape (4, 4), optional
+        User-given base pose; default chosen by :func:`endonav.robot.placement.place_base`.
+    patient_position : {"supine", "upright"}
+        For the automatic placement.
+    limits, safety : SpeedLimits, SafetyLimits
+    rate_hz : float
+        Control rate.
+    observe_fps : float or None
+        Camera frame rate along the executed runs (None: no observations).
+    frames : bool
+        Also save rendered PNG frames (needs ``out_dir`` and ``observe_fps``).
+    progress : callable(str), optional
+        Called with a line of text as each stage proceeds.
+
+    Returns
+    -------
+    ExecutionReport
+    """
+    passes = load_plan(plan)
+    if not passes:
+        raise EndoNavError("the plan has no passes")
+    say = progress or (lambda msg: None)
+    first_scope = passes[0][1].scope
+    if setup is None:
+        setup = load_robot(endoscope=first_scope)
+    sides = tuple(s for s in ("left", "right") if s in anatomy.nostrils)
+    say("choosing the robot base" if world_T_base_mm is None else "checking the given robot base")
+    setup, placement = place_base(setup, anatomy, sides=sides, patient_position=patient_position,
+                                  world_T_base_mm=world_T_base_mm)
+    say(f"base: {placement.description} (reaches {placement.reached}/{placement.total} test poses, "
+        f"joint margin {100 * placement.min_margin:.0f}%)")
+    out = Path(out_dir) if out_dir is not None else None
+    results, failures, q = [], [], None
+    for k, (name, traj) in enumerate(passes, start=1):
+        say(f"pass {k}/{len(passes)} ({name}): IK, timing, execution")
+        frames_dir = out / f"pass_{k}" / "frames" if (out is not None and frames) else None
+        try:
+            r = run_pass(setup, anatomy, list(traj.poses), traj.side, name=name, endoscope=traj.scope,
+                         q_start=q, limits=limits, safety=safety, rate_hz=rate_hz, observe_fps=observe_fps,
+                         intrinsics=intrinsics, frames_dir=frames_dir)
+        except EndoNavError as exc:
+            failures.append({"pass": k, "name": name, "side": traj.side, "reason": str(exc)})
+            say(f"pass {k} failed: {exc}")
+            continue
+        results.append(r)
+        q = r.log.q[-1]
+        status = "done" if r.completed else r.log.stop.message()
+        say(f"pass {k}: {r.trajectory.duration:.1f} s, {status}")
+        if out is not None:
+            d = out / f"pass_{k}"
+            d.mkdir(parents=True, exist_ok=True)
+            (d / "joint_trajectory.json").write_text(json.dumps(r.trajectory.to_json()))
+            r.log.save(d)
+            if r.observations is not None:
+                r.observations.save(d / "observations.npz")
+    report = ExecutionReport(setup, placement, results, failures)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "report.json").write_text(json.dumps(report.to_json(), indent=1))
+    return report
