@@ -38,7 +38,7 @@ from endonav.anatomy.ontology import STRUCTURES
 from endonav.scene.buckets import AXES, DIRECTIONS, MAGNITUDE_ORDER
 
 # Literal types built from the shared tables, so the schema lists every legal value.
-StructureName = Literal[tuple(n for n in STRUCTURES if n != "exterior")]  # type: ignore[valid-type]
+StructureName = Literal[tuple(n for n in STRUCTURES if n not in ("exterior", "nostril"))]  # type: ignore[valid-type]
 DirectionName = Literal[tuple(DIRECTIONS)]  # type: ignore[valid-type]
 MagnitudeName = Literal[tuple(MAGNITUDE_ORDER)]  # type: ignore[valid-type]
 
@@ -134,6 +134,10 @@ class ObjectiveList(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     objectives: list[Objective] = Field(description="Objectives in the order the surgeon gave them.")
+    rejection: Optional[str] = Field(
+        description="Null when the command is carried out; otherwise a one-line reason why not "
+        "(objectives must then be empty)."
+    )
 
 
 def objective_json_schema() -> dict:

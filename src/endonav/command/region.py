@@ -7,7 +7,12 @@ each bucket to its normalized interval and scales it by the cavity radii.
 The rule (in "bucket steps": the signed ordinal of a bucket along its axis,
 from −4 = ``extremely_<negative end>`` through 0 = ``center`` to
 +4 = ``extremely_<positive end>``), applied to the structure's location in its
-cavity frame (the scene graph's normalized signed ``location``):
+cavity frame (:meth:`endonav.command.validate.SceneView.location`: the
+structure's ellipsoid centre projected on the cavity axes and normalized by
+the cavity radii; the scene graph's ``location`` descriptor, the surface point
+closest to the cavity centre, is used only when the frames are missing, since
+for large structures such as the inferior turbinate that point collapses onto
+the cavity centre):
 
 * ``EN``: one step toward the entry (the scope looks forward along the
   corridor, so it stands in front of what it looks at);
@@ -37,15 +42,16 @@ from endonav.command.objective import Region
 from endonav.scene.buckets import AXES, DIRECTIONS, MAGNITUDE_ORDER, bucket_of, parse_bucket
 
 TYPICAL_LOCATIONS: dict[str, dict[str, float]] = {
-    "nasal_cavity": {"EN": 0.0, "LS": 0.0, "RF": 0.0},
-    "septum": {"EN": 0.0, "LS": 0.7, "RF": 0.0},
-    "inferior_turbinate": {"EN": -0.2, "LS": -0.45, "RF": 0.45},
-    "middle_turbinate": {"EN": 0.1, "LS": -0.25, "RF": -0.4},
-    "inferior_meatus": {"EN": -0.2, "LS": -0.7, "RF": 0.7},
-    "middle_meatus": {"EN": 0.0, "LS": -0.5, "RF": -0.1},
-    "choana": {"EN": 0.75, "LS": 0.1, "RF": 0.2},
-    "nasopharynx": {"EN": 0.9, "LS": 0.4, "RF": 0.1},
-    "eustachian_tube": {"EN": 0.9, "LS": -0.2, "RF": 0.2},
+    # Ellipsoid-centre locations measured on phantom heads 0 and 3 (both sides), rounded.
+    "nasal_cavity": {"EN": 0.0, "LS": 0.13, "RF": -0.11},
+    "septum": {"EN": -0.1, "LS": 0.78, "RF": -0.13},
+    "inferior_turbinate": {"EN": 0.05, "LS": -0.49, "RF": 0.0},
+    "middle_turbinate": {"EN": -0.2, "LS": -0.2, "RF": -0.65},
+    "inferior_meatus": {"EN": 0.08, "LS": -0.43, "RF": 0.39},
+    "middle_meatus": {"EN": -0.17, "LS": -0.4, "RF": -0.45},
+    "nasopharynx": {"EN": 1.05, "LS": 0.95, "RF": 0.26},
+    "eustachian_tube": {"EN": 1.0, "LS": -0.53, "RF": 0.24},
+    "choana": {"EN": 0.79, "LS": 0.2, "RF": 0.18},
 }
 """Atlas: structure → typical signed normalized location in its cavity frame (used without a head)."""
 

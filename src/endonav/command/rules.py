@@ -198,6 +198,16 @@ def _screen(items: list[Match | Token], scene: SceneView) -> None:
         raise reject("not_in_head", f"there is no {absent[0].lexeme.value} in this head", scene)
 
 
+def screen(text: str, scene: SceneView) -> None:
+    """The safety screen alone (empty text, overrides, distances, actions, anatomy outside the nose).
+
+    Used before the LLM agent so no model is asked to do what endonav refuses.
+    """
+    if not text or not text.strip():
+        raise reject("empty", "empty command", scene)
+    _screen(_resolve_context(match_phrases(tokenize(text))), scene)
+
+
 def _split_clauses(items: list[Match | Token]) -> list[list[Match | Token]]:
     clauses: list[list[Match | Token]] = [[]]
     for it in items:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import lru_cache
 
 from endonav.anatomy.ontology import SIDES, STRUCTURES
 from endonav.command.objective import Objective
@@ -53,11 +54,14 @@ class SceneView:
     atlas : bool
         True when built from :data:`endonav.command.region.TYPICAL_LOCATIONS`
         (no head given).
+    description_text : str
+        The scene graph's own whole-head description, when it has one.
     """
 
     locations: dict[tuple[str, str], dict[str, float]]
     texts: tuple[str, ...] = ()
     atlas: bool = False
+    description_text: str = ""
 
     @classmethod
     def from_scene(cls, scene) -> "SceneView":
@@ -67,31 +71,24 @@ class SceneView:
         data = scene.to_json() if hasattr(scene, "to_json") else scene
         if not isinstance(data, Mapping) or "structures" not in data:
             raise TypeError("expected a SceneGraph or its to_json() dict with a 'structures' list")
+        cavities = data.get("cavities") or {}
         locations: dict[tuple[str, str], dict[str, float]] = {}
         texts: list[str] = []
         for s in data["structures"]:
             name = s["structure"]
-            loc = {axis: float(s["location"][axis]) for axis in AXES}
             sides = SIDES if s.get("side") is None else (s["side"],)
             for side in sides:
-                locations.setdefault((name, side), loc)
+                locations.setdefault((name, side), _centre_location(s, cavities.get(side)))
             if s.get("text"):
                 texts.append(str(s["text"]))
-        return cls(locations=locations, texts=tuple(texts))
+        description = scene.description() if callable(getattr(scene, "description", None)) else ""
+        return cls(locations=locations, texts=tuple(texts), description_text=description)
 
     @classmethod
     def atlas_view(cls) -> "SceneView":
         """The ontology-level scene: every inspection target on both sides at its typical location."""
-        from endonav.command.region import TYPICAL_LOCATIONS
+        return _atlas_view()
 
-        locations = {(name, side): dict(loc) for name, loc in TYPICAL_LOCATIONS.items() for side in SIDES}
-        texts = []
-        for (name, side), loc in locations.items():
-            info = STRUCTURES[name]
-            who = f"The {side} {info.display}" if info.sided else f"The {info.display} (seen from the {side} side)"
-            where = ", ".join(phrase(axis, loc[axis]) for axis in AXES)
-            texts.append(f"{who} typically lies {where} relative to the {side} nasal-cavity center.")
-        return cls(locations=locations, texts=tuple(texts), atlas=True)
 
     def has(self, structure: str, side: str | None) -> bool:
         """True when the structure exists on that side (shared ones: seen from that side)."""
@@ -122,12 +119,38 @@ class SceneView:
         return ", ".join(parts)
 
     def description(self) -> str:
-        """The scene description (one sentence per structure) for the LLM prompt."""
-        return "\n".join(self.texts)
+        """The scene description for the LLM prompt (the graph's own text, else one sentence per structure)."""
+        return self.description_text or "\n".join(self.texts)
 
     def capabilities(self) -> str:
         """The one-line list of what endonav can do on this head (ends every rejection)."""
         return f"I can inspect: {self.available_text()}; {MOTIONS_HELP}"
+
+
+@lru_cache(maxsize=1)
+def _atlas_view() -> SceneView:
+    from endonav.command.region import TYPICAL_LOCATIONS
+
+    locations = {(name, side): dict(loc) for name, loc in TYPICAL_LOCATIONS.items() for side in SIDES}
+    texts = []
+    for (name, side), loc in locations.items():
+        info = STRUCTURES[name]
+        who = f"The {side} {info.display}" if info.sided else f"The {info.display} (seen from the {side} side)"
+        where = ", ".join(phrase(axis, loc[axis]) for axis in AXES)
+        texts.append(f"{who} typically lies {where} relative to the {side} nasal-cavity center.")
+    return SceneView(locations=locations, texts=tuple(texts), atlas=True)
+
+
+def _centre_location(node: Mapping, cavity: Mapping | None) -> dict[str, float]:
+    """Normalized cavity-frame coordinates of a node's ellipsoid centre (its ``location`` without frames)."""
+    if cavity is not None and node.get("center_mm") is not None:
+        d = [float(a) - float(b) for a, b in zip(node["center_mm"], cavity["center_mm"])]
+        out = {}
+        for axis in AXES:
+            a = cavity["axes"][axis]
+            out[axis] = sum(x * y for x, y in zip(d, a)) / float(cavity["radii_mm"][axis])
+        return out
+    return {axis: float(node["location"][axis]) for axis in AXES}
 
 
 def reject(category: str, reason: str, scene: SceneView) -> CommandRejected:
