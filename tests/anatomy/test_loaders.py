@@ -286,18 +286,40 @@ def test_detect_units_ranges():
         detect_units(1.0)
 
 
-def test_nostril_meshes_give_the_nostrils(tmp_path, synth_anatomy):
+def fan_disk(center, radius, normal_axis=1, n=24):
+    """An open disk patch (triangle fan) perpendicular to a world axis."""
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = np.zeros((n, 3))
+    a, b = [i for i in range(3) if i != normal_axis]
+    ring[:, a], ring[:, b] = radius * np.cos(t), radius * np.sin(t)
+    verts = np.vstack([[0, 0, 0], ring]) + center
+    faces = np.array([[0, 1 + i, 1 + (i + 1) % n] for i in range(n)])
+    return trimesh.Trimesh(verts, faces, process=False)
+
+
+def test_nostril_patch_gives_the_nostril(tmp_path, synth_anatomy):
     d = export_dir(synth_anatomy, tmp_path / "meshes")
-    disk = trimesh.creation.cylinder(radius=3.0, height=0.01, sections=24)
-    disk.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
-    disk.apply_translation([-7.0, 80.0, 20.0])
-    disk.export(str(d / "nostril_left.stl"))
+    fan_disk([-7.0, 80.0, 20.0], 3.0).export(str(d / "nostril_left.stl"))
     anatomy = load_mesh_dir(d, voxel_mm=1.0)
     n = anatomy.nostrils["left"]
     assert np.allclose(n.center_mm, [-7.0, 80.0, 20.0], atol=0.05)
     assert np.allclose(n.normal, [0, 1, 0], atol=1e-6)  # outward: away from the cavity
     assert np.allclose(np.linalg.norm(n.outline_mm - n.center_mm, axis=1), 3.0, atol=0.05)
     assert anatomy.source["nostrils"]["right"] == "detected from the cavity"
+    assert not anatomy.has("nostril", "left")  # an opening, not a volume
+
+
+def test_closed_nostril_mesh_is_a_vestibule(tmp_path, synth_anatomy):
+    d = export_dir(synth_anatomy, tmp_path / "meshes")
+    tube = trimesh.creation.cylinder(radius=3.0, segment=[[7.0, 79.0, 22.0], [7.0, 86.0, 22.0]], sections=32)
+    tube.export(str(d / "nostril_right.stl"))
+    anatomy = load_mesh_dir(d, voxel_mm=1.0)
+    assert anatomy.has("nostril", "right") and anatomy.entry("nostril", "right").kind == "air"
+    n = anatomy.nostrils["right"]
+    # the opening is the vestibule's far end, facing away from the cavity
+    assert n.normal @ [0, 1, 0] > 0.95
+    assert np.allclose(n.center_mm[[0, 2]], [7.0, 22.0], atol=0.6) and 84.0 <= n.center_mm[1] <= 86.5
+    assert 4.0 <= np.ptp(n.outline_mm[:, 0]) <= 7.5
 
 
 def test_mesh_with_a_small_hole_is_repaired(tmp_path, synth_anatomy):

@@ -213,7 +213,14 @@ def load_mesh_dir(directory: str | Path, voxel_mm: float = 0.5, units: str | Non
             raise EndoNavError(f"{d} has two meshes for {key}: {names[key]} and {f.name}")
         raw[key] = _read_mesh(f)
         names[key] = f.name
-    solids = {k: m for k, m in raw.items() if parse_structure_key(k)[0] != "nostril"}
+    # a nostril given as an open patch is the opening itself; a closed nostril mesh is the vestibule
+    patches = {}
+    for k in [k for k in raw if parse_structure_key(k)[0] == "nostril"]:
+        m = raw[k].copy()
+        m.merge_vertices()
+        if not m.is_watertight:
+            patches[k] = raw[k]
+    solids = {k: m for k, m in raw.items() if k not in patches}
     if not solids:
         raise EndoNavError(f"{d} has only nostril meshes; it needs at least the nasal cavities")
     bounds = np.array([m.bounds for m in solids.values()])
@@ -259,8 +266,8 @@ def load_mesh_dir(directory: str | Path, voxel_mm: float = 0.5, units: str | Non
     nostrils = {}
     for side in SIDES:
         key = f"nostril_{side}"
-        if key in raw:
-            pts = raw[key].vertices * scale
+        if key in patches:
+            pts = patches[key].vertices * scale
             cav = closed.get(f"nasal_cavity_{side}")
             hint = pts.mean(0) - cav.centroid if cav is not None else ANTERIOR
             nostrils[side] = opening_from_points(side, pts, hint)
@@ -283,8 +290,9 @@ def load_mesh_dir(directory: str | Path, voxel_mm: float = 0.5, units: str | Non
         "scale_to_mm": scale,
         "voxel_mm": voxel_mm,
         "repaired": repaired,
-        "nostrils": {s: ("from " + names[f"nostril_{s}"] if f"nostril_{s}" in raw else "detected from the cavity")
-                     for s in SIDES},
+        "nostrils": {s: ("from the patch " + names[f"nostril_{s}"] if f"nostril_{s}" in patches
+                         else "from the vestibule " + names[f"nostril_{s}"] if f"nostril_{s}" in raw
+                         else "detected from the cavity") for s in SIDES},
         "missing": missing,
         "warnings": notes,
     }

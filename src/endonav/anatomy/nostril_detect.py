@@ -95,6 +95,37 @@ def _voxel_corner_offsets(affine: np.ndarray) -> np.ndarray:
     return signs @ np.asarray(affine)[:3, :3].T
 
 
+def _opening_of_nostril_label(nmask: np.ndarray, cavity: np.ndarray, affine: np.ndarray, side: Side,
+                              depth_mm: float, exterior: np.ndarray | None = None) -> Nostril:
+    """Opening of a labelled nostril (vestibule) region: its end away from the cavity.
+
+    With a labelled exterior (air outside the face), the opening is the
+    vestibule's interface with it. Otherwise the vestibule's axis runs from
+    where it meets the cavity to its centroid, and the opening is the section
+    ``depth_mm`` thick at the far end of that axis.
+    """
+    to_world = lambda ijk: ijk @ affine[:3, :3].T + affine[:3, 3]  # noqa: E731
+    pts = to_world(np.argwhere(nmask).astype(float))
+    if exterior is not None and exterior.any():
+        rim = nmask & ndimage.binary_dilation(exterior)
+        if rim.sum() >= 3:
+            rim_pts = to_world(np.argwhere(rim).astype(float))
+            return opening_from_points(side, rim_pts, rim_pts.mean(0) - pts.mean(0))
+    contact = nmask & ndimage.binary_dilation(cavity, structure=np.ones((3, 3, 3), bool))
+    if contact.any():
+        axis = pts.mean(0) - to_world(np.argwhere(contact).astype(float)).mean(0)
+    else:
+        axis = ANTERIOR.copy()
+    if np.linalg.norm(axis) < 1e-6:
+        axis = ANTERIOR.copy()
+    axis /= np.linalg.norm(axis)
+    s = pts @ axis
+    distal = pts[s >= s.max() - depth_mm]
+    corners = (distal[:, None, :] + _voxel_corner_offsets(affine)[None]).reshape(-1, 3)
+    corners = corners - np.outer(corners @ axis - (s.max() - 0.5 * depth_mm), axis)  # onto the plane
+    return opening_from_points(side, corners, axis, normal=axis)
+
+
 def detect_nostril(labels: np.ndarray, affine: np.ndarray, label_table, side: Side, *,
                    depth_mm: float = 3.0, min_area_mm2: float = 7.0) -> Nostril:
     """The anterior opening of one side's nasal cavity.
@@ -124,15 +155,10 @@ def detect_nostril(labels: np.ndarray, affine: np.ndarray, label_table, side: Si
     if nostril_ids:
         nmask = np.isin(labels, nostril_ids)
         if nmask.any():
-            idx = np.argwhere(nmask)
-            pts = idx @ affine[:3, :3].T + affine[:3, 3]
-            if cavity.any():
-                c_cav = np.argwhere(cavity).mean(0) @ affine[:3, :3].T + affine[:3, 3]
-                hint = pts.mean(0) - c_cav
-            else:
-                hint = ANTERIOR
-            corners = (pts[:, None, :] + _voxel_corner_offsets(affine)[None]).reshape(-1, 3)
-            return opening_from_points(side, corners, hint)
+            ext_ids = [e.id for e in table if e.structure == "exterior" and e.side in (side, None)]
+            exterior = np.isin(labels, ext_ids) if ext_ids else None
+            return _opening_of_nostril_label(nmask, cavity, affine, side, depth_mm=min(depth_mm, 1.5),
+                                             exterior=exterior)
     if not cavity.any():
         raise EndoNavError(f"no nostril found on the {side} side: the volume has no {side} nasal cavity label")
     idx = np.argwhere(cavity)
