@@ -213,6 +213,16 @@ def build_free_space(anatomy, side: str, clearance_mm: float, grid_step_mm: floa
             f"(nearest free point is {d:.1f} mm from its centre); expected a thinner scope or a smaller margin")
     _, comp = csgraph.connected_components(g, directed=False)
     keep = np.flatnonzero(comp == comp[entry])
+    # The component must pass the opening: free nodes in the nostril plane inside the outline,
+    # and free nodes beyond it inside the nose (else the scope only fits in the exterior slab).
+    h = (nodes_mm[keep] - nostril.center_mm) @ nostril.normal
+    lattice = float(np.max(stride * spacing))
+    in_plane = keep[np.abs(h) <= lattice]
+    passes = len(in_plane) and nostril.contains(nodes_mm[in_plane]).any() and (h < -2.0 * lattice).any()
+    if not passes:
+        raise EndoNavError(
+            f"the scope does not fit through the {side} nostril with clearance {clearance_mm:.2f} mm; "
+            "expected a thinner scope or a smaller margin")
     remap = np.full(n_all, -1, dtype=np.int64)
     remap[keep] = np.arange(len(keep))
     g = g[keep][:, keep].tocsr()

@@ -137,7 +137,7 @@ class Plan:
         }
 
 
-def _transport_rolls(axes: np.ndarray, roll0: np.ndarray, roll_goal: np.ndarray) -> np.ndarray:
+def _transport_rolls(axes: np.ndarray, roll0: np.ndarray, roll_goal: np.ndarray, twist: bool = True) -> np.ndarray:
     """Roll references along a sequence of shaft axes: carried over with the least twist, then
     the residual twist at the end spread evenly so the last roll equals ``roll_goal``."""
     n = len(axes)
@@ -151,6 +151,8 @@ def _transport_rolls(axes: np.ndarray, roll0: np.ndarray, roll_goal: np.ndarray)
             r = ROOF_UP - (ROOF_UP @ axes[i]) * axes[i]
             nr = np.linalg.norm(r)
         rolls[i] = r / nr
+    if not twist:
+        return rolls
     # Signed residual twist about the final shaft.
     z = axes[-1]
     g = roll_goal - (roll_goal @ z) * z
@@ -160,6 +162,69 @@ def _transport_rolls(axes: np.ndarray, roll0: np.ndarray, roll_goal: np.ndarray)
         for i in range(1, n):
             rolls[i] = rotate_about(rolls[i], axes[i], twist * i / (n - 1))
     return rolls
+
+
+def _frame(pose: ScopePose) -> np.ndarray:
+    z, y = pose.shaft_axis, -pose.roll_up
+    return np.stack([np.cross(y, z), y, z], axis=1)
+
+
+def _rotation_deg(a: ScopePose, b: ScopePose) -> float:
+    R = _frame(a).T @ _frame(b)
+    return math.degrees(math.acos(float(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+
+
+def _smooth_rolls(poses: list[ScopePose], max_step_deg: float) -> list[ScopePose]:
+    """Smooth the roll of an angled scope's poses (shafts and ends kept).
+
+    Roll does not move the shaft, so it can be changed freely for comfort: the
+    roll angle relative to a twist-free reference carried along the shafts is
+    unwrapped and Laplacian-smoothed with pinned ends until no step exceeds
+    half ``max_step_deg`` (the limit of repeated smoothing is the even spread).
+    """
+    n = len(poses)
+    if n < 3:
+        return poses
+    axes = np.array([q.shaft_axis for q in poses])
+    ref = _transport_rolls(axes, poses[0].roll_up, poses[0].roll_up - (poses[0].roll_up @ axes[-1]) * axes[-1]
+                           if abs(poses[0].roll_up @ axes[-1]) < 0.999 else ROOF_UP, twist=False)
+    ang = np.array([math.atan2(float(np.cross(ref[i], q.roll_up) @ axes[i]), float(ref[i] @ q.roll_up))
+                    for i, q in enumerate(poses)])
+    ang = np.unwrap(ang)
+    lim = math.radians(0.5 * max_step_deg)
+    for _ in range(2000):
+        if np.abs(np.diff(ang)).max() <= lim:
+            break
+        ang[1:-1] = 0.5 * ang[1:-1] + 0.25 * (ang[:-2] + ang[2:])
+    out = [poses[0]]
+    for i in range(1, n - 1):
+        ru = rotate_about(ref[i], axes[i], float(ang[i]))
+        out.append(ScopePose(poses[i].position_mm, axes[i], ru / np.linalg.norm(ru), poses[i].optics_deg))
+    out.append(poses[-1])
+    return out
+
+
+def _densify(poses: list[ScopePose], max_step_deg: float) -> list[ScopePose]:
+    """Insert poses where consecutive ones rotate by more than ``max_step_deg``.
+
+    Position is interpolated linearly and the tip frame by slerp (in-place
+    roll at the goal for a short leg that must turn the image a lot).
+    """
+    from scipy.spatial.transform import Rotation, Slerp
+
+    out = [poses[0]]
+    for a, b in zip(poses[:-1], poses[1:]):
+        step = _rotation_deg(a, b)
+        m = int(math.ceil(step / max_step_deg))
+        if m > 1:
+            sl = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([_frame(a), _frame(b)])))
+            for t in np.arange(1, m) / m:
+                R = sl([t]).as_matrix()[0]
+                p = a.position_mm + t * (b.position_mm - a.position_mm)
+                out.append(ScopePose(p, R[:, 2] / np.linalg.norm(R[:, 2]), -R[:, 1] / np.linalg.norm(R[:, 1]),
+                                     a.optics_deg))
+        out.append(b)
+    return out
 
 
 def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: Endoscope | None = None,
@@ -240,7 +305,10 @@ def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: E
         rolls = _transport_rolls(axes, start.roll_up, goal.roll_up)
         chosen = [ScopePose(wps[i].copy(), axes[i], rolls[i], scope.optics_deg) for i in range(n)]
     chosen[0], chosen[-1] = start, goal
-    traj = PoseTrajectory(tuple(chosen), side, scope.optics_deg, (label,) * n, scope)
+    if scope.optics_deg != 0:
+        chosen = _smooth_rolls(chosen, cfg.max_orientation_step_deg)
+    chosen = _densify(chosen, 0.8 * cfg.max_orientation_step_deg)
+    traj = PoseTrajectory(tuple(chosen), side, scope.optics_deg, (label,) * len(chosen), scope)
     times["dp"] = time.perf_counter() - t
 
     t = time.perf_counter()

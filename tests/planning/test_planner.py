@@ -1,0 +1,89 @@
+import numpy as np
+import pytest
+
+from endonav.endoscope.scope import Endoscope
+from endonav.errors import EndoNavError
+from endonav.planning.pass_plan import entry_axis, plan_pass
+from endonav.planning.planner import PlannerConfig, plan_to_pose
+from endonav.planning.safety import UnsafePlanError
+from endonav.planning.targets import look_at_goal
+
+from .checks import assert_trajectory_safe
+from .conftest import D_MIN
+
+
+@pytest.fixture(scope="module")
+def goal(tube, scope0):
+    return look_at_goal(tube, "left", [-6.0, -35.0, 12.0], [-14.0, -15.0, 2.0], scope0, D_MIN)
+
+
+def test_plan_reaches_goal_safely(tube, scope0, goal):
+    ent = entry_axis(tube, "left", scope0, D_MIN)
+    plan = plan_to_pose(tube, "left", ent.inside, goal, scope0)
+    poses = plan.poses
+    assert np.allclose(poses[0].position_mm, ent.inside.position_mm)
+    assert np.allclose(poses[-1].position_mm, goal.position_mm)
+    assert np.allclose(poses[-1].shaft_axis, goal.shaft_axis) and np.allclose(poses[-1].roll_up, goal.roll_up)
+    assert plan.safety.ok
+    assert plan.smoothed_length_mm <= plan.raw_length_mm + 1e-9
+    steps = np.linalg.norm(np.diff(plan.waypoints_mm, axis=0), axis=1)
+    assert steps.max() <= 1.0 + 1e-9
+    assert plan.safety.max_orientation_step_deg <= 15.0
+    assert_trajectory_safe(tube, "left", poses, scope0.radius_mm, D_MIN)
+    d = plan.to_json()
+    assert set(d["timings_s"]) >= {"freespace", "astar", "smoothing", "proposals", "dp", "safety", "total"}
+
+
+def test_angled_scope_plan(tube):
+    sc = Endoscope(optics_deg=30.0)
+    g = look_at_goal(tube, "left", [-6.0, -35.0, 12.0], [-14.0, -15.0, 2.0], sc, D_MIN)
+    ent = entry_axis(tube, "left", sc, D_MIN)
+    plan = plan_to_pose(tube, "left", ent.inside, g, sc)
+    assert plan.safety.ok and max(plan.n_candidates[1:-1]) > 1
+    assert np.allclose(plan.poses[-1].forward, g.forward)
+
+
+def test_pass_plan_enters_and_exits_on_the_nostril_axis(tube, scope0, goal):
+    g2 = look_at_goal(tube, "left", [-6.0, -20.0, 6.0], [-14.0, -20.0, 2.0], scope0, D_MIN)
+    pp = plan_pass(tube, "left", [goal, g2], scope0, names=["a", "b"])
+    t = pp.trajectory
+    nos = tube.nostrils["left"]
+    labels = [s[0] for s in t.segments()]
+    assert labels == ["entry", "to:a", "to:b", "to:nostril", "exit"]
+    for k in (0, -1):  # starts and ends outside the face, on the axis
+        assert (t[k].position_mm - nos.center_mm) @ nos.normal > 0
+        assert np.allclose(t[k].shaft_axis, -nos.normal)
+    vi = pp.viewpoint_indices()
+    assert np.allclose(t[vi[0]].position_mm, goal.position_mm) and np.allclose(t[vi[1]].position_mm, g2.position_mm)
+    assert pp.safety.ok
+    assert_trajectory_safe(tube, "left", t.poses, scope0.radius_mm, D_MIN)
+
+
+def test_unreachable_goal_is_a_clear_error(tube, scope0):
+    ent = entry_axis(tube, "left", scope0, D_MIN)
+    right = look_at_goal(tube, "right", [6.0, -20.0, 3.0], [14.0, -20.0, 2.0], scope0, D_MIN)
+    with pytest.raises(EndoNavError, match="not reachable from the left nostril"):
+        plan_to_pose(tube, "left", ent.inside, right, scope0)
+
+
+def test_a_plan_failing_the_safety_check_is_never_returned(tube, scope0, goal, monkeypatch):
+    # Fault injection: a proposer bug that tilts every shaft by 25° must be caught by the independent check.
+    import dataclasses
+
+    import endonav.planning.planner as planner
+    from endonav.viewpoint.orientations import rotate_about
+
+    real = planner.shaft_proposals_batch
+
+    def buggy(*args, **kwargs):
+        out = []
+        for p in real(*args, **kwargs):
+            axes = np.array([rotate_about(a, np.array([1.0, 0.0, 0.0]), np.radians(25)) for a in p.shaft_axes])
+            out.append(dataclasses.replace(p, shaft_axes=axes.reshape(-1, 3)))
+        return out
+
+    monkeypatch.setattr(planner, "shaft_proposals_batch", buggy)
+    ent = entry_axis(tube, "left", scope0, D_MIN)
+    with pytest.raises(UnsafePlanError) as err:
+        plan_to_pose(tube, "left", ent.inside, goal, scope0)
+    assert not err.value.report.ok and "safety check" in str(err.value)

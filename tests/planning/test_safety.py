@@ -1,0 +1,54 @@
+import numpy as np
+import pytest
+
+from endonav.endoscope.scope import ScopePose
+from endonav.planning.safety import check_trajectory
+
+from .conftest import D_MIN
+
+
+def _through_nostril(tube, p, offset=(0.0, 0.0, 0.0)):
+    c = tube.nostrils["left"].center_mm + np.asarray(offset)
+    return ScopePose.from_axis(p, np.asarray(p, float) - c)
+
+
+def test_a_clear_pose_passes(tube, scope0):
+    r = check_trajectory(tube, "left", [_through_nostril(tube, [-8.0, 3.0, 0.5])], scope0, D_MIN)
+    assert r.ok, r.failures
+    assert r.min_tip_clearance_mm >= D_MIN and r.min_shaft_clearance_mm >= D_MIN
+    assert r.max_nostril_excess_mm <= 0
+
+
+def test_shaft_missing_the_nostril_is_flagged(tube, scope0):
+    pose = ScopePose.from_axis([-6.0, -20.0, 15.0], [0.0, -1.0, 0.0])  # crossing at z = 15, above the opening
+    r = check_trajectory(tube, "left", [pose], scope0, D_MIN)
+    assert not r.ok
+    assert r.max_nostril_excess_mm > 5
+    assert r.min_shaft_clearance_mm < 0  # the shaft runs through the tissue in front of the cavity
+    assert r.min_tip_clearance_mm >= D_MIN
+
+
+def test_tip_in_tissue_is_flagged(tube, scope0):
+    r = check_trajectory(tube, "left", [_through_nostril(tube, [-14.0, -15.0, 2.0])], scope0, D_MIN)
+    assert not r.ok and r.min_tip_clearance_mm < 0
+    assert any("tip clearance" in f for f in r.failures)
+
+
+def test_interpolated_motion_between_safe_poses_is_checked(tube, scope0):
+    a, b = [-8.0, -20.0, 12.0], [-8.0, -20.0, -6.0]
+    phi_ends = tube.sdf_at(np.array([a, b]))
+    assert phi_ends.min() >= D_MIN  # both ends are clear...
+    poses = [ScopePose.from_axis(a, [0, -1, 0]), ScopePose.from_axis(b, [0, -1, 0])]
+    r = check_trajectory(tube, "left", poses, scope0, D_MIN)
+    assert r.min_tip_clearance_mm < D_MIN  # ...but the tip sweeps past the turbinate in between
+    assert any("tip clearance" in f for f in r.failures)
+
+
+def test_orientation_step_is_measured_including_roll(tube, scope0):
+    p = [-8.0, 3.0, 0.5]
+    a = _through_nostril(tube, p)
+    rolled = ScopePose(a.position_mm, a.shaft_axis, np.cross(a.shaft_axis, a.roll_up), 0.0)  # 90° roll
+    r = check_trajectory(tube, "left", [a, rolled], scope0, D_MIN, max_orientation_step_deg=15)
+    assert r.max_orientation_step_deg == pytest.approx(90.0, abs=1e-6)
+    assert not r.ok and any("orientation step" in f for f in r.failures)
+    assert r.to_json()["ok"] is False
