@@ -353,3 +353,45 @@ def test_mesh_dir_bad_names_and_files(tmp_path, synth_anatomy):
     (d / "choana_left.stl").write_bytes(gzip.compress(b"garbage") * 3)
     with pytest.raises(EndoNavError, match="choana_left.stl"):
         load_mesh_dir(d)
+
+
+# ------------------------------------------------------------------ the phantom as a user's segmentation
+@pytest.fixture(scope="module")
+def coarse_phantom(demo_head):
+    """The demo phantom at 1 mm (every second voxel), as a user's volume would be."""
+    labels = np.ascontiguousarray(demo_head.labels[::2, ::2, ::2])
+    affine = demo_head.affine.copy()
+    affine[:3, :3] *= 2
+    return labels, affine
+
+
+def test_phantom_volume_with_its_label_table(tmp_path, demo_head, coarse_phantom):
+    labels, affine = coarse_phantom
+    vol = write_nifti(tmp_path / "phantom.nii.gz", labels, affine)
+    (tmp_path / "map.json").write_text(json.dumps({"labels": [e.to_json() for e in demo_head.label_table]}))
+    anatomy = load_label_volume(vol, tmp_path / "map.json")
+    assert anatomy.label_table == demo_head.label_table and anatomy.source["missing"] == []
+    for side, truth in demo_head.nostrils.items():
+        n = anatomy.nostrils[side]  # fitted to the vestibule's interface with the exterior air
+        assert truth.contains(n.center_mm, margin_mm=1.5)[0]
+        assert np.degrees(np.arccos(np.clip(n.normal @ truth.normal, -1, 1))) < 10
+
+
+def test_phantom_as_nasalseg(tmp_path, demo_head, coarse_phantom):
+    """Cavity + meatus + choana + vestibule as one cavity label per side, like a CT segmentation."""
+    labels, affine = coarse_phantom
+    ns = np.zeros_like(labels)
+    for e in demo_head.label_table:
+        if e.structure == "nasopharynx":
+            ns[labels == e.id] = 5
+        elif e.kind == "air" and e.structure != "exterior":
+            ns[labels == e.id] = 4 if e.side == "left" else 3
+    vol = write_nrrd_lps(tmp_path / "P999_seg.nrrd", ns, affine)
+    anatomy = load_label_volume(vol, "nasalseg")
+    assert {e.key: e.id for e in anatomy.label_table} == {"nasal_cavity_right": 3, "nasal_cavity_left": 4,
+                                                          "nasopharynx": 5}
+    assert "middle_turbinate_left" in anatomy.source["missing"] and "septum" in anatomy.source["missing"]
+    for side, truth in demo_head.nostrils.items():
+        n = anatomy.nostrils[side]
+        assert truth.contains(n.center_mm)[0], side  # the detected opening lies in the real naris
+        assert np.sign(n.center_mm[0]) == (-1 if side == "left" else 1)
