@@ -1,0 +1,131 @@
+"""Examination reports: ``report.md`` and a self-contained ``report.html``.
+
+Tables follow the paper: per-structure coverage by side (Table II style,
+with soft coverage and the visibility upper bound), planning and execution
+time per pass and side (Table III style), and agreement tables when a
+reference examination is given (Table I style). Pictures are embedded in the
+HTML as base64 PNG so the file can be mailed on its own.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+from pathlib import Path
+
+from endonav.anatomy.ontology import STRUCTURES
+
+EVALUATED = ("nasal_cavity", "middle_turbinate", "middle_meatus", "inferior_turbinate", "eustachian_tube",
+             "nasopharynx")
+"""Structures the paper evaluates, in its table order."""
+
+
+def _fmt(v, digits=1) -> str:
+    return "–" if v is None else f"{v:.{digits}f}"
+
+
+def coverage_rows(exam: dict) -> tuple[list[str], list[list[str]]]:
+    """Table II style rows: structure × (coverage, soft coverage, upper bound, coverage/bound) per side."""
+    sides = [s for s in ("left", "right") if s in exam.get("sides", {})]
+    header = ["Structure"]
+    for s in sides:
+        L = s[0].upper()
+        header += [f"Cov. {L}", f"Soft {L}", f"Bound {L}", f"Cov./bound {L}"]
+    rows = []
+    for name in EVALUATED:
+        row = [STRUCTURES[name].display]
+        for s in sides:
+            d = exam["sides"][s]
+            cov = d.get("coverage", {}).get(name)
+            soft = d.get("soft_coverage", {}).get(name)
+            ub = d.get("upper_bound", {}).get(name)
+            rel = 100.0 * cov / ub if cov is not None and ub else None
+            row += [_fmt(cov), _fmt(soft), _fmt(ub), _fmt(rel)]
+        rows.append(row)
+    return header, rows
+
+
+def timing_rows(exam: dict) -> tuple[list[str], list[list[str]]]:
+    """Table III style rows: pass × side with planning and execution time and path length."""
+    header = ["Side", "Pass", "Planning (s)", "Execution (s)", "Path (mm)", "Safe", "Min tip clearance (mm)",
+              "Min shaft clearance (mm)"]
+    rows = []
+    for s, d in exam.get("sides", {}).items():
+        for p in d.get("passes", []):
+            safety = p.get("safety", {})
+            rows.append([s, p["name"], _fmt(p.get("planning_s"), 2), _fmt(p.get("execution_s"), 1),
+                         _fmt(p.get("path_length_mm"), 1), "yes" if safety.get("ok") else "NO",
+                         _fmt(safety.get("min_tip_clearance_mm"), 2), _fmt(safety.get("min_shaft_clearance_mm"), 2)])
+    return header, rows
+
+
+def agreement_rows(agreements: dict) -> tuple[list[str], list[list[str]]]:
+    """Table I style rows from ``{side: Agreement.to_json()}``."""
+    header = ["Structure", "Side", "IoU", "Recall"]
+    rows = []
+    for side, a in agreements.items():
+        for key, iou in a["iou"].items():
+            rows.append([key, side, _fmt(iou), _fmt(a["recall"].get(key))])
+    return header, rows
+
+
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def html_table(header: list[str], rows: list[list[str]]) -> str:
+    th = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows)
+    return f"<table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def write_report(out_dir: Path, exam: dict, pictures: dict[str, Path] | None = None,
+                 agreements: dict | None = None, title: str = "EndoNav examination report") -> tuple[Path, Path]:
+    """Write ``report.md`` and ``report.html`` into ``out_dir``.
+
+    Parameters
+    ----------
+    exam : dict
+        The content of ``exam.json``.
+    pictures : dict of caption -> Path
+        PNG files (relative links in Markdown, embedded in HTML).
+    agreements : dict, optional
+        ``{side: Agreement.to_json()}`` against a reference examination.
+    """
+    out_dir = Path(out_dir)
+    pictures = pictures or {}
+    sections = [("Coverage by structure (%)", coverage_rows(exam)), ("Planning and execution", timing_rows(exam))]
+    if agreements:
+        sections.append(("Agreement with the reference examination (%)", agreement_rows(agreements)))
+    md = [f"# {title}", "", f"Head: `{exam.get('head')}`; protocol: {exam.get('protocol', {}).get('name', '')}; "
+          f"scope: {exam.get('scope', {}).get('optics_deg', 0)}°.", ""]
+    for heading, (h, r) in sections:
+        md += [f"## {heading}", "", markdown_table(h, r), ""]
+    if agreements:
+        for side, a in agreements.items():
+            m = a["macro"]
+            md.append(f"- {side}: macro IoU {m['iou_mean']:.1f} ± {m['iou_sd']:.1f}, "
+                      f"recall {m['recall_mean']:.1f} ± {m['recall_sd']:.1f}")
+        md.append("")
+    for caption, path in pictures.items():
+        md += [f"### {caption}", "", f"![{caption}]({Path(path).relative_to(out_dir) if Path(path).is_relative_to(out_dir) else path})", ""]
+    md_path = out_dir / "report.md"
+    md_path.write_text("\n".join(md))
+
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}"
+             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;padding:4px 8px;"
+             "text-align:right}th{background:#eee}td:first-child{text-align:left}img{max-width:100%}")
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+             f"<style>{style}</style></head><body><h1>{html.escape(title)}</h1>",
+             f"<p>Head: <code>{html.escape(str(exam.get('head')))}</code></p>"]
+    for heading, (h, r) in sections:
+        parts += [f"<h2>{html.escape(heading)}</h2>", html_table(h, r)]
+    for caption, path in pictures.items():
+        data = base64.b64encode(Path(path).read_bytes()).decode()
+        parts += [f"<h3>{html.escape(caption)}</h3>", f"<img alt='{html.escape(caption)}' src='data:image/png;base64,{data}'>"]
+    parts.append("</body></html>")
+    html_path = out_dir / "report.html"
+    html_path.write_text("\n".join(parts))
+    return md_path, html_path
