@@ -55,6 +55,12 @@ def test_phantom_cache_generates_once(fake_phantom, tmp_path):
     assert [p.name for p in cached] == [f"phantom-3-{phantom_code_hash()}"]
     resolve_head("demo")
     assert fake_phantom == [3, 0]
+    stale = tmp_path / "cache" / "phantom-3-000000000000"
+    save_head(a, stale)  # an entry left by another version of the code
+    (tmp_path / "cache" / f"phantom-3-{phantom_code_hash()}" / "anatomy.json").unlink()
+    resolve_head("phantom:3")  # regenerates and drops the stale entry
+    assert sorted(p.name for p in (tmp_path / "cache").iterdir()) == sorted(
+        [f"phantom-3-{phantom_code_hash()}", f"phantom-0-{phantom_code_hash()}"])
 
 
 def test_phantom_cache_can_be_disabled_and_survives_damage(fake_phantom, monkeypatch, tmp_path):

@@ -68,6 +68,16 @@ def parse_phantom_seed(spec: str) -> int | None:
     return seed
 
 
+def _prune_stale(entry: Path) -> None:
+    """Remove cached heads of the same seed made by other versions of the code."""
+    import shutil
+
+    prefix = entry.name.rsplit("-", 1)[0] + "-"
+    for p in entry.parent.glob(prefix + "*"):
+        if p != entry and p.is_dir() and p.name.count("-") == entry.name.count("-"):
+            shutil.rmtree(p, ignore_errors=True)
+
+
 def phantom_head(seed: int, *, cache: bool = True, progress=None) -> Anatomy:
     """The seeded phantom, from the disk cache when possible.
 
@@ -97,7 +107,12 @@ def phantom_head(seed: int, *, cache: bool = True, progress=None) -> Anatomy:
     anatomy = generate_phantom(seed)
     if path is not None:
         try:
+            if path.exists() and not is_head_dir(path):
+                import shutil
+
+                shutil.rmtree(path, ignore_errors=True)  # a damaged entry of our own cache
             save_head(anatomy, path)
+            _prune_stale(path)
         except (EndoNavError, OSError):
             pass  # the cache is an optimisation only (read-only home, concurrent writer)
     return anatomy
