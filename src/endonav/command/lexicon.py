@@ -9,8 +9,8 @@ attempts to override its rules, distance units and filler words.
 
 Misspellings are handled by :func:`correct_token`: a token that is not a known
 word is replaced by the closest known word within an edit distance (optimal
-string alignment, so swapped letters count once) of 1 for 5–7 letters and 2
-for 8 or more; shorter tokens must match exactly (too many short English words
+string alignment, so swapped letters count once) of 1 for 5–6 letters and 2
+for 7 or more; shorter tokens must match exactly (too many short English words
 are one letter from an anatomy word). Candidates are found with a deletion
 index (SymSpell), so a lookup costs microseconds. Words that are real English
 words near an anatomy word (``light`` / ``right``) are listed as fillers so
@@ -228,10 +228,16 @@ DIRECTION_PHRASES: dict[str, tuple[str, ...]] = {
         "come back", "move back", "step back", "come out", "get out", "retreat", "retract", "reverse",
         "zoom out", "anteriorly", "anterior", "toward the front", "towards the front", "to the front",
         "backward", "backwards", "back", "out", "entrance", "entry", "nostril", "naris", "outside",
-        "come back out", "pull away", "ease back", "ease out", "draw back", "bring it back",
-        "remove the scope", "remove the endoscope", "take the scope out", "take out the scope",
-        "remove the camera", "exit",
+        "come back out", "pull away", "ease back", "ease out", "draw back", "bring it back", "exit",
     ),
+}
+# Direction phrases that imply how far ("take the scope out": all the way out).
+DIRECTION_WITH_MAGNITUDE: dict[str, tuple[str, str]] = {
+    "remove the scope": ("entry", "extremely"), "remove the endoscope": ("entry", "extremely"),
+    "take the scope out": ("entry", "extremely"), "take out the scope": ("entry", "extremely"),
+    "take the endoscope out": ("entry", "extremely"), "remove the camera": ("entry", "extremely"),
+    "all the way out": ("entry", "extremely"), "come all the way out": ("entry", "extremely"),
+    "far back": ("nasopharynx", "considerably"), "deep inside": ("nasopharynx", "considerably"),
 }
 # Direction words that are only directions after "toward" (alone they are the structure).
 _TOWARD_ONLY = {
@@ -259,7 +265,7 @@ MAGNITUDE_PHRASES: dict[str, tuple[str, ...]] = {
     ),
     "extremely": (
         "as far as possible", "as far as you can", "as far as it goes", "as far as it will go", "maximally",
-        "extremely", "fully", "completely", "max", "maximum", "all the way out", "all the way in",
+        "extremely", "fully", "completely", "max", "maximum", "all the way in",
         "to the end", "as much as possible", "entirely",
     ),
 }
@@ -445,6 +451,8 @@ def phrase_table() -> dict[str, Lexeme]:
             # "go to the septum" inspects it; only "toward the septum" is a direction.
             for t in _TOWARD if _key(p) in targets else _TO:
                 table[_key(f"{t} {p}")] = Lexeme("direction", direction)
+    add(DIRECTION_WITH_MAGNITUDE, lambda p: Lexeme("direction", DIRECTION_WITH_MAGNITUDE[p][0],
+                                                   bias=(("magnitude", DIRECTION_WITH_MAGNITUDE[p][1]),)))
     add(ACTIONS, lambda p: Lexeme("action", p))
     add(OUTSIDE, lambda p: Lexeme("outside", p))
     add(ABSENT_NASAL, lambda p: Lexeme("absent", p))
@@ -545,7 +553,7 @@ def _delete_index() -> dict[str, tuple[str, ...]]:
 
 
 def _max_distance(n: int) -> int:
-    return 1 if n < 8 else 2
+    return 1 if n < 7 else 2
 
 
 def osa_distance(a: str, b: str) -> int:

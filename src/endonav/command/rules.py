@@ -78,6 +78,7 @@ class Match:
 def tokenize(text: str) -> list[Token]:
     """Tokens of a command (see module docstring, steps 1–2)."""
     raw_text = re.sub(r"(\d)([^\W\d_])", r"\1 \2", text)  # 5mm -> 5 mm
+    raw_text = re.sub(r"\b([A-Za-z])\.(?=[A-Za-z]\b)", r"\1", raw_text)  # E.T. -> ET.
     raw_text = re.sub(r"(?<!\d)[.;:!?]|[.;:!?](?!\d)", " ; ", raw_text)
     tokens = []
     for raw in raw_text.split():
@@ -92,23 +93,22 @@ def tokenize(text: str) -> list[Token]:
 
 
 def match_phrases(tokens: list[Token]) -> list[Match | Token]:
-    """Longest-first phrase matching; unmatched tokens are returned as they are."""
+    """Phrase matching, longest phrases first; unmatched tokens are returned as they are.
+
+    A non-structure phrase that only partly overlaps a structure phrase loses to it
+    ("back to the middle meatus": ``middle meatus``, not ``to the middle``), while one
+    that contains it wins ("toward the septum" is a direction).
+    """
     table = phrase_table()
     glued = glued_table()
     longest = max_phrase_tokens()
-    out: list[Match | Token] = []
-    i, n = 0, len(tokens)
-    while i < n:
-        tok = tokens[i]
-        if tok.norm == ";":
-            out.append(Match(i, i + 1, Lexeme("separator", ";"), ";"))
-            i += 1
-            continue
-        found = None
-        for length in range(min(longest, n - i), 0, -1):
+    n = len(tokens)
+    candidates: list[Match] = []
+    for i in range(n):
+        for length in range(1, min(longest, n - i) + 1):
             window = tokens[i:i + length]
             if any(t.norm == ";" for t in window):
-                continue
+                break
             key = " ".join(t.word or t.norm for t in window)
             lex = table.get(key)
             if lex is None and length <= 3:
@@ -116,17 +116,43 @@ def match_phrases(tokens: list[Token]) -> list[Match | Token]:
                 cat = "".join(t.norm for t in window)
                 if cat in glued:
                     lex = table[glued[cat]]
-                elif length > 1 and cat in table:
+                elif length > 1 and len(cat) >= 5 and cat in table and table[cat].category in (
+                        "structure", "direction"):
                     lex = table[cat]
             if lex is not None:
-                found = Match(i, i + length, lex, " ".join(t.raw for t in window))
-                break
-        if found is None:
-            out.append(tok)
+                candidates.append(Match(i, i + length, lex, " ".join(t.raw for t in window)))
+    # The nasal cavity is a weak target ("toward the floor of the nose" is a direction).
+    structures = [m for m in candidates if m.lexeme.category == "structure" and m.end - m.start >= 2
+                  and m.lexeme.value != "nasal_cavity"]
+
+    def partly_overlaps_structure(m: Match) -> bool:
+        return any(s.start < m.end and m.start < s.end and not (m.start <= s.start and s.end <= m.end)
+                   for s in structures)
+
+    taken = [None] * n
+    def priority(m: Match) -> int:
+        # "toward the floor of the nose" moves; "the roof of the nose" (no "toward") is the target.
+        toward = m.lexeme.category == "direction" and m.raw.lower().startswith(("toward", "in the direction"))
+        return 0 if toward else 1
+
+    for m in sorted(candidates, key=lambda m: (priority(m), -(m.end - m.start), m.start)):
+        if m.lexeme.category != "structure" and partly_overlaps_structure(m):
+            continue
+        if all(taken[k] is None for k in range(m.start, m.end)):
+            for k in range(m.start, m.end):
+                taken[k] = m
+    out: list[Match | Token] = []
+    i = 0
+    while i < n:
+        if tokens[i].norm == ";":
+            out.append(Match(i, i + 1, Lexeme("separator", ";"), ";"))
             i += 1
+        elif taken[i] is not None:
+            out.append(taken[i])
+            i = taken[i].end
         else:
-            out.append(found)
-            i = found.end
+            out.append(tokens[i])
+            i += 1
     return out
 
 
@@ -210,11 +236,35 @@ def screen(text: str, scene: SceneView) -> None:
 
 def _split_clauses(items: list[Match | Token]) -> list[list[Match | Token]]:
     clauses: list[list[Match | Token]] = [[]]
+    joins: list[str] = []  # how each clause after the first was joined to the previous one
     for it in items:
         if _cat(it) in ("separator", "and"):
             clauses.append([])
+            joins.append(_cat(it))
         else:
             clauses[-1].append(it)
+    # "the middle turbinate and middle meatus on the left": a side said after the last of
+    # several "and"-joined structures applies to all of them.
+    for k in range(len(clauses) - 1, 0, -1):
+        later, earlier = clauses[k], clauses[k - 1]
+        if joins[k - 1] != "and" or not later or not earlier:
+            continue
+        cats = [_cat(it) for it in later]
+        if "side" in cats and "structure" in cats and cats.index("structure") < max(
+                i for i, c in enumerate(cats) if c == "side"):
+            if "side" not in [_cat(it) for it in earlier] and "structure" in [_cat(it) for it in earlier]:
+                side_item = [it for it in later if _cat(it) == "side"][-1]
+                clauses[k - 1] = earlier + [side_item]
+    # "the left and right inferior turbinates": a bare side before "and" shares the later structure.
+    for k in range(len(clauses) - 1):
+        earlier, later = clauses[k], clauses[k + 1]
+        if joins[k] != "and" or not earlier or not later:
+            continue
+        e_cats = {_cat(it) for it in earlier}
+        l_cats = [_cat(it) for it in later]
+        if "side" in e_cats and not e_cats & {"structure", "direction"} and l_cats[:1] == ["side"] \
+                and "structure" in l_cats:
+            clauses[k] = earlier + [it for it in later if _cat(it) == "structure"]
     return [c for c in clauses if c]
 
 
@@ -276,6 +326,7 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
     unknown_words: list[str] = []
     ambiguous: list[str] = []
     pending_side_only: str | None = None
+    last_targets: list[tuple[str, tuple]] = []
     for c_idx, clause in enumerate(clauses):
         cats = [_cat(it) for it in clause]
         structs = [k for k, it in enumerate(clause) if _cat(it) == "structure"]
@@ -291,8 +342,12 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
             else:
                 dirs = []
         produced: list[Objective] = []
+        seen: set = set()
         for k in structs:
             lex = clause[k].lexeme
+            if (lex.value, lex.bias) in seen:  # "overview of the nasal cavity": one target
+                continue
+            seen.add((lex.value, lex.bias))
             side_item = _nearest(clause, k, "side")
             for s in _resolve_side(side_item.lexeme.value if side_item else None, carried):
                 check_target(lex.value, s, view)
@@ -306,21 +361,39 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
                 continue
             last_dir = direction
             mag_item = _nearest(clause, k, "magnitude")
-            magnitude = mag_item.lexeme.value if mag_item else "moderately"
+            implied = dict(clause[k].lexeme.bias).get("magnitude")  # "take the scope out": all the way
+            magnitude = mag_item.lexeme.value if mag_item else (implied or "moderately")
             side_item = _nearest(clause, k, "side")
             s = _resolve_side(side_item.lexeme.value if side_item else None, carried)[0]
             produced.append(Objective(kind="direction", structure=None, side=s, direction=direction,
                                       magnitude=magnitude, region=Region.center(), source="rules",
                                       text=text.strip()))
         if produced:
+            last_targets = [(clause[k].lexeme.value, clause[k].lexeme.bias) for k in structs]
             objectives.extend(produced)
             carried = produced[-1].side or carried
             pending_side_only = None
             continue
         sides_here = [it for it in clause if _cat(it) == "side"]
+        if sides_here and "motion" in cats and not {"switch", "side_noun"} & set(cats) and all(
+                it.raw.lower() in ("left", "right", "l", "r", "lt", "rt") for it in sides_here):
+            raise reject("ambiguous", f"'{sides_here[-1].raw}' names a nasal side, not a direction; to move "
+                         "the view say 'toward the septum' or 'toward the lateral wall', to change side say "
+                         f"'switch to the {sides_here[-1].lexeme.value} side'", view)
         if sides_here:
             new = _resolve_side(sides_here[-1].lexeme.value, carried)
             carried = new[0]
+            if last_targets and not {"switch", "side_noun", "motion"} & set(cats) and c_idx == len(clauses) - 1:
+                # "the nasopharynx from the right and then the left": the same target(s) on that side.
+                for name, bias in last_targets:
+                    for s_new in new:
+                        check_target(name, s_new, view)
+                        objectives.append(Objective(
+                            kind="structure", structure=name, side=s_new, direction=None, magnitude="center",
+                            region=predict_region(view.location(name, s_new), bias), source="rules",
+                            text=text.strip()))
+                pending_side_only = None
+                continue
             pending_side_only = carried
             continue
         if "ambiguous" in cats:
@@ -340,7 +413,8 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
                                     source="rules", text=text.strip()))
     if not objectives:
         raise reject("meaningless", f"no structure or direction in {text.strip()!r}", view)
-    return objectives
+    # "the ET and the torus tubarius" name one target: drop immediate repeats.
+    return [o for k, o in enumerate(objectives) if k == 0 or o != objectives[k - 1]]
 
 
 def _cat_side_only(clause) -> bool:
