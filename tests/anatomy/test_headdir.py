@@ -47,6 +47,15 @@ def test_round_trip_is_exact(tmp_path, synth):
     assert b.source["type"] == "synthetic" and b.source["note"] == 0.5
 
 
+def test_round_trip_keeps_meshes_outside_the_table(tmp_path, synth):
+    import copy
+
+    a = copy.copy(synth)
+    a.meshes = {**synth.meshes, "airway_wall": trimesh.creation.icosphere(subdivisions=1)}
+    b = load_head(save_head(a, tmp_path / "head"))
+    assert np.array_equal(b.meshes["airway_wall"].faces, a.meshes["airway_wall"].faces)
+
+
 def test_round_trip_phantom(tmp_path, demo_head):
     assert_same_anatomy(demo_head, load_head(save_head(demo_head, tmp_path / "demo")))
 

@@ -212,6 +212,13 @@ def load_head(head_dir: str | Path) -> Anatomy:
         if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
             raise EndoNavError(f"mesh {mpath} is empty")
         meshes[e.key] = m
+    # meshes saved for keys outside the label table (derived surfaces) come back too
+    extra = sorted(p for p in (d / MESH_DIR).glob("*.ply") if p.stem not in meshes) if (d / MESH_DIR).is_dir() else []
+    for mpath in extra:
+        try:
+            meshes[mpath.stem] = trimesh.load(str(mpath), file_type="ply", process=False, force="mesh")
+        except Exception as exc:  # trimesh raises assorted errors on bad PLY files
+            raise EndoNavError(f"cannot read mesh {mpath}: file is truncated or corrupt ({exc})") from None
     if need:
         from endonav.anatomy.meshing import label_meshes
 

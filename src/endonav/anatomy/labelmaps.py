@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from endonav.anatomy.model import LabelEntry
-from endonav.anatomy.ontology import STRUCTURES, parse_structure_key, structure_info
+from endonav.anatomy.ontology import parse_structure_key, structure_info
 from endonav.errors import EndoNavError
 
 NASALSEG: tuple[LabelEntry, ...] = (
@@ -249,7 +249,3 @@ def nasalseg_by_geometry(labels: np.ndarray, affine: np.ndarray) -> tuple[tuple[
         )
     return tuple(entries), notes
 
-
-def known_structure_names() -> list[str]:
-    """Canonical structure names, for messages."""
-    return sorted(STRUCTURES)

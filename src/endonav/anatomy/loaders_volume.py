@@ -25,7 +25,7 @@ from endonav.anatomy.labelmaps import (
     nasalseg_by_geometry,
 )
 from endonav.anatomy.meshing import label_meshes
-from endonav.anatomy.model import Anatomy, LabelEntry
+from endonav.anatomy.model import Anatomy
 from endonav.anatomy.nostril_detect import detect_nostrils
 from endonav.errors import EndoNavError
 
@@ -282,4 +282,4 @@ def load_label_volume(path: str | Path, labelmap: str | Path | None = None, prog
                          progress=progress)
 
 
-__all__ = ["read_label_volume", "load_label_volume", "label_anatomy", "is_volume_path", "LabelEntry"]
+__all__ = ["read_label_volume", "load_label_volume", "label_anatomy", "is_volume_path"]
