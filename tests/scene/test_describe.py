@@ -41,7 +41,7 @@ def test_scene_description_lists_every_structure_per_cavity(synth_graph):
     text = synth_graph.description()
     assert text.index("Left nasal cavity:") < text.index("Right nasal cavity:")
     for n in synth_graph.structures:
-        assert n.text in text
+        assert (n.text in text) == (n.structure != "nasal_cavity")
     assert "'slightly' (0.15–0.35)" in text
     assert text.count("The nasal septum") == 2
 

@@ -27,10 +27,17 @@ def test_json_has_the_documented_shape_and_round_trips(synth_graph):
         assert set(n["location"]) == {"EN", "LS", "RF"}
         assert n["facing"] in DIRECTIONS
         assert n["side"] in ("left", "right") and n["span"][0] <= n["span"][1]
-        assert n["structure"] not in ("exterior", "nasal_cavity")
+        assert n["structure"] != "exterior"
     back = SceneGraph.from_json(d)
     assert back.structure("middle_turbinate", "left").text == synth_graph.structure("middle_turbinate", "left").text
     np.testing.assert_allclose(back.cavity("right").axes, synth_graph.cavity("right").axes)
+
+
+def test_nasal_cavity_node_sits_at_the_cavity_centre(synth_graph):
+    for side in ("left", "right"):
+        n = synth_graph.structure("nasal_cavity", side)
+        assert all(abs(v) < 0.15 for v in n.location.values())
+        assert n.text.startswith(f"The {side} nasal cavity lies near the {side} nasal-cavity center")
 
 
 def test_shared_structures_appear_once_in_each_cavity_frame(synth_graph):
@@ -58,7 +65,8 @@ def test_sided_lookup_errors_are_clear(synth_graph):
 def test_nasalseg_style_head_gives_the_graph_of_what_it_has():
     a = synthetic_head(nasalseg=True)
     g = build_scene_graph(a)
-    assert {(n.structure, n.side) for n in g.structures} == {("nasopharynx", "left"), ("nasopharynx", "right")}
+    assert {(n.structure, n.side) for n in g.structures} == {
+        (s, side) for s in ("nasal_cavity", "nasopharynx") for side in ("left", "right")}
     for side in ("left", "right"):
         n = g.structure("nasopharynx", side)
         assert n.location["EN"] > 0.35 and n.facing == "entry"

@@ -101,6 +101,7 @@ def describe_scene(graph) -> str:
         lines.append(f"{side.capitalize()} nasal cavity:")
         lines.append(cavity_sentence(frame))
         for node in graph.in_cavity(side):
-            lines.append("- " + node.text)
+            if node.structure != "nasal_cavity":  # the cavity sentence describes it
+                lines.append("- " + node.text)
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"

@@ -123,19 +123,20 @@ def label_moments(labels: np.ndarray) -> dict[int, VoxelMoments]:
     if len(nz) == 0:
         return {}
     lab = flat[nz].astype(np.int64)
-    ids, inv = np.unique(lab, return_inverse=True)
+    if lab.min() < 0:
+        raise EndoNavError("label ids must be non-negative")
+    n = int(lab.max()) + 1  # label ids are small integers: bin by id directly
     ijk = np.unravel_index(nz, labels.shape)
-    n = len(ids)
-    count = np.bincount(inv, minlength=n).astype(float)
+    count = np.bincount(lab, minlength=n).astype(float)
     coords = [c.astype(np.float64) for c in ijk]
-    first = np.stack([np.bincount(inv, weights=c, minlength=n) for c in coords], axis=1)
+    first = np.stack([np.bincount(lab, weights=c, minlength=n) for c in coords], axis=1)
     second = np.zeros((n, 3, 3))
     for a in range(3):
         for b in range(a, 3):
-            s = np.bincount(inv, weights=coords[a] * coords[b], minlength=n)
+            s = np.bincount(lab, weights=coords[a] * coords[b], minlength=n)
             second[:, a, b] = s
             second[:, b, a] = s
-    return {int(i): VoxelMoments(count[k], first[k], second[k]) for k, i in enumerate(ids)}
+    return {i: VoxelMoments(count[i], first[i], second[i]) for i in np.flatnonzero(count)}
 
 
 def fit_ellipsoid(mask: np.ndarray, affine: np.ndarray) -> Ellipsoid:

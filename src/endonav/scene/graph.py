@@ -11,19 +11,27 @@ Conventions
   cavity side it is expressed in (so ``graph.structure("septum", "left")`` is
   the septum as seen from the left cavity). :attr:`StructureNode.shared` tells
   them apart.
-* The nasal cavity itself is the frame (``graph.cavity(side)``), not a node.
-  Structures that are not inspection targets (air outside the face, sinuses,
-  palate) are left out, except the nostril, which is the entry.
+* The nasal cavity is the frame (``graph.cavity(side)``) and also a node, so
+  commands can name it ("the floor of the nose"). Structures that are not
+  inspection targets (air outside the face, sinuses, palate) are left out,
+  except the nostril, which is the entry.
+* Location: when the cavity centre lies *inside* a structure's voxels (the
+  nasal cavity itself, or a meatus the centre falls in), the closest point of
+  the structure to the centre is the centre itself, so its location is 0 on
+  every axis; otherwise it is the nearest surface vertex, as in the paper.
 * A side whose nasal cavity is not labelled has no frame and no nodes; a
   structure that is not labelled has no node. An anatomy lacking structures
   (a NasalSeg-style volume) thus gives the graph of what it has.
 
-Facing: samples are exposed to the side's ``nasal_cavity`` label (the paper's
-cavity SDF). Structures that do not touch it (the Eustachian tube in the
-nasopharynx, a nasopharynx behind a thick choana) fall back to the airway
-reachable from that nostril (that side's air and the shared air, without
-the structure itself and the air outside the face); failing that, to the
-direction from the structure toward the cavity centre.
+Facing: samples are tested against the lumen of the side's nasal fossa (the
+cavity the frame is fitted to, without the structure itself; see
+:mod:`endonav.scene.exposure`). A structure with less than
+:data:`MIN_EXPOSED_FRACTION` of its surface exposed there (the Eustachian
+tube in the nasopharynx) is tested against the airway reachable from that
+nostril instead (that side's air and the shared air, without the structure
+itself and the air outside the face); failing that, its facing is the
+direction from it toward the cavity centre. ``StructureNode.facing_source``
+records which.
 """
 
 from __future__ import annotations
@@ -39,14 +47,18 @@ from endonav.scene.buckets import bucket_of
 from endonav.scene.describe import describe_scene, structure_sentence
 from endonav.scene.descriptors import facing_direction, location, span
 from endonav.scene.ellipsoid import label_moments
-from endonav.scene.exposure import LAMBDA_MAX_MM, SurfaceSamples, facing_vector, region_sdf
-from endonav.scene.frames import AXIS_NAMES, CavityFrame, cavity_frames
+from endonav.scene.exposure import (LAMBDA_MAX_MM, LUMEN_DEPTH_MM, CavityRegion, SurfaceSamples, depth_field,
+                                    facing_vector)
+from endonav.scene.frames import AXIS_NAMES, CAVITY_STRUCTURES, CavityFrame, cavity_frames
 
-EXCLUDED_STRUCTURES = frozenset({"nasal_cavity"})
-"""Structures that are frames rather than nodes."""
+EXCLUDED_STRUCTURES: frozenset[str] = frozenset()
+"""Target structures left out of the graph (none: the nasal cavity is both a frame and a node)."""
 
 INCLUDED_NON_TARGETS = frozenset({"nostril"})
 """Non-target structures that are still described (the entry)."""
+
+MIN_EXPOSED_FRACTION = 0.05
+"""Below this fraction of its surface exposed to the cavity lumen, a structure's facing comes from the airway."""
 
 
 def is_described(structure: str) -> bool:
@@ -246,14 +258,17 @@ def _sign_axes(axes: np.ndarray, frame: CavityFrame) -> np.ndarray:
     return axes * s[:, None]
 
 
-def build_scene_graph(anatomy, *, lambda_max_mm: float = LAMBDA_MAX_MM) -> SceneGraph:
+def build_scene_graph(anatomy, *, lambda_max_mm: float = LAMBDA_MAX_MM,
+                      lumen_depth_mm: float = LUMEN_DEPTH_MM) -> SceneGraph:
     """Build the scene graph of a head.
 
     Parameters
     ----------
     anatomy : Anatomy
     lambda_max_mm : float
-        How far along ± a surface normal the exposed-normal test looks for the cavity.
+        How far beyond the lumen depth the exposed-normal test looks along ± a normal.
+    lumen_depth_mm : float
+        Depth inside the cavity that counts as its open lumen (see :mod:`endonav.scene.exposure`).
 
     Returns
     -------
@@ -269,22 +284,16 @@ def build_scene_graph(anatomy, *, lambda_max_mm: float = LAMBDA_MAX_MM) -> Scene
     frames = cavity_frames(anatomy, moments)
     boxes = ndimage.find_objects(labels)
     step = 0.5 * float(anatomy.spacing_mm.min())
-    margin = lambda_max_mm + 2 * step
+    fossa_ids = {side: [e.id for e in anatomy.label_table if e.structure in CAVITY_STRUCTURES and e.side == side]
+                 for side in frames}
+    fossa_depth = {side: depth_field(labels, affine, ids, boxes) for side, ids in fossa_ids.items()}
+    airway_ids = {side: [e.id for e in anatomy.label_table
+                         if e.kind == "air" and e.side in (side, None) and e.structure != "exterior"]
+                  for side in frames}
 
-    cavity_phi = {
-        side: region_sdf(labels, affine, anatomy.ids(structures=("nasal_cavity",), side=side), margin, boxes)
-        for side in frames
-    }
-    exterior = set(anatomy.ids(structures=("exterior",)))
-
-    def airway_phi(side, own_id):
-        ids = [e.id for e in anatomy.label_table
-               if e.kind == "air" and e.side in (side, None) and e.id != own_id and e.id not in exterior]
-        return region_sdf(labels, affine, ids, margin, boxes)
-
-    by_name = {e.structure: [] for e in anatomy.label_table}
+    by_name: dict[str, list] = {}
     for e in anatomy.label_table:
-        by_name[e.structure].append(e)
+        by_name.setdefault(e.structure, []).append(e)
 
     nodes = []
     for side, frame in frames.items():
@@ -292,32 +301,45 @@ def build_scene_graph(anatomy, *, lambda_max_mm: float = LAMBDA_MAX_MM) -> Scene
             if structure not in by_name or not is_described(structure):
                 continue
             info = STRUCTURES[structure]
-            entries = [e for e in by_name[structure] if (e.side == side if info.sided else e.side is None)]
-            for e in entries:
+            for e in by_name[structure]:
+                if (e.side != side) if info.sided else (e.side is not None):
+                    continue
                 if e.id not in moments:
                     continue  # listed in the table but no voxels
-                ell = moments[e.id].ellipsoid(affine)
-                mesh = _surface(anatomy, e)
-                loc, q = location(frame, np.asarray(mesh.vertices))
-                samples = SurfaceSamples.from_mesh(mesh)
-                source = "cavity"
-                g, area = (np.zeros(3), 0.0)
-                if cavity_phi[side] is not None:
-                    g, area = facing_vector(samples, cavity_phi[side], step, lambda_max_mm)
-                if area <= 0 or np.linalg.norm(g) < 1e-9:
-                    source = "airway"
-                    phi = airway_phi(side, e.id)
-                    g, area = facing_vector(samples, phi, step, lambda_max_mm) if phi is not None else (np.zeros(3), 0.0)
-                if area <= 0 or np.linalg.norm(g) < 1e-9:
-                    source = "centre"
-                    g = frame.center_mm - q
-                g = g / max(np.linalg.norm(g), 1e-12)
-                facing = facing_direction(frame, g)
-                sp = span(frame, ell)
-                text = structure_sentence(structure, side if info.sided else None, side, loc, facing, sp)
-                nodes.append(StructureNode(
-                    structure=structure, side=side, shared=not info.sided, center_mm=ell.center_mm,
-                    axes=_sign_axes(ell.axes, frame), radii_mm=ell.radii_mm, location=loc,
-                    closest_point_mm=q, facing=facing, facing_vector=g, facing_source=source, span=sp, text=text,
-                ))
+                nodes.append(_node(anatomy, frame, e, moments[e.id].ellipsoid(affine), step, lambda_max_mm,
+                                   CavityRegion.of(anatomy, [i for i in fossa_ids[side] if i != e.id],
+                                                   fossa_depth[side], lumen_depth_mm),
+                                   CavityRegion.of(anatomy, [i for i in airway_ids[side] if i != e.id]),
+                                   lumen_depth_mm))
     return SceneGraph(frames, tuple(nodes))
+
+
+def _node(anatomy, frame: CavityFrame, entry, ell, step: float, lambda_max_mm: float, lumen: CavityRegion,
+          airway: CavityRegion, lumen_depth_mm: float) -> StructureNode:
+    """Descriptors and sentence of one label in one cavity frame."""
+    info = STRUCTURES[entry.structure]
+    mesh = _surface(anatomy, entry)
+    if anatomy.label_at(frame.center_mm)[0] == entry.id:
+        loc, q = location(frame, frame.center_mm[None])  # the centre lies inside the structure
+    else:
+        loc, q = location(frame, np.asarray(mesh.vertices))
+    samples = SurfaceSamples.from_mesh(mesh)
+    need = MIN_EXPOSED_FRACTION * samples.area_mm2
+    source, g, area = "cavity", np.zeros(3), 0.0
+    if not lumen.empty:
+        g, area = facing_vector(samples, lumen, step, lumen_depth_mm + lambda_max_mm)
+    if area < need or np.linalg.norm(g) < 1e-9:
+        source, g, area = "airway", np.zeros(3), 0.0
+        if not airway.empty:
+            g, area = facing_vector(samples, airway, step, lambda_max_mm)
+    if area <= 0 or np.linalg.norm(g) < 1e-9:
+        source, g = "centre", frame.center_mm - q
+    g = g / max(float(np.linalg.norm(g)), 1e-12)
+    facing = facing_direction(frame, g)
+    sp = span(frame, ell)
+    text = structure_sentence(entry.structure, frame.side if info.sided else None, frame.side, loc, facing, sp)
+    return StructureNode(
+        structure=entry.structure, side=frame.side, shared=not info.sided, center_mm=ell.center_mm,
+        axes=_sign_axes(ell.axes, frame), radii_mm=ell.radii_mm, location=loc, closest_point_mm=q,
+        facing=facing, facing_vector=g, facing_source=source, span=sp, text=text,
+    )
