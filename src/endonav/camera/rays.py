@@ -227,16 +227,20 @@ class RayCaster:
             tri = self._intersector.intersects_first(np.ascontiguousarray(oo), d)
             ray = np.flatnonzero(tri >= 0)
             face = tri[ray].astype(np.int64)
-        nf = self.face_normals[face]
-        denom = np.einsum("ij,ij->i", nf, d[ray])
+        nf = np.take(self.face_normals, face, axis=0)
+        d_hit = d if len(ray) == n else np.take(d, ray, axis=0)
+        denom = np.einsum("ij,ij->i", nf, d_hit)
         if single:
-            num = self._plane_offset[face] - nf @ o
+            num = np.take(self._plane_offset, face) - nf @ o
         else:
-            num = self._plane_offset[face] - np.einsum("ij,ij->i", nf, o[ray])
+            num = np.take(self._plane_offset, face) - np.einsum("ij,ij->i", nf, np.take(o, ray, axis=0))
         with np.errstate(divide="ignore", invalid="ignore"):
             t = num / denom
         # Grazing hits (denominator ~0) keep a finite, non-negative distance.
-        t = np.where(np.isfinite(t), np.maximum(t, 0.0), 0.0)
+        np.maximum(t, 0.0, out=t)
+        bad = ~np.isfinite(t)
+        if bad.any():
+            t[bad] = 0.0
         if barycentric and uv is None:
             p = (o if single else o[ray]) + t[:, None] * d[ray]
             bc = trimesh.triangles.points_to_barycentric(self.mesh.triangles[face], p)

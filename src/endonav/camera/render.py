@@ -46,7 +46,7 @@ class Shading:
         Amplitude of the mottled mucosa texture (0 = flat colour).
     """
 
-    albedo: tuple[float, float, float] = (0.80, 0.36, 0.32)
+    albedo: tuple[float, float, float] = (0.85, 0.19, 0.15)
     specular: float = 0.35
     shininess: float = 40.0
     exposure_mm: float | None = None
@@ -188,10 +188,31 @@ def _vertex_attributes(caster: RayCaster) -> np.ndarray:
     if attrs is None:
         v = np.asarray(caster.mesh.vertices, dtype=np.float64)
         attrs = np.empty((len(v), 4), np.float32)
-        attrs[:, :3] = caster.mesh.vertex_normals
+        attrs[:, :3] = _smoothed_vertex_normals(caster.mesh)
         attrs[:, 3] = _mottle(v)
         caster._shading_vertex_attrs = attrs
     return attrs
+
+
+def _smoothed_vertex_normals(mesh, iterations: int = 4) -> np.ndarray:
+    """Vertex normals averaged over a few rings of neighbours, shape (V, 3).
+
+    Marching-cubes surfaces of voxel labels keep faint terraces; shading with
+    slightly smoothed normals hides them (geometry and depths are untouched).
+    """
+    from scipy import sparse
+
+    n = np.asarray(mesh.vertex_normals, dtype=np.float64)
+    e = np.asarray(mesh.edges_unique)
+    if iterations <= 0 or len(e) == 0:
+        return n
+    nv = len(n)
+    A = sparse.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                          shape=(nv, nv)).tocsr()
+    for _ in range(iterations):
+        n = A @ n + n
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return n
 
 
 def _interpolate(caster: RayCaster, face: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -287,17 +308,18 @@ def render_view(scene, pose, intrinsics: CameraIntrinsics | None = None, *, shad
     fh = caster.first_hits(p_tip, d_world, barycentric=shade_image)
 
     H, W = K.height, K.width
-    idx = K.pixel_index[fh.ray]  # flat pixel index of each hit
+    every = len(fh.ray) == len(d_world)  # inside the head, usually every aperture ray hits
+    idx = K.pixel_index if every else np.take(K.pixel_index, fh.ray)  # flat pixel index of each hit
+    d_hit = d_world if every else np.take(d_world, fh.ray, axis=0)
+    t32 = fh.distance_mm.astype(np.float32)
     depth = np.full(H * W, np.nan, np.float32)
-    depth[idx] = fh.distance_mm
-    p_hit = p_tip + fh.distance_mm[:, None] * d_world[fh.ray]
+    depth[idx] = t32
     point = np.full((H * W, 3), np.nan, np.float32)
-    point[idx] = p_hit
-    n_face = caster.face_normals[fh.face]
+    point[idx] = p_tip + fh.distance_mm[:, None] * d_hit
     normal = np.full((H * W, 3), np.nan, np.float32)
-    normal[idx] = n_face
+    normal[idx] = np.take(caster.face_normals, fh.face, axis=0)
     structure = np.full(H * W, -1, np.int16)
-    structure[idx] = caster.face_structure[fh.face]
+    structure[idx] = np.take(caster.face_structure, fh.face)
     face = np.full(H * W, -1, np.int32)
     face[idx] = fh.face
 
@@ -305,10 +327,14 @@ def render_view(scene, pose, intrinsics: CameraIntrinsics | None = None, *, shad
     if shade_image:
         ns, tex = _interpolate(caster, fh.face, fh.bary_uv)
         # |cos|: a back face seen through a hole is lit from the tip too.
-        cosi = np.abs(np.einsum("ij,ij->i", ns, d_world[fh.ray].astype(np.float32)))
-        rgb = shade(fh.distance_mm, cosi, tex, K.pixel_radius_norm[fh.ray], style)
+        cosi = np.abs(np.einsum("ij,ij->i", ns, d_hit.astype(np.float32)))
+        rho = K.pixel_radius_norm if every else np.take(K.pixel_radius_norm, fh.ray)
+        rgb = shade(t32, cosi, tex, rho, style)
         color = np.zeros((H * W, 3), np.uint8)
-        color[idx] = (np.sqrt(rgb) * 255.0 + 0.5).astype(np.uint8)  # ~gamma 2
+        np.sqrt(rgb, out=rgb)  # ~gamma 2
+        rgb *= 255.0
+        rgb += 0.5
+        color[idx] = rgb.astype(np.uint8)
         color = color.reshape(H, W, 3)
     return EndoscopeView(pose, K, tuple(caster.keys), depth.reshape(H, W), point.reshape(H, W, 3),
                          normal.reshape(H, W, 3), structure.reshape(H, W), face.reshape(H, W), color)
@@ -369,7 +395,8 @@ def _with_legend(img, view: EndoscopeView):
         y = size // 2 + i * line
         c = tuple(int(v) for v in pal[view.keys.index(k)])
         draw.rectangle([img.width + 6, y, img.width + 6 + size, y + size], fill=c)
-        draw.text((img.width + 12 + size, y - 1), f"{k.replace('_', ' ')} {100 * frac[k]:.0f}%",
+        pct = f"{100 * frac[k]:.0f}%" if frac[k] >= 0.005 else "<1%"
+        draw.text((img.width + 12 + size, y - 1), f"{k.replace('_', ' ')} {pct}",
                   fill=(235, 235, 235), font=font)
     return panel
 
