@@ -176,9 +176,18 @@ def register(app: typer.Typer) -> None:
         print_summary(summary, title=f"phantom seed {seed} -> {out}")
         dims = _dimensions(anatomy)
         if dims:
-            for side, d in dims.items():
-                print(f"{side}: " + ", ".join(f"{k} {v:.1f}" if isinstance(v, float) else f"{k} {v}"
-                                              for k, v in d.items()))
+            from rich.console import Console
+            from rich.table import Table
+
+            t = Table(title="measured dimensions")
+            t.add_column("dimension")
+            sides = list(dims)
+            for side in sides:
+                t.add_column(side, justify="right")
+            for key in dims[sides[0]]:
+                vals = [dims[s].get(key) for s in sides]
+                t.add_row(key, *[f"{v:.1f}" if isinstance(v, float) else str(v) for v in vals])
+            Console(width=max(Console().width, 112)).print(t)
 
     @app.command("info")
     def info_cmd(
@@ -261,6 +270,13 @@ def _dimensions(anatomy) -> dict:
         except EndoNavError:
             continue
         d = d.to_json() if hasattr(d, "to_json") else d
-        if isinstance(d, dict):
-            out[side] = {k: v for k, v in d.items() if isinstance(v, (int, float, str))}
+        if not isinstance(d, dict):
+            continue
+        flat = {}
+        for k, v in d.items():  # one level of nesting, scalars only (no per-slice lists)
+            if isinstance(v, dict):
+                flat.update({f"{k}.{kk}": vv for kk, vv in v.items() if isinstance(vv, (int, float, str))})
+            elif isinstance(v, (int, float, str)) and k != "side":
+                flat[k] = v
+        out[side] = flat
     return out
