@@ -1,0 +1,55 @@
+"""Benchmark: offline command interpretation time per command, after start-up.
+
+Runs every command of tests/command/corpus.yaml through ``interpret`` (rules agent,
+ontology atlas; then against the demo phantom's scene graph) and prints a table.
+Usage: ``.venv/bin/python benchmarks/bench_command.py``
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+t0 = time.perf_counter()
+from endonav.command.interpret import interpret, scene_view  # noqa: E402
+from endonav.errors import EndoNavError  # noqa: E402
+
+CORPUS = yaml.safe_load((Path(__file__).parents[1] / "tests/command/corpus.yaml").read_text())
+
+
+def run(scene, label: str) -> None:
+    times = []
+    for entry in CORPUS:
+        t = time.perf_counter()
+        try:
+            interpret(entry["text"], scene, entry.get("side"))
+        except EndoNavError:
+            pass
+        times.append((time.perf_counter() - t) * 1e3)
+    times.sort()
+    p95 = times[int(0.95 * (len(times) - 1))]
+    print(f"| {label:<34} | {len(times):>8} | {statistics.mean(times):8.2f} | {statistics.median(times):8.2f} "
+          f"| {p95:8.2f} | {times[-1]:8.2f} |")
+
+
+def main() -> None:
+    interpret("inspekt the left midle turbinate", None, "left")  # start-up: phrase table, spelling index
+    startup = (time.perf_counter() - t0) * 1e3
+    print(f"start-up (import + first command): {startup:.0f} ms")
+    print("| scene                              | commands | mean ms  | median ms| p95 ms   | max ms   |")
+    print("|------------------------------------|----------|----------|----------|----------|----------|")
+    run(None, "ontology atlas (no --head)")
+    if "--no-phantom" not in sys.argv:
+        from endonav.anatomy.phantom import generate_phantom
+        from endonav.scene.graph import build_scene_graph
+
+        view = scene_view(build_scene_graph(generate_phantom(0)))
+        run(view, "demo phantom scene graph")
+
+
+if __name__ == "__main__":
+    main()
