@@ -25,8 +25,10 @@ CAVITY_X = 7.0  # |x| of the cavity axis
 CAVITY_RX, CAVITY_RZ, CAVITY_Z = 4.5, 16.0, 22.0
 
 
-def grid(spacing_mm: float = 1.0, with_sinuses: bool = False):
+def grid(spacing_mm=1.0, with_sinuses: bool = False):
     """World coordinates of the voxel centres and the voxel-to-RAS affine.
+
+    ``spacing_mm`` is one voxel size or three (i, j, k), e.g. NasalSeg's (0.586, 0.586, 1.5).
 
     Returns
     -------
@@ -36,11 +38,12 @@ def grid(spacing_mm: float = 1.0, with_sinuses: bool = False):
     half_x = 40.0 if with_sinuses else 16.0
     lo = np.array([-half_x, -16.0, 2.0])
     hi = np.array([half_x, 86.0, 44.0])
-    n = np.ceil((hi - lo) / spacing_mm).astype(int) + 1
-    affine = np.diag([spacing_mm, spacing_mm, spacing_mm, 1.0])
+    sp = np.broadcast_to(np.asarray(spacing_mm, dtype=float), (3,))
+    n = np.ceil((hi - lo) / sp).astype(int) + 1
+    affine = np.diag([*sp, 1.0])
     affine[:3, 3] = lo
     ii, jj, kk = np.meshgrid(*[np.arange(m) for m in n], indexing="ij")
-    xyz = np.stack([ii, jj, kk], -1) * spacing_mm + lo
+    xyz = np.stack([ii, jj, kk], -1) * sp + lo
     return xyz, affine
 
 
@@ -63,7 +66,7 @@ def masks(xyz: np.ndarray, with_sinuses: bool = False) -> dict[str, np.ndarray]:
     return out
 
 
-def label_volume(spacing_mm: float = 1.0, ids: dict[str, int] | None = None, with_sinuses: bool = False):
+def label_volume(spacing_mm=1.0, ids: dict[str, int] | None = None, with_sinuses: bool = False):
     """Label volume and affine with the given ids per structure key (absent keys are left out)."""
     ids = dict(ids or {**IDS, **(SINUS_IDS if with_sinuses else {})})
     xyz, affine = grid(spacing_mm, with_sinuses)

@@ -131,6 +131,19 @@ def test_nasalseg_ids_checked_by_geometry(tmp_path, ids, reordered):
     assert anatomy.nostrils["left"].center_mm[1] == pytest.approx(S.CAVITY_Y[1] - 3.0, abs=0.6)
 
 
+def test_nasalseg_anisotropic_voxels(tmp_path):
+    """NasalSeg's own voxel size (0.586 x 0.586 x 1.5 mm)."""
+    labels, affine = S.label_volume((0.586, 0.586, 1.5), ids=NASALSEG_IDS, with_sinuses=True)
+    anatomy = load_label_volume(write_nrrd_lps(tmp_path / "P002_seg.nrrd", labels, affine), "nasalseg")
+    assert {e.key: e.id for e in anatomy.label_table} == NASALSEG_IDS
+    assert np.allclose(anatomy.spacing_mm, [0.586, 0.586, 1.5])
+    for side, sx in (("left", -1), ("right", 1)):
+        assert np.allclose(anatomy.nostrils[side].center_mm, [sx * S.CAVITY_X, 77.0, S.CAVITY_Z], atol=0.8)
+        m = anatomy.meshes[f"nasal_cavity_{side}"]
+        assert m.is_watertight and abs(m.volume) == pytest.approx(
+            anatomy.mask("nasal_cavity", side).sum() * 0.586 * 0.586 * 1.5, rel=0.1)
+
+
 def test_nasalseg_autodetected_without_labelmap(tmp_path):
     labels, affine = S.label_volume(1.0, ids=README_ORDER_IDS, with_sinuses=True)
     vol = write_nifti(tmp_path / "case.nii.gz", labels, affine)

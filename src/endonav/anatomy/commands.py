@@ -150,6 +150,10 @@ def print_summary(summary: dict, *, title: str) -> None:
         n.add_row(side, _fmt3(r["center_mm"]), "(" + ", ".join(f"{x:.2f}" for x in r["normal"]) + ")",
                   f"{r['size_mm'][0]:.1f} × {r['size_mm'][1]:.1f}", f"{r['area_mm2']:.0f}")
     console.print(n)
+    src = summary["source"]
+    what = [f"{k} {src[k]}" for k in ("kind", "type", "seed", "path", "labelmap", "units") if k in src]
+    if what:
+        console.print("source: " + ", ".join(what))
     if summary["missing"]:
         console.print("missing structures: " + ", ".join(summary["missing"]))
 
