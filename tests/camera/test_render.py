@@ -102,3 +102,12 @@ def test_structure_colours_are_distinct_and_shared_between_sides():
     pal = structure_colors(["middle_turbinate_left", "middle_turbinate_right", "septum", "inferior_turbinate_left"])
     assert (pal[0] == pal[1]).all()
     assert len({tuple(p) for p in pal}) == 3
+
+
+def test_numpy_backend_renders_the_same_labels_and_depths():
+    k = K.scaled(0.25)
+    a = render_view(RayCaster(two_boxes(), backend="embree"), np.eye(4), k)
+    b = render_view(RayCaster(two_boxes(), backend="numpy"), np.eye(4), k)
+    assert np.array_equal(a.structure, b.structure)
+    assert np.allclose(a.depth_mm, b.depth_mm, equal_nan=True, atol=1e-5)
+    assert np.abs(a.color.astype(int) - b.color.astype(int)).max() <= 2
