@@ -255,15 +255,15 @@ def _split_clauses(items: list[Match | Token]) -> list[list[Match | Token]]:
             if "side" not in [_cat(it) for it in earlier] and "structure" in [_cat(it) for it in earlier]:
                 side_item = [it for it in later if _cat(it) == "side"][-1]
                 clauses[k - 1] = earlier + [side_item]
-    # "the left and right inferior turbinates": a bare side before "and" shares the later structure.
+    # "the left and (then the) right inferior turbinates": a bare side shares the next clause's structure.
     for k in range(len(clauses) - 1):
         earlier, later = clauses[k], clauses[k + 1]
-        if joins[k] != "and" or not earlier or not later:
+        if not earlier or not later:
             continue
         e_cats = {_cat(it) for it in earlier}
-        l_cats = [_cat(it) for it in later]
-        if "side" in e_cats and not e_cats & {"structure", "direction"} and l_cats[:1] == ["side"] \
-                and "structure" in l_cats:
+        l_cats = [c for c in (_cat(it) for it in later) if c not in (None, "filler", "view")]
+        if "side" in e_cats and not e_cats & {"structure", "direction", "switch", "side_noun", "motion"} \
+                and l_cats[:1] == ["side"] and "structure" in l_cats:
             clauses[k] = earlier + [it for it in later if _cat(it) == "structure"]
     return [c for c in clauses if c]
 
