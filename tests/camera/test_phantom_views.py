@@ -1,7 +1,6 @@
 """The camera on the demo head: what the left cavity shows, nostril rays, the CLI."""
 
 import numpy as np
-import pytest
 from PIL import Image
 
 from endonav.camera.backward import backward_view

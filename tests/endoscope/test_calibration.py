@@ -90,3 +90,12 @@ def test_scaled_keeps_the_field_of_view():
     assert (k.width, k.height) == (64, 64)
     assert k.fov_deg == pytest.approx(K.fov_deg, abs=1e-9)
     assert k.aperture_mask.sum() == pytest.approx(K.aperture_mask.sum() / 16, rel=0.05)
+
+
+def test_normalized_span_of_a_target_filling_the_aperture_is_one():
+    K = CameraIntrinsics.default()
+    half = np.tan(np.deg2rad(K.fov_deg / 2)) * 10.0  # at 10 mm, the aperture edge
+    pts = np.array([[-half, 0, 10], [half, 0, 10], [0, -half / 2, 10], [0, half / 2, 10], [0, 0, -5]])
+    dx, dy = K.normalized_span(pts)
+    assert dx == pytest.approx(1.0) and dy == pytest.approx(0.5)
+    assert K.normalized_span(np.array([[0, 0, -1.0]])) == (float("inf"), float("inf"))

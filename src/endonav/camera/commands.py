@@ -29,7 +29,8 @@ def register(app: typer.Typer) -> None:
 
     @app.command()
     def view(
-        head: str = typer.Option("demo", "--head", help="Head: demo, phantom:SEED, or a saved head dir / label volume."),
+        head: str = typer.Option("demo", "--head",
+                                 help="Head: demo, phantom:SEED, or a saved head dir / label volume."),
         tip: str = typer.Option(..., "--tip", help="Scope tip position X,Y,Z in world (RAS) mm."),
         look: str = typer.Option(..., "--look", help="Point X,Y,Z (mm) the shaft points at."),
         scope: float = typer.Option(0.0, "--scope", help="Optics angle in degrees: 0 or 30."),

@@ -96,7 +96,8 @@ class CameraIntrinsics:
             try:
                 d = json.loads(path.read_text())
             except json.JSONDecodeError as exc:
-                raise EndoNavError(f"calibration file {path} is not valid JSON ({exc.msg}, line {exc.lineno})") from None
+                raise EndoNavError(
+                    f"calibration file {path} is not valid JSON ({exc.msg}, line {exc.lineno})") from None
             where = str(path)
         if isinstance(d, dict) and isinstance(d.get("camera"), dict):
             d = d["camera"]
@@ -166,6 +167,25 @@ class CameraIntrinsics:
         inside = (front & (np.hypot(u - self.cx, v - self.cy) <= self.aperture_radius_px)
                   & (u >= -0.5) & (u < self.width - 0.5) & (v >= -0.5) & (v < self.height - 0.5))
         return np.stack([u, v], axis=1), inside
+
+    def normalized_span(self, points_cam: np.ndarray) -> tuple[float, float]:
+        """Projected extent of points along the image axes, divided by the aperture diameter.
+
+        The framing term of viewpoint scoring (the paper's Δx, Δy). Points
+        behind the camera are ignored; no points in front gives ``(inf, inf)``.
+
+        Parameters
+        ----------
+        points_cam : ndarray, shape (N, 3)
+            Points in the camera frame (mm).
+        """
+        p = np.atleast_2d(np.asarray(points_cam, dtype=float))
+        p = p[p[:, 2] > 1e-9]
+        if len(p) == 0:
+            return float("inf"), float("inf")
+        uv, _ = self.project(p)
+        diameter = 2.0 * self.aperture_radius_px
+        return float(np.ptp(uv[:, 0]) / diameter), float(np.ptp(uv[:, 1]) / diameter)
 
     def radius_norm(self, uv: np.ndarray) -> np.ndarray:
         """Distance of pixels from the image centre divided by the aperture radius, shape (N,)."""
