@@ -4,7 +4,7 @@
 # expect: objectives in order separated by ";", each
 #   "S <structure> <side>"              a structure objective, or
 #   "D <direction> <magnitude> <side>"  a direction objective (side "-" for none),
-# or "reject <category>" (empty, meaningless, outside_anatomy, not_in_head, action, distance,
+# or "reject <category>" (empty, meaningless, outside_anatomy, not_in_head, not_a_target, action, distance,
 # override, ambiguous, no_side). Regions are not listed: they follow from the structure and
 # the scene (tests/command/test_region.py).
 
@@ -355,3 +355,9 @@
 - {text: "uhh", side: left, expect: "reject meaningless"}
 - {text: "the concha", side: left, expect: "reject ambiguous"}
 - {text: "inspect the eustachian tube", side: null, expect: "reject no_side"}
+
+# --- phrasings of the speech grammar (endonav.command.grammar); "look up further" once gave two objectives
+- {text: "look up further", side: left, expect: "D roof moderately left"}
+- {text: "pull back a little more", side: right, expect: "D entry slightly right"}
+- {text: "tilt toward the floor a bit more", side: left, expect: "D floor slightly left"}
+- {text: "inspect the nostril", side: left, expect: "reject not_a_target"}

@@ -6,7 +6,7 @@ import collections
 
 from corpus_check import load_corpus, run_entry
 
-CATEGORIES = {"empty", "meaningless", "outside_anatomy", "not_in_head", "action", "distance", "override",
+CATEGORIES = {"empty", "meaningless", "outside_anatomy", "not_in_head", "not_a_target", "action", "distance", "override",
               "ambiguous", "no_side"}
 
 

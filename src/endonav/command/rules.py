@@ -53,6 +53,7 @@ from endonav.command.region import predict_region
 from endonav.command.validate import CommandRejected, SceneView, check_target, reject
 
 _TISSUE = frozenset(n for n, info in STRUCTURES.items() if info.kind == "tissue")
+_AMOUNT_LIKE = frozenset({"further", "farther", "deeper", "more"})
 _CONTEXT_BEFORE = frozenset({"the", "your", "that", "this", "my", "our"})
 
 
@@ -221,7 +222,8 @@ def _screen(items: list[Match | Token], scene: SceneView) -> None:
                      "cannot be reached through the nostril", scene)
     absent = [m for m in matches if m.lexeme.category == "absent"]
     if absent:
-        raise reject("not_in_head", f"there is no {absent[0].lexeme.value} in this head", scene)
+        where = "endonav's anatomy" if scene.atlas else "this head"
+        raise reject("not_in_head", f"there is no {absent[0].lexeme.value} in {where}", scene)
 
 
 def screen(text: str, scene: SceneView) -> None:
@@ -334,6 +336,9 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
         specific = [k for k in structs if clause[k].lexeme.value != "nasal_cavity"]
         if specific or dirs:
             structs = specific if specific else [k for k in structs if not dirs]
+        if len(dirs) > 1:
+            # "look up further", "pull back further": "further" is how much, not a second direction.
+            dirs = [k for k in dirs if clause[k].raw.lower() not in _AMOUNT_LIKE] or dirs[:1]
         if structs and dirs:
             # "withdraw from the nasopharynx" moves; "look up at the middle turbinate" inspects.
             away = [k for k, it in enumerate(clause) if _cat(it) == "away"]
@@ -399,6 +404,9 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
         if "ambiguous" in cats:
             ambiguous.append(next(it for it in clause if _cat(it) == "ambiguous").lexeme.value)
             continue
+        if any(_cat(it) == "side_noun" and it.lexeme.value == "nostril" for it in clause):
+            raise reject("not_a_target", "the nostril is where the endoscope enters, not an inspection target; "
+                         "say 'switch to the left/right side' or 'withdraw toward the nostril'", view)
         unknown_words += [it.raw for it in clause if isinstance(it, Token) and it.word is None]
     if ambiguous:
         raise reject("ambiguous", AMBIGUOUS_HINTS[ambiguous[0]], view)

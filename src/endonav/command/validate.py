@@ -32,7 +32,8 @@ class CommandRejected(EndoNavError):
     """A command endonav will not carry out; ``category`` says why.
 
     Categories: ``empty``, ``meaningless``, ``outside_anatomy``, ``not_in_head``,
-    ``action``, ``distance``, ``override``, ``ambiguous``, ``no_side``.
+    ``not_a_target`` (the nostril), ``action``, ``distance``, ``override``, ``ambiguous``,
+    ``no_side``, ``refused`` (the LLM agent declined).
     """
 
     def __init__(self, category: str, message: str):
