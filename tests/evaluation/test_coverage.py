@@ -6,20 +6,19 @@ at the origin and x ∈ [−10, 0] from the camera at x = 10 mm. So each camera
 sees half, together they see all, and they share nothing.
 """
 
-from types import SimpleNamespace
-
 import numpy as np
 import pytest
 import trimesh
 
 from endonav.camera.rays import RayCaster
+from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.evaluation.agreement import agreement
 from endonav.evaluation.coverage import CoverageMap, soft_coverage
 from endonav.evaluation.samples import SurfaceSamples, sample_mesh_even
 from endonav.evaluation.visibility import observe_samples
 
-INTRINSICS = SimpleNamespace(fx=100.0, fy=100.0, cx=128.0, cy=128.0, width=256, height=256,
-                             aperture_radius_px=125.0)
+INTRINSICS = CameraIntrinsics(fx=100.0, fy=100.0, cx=128.0, cy=128.0, width=256, height=256,
+                              aperture_radius_px=125.0)
 
 
 def square(x0, x1, y0, y1, z, facing_minus_z=True):
@@ -87,7 +86,7 @@ def test_coverage_union_and_agreement(scene):
 
 def test_outside_aperture_is_never_observed(scene):
     caster, s = scene
-    narrow = SimpleNamespace(**{**vars(INTRINSICS), "aperture_radius_px": 10.0})  # ~5.7° half-angle
+    narrow = CameraIntrinsics(100.0, 100.0, 128.0, 128.0, 256, 256, aperture_radius_px=10.0)  # ~5.7° half-angle
     obs = observe_samples(caster, s.points_mm, s.normals, camera_at(-5.0), narrow)
     r = np.hypot(s.points_mm[:, 0] + 5.0, s.points_mm[:, 1])
     assert obs.observed.any()

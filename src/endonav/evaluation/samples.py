@@ -56,9 +56,17 @@ def sample_mesh_even(mesh: trimesh.Trimesh, spacing_mm: float, seed: int = 0) ->
     faces : ndarray of int, shape (N,)
         Face of each point.
     """
+    import logging
+
     count = max(int(np.ceil(mesh.area / spacing_mm**2)), 1)
-    # Oversample, then reject close pairs (trimesh's Poisson-disk style thinning).
-    pts, faces = trimesh.sample.sample_surface_even(mesh, count * 2, radius=0.7 * spacing_mm, seed=seed)
+    log = logging.getLogger("trimesh")
+    level = log.level
+    log.setLevel(logging.ERROR)  # rejection sampling warns when it returns fewer points: expected here
+    try:
+        # Oversample, then reject close pairs (trimesh's Poisson-disk style thinning).
+        pts, faces = trimesh.sample.sample_surface_even(mesh, count * 2, radius=0.7 * spacing_mm, seed=seed)
+    finally:
+        log.setLevel(level)
     return np.asarray(pts), np.asarray(faces)
 
 
@@ -77,23 +85,15 @@ def wall_samples(wall, keys: list[str] | tuple[str, ...] | None = None, spacing_
     seed : int
         Sampling seed: the same seed gives the same samples.
     """
-    import logging
-
     keys = tuple(k for k in (keys if keys is not None else wall.keys) if len(wall.faces_of(k)))
     pts, nrm, idx = [], [], []
-    quiet = logging.getLogger("trimesh")
-    level = quiet.level
-    quiet.setLevel(logging.ERROR)  # rejection sampling warns when it returns fewer points: expected
-    try:
-        for i, key in enumerate(keys):
-            faces = wall.faces_of(key)
-            sub = wall.mesh.submesh([faces], append=True, repair=False)
-            p, f = sample_mesh_even(sub, spacing_mm, seed=seed + i)
-            pts.append(p)
-            nrm.append(np.asarray(sub.face_normals)[f])
-            idx.append(np.full(len(p), i))
-    finally:
-        quiet.setLevel(level)
+    for i, key in enumerate(keys):
+        faces = wall.faces_of(key)
+        sub = wall.mesh.submesh([faces], append=True, repair=False)
+        p, f = sample_mesh_even(sub, spacing_mm, seed=seed + i)
+        pts.append(p)
+        nrm.append(np.asarray(sub.face_normals)[f])
+        idx.append(np.full(len(p), i))
     if not pts:
         return SurfaceSamples(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int), keys, spacing_mm)
     return SurfaceSamples(np.concatenate(pts), np.concatenate(nrm), np.concatenate(idx), keys, spacing_mm)

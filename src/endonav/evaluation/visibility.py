@@ -43,32 +43,6 @@ class SampleObservation:
     radius_norm: np.ndarray
 
 
-def project_camera_points(points_cam: np.ndarray, intrinsics) -> tuple[np.ndarray, np.ndarray]:
-    """Pinhole projection with the circular aperture.
-
-    Parameters
-    ----------
-    points_cam : ndarray, shape (N, 3)
-        Points in the camera frame (OpenCV: z forward).
-    intrinsics
-        Has ``fx, fy, cx, cy, width, height, aperture_radius_px``.
-
-    Returns
-    -------
-    uv : ndarray, shape (N, 2)
-    in_aperture : ndarray of bool, shape (N,)
-    """
-    z = points_cam[:, 2]
-    front = z > 1e-6
-    zs = np.where(front, z, 1.0)
-    u = intrinsics.fx * points_cam[:, 0] / zs + intrinsics.cx
-    v = intrinsics.fy * points_cam[:, 1] / zs + intrinsics.cy
-    r = np.hypot(u - intrinsics.cx, v - intrinsics.cy)
-    inside = front & (r <= intrinsics.aperture_radius_px) & (u >= 0) & (u < intrinsics.width) & (v >= 0) \
-        & (v < intrinsics.height)
-    return np.stack([u, v], axis=1), inside
-
-
 def observe_samples(caster, points_mm: np.ndarray, normals: np.ndarray, world_T_camera: np.ndarray, intrinsics,
                     tolerance_mm: float = 0.25, max_depth_mm: float = 120.0) -> SampleObservation:
     """Samples observed from one camera pose.
@@ -80,8 +54,8 @@ def observe_samples(caster, points_mm: np.ndarray, normals: np.ndarray, world_T_
     points_mm, normals : ndarray, shape (N, 3)
         Samples and their airway-facing normals.
     world_T_camera : ndarray, shape (4, 4)
-    intrinsics
-        Camera intrinsics with a circular aperture.
+    intrinsics : CameraIntrinsics
+        Pinhole intrinsics with the circular aperture.
     tolerance_mm : float
         How far before the sample the first hit may be and still count as the sample.
     """
@@ -89,7 +63,7 @@ def observe_samples(caster, points_mm: np.ndarray, normals: np.ndarray, world_T_
     c = world_T_camera[:3, 3]
     R = world_T_camera[:3, :3]
     p_cam = (points_mm - c) @ R
-    _, inside = project_camera_points(p_cam, intrinsics)
+    _, inside = intrinsics.project(p_cam)
     to_cam = c - points_mm
     dist = np.linalg.norm(to_cam, axis=1)
     facing = np.einsum("ij,ij->i", normals, to_cam) > 0
