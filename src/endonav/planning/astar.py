@@ -48,8 +48,9 @@ class GraphPath:
                 "expanded": self.expanded, "points_mm": self.points_mm.round(3).tolist()}
 
 
-def astar_nodes(fs: FreeSpace, start: int, goal: int) -> tuple[list[int], float, int]:
-    """Shortest node sequence from ``start`` to ``goal`` by A*.
+def astar_nodes(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None = None
+                ) -> tuple[list[int], float, int]:
+    """Shortest node sequence from ``start`` to ``goal`` by A*, avoiding ``blocked`` nodes (bool (N,)).
 
     Returns
     -------
@@ -69,7 +70,8 @@ def astar_nodes(fs: FreeSpace, start: int, goal: int) -> tuple[list[int], float,
     g = [inf] * n
     g[start] = 0.0
     parent = [-1] * n
-    closed = bytearray(n)
+    closed = bytearray(n) if blocked is None else bytearray(np.asarray(blocked, dtype=np.uint8).tobytes())
+    closed[start] = 0
     heap = [(h[start], 0.0, start)]
     expanded = 0
     while heap:
@@ -85,6 +87,8 @@ def astar_nodes(fs: FreeSpace, start: int, goal: int) -> tuple[list[int], float,
             return path[::-1], gu, expanded
         for e in range(indptr[u], indptr[u + 1]):
             v = indices[e]
+            if closed[v]:
+                continue
             gv = gu + weights[e]
             if gv < g[v]:
                 g[v] = gv
@@ -99,11 +103,13 @@ def graph_distance(fs: FreeSpace, start: int, goal: int) -> float:
     return float(csgraph.dijkstra(fs.graph, directed=False, indices=start)[goal])
 
 
-def plan_tip_path(anatomy, fs: FreeSpace, p_start_mm: np.ndarray, p_goal_mm: np.ndarray) -> GraphPath:
+def plan_tip_path(anatomy, fs: FreeSpace, p_start_mm: np.ndarray, p_goal_mm: np.ndarray,
+                  blocked: np.ndarray | None = None) -> GraphPath:
     """Collision-free tip path from ``p_start_mm`` to ``p_goal_mm``.
 
     Both ends are projected onto the graph (nearest node reachable by a
-    straight segment with clearance), then A* connects the projections.
+    straight segment with clearance), then A* connects the projections,
+    never entering ``blocked`` nodes (bool (N,), optional).
 
     Raises
     ------
@@ -112,9 +118,9 @@ def plan_tip_path(anatomy, fs: FreeSpace, p_start_mm: np.ndarray, p_goal_mm: np.
     """
     p0 = np.asarray(p_start_mm, dtype=float).reshape(3)
     p1 = np.asarray(p_goal_mm, dtype=float).reshape(3)
-    s = project_to_graph(anatomy, fs, p0, "start tip position")
-    t = project_to_graph(anatomy, fs, p1, "goal tip position")
-    nodes, cost, expanded = astar_nodes(fs, s, t)
+    s = project_to_graph(anatomy, fs, p0, "start tip position", blocked=blocked)
+    t = project_to_graph(anatomy, fs, p1, "goal tip position", blocked=blocked)
+    nodes, cost, expanded = astar_nodes(fs, s, t, blocked)
     pts = np.concatenate([p0[None], fs.nodes_mm[nodes], p1[None]])
     # Drop duplicates where an end sits exactly on its node.
     keep = np.concatenate([[True], np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9])

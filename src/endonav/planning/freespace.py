@@ -76,6 +76,16 @@ class FreeSpace:
         return self._cache["kdtree"]
 
     @property
+    def shaft_status(self) -> np.ndarray:
+        """Per node: 0 not yet known, 1 a straight shaft through the nostril reaches it, −1 none does.
+
+        Filled lazily by the planner (it depends only on the anatomy, side and clearance), shape (N,).
+        """
+        if "shaft" not in self._cache:
+            self._cache["shaft"] = np.zeros(self.n_nodes, dtype=np.int8)
+        return self._cache["shaft"]
+
+    @property
     def adjacency_lists(self) -> tuple[list, list, list]:
         """CSR arrays as Python lists (``indptr``, ``indices``, ``weights``) for the A* inner loop."""
         if "lists" not in self._cache:
@@ -120,9 +130,7 @@ def segment_clearance(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, step_mm: floa
     t = (np.arange(len(seg)) - np.repeat(start, n + 1)) / np.repeat(n, n + 1)
     pts = a[seg] + t[:, None] * (b - a)[seg]
     phi = sdf_at(anatomy, pts)
-    out = np.full(len(a), np.inf)
-    np.minimum.at(out, seg, phi)
-    return out
+    return np.minimum.reduceat(phi, start)  # segments are contiguous runs of samples
 
 
 # The 13 "positive" 26-neighbour offsets: each undirected edge is built once.
@@ -242,11 +250,12 @@ def free_space(anatomy, side: str, clearance_mm: float, grid_step_mm: float = 1.
     return per[key]
 
 
-def project_to_graph(anatomy, fs: FreeSpace, p_mm: np.ndarray, what: str = "point", k: int = 32) -> int:
+def project_to_graph(anatomy, fs: FreeSpace, p_mm: np.ndarray, what: str = "point", k: int = 32,
+                     blocked: np.ndarray | None = None) -> int:
     """Node the point ``p_mm`` connects to by a straight segment with clearance.
 
-    The nearest of the ``k`` closest nodes whose connecting segment keeps
-    ``φ ≥ d_min``; a point across a wall from every node is not projected.
+    The nearest of the ``k`` closest nodes (not ``blocked``) whose connecting
+    segment keeps ``φ ≥ d_min``; a point across a wall from every node is not projected.
 
     Raises
     ------
@@ -262,7 +271,9 @@ def project_to_graph(anatomy, fs: FreeSpace, p_mm: np.ndarray, what: str = "poin
     k = min(k, fs.n_nodes)
     dist, idx = fs.kdtree.query(p, k=k)
     dist, idx = np.atleast_1d(dist), np.atleast_1d(idx)
-    near = dist < 4.0 * float(np.linalg.norm(fs.stride * anatomy.spacing_mm))
+    near = (dist < 4.0 * float(np.linalg.norm(fs.stride * anatomy.spacing_mm))) & (idx < fs.n_nodes)
+    if blocked is not None:
+        near &= ~blocked[np.minimum(idx, fs.n_nodes - 1)]
     dist, idx = dist[near], idx[near]
     if len(idx):
         ok = segment_clearance(anatomy, np.repeat(p[None], len(idx), 0), fs.nodes_mm[idx]) >= fs.clearance_mm

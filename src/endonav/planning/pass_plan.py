@@ -101,7 +101,8 @@ class PassPlan:
     trajectory : PoseTrajectory
         Entry, legs and exit joined; labels ``entry``, ``to:<name>``, ``exit``.
     legs : tuple of Plan
-        One per objective plus the return to the nostril.
+        One per objective plus the return to the nostril (unchecked alone:
+        ``safety`` is ``None``; the joined pass is checked).
     entry : EntryAxis
     safety : SafetyReport
         Of the whole joined trajectory.
@@ -179,7 +180,7 @@ def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope 
     current = ent.inside
     for name, vp in zip(names + ["nostril"], list(viewpoints) + [ent.inside]):
         try:
-            leg = plan_to_pose(anatomy, side, current, vp, scope, cfg, label=f"to:{name}")
+            leg = plan_to_pose(anatomy, side, current, vp, scope, cfg, label=f"to:{name}", check=False)
         except UnsafePlanError:
             raise
         except EndoNavError as exc:  # say which objective failed
@@ -193,7 +194,7 @@ def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope 
     # The joined pass is checked again as a whole (junctions included).
     t = time.perf_counter()
     report = check_trajectory(anatomy, side, traj, scope, d_min, max_orientation_step_deg=cfg.max_orientation_step_deg)
-    times["pass_safety"] = time.perf_counter() - t
+    times["safety"] = time.perf_counter() - t
     times["total"] = time.perf_counter() - t_all
     if not report.ok:
         raise UnsafePlanError(report, "pass plan")

@@ -25,12 +25,12 @@ import numpy as np
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 from endonav.planning.astar import plan_tip_path
-from endonav.planning.freespace import free_space
+from endonav.planning.freespace import free_space, segment_clearance
 from endonav.planning.orientation_dp import OrientationChoice, baseline_directions, select_orientations
 from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
-from endonav.planning.smoothing import polyline_length, refine_corners, resample, shortcut
+from endonav.planning.smoothing import polyline_length, resample, shortcut_indices
 from endonav.planning.trajectory import PoseTrajectory
-from endonav.viewpoint.orientations import ROOF_UP, poses_from_shafts, rotate_about, shaft_proposals_batch
+from endonav.viewpoint.orientations import ROOF_UP, roll_candidates, rotate_about, shaft_proposals_batch
 
 
 @dataclass(frozen=True)
@@ -94,7 +94,8 @@ class Plan:
         One pose per waypoint; the last equals the goal pose.
     raw_length_mm, smoothed_length_mm : float
         Tip path length before and after smoothing (smoothed ≤ raw).
-    safety : SafetyReport
+    safety : SafetyReport or None
+        ``None`` only for legs of a pass (the pass is checked as a whole).
     timings_s : dict of str -> float
         Per stage, plus ``total``.
     choice : OrientationChoice
@@ -130,7 +131,7 @@ class Plan:
             "waypoints_mm": np.round(self.waypoints_mm, 3).tolist(),
             "n_candidates": [int(k) for k in self.n_candidates],
             "orientation_choice": self.choice.to_json(),
-            "safety": self.safety.to_json(),
+            "safety": None if self.safety is None else self.safety.to_json(),
             "timings_s": {k: round(float(v), 5) for k, v in self.timings_s.items()},
             "trajectory": self.trajectory.to_json(),
             **self.extra,
@@ -227,8 +228,54 @@ def _densify(poses: list[ScopePose], max_step_deg: float) -> list[ScopePose]:
     return out
 
 
+def _clear_subsequence(anatomy, raw: np.ndarray, keep: np.ndarray, d_min: float) -> np.ndarray:
+    """Insert A* vertices into ``keep`` until every segment of ``raw[keep]`` keeps clearance.
+
+    Splitting a cleared shortcut can create segments that cut a corner; the
+    raw edges themselves are clear, so this terminates.
+    """
+    for _ in range(len(raw)):
+        a, b = raw[keep[:-1]], raw[keep[1:]]
+        bad = np.flatnonzero((segment_clearance(anatomy, a, b) < d_min) & (np.diff(keep) > 1))
+        if len(bad) == 0:
+            return keep
+        keep = np.unique(np.concatenate([keep, (keep[bad] + keep[bad + 1]) // 2]))
+    return keep
+
+
+def _shaft_reachable_path(anatomy, fs, side: str, scope: Endoscope, cfg: "PlannerConfig", p0: np.ndarray,
+                          p1: np.ndarray, probe_radius_mm: float = 2.0, max_replans: int = 60):
+    """A* path whose nodes a straight shaft through the nostril can reach (lazy, cached per node).
+
+    Nodes on the path are tested with the orientation proposals (results kept
+    in ``fs.shaft_status``); a path through an unreachable node blocks it and
+    the untested nodes within ``probe_radius_mm`` of it are tested too, then
+    A* runs again.
+    """
+    status = fs.shaft_status
+    d_min = fs.clearance_mm
+
+    def probe(nodes: np.ndarray) -> None:
+        unk = nodes[status[nodes] == 0]
+        if len(unk):
+            props = shaft_proposals_batch(anatomy, side, fs.nodes_mm[unk], scope, d_min, cfg.n_proposals)
+            status[unk] = np.where([len(p) > 0 for p in props], 1, -1)
+
+    for _ in range(max_replans):
+        path = plan_tip_path(anatomy, fs, p0, p1, blocked=status < 0)
+        probe(path.nodes)
+        bad = path.nodes[status[path.nodes] < 0]
+        if len(bad) == 0:
+            return path
+        near = np.unique(np.concatenate([np.asarray(v, dtype=np.int64) for v in
+                                         fs.kdtree.query_ball_point(fs.nodes_mm[bad], probe_radius_mm)]))
+        probe(near)
+    raise EndoNavError(f"no tip path on the {side} side along which a straight shaft stays in the nostril "
+                       f"(gave up after {max_replans} detours); expected a goal the rigid scope can reach")
+
+
 def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: Endoscope | None = None,
-                 config: PlannerConfig | None = None, label: str = "to:goal") -> Plan:
+                 config: PlannerConfig | None = None, label: str = "to:goal", check: bool = True) -> Plan:
     """Collision-free, nostril-constrained pose trajectory from ``start`` to ``goal``.
 
     Parameters
@@ -242,6 +289,9 @@ def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: E
     config : PlannerConfig
     label : str
         Segment label for the poses.
+    check : bool
+        Run the safety check (``False`` only for callers that check the
+        joined trajectory themselves, as :func:`plan_pass` does; ``safety`` is then ``None``).
 
     Raises
     ------
@@ -261,44 +311,73 @@ def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: E
     times["freespace"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    path = plan_tip_path(anatomy, fs, start.position_mm, goal.position_mm)
+    path = _shaft_reachable_path(anatomy, fs, side, scope, cfg, start.position_mm, goal.position_mm)
     times["astar"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    smooth = shortcut(anatomy, path.points_mm, d_min)
-    smooth = refine_corners(anatomy, smooth, d_min)
-    raw_len, smooth_len = path.length_mm, polyline_length(smooth)
-    if smooth_len > raw_len + 1e-9:  # cannot happen (triangle inequality); keep the raw path if it did
-        smooth, smooth_len = path.points_mm, raw_len
+    raw = path.points_mm
+    keep = shortcut_indices(anatomy, raw, d_min)
     times["smoothing"] = time.perf_counter() - t
 
+    # Resample and find the orientation proposals at every waypoint; where a
+    # shortcut crosses a region no straight shaft reaches, split it at the
+    # middle A* vertex and try again (A* vertices are known to be reachable).
     t = time.perf_counter()
-    wps = resample(smooth, cfg.waypoint_spacing_mm)
-    times["resample"] = time.perf_counter() - t
-
-    t = time.perf_counter()
+    cache: dict[tuple, object] = {}
+    t_resample = 0.0
+    for _ in range(4 * len(raw)):
+        t0 = time.perf_counter()
+        smooth = raw[keep]
+        wps, segs = resample(smooth, cfg.waypoint_spacing_mm, return_segments=True)
+        t_resample += time.perf_counter() - t0
+        keys = [tuple(np.round(w, 6)) for w in wps[1:-1]]
+        todo = [i for i, k in enumerate(keys) if k not in cache]
+        if todo:
+            for i, pr in zip(todo, shaft_proposals_batch(anatomy, side, wps[1:-1][todo], scope, d_min,
+                                                           cfg.n_proposals)):
+                cache[keys[i]] = pr
+        props = [cache[k] for k in keys]
+        missing = [i + 1 for i, p in enumerate(props) if len(p) == 0]
+        if not missing:
+            break
+        split = sorted({(int(keep[s]) + int(keep[s + 1])) // 2 for s in set(segs[missing].tolist())
+                        if keep[s + 1] - keep[s] > 1})
+        if not split:
+            p = wps[missing[0]]
+            raise EndoNavError(
+                f"no straight shaft through the {side} nostril reaches ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm "
+                f"on the way to the goal with clearance {d_min:.2f} mm; expected a goal the rigid scope can reach")
+        keep = _clear_subsequence(anatomy, raw, np.unique(np.concatenate([keep, split])), d_min)
+    if len(wps) < 2:  # goal at the start position: turn in place
+        wps, props = np.stack([start.position_mm, goal.position_mm]), []
+    smooth_len = polyline_length(smooth)
+    raw_len = path.length_mm
     n = len(wps)
-    props = shaft_proposals_batch(anatomy, side, wps[1:-1], scope, d_min, cfg.n_proposals) if n > 2 else []
-    missing = [i + 1 for i, p in enumerate(props) if len(p) == 0]
-    if missing:
-        p = wps[missing[0]]
-        raise EndoNavError(
-            f"no straight shaft through the {side} nostril reaches waypoint {missing[0]} at "
-            f"({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm with clearance {d_min:.2f} mm "
-            f"({len(missing)} of {n} waypoints); expected a goal the rigid scope can reach")
+    times["resample"] = t_resample
+    times["proposals"] = time.perf_counter() - t - t_resample
+    t = time.perf_counter()
     n_rolls = 1 if scope.optics_deg == 0 else cfg.n_rolls
-    cand_poses: list[list[ScopePose]] = [[start]]
-    cand_poses += [poses_from_shafts(p, scope, None, ROOF_UP, n_rolls) for p in props]
-    cand_poses.append([goal])
-    candidates = [np.array([q.forward for q in c]) for c in cand_poses]
-    times["proposals"] = time.perf_counter() - t
+    # Candidate (shaft, roll) per waypoint as arrays; poses are built only for the chosen ones.
+    cand_axes = [start.shaft_axis[None]]
+    cand_rolls = [start.roll_up[None]]
+    for p in props:
+        z, r = roll_candidates(p.shaft_axes, n_rolls, None, ROOF_UP)
+        cand_axes.append(z)
+        cand_rolls.append(r)
+    cand_axes.append(goal.shaft_axis[None])
+    cand_rolls.append(goal.roll_up[None])
+    a = math.radians(scope.optics_deg)
+    candidates = [math.cos(a) * z + math.sin(a) * r for z, r in zip(cand_axes, cand_rolls)]
+    candidates[0], candidates[-1] = start.forward[None], goal.forward[None]
+    times["proposals"] += time.perf_counter() - t
 
     t = time.perf_counter()
     seg = np.linalg.norm(np.diff(wps, axis=0), axis=1)
     frac = np.concatenate([[0.0], np.cumsum(seg)]) / max(float(seg.sum()), 1e-12)
     baseline = baseline_directions(start.forward, goal.forward, frac)
     choice = select_orientations(candidates, baseline, cfg.w_loc, cfg.w_goal)
-    chosen = [cand_poses[i][k] for i, k in enumerate(choice.indices)]
+    chosen = [ScopePose(wps[i].copy(), cand_axes[i][k], cand_rolls[i][k], scope.optics_deg)
+              for i, k in enumerate(choice.indices)]
     if scope.optics_deg == 0:
         # Roll does not change a 0° view: carry it over smoothly and end at the goal's roll.
         axes = np.array([q.shaft_axis for q in chosen])
@@ -311,13 +390,15 @@ def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: E
     traj = PoseTrajectory(tuple(chosen), side, scope.optics_deg, (label,) * len(chosen), scope)
     times["dp"] = time.perf_counter() - t
 
-    t = time.perf_counter()
-    report = check_trajectory(anatomy, side, traj, scope, d_min,
-                              max_orientation_step_deg=cfg.max_orientation_step_deg)
-    times["safety"] = time.perf_counter() - t
+    report = None
+    if check:
+        t = time.perf_counter()
+        report = check_trajectory(anatomy, side, traj, scope, d_min,
+                                  max_orientation_step_deg=cfg.max_orientation_step_deg)
+        times["safety"] = time.perf_counter() - t
+        if not report.ok:
+            raise UnsafePlanError(report)
     times["total"] = time.perf_counter() - t_all
-    if not report.ok:
-        raise UnsafePlanError(report)
     return Plan(side, wps, traj, raw_len, smooth_len, report, times, choice,
                 np.array([len(c) for c in candidates]),
                 {"free_space": fs.to_json(), "astar": {"expanded": path.expanded, "cost_mm": path.cost_mm}})

@@ -218,7 +218,8 @@ def check_trajectory(anatomy, side: str, poses, scope, clearance_mm: float, *,
         first = np.concatenate([[0], np.cumsum(k + 1)[:-1]])
         frac = (np.arange(len(owner)) - first[owner]) / np.maximum(k[owner], 1)
         pts = T[owner] - (frac * s_cross[owner])[:, None] * X[owner]
-        np.minimum.at(sh_min, owner, _sdf(anatomy, pts))
+        per_tip = np.minimum.reduceat(_sdf(anatomy, pts), first)  # one contiguous run per tip sample
+        sh_min[exits] = per_tip[exits]
     sh_min = np.where(exits, sh_min, np.where(never_exits, -np.inf, np.inf))
     crossing = T - s_cross[:, None] * X
     excess = np.full(len(T), -np.inf)

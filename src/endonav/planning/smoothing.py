@@ -29,8 +29,8 @@ def _farthest_visible(anatomy, pts: np.ndarray, i: int, clearance_mm: float, ste
     return int(good.max()) if len(good) else i + 1
 
 
-def shortcut(anatomy, points_mm: np.ndarray, clearance_mm: float, step_mm: float | None = None,
-             passes: int = 3) -> np.ndarray:
+def shortcut_indices(anatomy, points_mm: np.ndarray, clearance_mm: float, step_mm: float | None = None,
+                     passes: int = 3) -> np.ndarray:
     """Greedy farthest-visible shortcutting, repeated until nothing changes.
 
     Parameters
@@ -44,20 +44,29 @@ def shortcut(anatomy, points_mm: np.ndarray, clearance_mm: float, step_mm: float
 
     Returns
     -------
-    ndarray, shape (M', 3)
-        A sub-sequence of the input vertices (same ends), never longer.
+    ndarray of int, shape (M',)
+        Increasing indices of the kept vertices (first and last included).
     """
     pts = np.asarray(points_mm, dtype=float)
+    idx = np.arange(len(pts))
     for _ in range(passes):
-        if len(pts) <= 2:
+        if len(idx) <= 2:
             break
+        sub = pts[idx]
         keep = [0]
-        while keep[-1] < len(pts) - 1:
-            keep.append(_farthest_visible(anatomy, pts, keep[-1], clearance_mm, step_mm))
-        if len(keep) == len(pts):
+        while keep[-1] < len(sub) - 1:
+            keep.append(_farthest_visible(anatomy, sub, keep[-1], clearance_mm, step_mm))
+        if len(keep) == len(sub):
             break
-        pts = pts[keep]
-    return pts
+        idx = idx[keep]
+    return idx
+
+
+def shortcut(anatomy, points_mm: np.ndarray, clearance_mm: float, step_mm: float | None = None,
+             passes: int = 3) -> np.ndarray:
+    """The shortcut polyline (a sub-sequence of the vertices, same ends, never longer), shape (M', 3)."""
+    pts = np.asarray(points_mm, dtype=float)
+    return pts[shortcut_indices(anatomy, pts, clearance_mm, step_mm, passes)]
 
 
 def refine_corners(anatomy, points_mm: np.ndarray, clearance_mm: float, step_mm: float | None = None,
@@ -86,7 +95,7 @@ def refine_corners(anatomy, points_mm: np.ndarray, clearance_mm: float, step_mm:
     return pts
 
 
-def resample(points_mm: np.ndarray, spacing_mm: float = 1.0) -> np.ndarray:
+def resample(points_mm: np.ndarray, spacing_mm: float = 1.0, return_segments: bool = False):
     """Waypoints along a polyline at (at most) ``spacing_mm`` arc length, ends and corners kept.
 
     Each segment is split evenly into ``ceil(len / spacing)`` pieces, so every
@@ -95,13 +104,19 @@ def resample(points_mm: np.ndarray, spacing_mm: float = 1.0) -> np.ndarray:
     Returns
     -------
     ndarray, shape (N + 1, 3)
+    segments : ndarray of int, shape (N + 1,)
+        Only with ``return_segments``: the polyline segment each waypoint lies on
+        (its end vertex belongs to the segment it ends; the first point to segment 0).
     """
     p = np.asarray(points_mm, dtype=float)
     if len(p) < 2:
-        return p.copy()
+        return (p.copy(), np.zeros(len(p), dtype=int)) if return_segments else p.copy()
     out = [p[:1]]
-    for a, b in zip(p[:-1], p[1:]):
+    seg = [np.zeros(1, dtype=int)]
+    for k, (a, b) in enumerate(zip(p[:-1], p[1:])):
         n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing_mm - 1e-9)))
         t = np.arange(1, n + 1) / n
         out.append(a + t[:, None] * (b - a))
-    return np.concatenate(out)
+        seg.append(np.full(n, k))
+    w = np.concatenate(out)
+    return (w, np.concatenate(seg)) if return_segments else w

@@ -1,7 +1,8 @@
 """Stand-in goal poses in front of a structure (until the viewpoint stage answers commands).
 
 The tip goal is the structure's wall centroid on the approach side, pulled
-into free space along the SDF gradient until ``φ ≥ d_min + extra``; the
+into free space along the SDF gradient until ``φ ≥ d_min + extra`` (else the
+nearest such free-space node from which a straight shaft reaches the nostril); the
 orientation is the nostril-pivot proposal there whose view points most
 directly at the centroid. Benchmarks and tests use it to aim at every
 structure; the CLI uses it for ``--target`` and ``--goal``.
@@ -76,22 +77,38 @@ def look_at_goal(anatomy, side: str, p_tip_mm, look_at_mm, scope: Endoscope, cle
 
 
 def standin_goal(anatomy, side: str, key: str, scope: Endoscope, clearance_mm: float,
-                 extra_mm: float = 1.0, n_max: int = 64) -> ScopePose:
+                 extra_mm: float = 1.0, n_max: int = 64, grid_step_mm: float = 1.0) -> ScopePose:
     """Goal pose in front of structure ``key`` (see module docstring).
 
-    When the pulled point has no straight shaft through the nostril, points
-    further along the centroid → nostril line are tried (up to 15 mm closer).
+    The centroid is walked up the SDF gradient; where that stalls below
+    ``d_min + extra`` (a narrow meatus) or the point has no straight shaft
+    through the nostril, the nearest free-space nodes with ``φ ≥ d_min + extra``
+    that do have one are taken instead (nearest first, tested in one batch).
     """
+    from scipy.spatial import cKDTree
+
+    from endonav.planning.freespace import free_space
+    from endonav.viewpoint.orientations import shaft_proposals_batch
+
     c = wall_centroid(anatomy, side, key)
-    p = pull_to_clearance(anatomy, c, clearance_mm + extra_mm)
-    nostril = anatomy.nostrils[side].center_mm
-    last = None
-    for f in np.linspace(0.0, 1.0, 16):
-        q = p + f * min(15.0, float(np.linalg.norm(nostril - p))) * (nostril - p) / max(np.linalg.norm(nostril - p), 1e-9)
-        if float(sdf_at(anatomy, q[None])[0]) < clearance_mm + extra_mm:
-            continue
-        try:
-            return look_at_goal(anatomy, side, q, c, scope, clearance_mm, n_max)
-        except EndoNavError as exc:
-            last = exc
-    raise EndoNavError(f"no reachable viewpoint in front of {key} on the {side} side ({last})")
+    try:
+        p = pull_to_clearance(anatomy, c, clearance_mm + extra_mm)
+    except EndoNavError:
+        p = c
+    fs = free_space(anatomy, side, clearance_mm, grid_step_mm)
+    phi = sdf_at(anatomy, fs.nodes_mm)
+    roomy = np.flatnonzero(phi >= clearance_mm + extra_mm)
+    if len(roomy) == 0:
+        raise EndoNavError(f"no point with clearance {clearance_mm + extra_mm:.2f} mm on the {side} side")
+    tree = cKDTree(fs.nodes_mm[roomy])
+    first = [p] if float(sdf_at(anatomy, p[None])[0]) >= clearance_mm + extra_mm else []
+    for k0 in (0, 64, 256):
+        _, idx = tree.query(p, k=min(len(roomy), max(64, 4 * k0)))
+        idx = np.atleast_1d(idx)[k0:]
+        cands = np.concatenate([np.array(first).reshape(-1, 3), fs.nodes_mm[roomy[idx]]])
+        props = shaft_proposals_batch(anatomy, side, cands, scope, clearance_mm, n_max)
+        for q, pr in zip(cands, props):
+            if len(pr):
+                return look_at_goal(anatomy, side, q, c, scope, clearance_mm, n_max)
+        first = []
+    raise EndoNavError(f"no reachable viewpoint in front of {key} on the {side} side")

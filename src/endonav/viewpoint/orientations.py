@@ -160,7 +160,7 @@ def sdf_at(anatomy, p_mm: np.ndarray) -> np.ndarray:
 
 
 def _certified_min_sdf(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm: float,
-                       coarse_mm: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+                       coarse_mm: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Minimum sampled SDF on segments ``a → b`` and whether ``φ ≥ clearance`` holds all along.
 
     Coarse samples every ``coarse_mm``; an interval between two coarse samples
@@ -185,8 +185,7 @@ def _certified_min_sdf(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm
     t = k / n[seg]
     pts = a[seg] + t[:, None] * (b - a)[seg]
     phi = sdf_at(anatomy, pts)
-    out = np.full(m, np.inf)
-    np.minimum.at(out, seg, phi)
+    out = np.minimum.reduceat(phi, first)  # each segment's samples are one contiguous run
     ok = out >= clearance_mm
     # Intervals (sample s, s+1 of the same segment) the bound cannot certify.
     h = (length / n)[seg[:-1]]
@@ -200,7 +199,9 @@ def _certified_min_sdf(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm
         p0, p1 = pts[unsure], pts[unsure + 1]
         fpts = p0[:, None, :] + tt[None, :, None] * (p1 - p0)[:, None, :]
         fphi = sdf_at(anatomy, fpts.reshape(-1, 3)).reshape(len(unsure), -1).min(axis=1)
-        np.minimum.at(out, seg[unsure], fphi)
+        # ``unsure`` is sorted, so each segment's refined intervals are contiguous too.
+        owners, starts = np.unique(seg[unsure], return_index=True)
+        out[owners] = np.minimum(out[owners], np.minimum.reduceat(fphi, starts))
         ok = out >= clearance_mm
     return out, ok
 
@@ -354,18 +355,46 @@ def rotate_about(v: np.ndarray, axis: np.ndarray, angle_rad: float) -> np.ndarra
     return v * c + np.cross(axis, v) * s + axis * (axis @ v) * (1 - c)
 
 
+def roll_candidates(shaft_axes: np.ndarray, n_rolls: int = 1, prev_roll_up=None,
+                    up=ROOF_UP) -> tuple[np.ndarray, np.ndarray]:
+    """Shaft axes repeated per roll and their ``roll_up`` vectors, vectorized.
+
+    Roll ``r`` of ``n_rolls`` is the reference roll (continuity or image-up,
+    see :func:`roll_for`) turned by ``2π r / n_rolls`` about the shaft.
+
+    Returns
+    -------
+    axes : ndarray, shape (K · n_rolls, 3)
+    roll_up : ndarray, shape (K · n_rolls, 3)
+        Grouped by shaft: rows ``k·n_rolls … k·n_rolls + n_rolls − 1`` belong to shaft ``k``.
+    """
+    z = np.asarray(shaft_axes, dtype=float).reshape(-1, 3)
+    refs = [r for r in (prev_roll_up, up) if r is not None] + [np.array([0.0, 1.0, 0.0]), np.array([1.0, 0.0, 0.0])]
+    base = np.zeros_like(z)
+    todo = np.ones(len(z), dtype=bool)
+    for ref in refs:
+        ref = np.asarray(ref, dtype=float)
+        r = ref[None] - (z @ ref)[:, None] * z
+        n = np.linalg.norm(r, axis=1)
+        ok = todo & (n > 1e-6)
+        base[ok] = r[ok] / n[ok, None]
+        todo &= ~ok
+    if n_rolls <= 1:
+        return z.copy(), base
+    ang = 2 * np.pi * np.arange(n_rolls) / n_rolls
+    c, s_ = np.cos(ang)[None, :, None], np.sin(ang)[None, :, None]
+    side = np.cross(z, base)[:, None, :]  # rotation about z of a vector ⊥ z
+    rolls = c * base[:, None, :] + s_ * side
+    return np.repeat(z, n_rolls, axis=0), rolls.reshape(-1, 3)
+
+
 def poses_from_shafts(props: ShaftProposals, scope: Endoscope, prev_roll_up=None, up=ROOF_UP,
                       n_rolls: int | None = None) -> list[ScopePose]:
     """Scope poses for each proposed shaft axis (several rolls each for angled optics)."""
     if n_rolls is None:
         n_rolls = 1 if scope.optics_deg == 0 else 6
-    poses = []
-    for z in props.shaft_axes:
-        base = roll_for(z, prev_roll_up, up)
-        for r in range(n_rolls):
-            ru = rotate_about(base, z, 2 * math.pi * r / n_rolls) if r else base
-            poses.append(ScopePose(props.p_tip_mm.copy(), z.copy(), ru / np.linalg.norm(ru), scope.optics_deg))
-    return poses
+    axes, rolls = roll_candidates(props.shaft_axes, n_rolls, prev_roll_up, up)
+    return [ScopePose(props.p_tip_mm.copy(), z, r, scope.optics_deg) for z, r in zip(axes, rolls)]
 
 
 def orientation_proposals(anatomy, side: str, p_tip_mm, scope: Endoscope, clearance_mm: float,
