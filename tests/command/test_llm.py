@@ -180,3 +180,22 @@ def test_no_configuration_falls_back(monkeypatch):
     warnings: list[str] = []
     objs = interpret("R IT", None, None, "llm", warn=warnings.append)
     assert objs[0].structure == "inferior_turbinate" and "OPENAI_API_KEY" in warnings[0]
+
+
+def test_cli_agent_llm_uses_the_environment(monkeypatch, capsys):
+    from endonav.cli.main import main
+
+    good = json.dumps({"objectives": [_objective("nasopharynx", "right")], "rejection": None})
+    with FakeLLM([(200, good), (500, "down")]) as server:
+        monkeypatch.setenv("ENDONAV_LLM_BASE_URL", server.config().base_url)
+        monkeypatch.setenv("ENDONAV_LLM_MODEL", "local-model")
+        monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+        assert main(["interpret", "the post-nasal space", "--side", "right", "--agent", "llm", "--json"]) == 0
+        (o,) = json.loads(capsys.readouterr().out)
+        assert (o["structure"], o["side"], o["source"]) == ("nasopharynx", "right", "llm")
+        # Second request fails: warning on stderr, offline result, exit 0.
+        assert main(["interpret", "the post-nasal space", "--side", "right", "--agent", "llm", "--json"]) == 0
+        captured = capsys.readouterr()
+        assert json.loads(captured.out)[0]["source"] == "rules"
+        assert captured.err.startswith("warning: the LLM at http://127.0.0.1:") and "HTTP 500" in captured.err
+    assert server.requests[0]["body"]["model"] == "local-model"
