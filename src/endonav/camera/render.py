@@ -194,7 +194,7 @@ def _vertex_attributes(caster: RayCaster) -> np.ndarray:
     return attrs
 
 
-def _smoothed_vertex_normals(mesh, iterations: int = 4) -> np.ndarray:
+def _smoothed_vertex_normals(mesh, iterations: int = 10) -> np.ndarray:
     """Vertex normals averaged over a few rings of neighbours, shape (V, 3).
 
     Marching-cubes surfaces of voxel labels keep faint terraces; shading with
