@@ -14,6 +14,7 @@ consecutive configurations stay close (no jumps, no branch switches).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -161,8 +162,11 @@ def solve_ik(setup: RobotSetup, target_m: pin.SE3, q0: np.ndarray, options: IKOp
             Ja = J * active
             J_pinv = Ja.T @ np.linalg.inv(Ja @ Ja.T + lam * eye6)  # damped pseudo-inverse, (nv, 6)
             # Null space: move the redundancy toward mid-range, harder the closer a joint is to a limit.
-            z = -options.nullspace_gain * ((q - mid) / half_range) ** 3 * active
-            dq = J_pinv @ err + z - J_pinv @ (Ja @ z)
+            # (Only while far from converged: damping leaks a little of it into the task.)
+            dq = J_pinv @ err
+            if err_p > 10 * tol_m or err_r > 10 * tol_rad:
+                z = -options.nullspace_gain * ((q - mid) / half_range) ** 3 * active
+                dq += z - J_pinv @ (Ja @ z)
             blocked = (((q <= lo + 1e-9) & (dq < 0)) | ((q >= hi - 1e-9) & (dq > 0))) & (active > 0)
             if not blocked.any():
                 break
@@ -181,6 +185,30 @@ def _joint_margin(setup: RobotSetup, q: np.ndarray) -> float:
     return float(np.min(np.minimum(q - setup.q_lower, setup.q_upper - q) / rng))
 
 
+_REACH_CACHE: dict = {}
+
+
+def flange_reach_m(setup: RobotSetup, samples: int = 3000) -> tuple[np.ndarray, float]:
+    """Shoulder point (base frame, m) and the largest flange distance from it over random configurations.
+
+    The shoulder is the origin of the second joint (on the first joint's axis
+    for the usual arms); a flange farther than the reach cannot be placed.
+    """
+    key = (id(setup.model), samples)
+    if key not in _REACH_CACHE:
+        model, data = setup.model, setup.model.createData()
+        fid = model.getFrameId(setup.flange_frame)
+        rng = np.random.default_rng(0)
+        pin.framesForwardKinematics(model, data, setup.q_home)
+        shoulder = data.oMi[min(2, model.njoints - 1)].translation.copy()
+        reach = 0.0
+        for q in setup.q_lower + rng.random((samples, model.nq)) * (setup.q_upper - setup.q_lower):
+            pin.framesForwardKinematics(model, data, q)
+            reach = max(reach, float(np.linalg.norm(data.oMf[fid].translation - shoulder)))
+        _REACH_CACHE[key] = (shoulder, reach)
+    return _REACH_CACHE[key]
+
+
 def solve_ik_cold(setup: RobotSetup, target_m: pin.SE3, options: IKOptions = IKOptions(),
                   data: pin.Data | None = None, seed: int = 0, q_seeds: list | None = None) -> IKResult:
     """Solve without a previous solution: try ``q_home`` and seeded random starts.
@@ -189,6 +217,13 @@ def solve_ik_cold(setup: RobotSetup, target_m: pin.SE3, options: IKOptions = IKO
     best failure).
     """
     data = data or setup.model.createData()
+    shoulder, reach = flange_reach_m(setup)
+    flange_m = target_m * pin.SE3(setup.flange_T_tip_m[:3, :3].copy(), setup.flange_T_tip_m[:3, 3].copy()).inverse()
+    beyond_m = np.linalg.norm(flange_m.translation - shoulder) - reach
+    if beyond_m > 0:  # hopeless: report how far out of reach instead of iterating
+        q = setup.q_home.copy()
+        r = solve_ik(setup, target_m, q, dataclasses.replace(options, max_iterations=0), data)
+        return IKResult(q, False, 0, max(r.error_mm, beyond_m * MM_PER_M), r.error_deg)
     rng = np.random.default_rng(seed)
     lo, hi = _limits(setup, options.limit_margin_rad)
     # The home configuration, also turned about the first joint to face the target.

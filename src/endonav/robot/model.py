@@ -234,10 +234,11 @@ def world_pose_to_base_m(setup: RobotSetup, pose: ScopePose) -> pin.SE3:
 
 def base_m_to_world_T_tip_mm(setup: RobotSetup, base_T_tip_m: pin.SE3) -> np.ndarray:
     """A tip placement in the base frame (metres) as a world 4x4 (mm), shape (4, 4)."""
+    W = setup.world_T_base_mm
     T = np.eye(4)
-    T[:3, :3] = base_T_tip_m.rotation
-    T[:3, 3] = base_T_tip_m.translation * MM_PER_M
-    return setup.world_T_base_mm @ T
+    T[:3, :3] = W[:3, :3] @ base_T_tip_m.rotation
+    T[:3, 3] = W[:3, :3] @ (base_T_tip_m.translation * MM_PER_M) + W[:3, 3]
+    return T
 
 
 def base_m_to_world_pose(setup: RobotSetup, base_T_tip_m: pin.SE3, optics_deg: float = 0.0) -> ScopePose:

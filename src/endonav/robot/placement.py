@@ -20,7 +20,7 @@ import pinocchio as pin
 
 from endonav.endoscope.scope import ScopePose
 from endonav.errors import EndoNavError
-from endonav.robot.ik import IKOptions, _interpolate, _joint_margin, solve_ik, solve_ik_cold
+from endonav.robot.ik import IKOptions, _interpolate, _joint_margin, flange_reach_m, solve_ik, solve_ik_cold
 from endonav.robot.model import MM_PER_M, RobotSetup, world_pose_to_base_m
 
 #: Smallest joint-limit margin (fraction of each joint's range) a good placement keeps.
@@ -109,9 +109,15 @@ def evaluate_base(setup: RobotSetup, poses: list[ScopePose], options: IKOptions 
     """
     data = setup.model.createData()
     targets = [world_pose_to_base_m(setup, p) for p in poses]
+    shoulder, reach = flange_reach_m(setup)
+    tip_T_flange = pin.SE3(setup.flange_T_tip_m[:3, :3].copy(), setup.flange_T_tip_m[:3, 3].copy()).inverse()
     reached, margin, q, prev = 0, 1.0, None, None
     for i, target in enumerate(targets):
         r = None
+        if np.linalg.norm((target * tip_T_flange).translation - shoulder) > 0.98 * reach:
+            if max_failures is not None and (i + 1 - reached) > max_failures:
+                break
+            continue  # out of reach: no need to try
         if q is not None:
             d = pin.log6(prev.actInv(target)).vector
             n = max(1, int(np.ceil(max(np.linalg.norm(d[:3]) * MM_PER_M / max_substep_mm,
@@ -167,7 +173,7 @@ def candidate_bases(anatomy, patient_position: str = "supine") -> list[tuple[np.
 
 def place_base(setup: RobotSetup, anatomy, *, sides=("left", "right"), patient_position: str = "supine",
                min_margin: float = DEFAULT_MIN_MARGIN, world_T_base_mm: np.ndarray | None = None,
-               options: IKOptions = IKOptions(restarts=6)) -> tuple[RobotSetup, BasePlacement]:
+               options: IKOptions = IKOptions(restarts=4)) -> tuple[RobotSetup, BasePlacement]:
     """Choose (or check a user-given) robot base pose for a bilateral examination.
 
     Parameters

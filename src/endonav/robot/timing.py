@@ -21,6 +21,9 @@ import pinocchio as pin
 from endonav.errors import EndoNavError
 from endonav.robot.model import MM_PER_M, RobotSetup, forward_kinematics_mm
 
+#: Fraction of the tip / angular limits given to TOPP-RA (it checks them at grid points only).
+TOPPRA_SAFETY = 0.98
+
 
 @dataclass(frozen=True)
 class SpeedLimits:
@@ -238,8 +241,9 @@ def time_parameterize(setup: RobotSetup, q_path: np.ndarray, limits: SpeedLimits
     u /= u[-1]
     path = _TipAugmentedPath(setup, u, q_path)
     nq = q_path.shape[1]
+    # TOPP-RA enforces limits at grid points only: aim slightly below them.
     vmax = np.concatenate([setup.velocity_limit * limits.joint_velocity_scale,
-                           [limits.tip_mm_s, limits.angular_deg_s]])
+                           [TOPPRA_SAFETY * limits.tip_mm_s, TOPPRA_SAFETY * limits.angular_deg_s]])
     amax = np.concatenate([setup.acceleration_limit * limits.joint_acceleration_scale, [1e9, 1e9]])
     pc_vel = constraint.JointVelocityConstraint(np.column_stack([-vmax, vmax]))
     pc_acc = constraint.JointAccelerationConstraint(np.column_stack([-amax, amax]))
@@ -261,7 +265,9 @@ def time_parameterize(setup: RobotSetup, q_path: np.ndarray, limits: SpeedLimits
         q = timed(t_orig)[:, :nq]
         qd = timed(t_orig, 1)[:, :nq] / stretch
         q[-1], qd[-1] = q_path[-1], 0.0
-        v_tip, w = tip_speeds(setup, times, q)
+        # Check what users will sample: the Hermite interpolation of these samples, 4x finer.
+        fine = np.linspace(0.0, times[-1], 4 * (len(times) - 1) + 1)
+        v_tip, w = tip_speeds(setup, fine, JointTrajectory(times, q, qd).sample(fine)[0])
         ratio = max(v_tip.max() / limits.tip_mm_s, w.max() / limits.angular_deg_s,
                     float((np.abs(qd) / (setup.velocity_limit * limits.joint_velocity_scale)).max()))
         if ratio <= 1.0:

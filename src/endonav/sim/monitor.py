@@ -7,7 +7,8 @@ the pose the robot actually reaches (forward kinematics):
 * ``shaft_clearance``: every point of the shaft inside the patient, from the
   tip back to where the shaft crosses the nostril plane, is at least
   ``radius + clearance_margin`` from tissue (anatomy SDF, sampled every
-  ``shaft_step_mm``); a tip still outside the nostril plane must itself be clear;
+  ``shaft_step_mm``); a tip still outside the nostril plane must itself be
+  clear (a tip beyond the scanned volume is away from the head: not checked);
 * ``nostril``: where the shaft crosses the nostril plane it lies inside the
   opening by at least the shaft radius (the nostril is the pivot), and the
   shaft does leave the nose through that plane;
@@ -26,6 +27,9 @@ import numpy as np
 
 from endonav.endoscope.scope import Endoscope
 from endonav.errors import EndoNavError
+
+#: A shaft crossing the nostril plane this close to the nostril centre is treated as inserted.
+NEAR_NOSTRIL_MM = 30.0
 
 
 @dataclass(frozen=True)
@@ -119,6 +123,16 @@ class SafetyMonitor:
         self.velocity_limit = None if velocity_limit is None else np.asarray(velocity_limit, float)
         self.joint_names = list(joint_names) or [f"joint {i + 1}" for i in range(len(self.q_lower))]
         self._bounds = anatomy.bounds_mm()
+        # The opening in its plane's 2-D coordinates, prepared once (same test as Nostril.contains).
+        from matplotlib.path import Path as _Path
+
+        self._u, self._v = self.nostril.plane_basis()
+        rel = self.nostril.outline_mm - self.nostril.center_mm
+        self._poly = np.stack([rel @ self._u, rel @ self._v], axis=1)
+        self._poly_path = _Path(self._poly)
+        self._seg_a = self._poly
+        self._seg_ab = np.roll(self._poly, -1, axis=0) - self._poly
+        self._seg_len2 = (self._seg_ab ** 2).sum(1)
 
     def to_json(self) -> dict:
         return {"side": self.side, "scope_radius_mm": self.endoscope.radius_mm, "limits": self.limits.to_json()}
@@ -149,8 +163,8 @@ class SafetyMonitor:
         radius = self.endoscope.radius_mm
         need = radius + self.limits.clearance_margin_mm
         height_mm = float((p_tip_mm - n.center_mm) @ n.normal)  # > 0: tip outside the nostril plane
-        if height_mm >= 0:
-            inside_volume = np.all((p_tip_mm >= self._bounds[0]) & (p_tip_mm <= self._bounds[1]))
+        inside_volume = bool(np.all((p_tip_mm >= self._bounds[0]) & (p_tip_mm <= self._bounds[1])))
+        if height_mm >= 0:  # tip in front of the nostril plane: only the tip can touch the face
             if inside_volume:
                 phi = float(self.anatomy.sdf_at(p_tip_mm[None])[0])
                 if phi < need:
@@ -159,6 +173,10 @@ class SafetyMonitor:
                                            p_tip_mm.tolist())
             return None
         along = float(shaft @ n.normal)  # < 0 when the shaft points into the nose
+        through_nose = along < -1e-6 and np.linalg.norm(
+            p_tip_mm - (height_mm / along) * shaft - n.center_mm) < NEAR_NOSTRIL_MM
+        if not inside_volume and not through_nose:
+            return None  # behind the nostril plane but nowhere near the head
         if along > -1e-6:
             return SafetyViolation(step, time_s, "nostril", along, 0.0,
                                    "the tip is inside but the shaft does not leave through the nostril plane",
@@ -176,24 +194,22 @@ class SafetyMonitor:
                                    f"shaft {s[k]:.1f} mm behind the tip is too close to tissue", pts[k].tolist())
         crossing = pts[-1]
         rim_need = radius + self.limits.nostril_margin_mm
-        if not bool(n.contains(crossing, margin_mm=rim_need)[0]):
-            return SafetyViolation(step, time_s, "nostril", self._rim_distance(crossing), rim_need,
+        rim = self._rim_distance(crossing)  # equivalent to n.contains(crossing, margin_mm=rim_need)
+        if rim < rim_need:
+            return SafetyViolation(step, time_s, "nostril", rim, rim_need,
                                    f"the shaft crosses the {self.side} nostril plane outside the opening "
                                    f"(less than {rim_need:.2f} mm inside the rim)", crossing.tolist())
         return None
 
     def _rim_distance(self, p_mm: np.ndarray) -> float:
-        """Signed distance of a plane point to the nostril rim (mm, positive inside)."""
-        n = self.nostril
-        u, v = n.plane_basis()
-        rel = n.outline_mm - n.center_mm
-        a = np.stack([rel @ u, rel @ v], axis=1)
-        b = np.roll(a, -1, axis=0)
-        q = np.array([(p_mm - n.center_mm) @ u, (p_mm - n.center_mm) @ v])
-        ab = b - a
-        t = np.clip(((q - a) * ab).sum(1) / (ab * ab).sum(1), 0, 1)
-        d = float(np.linalg.norm(q - (a + t[:, None] * ab), axis=1).min())
-        return d if bool(n.contains(p_mm)[0]) else -d
+        """Signed distance of a nostril-plane point to the rim (mm, positive inside the opening)."""
+        rel = p_mm - self.nostril.center_mm
+        q = np.array([rel @ self._u, rel @ self._v])
+        a, ab = self._seg_a, self._seg_ab
+        t = np.clip(((q - a) * ab).sum(1) / self._seg_len2, 0, 1)
+        diff = q - (a + t[:, None] * ab)
+        d = float(np.sqrt((diff ** 2).sum(1).min()))
+        return d if bool(self._poly_path.contains_point(q)) else -d
 
     def check(self, step: int, time_s: float, q: np.ndarray, world_T_tip_mm: np.ndarray,
               qd: np.ndarray | None = None):
