@@ -30,7 +30,14 @@ Pipeline for one command:
    :mod:`endonav.command.region`).
 
 Every rejection is a :class:`~endonav.command.validate.CommandRejected` with a
-one-line reason followed by the list of what endonav can do.
+one-line reason followed by the list of what endonav can do; its ``category``
+is one of ``empty``, ``meaningless``, ``outside_anatomy``, ``not_in_head``,
+``not_a_target``, ``action``, ``distance``, ``override``, ``ambiguous``
+("the turbinate", "move left") or ``no_side``.
+
+Accuracy is measured on ``tests/command/corpus.yaml`` (the test prints the
+misses); two batches of it were written blind, after the parser, and scored
+38/40 and 39/40 on their first run.
 """
 
 from __future__ import annotations
@@ -292,6 +299,13 @@ def _resolve_side(word: str | None, carried: str | None) -> list[str | None]:
     return [word]
 
 
+def _structure_objective(name: str, side: str | None, bias, view: SceneView, text: str) -> Objective:
+    """A validated structure objective with its predicted region."""
+    check_target(name, side, view)
+    return Objective(kind="structure", structure=name, side=side, direction=None, magnitude="center",
+                     region=predict_region(view.location(name, side), bias), source="rules", text=text)
+
+
 def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Objective]:
     """Interpret a command offline (module docstring).
 
@@ -355,10 +369,7 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
             seen.add((lex.value, lex.bias))
             side_item = _nearest(clause, k, "side")
             for s in _resolve_side(side_item.lexeme.value if side_item else None, carried):
-                check_target(lex.value, s, view)
-                region = predict_region(view.location(lex.value, s), lex.bias)
-                produced.append(Objective(kind="structure", structure=lex.value, side=s, direction=None,
-                                          magnitude="center", region=region, source="rules", text=text.strip()))
+                produced.append(_structure_objective(lex.value, s, lex.bias, view, text.strip()))
         last_dir = None
         for k in dirs:
             direction = clause[k].lexeme.value
@@ -390,13 +401,8 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
             carried = new[0]
             if last_targets and not {"switch", "side_noun", "motion"} & set(cats) and c_idx == len(clauses) - 1:
                 # "the nasopharynx from the right and then the left": the same target(s) on that side.
-                for name, bias in last_targets:
-                    for s_new in new:
-                        check_target(name, s_new, view)
-                        objectives.append(Objective(
-                            kind="structure", structure=name, side=s_new, direction=None, magnitude="center",
-                            region=predict_region(view.location(name, s_new), bias), source="rules",
-                            text=text.strip()))
+                objectives += [_structure_objective(name, s_new, bias, view, text.strip())
+                               for name, bias in last_targets for s_new in new]
                 pending_side_only = None
                 continue
             pending_side_only = carried
@@ -414,11 +420,7 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
         raise reject("meaningless", f"did not understand {' '.join(repr(w) for w in unknown_words[:4])}", view)
     if pending_side_only is not None and (not objectives or clauses and _cat_side_only(clauses[-1])):
         # "switch to the right side" on its own: an overview of that cavity.
-        check_target("nasal_cavity", pending_side_only, view)
-        objectives.append(Objective(kind="structure", structure="nasal_cavity", side=pending_side_only,
-                                    direction=None, magnitude="center",
-                                    region=predict_region(view.location("nasal_cavity", pending_side_only)),
-                                    source="rules", text=text.strip()))
+        objectives.append(_structure_objective("nasal_cavity", pending_side_only, (), view, text.strip()))
     if not objectives:
         raise reject("meaningless", f"no structure or direction in {text.strip()!r}", view)
     # "the ET and the torus tubarius" name one target: drop immediate repeats.
