@@ -7,14 +7,13 @@ import sys
 
 import typer
 
-INTERPRET_HELP = """Turn a surgeon's command into visualization objective(s).
-
-Without --head the command is checked against the ontology's inspection targets
-and regions come from the typical-location atlas (fast, no head needed); with
---head it is checked against that head's scene graph. TEXT '-' reads one command
-per line from stdin (batch: one JSON object per line, {"error": ...} for a
-rejected line, exit 0).
-"""
+INTERPRET_HELP = (
+    "Turn a surgeon's command into visualization objective(s).\n\n"
+    "Without --head the command is checked against the ontology's inspection targets and regions come from "
+    "the typical-location atlas (fast, no head needed); with --head it is checked against that head's scene "
+    "graph. TEXT '-' reads one command per line from stdin (batch: one JSON object per line, "
+    "{\"error\": ...} for a rejected line, exit 0)."
+)
 
 
 def _load_scene(head: str | None, labelmap: str | None):
