@@ -57,3 +57,13 @@ def test_schema(capsys):
     assert schema["title"] == "Objective"
     assert set(schema["properties"]) == {"kind", "structure", "side", "direction", "magnitude", "region",
                                          "source", "text"}
+
+
+def test_interpret_with_head_uses_its_scene_graph(demo_scene, capsys):
+    from endonav.command.interpret import interpret
+
+    assert main(["interpret", "right ET", "--head", "demo", "--json"]) == 0
+    (o,) = json.loads(capsys.readouterr().out)
+    assert o == interpret("right ET", demo_scene)[0].to_json()
+    assert main(["interpret", "the left superior turbinate", "--head", "demo"]) == 2
+    assert capsys.readouterr().err.startswith("error: there is no superior turbinate in this head")
