@@ -1,7 +1,201 @@
-"""CLI commands of the planning stage."""
+"""CLI commands of the planning stage: ``endonav plan``."""
 
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
 import typer
+
+PLAN_HELP = """Plan a collision-free, nostril-constrained endoscope trajectory.
+
+COMMAND (e.g. "inspect the left middle turbinate") is interpreted against the
+head's scene graph, each objective becomes a target viewpoint, and the scope is
+planned from outside the nostril to the viewpoint(s). --pass FILE plans a whole
+examination pass (one command per line, '#' comments) with entry and exit.
+--goal X,Y,Z plans to a tip position instead (no interpreter or viewpoint
+stage needed; --look X,Y,Z sets what the scope should look at there).
+Prints waypoints, poses, path length, the safety report and each stage's time.
+"""
+
+
+def _vec3(text: str | None, what: str):
+    from endonav.errors import EndoNavError
+
+    if text is None:
+        return None
+    try:
+        v = np.array([float(x) for x in text.replace(" ", "").split(",")])
+    except ValueError:
+        v = np.zeros(0)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise EndoNavError(f"{what} must be three numbers X,Y,Z in mm (e.g. -8,-40,10), got {text!r}")
+    return v
+
+
+def _read_pass_file(path: str) -> list[str]:
+    from endonav.errors import EndoNavError
+
+    p = Path(path)
+    if not p.is_file():
+        raise EndoNavError(f"pass file {p} does not exist")
+    lines = [ln.split("#", 1)[0].strip() for ln in p.read_text().splitlines()]
+    lines = [ln for ln in lines if ln]
+    if not lines:
+        raise EndoNavError(f"pass file {p} has no commands; expected one command per line")
+    return lines
+
+
+def _objective_name(obj, k: int) -> str:
+    d = obj.to_json() if hasattr(obj, "to_json") else dict(obj)
+    if d.get("kind") == "structure" and d.get("structure"):
+        return d["structure"] + (f"_{d['side']}" if d.get("side") else "")
+    if d.get("direction"):
+        return f"{d['direction']}_{d.get('magnitude', '')}".rstrip("_")
+    return f"objective{k}"
 
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to the endonav CLI."""
+
+    @app.command(help=PLAN_HELP)
+    def plan(
+        command: str = typer.Argument(None, help='the command, e.g. "inspect the left middle turbinate"'),
+        head: str = typer.Option("demo", "--head", help="demo, phantom:SEED, a saved head directory or a label volume"),
+        side: str = typer.Option(None, "--side", help="nostril: left|right (default: the command's side, else left)"),
+        pass_file: str = typer.Option(None, "--pass", help="file with one command per line: plan a whole pass"),
+        goal: str = typer.Option(None, "--goal", help="tip target X,Y,Z in mm (instead of a command)"),
+        look: str = typer.Option(None, "--look", help="with --goal: point X,Y,Z to look at from the goal"),
+        optics: float = typer.Option(0.0, "--optics", help="optics angle of the scope in degrees (0 or 30)"),
+        diameter: float = typer.Option(4.0, "--diameter", help="scope diameter in mm"),
+        margin: float = typer.Option(0.5, "--margin", help="clearance beyond the scope radius in mm"),
+        spacing: float = typer.Option(1.0, "--spacing", help="waypoint spacing in mm"),
+        as_json: bool = typer.Option(False, "--json", help="print the plan as JSON"),
+        out: str = typer.Option(None, "--out", help="write the pose trajectory JSON to this file"),
+        execute: bool = typer.Option(False, "--execute", help="execute the plan on the simulated robot"),
+        execute_dir: str = typer.Option(None, "--execute-dir", help="with --execute: where to save the run"),
+    ) -> None:
+        from rich.console import Console
+
+        from endonav.endoscope.scope import Endoscope
+        from endonav.errors import EndoNavError
+        from endonav.planning.pass_plan import plan_pass
+        from endonav.planning.planner import PlannerConfig
+
+        err = Console(stderr=True)
+        given = [x is not None for x in (command, pass_file, goal)]
+        if sum(given) != 1:
+            raise EndoNavError("give exactly one of COMMAND, --pass FILE or --goal X,Y,Z")
+        if side is not None and side not in ("left", "right"):
+            raise EndoNavError(f"--side must be left or right, got {side!r}")
+        if look is not None and goal is None:
+            raise EndoNavError("--look needs --goal")
+        goal_mm, look_mm = _vec3(goal, "--goal"), _vec3(look, "--look")
+        scope = Endoscope(diameter_mm=diameter, optics_deg=optics)
+        cfg = PlannerConfig(margin_mm=margin, waypoint_spacing_mm=spacing)
+        d_min = cfg.clearance_mm(scope)
+        timings: dict[str, float] = {}
+
+        from endonav.anatomy.head import resolve_head
+
+        t = time.perf_counter()
+        with err.status(f"loading head {head} ..."):
+            anatomy = resolve_head(head)
+        timings["head"] = time.perf_counter() - t
+
+        objectives_json, viewpoints_json = [], []
+        if goal_mm is not None:
+            from endonav.planning.targets import look_at_goal
+
+            use_side = side or ("left" if goal_mm[0] < 0 else "right")
+            t = time.perf_counter()
+            target = look_mm if look_mm is not None else goal_mm + (goal_mm - anatomy.nostrils[use_side].center_mm)
+            vps = [look_at_goal(anatomy, use_side, goal_mm, target, scope, d_min)]
+            names = ["goal"]
+            timings["viewpoint"] = time.perf_counter() - t
+            withdraw = False
+        else:
+            from endonav.command.interpret import interpret
+            from endonav.scene.graph import build_scene_graph
+            from endonav.viewpoint.select import ViewpointConfig, home_pose, target_viewpoint
+
+            commands = [command] if command is not None else _read_pass_file(pass_file)
+            t = time.perf_counter()
+            with err.status("building the scene graph ..."):
+                scene = build_scene_graph(anatomy)
+            timings["scene"] = time.perf_counter() - t
+            t = time.perf_counter()
+            objectives = []
+            for text in commands:
+                objectives += interpret(text, scene, side)
+            timings["interpret"] = time.perf_counter() - t
+            sides = {o.side for o in objectives if getattr(o, "side", None)}
+            if side is None and len(sides) > 1:
+                raise EndoNavError("the commands name both sides; one pass goes through one nostril: give --side")
+            use_side = side or (sides.pop() if sides else "left")
+            vcfg = ViewpointConfig(margin_mm=margin)
+            t = time.perf_counter()
+            current = home_pose(anatomy, use_side, scope, vcfg)
+            vps, names = [], []
+            with err.status("choosing viewpoints ..."):
+                for k, obj in enumerate(objectives, start=1):
+                    vp = target_viewpoint(anatomy, scene, obj, scope, current, vcfg)
+                    vps.append(vp.pose)
+                    names.append(_objective_name(obj, k))
+                    objectives_json.append(obj.to_json())
+                    viewpoints_json.append(vp.to_json())
+                    current = vp.pose
+            timings["viewpoint"] = time.perf_counter() - t
+            withdraw = pass_file is not None
+
+        t = time.perf_counter()
+        cpu = time.process_time()
+        with err.status("planning ..."):
+            pp = plan_pass(anatomy, use_side, vps, scope, cfg, names=names, withdraw=withdraw)
+        timings["planning"] = time.perf_counter() - t
+        timings["planning_cpu"] = time.process_time() - cpu
+        if out:
+            pp.trajectory.save(out)
+
+        result = {"head": head, "side": use_side, "scope": scope.to_json() if hasattr(scope, "to_json") else {},
+                  "config": cfg.to_json(), "objectives": objectives_json, "viewpoints": viewpoints_json,
+                  "plan": pp.to_json(), "timings_s": {k: round(v, 4) for k, v in timings.items()}}
+        if execute:
+            try:
+                from endonav.sim.run import execute_plan
+            except ImportError:
+                raise EndoNavError("--execute needs the simulation stage (endonav.sim.run.execute_plan)") from None
+            t = time.perf_counter()
+            with err.status("executing on the simulated robot ..."):
+                report = execute_plan(anatomy, pp.trajectory, execute_dir)
+            timings["execute"] = time.perf_counter() - t
+            result["execution"] = report.to_json()
+            result["timings_s"]["execute"] = round(timings["execute"], 4)
+
+        if as_json:
+            print(json.dumps(result))
+            return
+        from rich.table import Table
+
+        s = pp.safety
+        table = Table(title=f"plan through the {use_side} nostril ({len(pp.trajectory)} poses)")
+        table.add_column("leg")
+        table.add_column("length mm", justify="right")
+        table.add_column("poses", justify="right")
+        for lab, a, b in pp.trajectory.segments():
+            seg = pp.trajectory.positions_mm[a:b + 1]
+            length = float(np.linalg.norm(np.diff(seg, axis=0), axis=1).sum()) if len(seg) > 1 else 0.0
+            table.add_row(lab, f"{length:.1f}", str(b - a + 1))
+        Console().print(table)
+        print(f"path length {pp.path_length_mm:.1f} mm; safety {'ok' if s.ok else 'FAILED'}: {s.summary()}")
+        stage = {k: v for k, v in pp.timings_s.items() if k != "total"}
+        print("planning stages (s): " + ", ".join(f"{k} {v:.3f}" for k, v in stage.items())
+              + f"; total {pp.timings_s['total']:.3f}")
+        print("end to end (s): " + ", ".join(f"{k} {v:.2f}" for k, v in timings.items()))
+        if "execution" in result:
+            ex = result["execution"]
+            print(f"executed: {len(ex.get('passes', []))} pass(es), failures: {ex.get('failures') or 'none'}")
+        if out:
+            print(f"trajectory written to {out}")

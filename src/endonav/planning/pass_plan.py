@@ -147,7 +147,8 @@ class PassPlan:
 
 
 def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope | None = None,
-              config: PlannerConfig | None = None, names: list[str] | None = None) -> PassPlan:
+              config: PlannerConfig | None = None, names: list[str] | None = None,
+              withdraw: bool = True) -> PassPlan:
     """Plan entry → each viewpoint in order → exit as one checked trajectory.
 
     Parameters
@@ -156,6 +157,9 @@ def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope 
         Target viewpoints of the pass's objectives, in visiting order.
     names : list of str, optional
         Objective names (labels ``to:<name>``); default ``objective1``, ...
+    withdraw : bool
+        Return to the nostril and exit (``False``: end at the last viewpoint,
+        as for a single command).
 
     Raises
     ------
@@ -178,7 +182,8 @@ def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope 
     traj = _straight(ent.outside, ent.inside, cfg.waypoint_spacing_mm, "entry", side, scope)
     legs = []
     current = ent.inside
-    for name, vp in zip(names + ["nostril"], list(viewpoints) + [ent.inside]):
+    stops = list(zip(names, viewpoints)) + ([("nostril", ent.inside)] if withdraw else [])
+    for name, vp in stops:
         try:
             leg = plan_to_pose(anatomy, side, current, vp, scope, cfg, label=f"to:{name}", check=False)
         except UnsafePlanError:
@@ -190,7 +195,8 @@ def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope 
             times[k] = times.get(k, 0.0) + v
         traj = traj.concat(leg.trajectory)
         current = vp
-    traj = traj.concat(_straight(ent.inside, ent.outside, cfg.waypoint_spacing_mm, "exit", side, scope))
+    if withdraw:
+        traj = traj.concat(_straight(ent.inside, ent.outside, cfg.waypoint_spacing_mm, "exit", side, scope))
     # The joined pass is checked again as a whole (junctions included).
     t = time.perf_counter()
     report = check_trajectory(anatomy, side, traj, scope, d_min, max_orientation_step_deg=cfg.max_orientation_step_deg)
