@@ -51,7 +51,7 @@ class Shading:
     shininess: float = 40.0
     exposure_mm: float | None = None
     vignetting: float = 0.45
-    texture: float = 0.10
+    texture: float = 0.20
 
 
 @dataclass(frozen=True, eq=False)
@@ -265,7 +265,10 @@ def shade(depth_mm: np.ndarray, cos_incidence: np.ndarray, texture: np.ndarray, 
     if style.texture:
         albedo = albedo * (1.0 + style.texture * texture[:, None] * np.array([0.6, 1.4, 1.4], np.float32))
     diffuse = albedo * (0.08 + 0.92 * cosi)[:, None]
-    spec = style.specular * cosi ** style.shininess
+    # Broad sheen plus small sharp glints of the wet mucosa (the texture breaks them up like real films).
+    c40 = cosi ** style.shininess
+    glint = c40 ** 6 * np.clip(1.0 + 2.0 * texture, 0.0, None) if style.texture else c40 ** 6
+    spec = style.specular * (c40 + 1.5 * glint)
     radiance = (diffuse + spec[:, None]) * (irradiance * vig)[:, None]
     # Soft shoulder instead of hard clipping (highlights roll off to white).
     rgb = 1.0 - np.exp(-1.6 * radiance)
