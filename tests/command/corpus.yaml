@@ -361,3 +361,9 @@
 - {text: "pull back a little more", side: right, expect: "D entry slightly right"}
 - {text: "tilt toward the floor a bit more", side: left, expect: "D floor slightly left"}
 - {text: "inspect the nostril", side: left, expect: "reject not_a_target"}
+
+# --- the paper's three-pass examination narration ("including ..." lists the parts to view) -----
+- {text: "Perform an overall inspection of the left nasal cavity including the floor, septum and roof", side: null, expect: "S nasal_cavity left; S nasal_cavity left; S septum left; S nasal_cavity left"}
+- {text: "Inspect the middle turbinate and middle meatus region", side: right, expect: "S middle_turbinate right; S middle_meatus right"}
+- {text: "Inspect the posterior nasal cavity including the nasopharynx and the Eustachian tube", side: left, expect: "S nasal_cavity left; S nasopharynx left; S eustachian_tube left"}
+- {text: "Inspect the nasal cavity, especially the floor and the roof, then withdraw", side: right, expect: "S nasal_cavity right; S nasal_cavity right; S nasal_cavity right; D entry moderately right"}

@@ -119,3 +119,13 @@ def test_word_salad_accepts_only_real_targets(words):
     view = SceneView.from_scene(FAKE_SCENE)
     for o in objs:
         assert o.kind == "direction" or view.has(o.structure, o.side)
+
+
+def test_listed_parts_of_the_cavity_carry_region_bias():
+    objs = interpret("overall inspection of the right nasal cavity including the floor, septum and roof")
+    assert [o.structure for o in objs] == ["nasal_cavity", "nasal_cavity", "septum", "nasal_cavity"]
+    overview, floor, _, roof = (o.region for o in objs)
+    assert (overview.RF, floor.RF, roof.RF) == ("center", "slightly_floor", "slightly_roof")
+    # Outside a list, "the floor" is a direction and commas do not split a command.
+    assert interpret("show me the floor", side="left")[0].direction == "floor"
+    assert len(interpret("Eustachian tube, right, please", side="left")) == 1

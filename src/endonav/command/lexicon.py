@@ -396,11 +396,11 @@ FILLERS: tuple[str, ...] = (
 # ---------------------------------------------------------------------------
 
 def normalize(text: str) -> str:
-    """Lower case, no accents, hyphens and punctuation to spaces (keeps ``.`` ``;`` as sentence ends)."""
+    """Lower case, no accents, hyphens and punctuation to spaces (keeps ``.`` ``;`` ``,`` for clauses)."""
     text = fold(text).replace("'", "").replace("\u2019", "")
     out = []
     for c in text:
-        if c.isalnum() or c in " .;":
+        if c.isalnum() or c in " .;,":
             out.append(c)
         elif c == "°":
             out.append(" degrees ")
@@ -410,7 +410,7 @@ def normalize(text: str) -> str:
 
 
 def _key(phrase: str) -> str:
-    return " ".join(normalize(phrase).replace(".", " ").replace(";", " ").split())
+    return " ".join(normalize(phrase).replace(".", " ").replace(";", " ").replace(",", " ").split())
 
 
 @lru_cache(maxsize=1)
@@ -430,6 +430,9 @@ def phrase_table() -> dict[str, Lexeme]:
     add(SIDE_NOUNS, lambda p: Lexeme("side_noun", p))
     add(SWITCH_WORDS, lambda p: Lexeme("switch", p))
     add(SEPARATORS, lambda p: Lexeme("separator", p))
+    for p in ("including", "includes", "include", "incl", "in particular", "especially", "particularly",
+              "with attention to", "paying attention to", "focusing on", "namely", "such as"):
+        table[_key(p)] = Lexeme("including", p)
     table["and"] = Lexeme("and")
     table["or"] = Lexeme("and")
     table["from"] = Lexeme("away", "from")

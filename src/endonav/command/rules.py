@@ -58,8 +58,13 @@ from endonav.command.lexicon import (
 from endonav.command.objective import Objective, Region
 from endonav.command.region import predict_region
 from endonav.command.validate import CommandRejected, SceneView, check_target, reject
+from endonav.scene.buckets import DIRECTIONS
 
 _TISSUE = frozenset(n for n, info in STRUCTURES.items() if info.kind == "tissue")
+_BREAKS = frozenset({";", ","})
+# Direction words that are also parts of the cavity to inspect ("including the floor, septum and roof").
+_PART_NOUNS = frozenset({"floor", "roof", "ceiling", "bottom", "top", "lateral wall", "side wall", "lateral nasal wall"})
+_AXIS_OF = {d: (axis, d) for d, (axis, _) in DIRECTIONS.items()}
 _AMOUNT_LIKE = frozenset({"further", "farther", "deeper", "more"})
 _CONTEXT_BEFORE = frozenset({"the", "your", "that", "this", "my", "our"})
 
@@ -90,11 +95,11 @@ def tokenize(text: str) -> list[Token]:
     raw_text = re.sub(r"(?<!\d)[.;:!?]|[.;:!?](?!\d)", " ; ", raw_text)
     tokens = []
     for raw in raw_text.split():
-        norm = normalize(raw).replace(";", " ; ")
+        norm = normalize(raw).replace(";", " ; ").replace(",", " , ")
         for part in norm.split():
             part_raw = raw if len(norm.split()) == 1 else part
-            if part == ";":
-                tokens.append(Token(raw=";", norm=";", word=";"))
+            if part in _BREAKS:
+                tokens.append(Token(raw=part, norm=part, word=part))
             else:
                 tokens.append(Token(raw=part_raw, norm=part, word=correct_token(part)))
     return tokens
@@ -115,7 +120,7 @@ def match_phrases(tokens: list[Token]) -> list[Match | Token]:
     for i in range(n):
         for length in range(1, min(longest, n - i) + 1):
             window = tokens[i:i + length]
-            if any(t.norm == ";" for t in window):
+            if any(t.norm in _BREAKS for t in window):
                 break
             key = " ".join(t.word or t.norm for t in window)
             lex = table.get(key)
@@ -152,8 +157,9 @@ def match_phrases(tokens: list[Token]) -> list[Match | Token]:
     out: list[Match | Token] = []
     i = 0
     while i < n:
-        if tokens[i].norm == ";":
-            out.append(Match(i, i + 1, Lexeme("separator", ";"), ";"))
+        if tokens[i].norm in _BREAKS:
+            out.append(Match(i, i + 1, Lexeme("separator" if tokens[i].norm == ";" else "comma", tokens[i].norm),
+                             tokens[i].norm))
             i += 1
         elif taken[i] is not None:
             out.append(taken[i])
@@ -246,17 +252,37 @@ def screen(text: str, scene: SceneView) -> None:
 def _split_clauses(items: list[Match | Token]) -> list[list[Match | Token]]:
     clauses: list[list[Match | Token]] = [[]]
     joins: list[str] = []  # how each clause after the first was joined to the previous one
+    listing = False  # after "including": commas separate the listed parts
     for it in items:
-        if _cat(it) in ("separator", "and"):
+        cat = _cat(it)
+        if cat == "including":
+            listing = True
+        if cat == "comma" and not listing:
+            continue
+        if cat in ("separator", "and", "including", "comma"):
+            if cat == "separator":
+                listing = False
             clauses.append([])
-            joins.append(_cat(it))
+            joins.append(cat)
         else:
             clauses[-1].append(it)
+    # Parts listed after "including" are inspection targets: "the floor" is the nasal floor there.
+    listing = False
+    for k in range(1, len(clauses)):
+        if joins[k - 1] == "including":
+            listing = True
+        elif joins[k - 1] == "separator":
+            listing = False
+        if listing and "motion" not in {_cat(it) for it in clauses[k]}:
+            clauses[k] = [Match(it.start, it.end, Lexeme("structure", "nasal_cavity",
+                                                         bias=(_AXIS_OF[it.lexeme.value],)), it.raw)
+                          if _cat(it) == "direction" and it.raw.lower() in _PART_NOUNS else it
+                          for it in clauses[k]]
     # "the middle turbinate and middle meatus on the left": a side said after the last of
     # several "and"-joined structures applies to all of them.
     for k in range(len(clauses) - 1, 0, -1):
         later, earlier = clauses[k], clauses[k - 1]
-        if joins[k - 1] != "and" or not later or not earlier:
+        if joins[k - 1] not in ("and", "comma") or not later or not earlier:
             continue
         cats = [_cat(it) for it in later]
         if "side" in cats and "structure" in cats and cats.index("structure") < max(
