@@ -266,8 +266,11 @@ def shade(depth_mm: np.ndarray, cos_incidence: np.ndarray, texture: np.ndarray, 
         albedo = albedo * (1.0 + style.texture * texture[:, None] * np.array([0.6, 1.4, 1.4], np.float32))
     diffuse = albedo * (0.08 + 0.92 * cosi)[:, None]
     # Broad sheen plus small sharp glints of the wet mucosa (the texture breaks them up like real films).
-    c40 = cosi ** style.shininess
-    glint = c40 ** 6 * np.clip(1.0 + 2.0 * texture, 0.0, None) if style.texture else c40 ** 6
+    # Clamp the bases so the powers never reach float32 subnormals (10x slower); the floors add < 1e-8.
+    c40 = np.maximum(cosi, np.float32(0.6)) ** np.float32(style.shininess)
+    glint = np.maximum(cosi, np.float32(0.9)) ** np.float32(6 * style.shininess)
+    if style.texture:
+        glint *= np.clip(1.0 + 2.0 * texture, 0.0, None)
     spec = style.specular * (c40 + 1.5 * glint)
     radiance = (diffuse + spec[:, None]) * (irradiance * vig)[:, None]
     # Soft shoulder instead of hard clipping (highlights roll off to white).
