@@ -50,6 +50,9 @@ def test_rays_through_the_opening_are_exactly_the_analytic_cone(tube, margin):
     # Shaft axes point distally, from the nostril back toward the tip.
     axes = v.shaft_axes()
     assert np.all(axes[:, 1] < 0)
+    x = v.crossings_mm()
+    assert np.allclose(x[:, 1], 30.0) and np.hypot(x[:, 0], x[:, 2]).max() <= 5.0 - margin + 1e-9
+    assert np.allclose(x, tip - v.nostril_distance_mm[v.through_nostril][:, None] * axes)
     js = v.to_json()
     assert js["n_through_nostril"] == int(through.sum()) and js["mean_shaft_axis"][1] < -0.99
 

@@ -115,6 +115,11 @@ class NostrilView:
         """Distal shaft axes (nostril → tip) of the rays through the nostril, unit, shape (K, 3)."""
         return -self.directions[self.through_nostril]
 
+    def crossings_mm(self) -> np.ndarray:
+        """Where the rays through the nostril cross its plane (same order as :meth:`shaft_axes`), shape (K, 3)."""
+        m = self.through_nostril
+        return self.p_tip_mm[None] + self.nostril_distance_mm[m][:, None] * self.directions[m]
+
     @property
     def open_fraction(self) -> float:
         """Fraction of the fisheye pixels that see out through the nostril."""
