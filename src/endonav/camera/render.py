@@ -53,6 +53,11 @@ class Shading:
     vignetting: float = 0.45
     texture: float = 0.20
 
+    def to_json(self) -> dict:
+        from dataclasses import asdict
+
+        return asdict(self)
+
 
 @dataclass(frozen=True, eq=False)
 class EndoscopeView:
