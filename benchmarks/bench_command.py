@@ -1,7 +1,9 @@
 """Benchmark: offline command interpretation time per command, after start-up.
 
 Runs every command of tests/command/corpus.yaml through ``interpret`` (rules agent,
-ontology atlas; then against the demo phantom's scene graph) and prints a table.
+ontology atlas; then against the demo phantom's scene graph) and prints a table of
+wall-clock times, plus the largest CPU time (the shared machine's scheduler adds
+multi-millisecond wall-clock outliers that are not interpreter work).
 Usage: ``.venv/bin/python benchmarks/bench_command.py``
 """
 
@@ -22,26 +24,27 @@ CORPUS = yaml.safe_load((Path(__file__).parents[1] / "tests/command/corpus.yaml"
 
 
 def run(scene, label: str) -> None:
-    times = []
+    times, cpu = [], []
     for entry in CORPUS:
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         try:
             interpret(entry["text"], scene, entry.get("side"))
         except EndoNavError:
             pass
         times.append((time.perf_counter() - t) * 1e3)
+        cpu.append((time.process_time() - c) * 1e3)
     times.sort()
     p95 = times[int(0.95 * (len(times) - 1))]
     print(f"| {label:<34} | {len(times):>8} | {statistics.mean(times):8.2f} | {statistics.median(times):8.2f} "
-          f"| {p95:8.2f} | {times[-1]:8.2f} |")
+          f"| {p95:8.2f} | {times[-1]:8.2f} | {max(cpu):8.2f} |")
 
 
 def main() -> None:
     interpret("inspekt the left midle turbinate", None, "left")  # start-up: phrase table, spelling index
     startup = (time.perf_counter() - t0) * 1e3
     print(f"start-up (import + first command): {startup:.0f} ms")
-    print("| scene                              | commands | mean ms  | median ms| p95 ms   | max ms   |")
-    print("|------------------------------------|----------|----------|----------|----------|----------|")
+    print("| scene                              | commands | mean ms  | median ms| p95 ms   | max ms   | max CPU ms |")
+    print("|------------------------------------|----------|----------|----------|----------|----------|------------|")
     run(None, "ontology atlas (no --head)")
     if "--no-phantom" not in sys.argv:
         from endonav.anatomy.phantom import generate_phantom
