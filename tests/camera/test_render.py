@@ -1,7 +1,11 @@
 """Rendered endoscope views against scenes of known geometry."""
 
+import functools
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from PIL import Image
 
 from endonav.camera.rays import RayCaster
@@ -111,3 +115,24 @@ def test_numpy_backend_renders_the_same_labels_and_depths():
     assert np.array_equal(a.structure, b.structure)
     assert np.allclose(a.depth_mm, b.depth_mm, equal_nan=True, atol=1e-5)
     assert np.abs(a.color.astype(int) - b.color.astype(int)).max() <= 2
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.floats(30, 120), st.integers(16, 64), st.integers(16, 64), st.floats(0.2, 0.7),
+       st.floats(-180, 180), st.sampled_from([0.0, 30.0]))
+def test_nothing_outside_the_aperture_for_any_calibration(fov, w, h, r_frac, roll, optics):
+    k = CameraIntrinsics.from_fov(fov, w, h, aperture_radius_px=r_frac * min(w, h))
+    c = _small_sphere()
+    v = render_view(c, ScopePose.looking_at([1, 0, 0], [0, 1, -1], roll_deg=roll, optics_deg=optics), k)
+    m = k.aperture_mask
+    assert v.hit[m].all() and not v.hit[~m].any()
+    assert np.isnan(v.depth_mm[~m]).all() and (v.structure[~m] == -1).all() and (v.color[~m] == 0).all()
+    T = v.pose.world_T_camera
+    uv, inside = k.project((v.point_mm[m] - T[:3, 3]) @ T[:3, :3])
+    assert inside.all()
+    assert np.allclose(uv, k.pixel_uv, atol=1e-2)
+
+
+@functools.lru_cache(maxsize=1)
+def _small_sphere():
+    return RayCaster({"sphere": inward_sphere(10.0, 3)})
