@@ -367,3 +367,12 @@
 - {text: "Inspect the middle turbinate and middle meatus region", side: right, expect: "S middle_turbinate right; S middle_meatus right"}
 - {text: "Inspect the posterior nasal cavity including the nasopharynx and the Eustachian tube", side: left, expect: "S nasal_cavity left; S nasopharynx left; S eustachian_tube left"}
 - {text: "Inspect the nasal cavity, especially the floor and the roof, then withdraw", side: right, expect: "S nasal_cavity right; S nasal_cavity right; S nasal_cavity right; D entry moderately right"}
+
+# --- third informal blind round (23 commands, 21 right on first run); the two misses: -----------
+- {text: "okay that's good, now the left eustachian tube", side: right, expect: "S eustachian_tube left"}
+- {text: "A little more to the septum please", side: left, expect: "D septal slightly left"}
+- {text: "look at the banana then the MT", side: left, expect: "reject meaningless"}
+- {text: "Let's look at the right inferior turbinate. Then the left one.", side: null, expect: "S inferior_turbinate right; S inferior_turbinate left"}
+- {text: "inspect the inferior turbinate then the inferior meatus beneath it", side: right, expect: "S inferior_turbinate right; S inferior_meatus right"}
+- {text: "could you back up just a touch", side: left, expect: "D entry slightly left"}
+- {text: "Pull all the way out", side: left, expect: "D entry extremely left"}

@@ -388,6 +388,9 @@ FILLERS: tuple[str, ...] = (
     "yet", "still", "once", "able", "okay", "alright", "hello", "hi", "morning", "team", "everyone",
     "appreciate", "grateful", "cheers", "much", "kind", "enough", "real", "actually", "basically",
     "sort", "kind of", "sort of", "um", "interest", "interested", "interesting", "show", "see", "at",
+    "thats", "perfect", "lovely", "excellent", "beautiful", "got it", "thats it", "there we go", "think",
+    "guess", "looks", "looking good", "seems", "fine", "wonderful", "brilliant", "awesome", "go on",
+    "we need", "lets see", "here we go", "now then", "right then", "that is", "it is", "its fine",
 )
 
 

@@ -65,6 +65,7 @@ _BREAKS = frozenset({";", ","})
 # Direction words that are also parts of the cavity to inspect ("including the floor, septum and roof").
 _PART_NOUNS = frozenset({"floor", "roof", "ceiling", "bottom", "top", "lateral wall", "side wall", "lateral nasal wall"})
 _AXIS_OF = {d: (axis, d) for d, (axis, _) in DIRECTIONS.items()}
+_DIRECTION_ENDS = {"septum": "septal", "nasopharynx": "nasopharynx"}
 _AMOUNT_LIKE = frozenset({"further", "farther", "deeper", "more"})
 _CONTEXT_BEFORE = frozenset({"the", "your", "that", "this", "my", "our"})
 
@@ -366,6 +367,7 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
     objectives: list[Objective] = []
     carried = side
     unknown_words: list[str] = []
+    chatter: list[str] = []
     ambiguous: list[str] = []
     pending_side_only: str | None = None
     last_targets: list[tuple[str, tuple]] = []
@@ -376,6 +378,12 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
         specific = [k for k in structs if clause[k].lexeme.value != "nasal_cavity"]
         if specific or dirs:
             structs = specific if specific else [k for k in structs if not dirs]
+        if structs and not dirs and "magnitude" in cats and "view" not in cats and all(
+                clause[k].lexeme.value in _DIRECTION_ENDS for k in structs):
+            # "a little more to the septum": a move toward it, not an inspection of it.
+            clause = [Match(it.start, it.end, Lexeme("direction", _DIRECTION_ENDS[it.lexeme.value]), it.raw)
+                      if k in structs else it for k, it in enumerate(clause)]
+            dirs, structs = structs, []
         if len(dirs) > 1:
             # "look up further", "pull back further": "further" is how much, not a second direction.
             dirs = [k for k in dirs if clause[k].raw.lower() not in _AMOUNT_LIKE] or dirs[:1]
@@ -439,7 +447,11 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
         if any(_cat(it) == "side_noun" and it.lexeme.value == "nostril" for it in clause):
             raise reject("not_a_target", "the nostril is where the endoscope enters, not an inspection target; "
                          "say 'switch to the left/right side' or 'withdraw toward the nostril'", view)
-        unknown_words += [it.raw for it in clause if isinstance(it, Token) and it.word is None]
+        if {"view", "motion"} & set(cats):
+            # "look at the banana" asks for something; "that's good" is chatter.
+            unknown_words += [it.raw for it in clause if isinstance(it, Token) and it.word is None]
+        else:
+            chatter += [it.raw for it in clause if isinstance(it, Token) and it.word is None]
     if ambiguous:
         raise reject("ambiguous", AMBIGUOUS_HINTS[ambiguous[0]], view)
     if unknown_words:
@@ -447,6 +459,8 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
     if pending_side_only is not None and (not objectives or clauses and _cat_side_only(clauses[-1])):
         # "switch to the right side" on its own: an overview of that cavity.
         objectives.append(_structure_objective("nasal_cavity", pending_side_only, (), view, text.strip()))
+    if not objectives and chatter:
+        raise reject("meaningless", f"did not understand {' '.join(repr(w) for w in chatter[:4])}", view)
     if not objectives:
         raise reject("meaningless", f"no structure or direction in {text.strip()!r}", view)
     # "the ET and the torus tubarius" name one target: drop immediate repeats.
