@@ -46,6 +46,9 @@ def load_plan(source, name: str = "") -> list[tuple[str, PoseTrajectory]]:
     if isinstance(source, (list, tuple)) and all(
             isinstance(t, tuple) and len(t) == 2 and isinstance(t[1], PoseTrajectory) for t in source) and source:
         return [(str(n), t) for n, t in source]  # already loaded
+    if isinstance(getattr(source, "trajectory", None), PoseTrajectory):  # a planner's Plan / PassPlan
+        names = getattr(source, "names", None)
+        return [(name or (", ".join(names) if names else f"{source.trajectory.side} pass"), source.trajectory)]
     if hasattr(source, "pose_trajectories"):
         return load_plan(list(source.pose_trajectories()), name)
     if hasattr(source, "to_json") and not isinstance(source, (dict, list, str, Path)):
@@ -64,7 +67,9 @@ def load_plan(source, name: str = "") -> list[tuple[str, PoseTrajectory]]:
         except json.JSONDecodeError as exc:
             raise EndoNavError(f"plan is not valid JSON ({exc.msg})") from None
     if isinstance(source, dict):
-        label = str(source.get("name") or source.get("pass") or name or "")
+        objectives = source.get("objectives")
+        label = str(source.get("name") or source.get("pass") or name
+                    or (", ".join(map(str, objectives)) if isinstance(objectives, list) else ""))
         for key in ("passes", "trajectories"):
             if isinstance(source.get(key), list):
                 out = []
