@@ -11,8 +11,8 @@ validates the offline interpreter's and the LLM's objectives.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 from endonav.anatomy.ontology import SIDES, STRUCTURES
@@ -55,20 +55,23 @@ class SceneView:
     atlas : bool
         True when built from :data:`endonav.command.region.TYPICAL_LOCATIONS`
         (no head given).
-    description_text : str
-        The scene graph's own whole-head description, when it has one.
+    describe : callable or None
+        The scene graph's own whole-head description (called only for the LLM prompt).
     """
 
     locations: dict[tuple[str, str], dict[str, float]]
     texts: tuple[str, ...] = ()
     atlas: bool = False
-    description_text: str = ""
+    describe: Callable[[], str] | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def from_scene(cls, scene) -> "SceneView":
         """Adapt a ``SceneGraph`` (anything with ``to_json()``), its JSON dict, or a SceneView."""
         if isinstance(scene, SceneView):
             return scene
+        for seen, view in _RECENT:  # the same graph object again (one session, many commands)
+            if seen is scene:
+                return view
         data = scene.to_json() if hasattr(scene, "to_json") else scene
         if not isinstance(data, Mapping) or "structures" not in data:
             raise TypeError("expected a SceneGraph or its to_json() dict with a 'structures' list")
@@ -82,8 +85,11 @@ class SceneView:
                 locations.setdefault((name, side), _centre_location(s, cavities.get(side)))
             if s.get("text"):
                 texts.append(str(s["text"]))
-        description = scene.description() if callable(getattr(scene, "description", None)) else ""
-        return cls(locations=locations, texts=tuple(texts), description_text=description)
+        describe = scene.description if callable(getattr(scene, "description", None)) else None
+        view = cls(locations=locations, texts=tuple(texts), describe=describe)
+        if hasattr(scene, "to_json"):  # frozen SceneGraph objects only; a dict may be edited in place
+            _RECENT[:] = [(scene, view)] + _RECENT[:3]
+        return view
 
     @classmethod
     def atlas_view(cls) -> "SceneView":
@@ -121,7 +127,7 @@ class SceneView:
 
     def description(self) -> str:
         """The scene description for the LLM prompt (the graph's own text, else one sentence per structure)."""
-        return self.description_text or "\n".join(self.texts)
+        return self.describe() if self.describe is not None else "\n".join(self.texts)
 
     def capabilities(self) -> str:
         """The one-line list of what endonav can do on this head (ends every rejection)."""
@@ -140,6 +146,9 @@ def _atlas_view() -> SceneView:
         where = ", ".join(phrase(axis, loc[axis]) for axis in AXES)
         texts.append(f"{who} typically lies {where} relative to the {side} nasal-cavity center.")
     return SceneView(locations=locations, texts=tuple(texts), atlas=True)
+
+
+_RECENT: list = []  # (scene object, its SceneView) of the last few scenes adapted
 
 
 def _centre_location(node: Mapping, cavity: Mapping | None) -> dict[str, float]:
