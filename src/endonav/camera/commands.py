@@ -65,9 +65,10 @@ def register(app: typer.Typer) -> None:
         if np.any(p_tip < lo) or np.any(p_tip > hi):
             raise EndoNavError(f"--tip {tip} is outside the head volume "
                                f"[{', '.join(f'{a:.0f}..{b:.0f}' for a, b in zip(lo, hi))}] mm")
-        clearance = float(anatomy.sdf_at(p_tip[None])[0])
-        if clearance < 0:
-            raise EndoNavError(f"--tip {tip} is inside tissue ({-clearance:.1f} mm deep); "
+        label = int(anatomy.label_at(p_tip[None])[0])
+        if label not in anatomy.ids(kind="air"):
+            what = next((e.key for e in anatomy.label_table if e.id == label), "background tissue")
+            raise EndoNavError(f"--tip {tip} is inside tissue ({what.replace('_', ' ')}); "
                                "expected a point in the airway")
         view_ = render_view(anatomy, pose, K)
         out.parent.mkdir(parents=True, exist_ok=True)
