@@ -86,3 +86,6 @@ def register(app: typer.Typer) -> None:
             print(f"{i}. {o.describe()}  [region EN={r.EN} LS={r.LS} RF={r.RF}; source {o.source}]")
 
     # --- speech commands (endonav transcribe) are registered below this line by endonav.command.speech ---
+    from endonav.command.speech import register_speech
+
+    register_speech(app)
