@@ -1,7 +1,136 @@
-"""CLI commands of the exam stage."""
+"""CLI commands of the examination stage: ``exam``, ``report`` and ``demo`` (the main job)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
 
 import typer
+
+from endonav.errors import EndoNavError
+
+
+def _sides(text: str) -> tuple[str, ...]:
+    sides = tuple(s.strip() for s in text.split(",") if s.strip())
+    bad = [s for s in sides if s not in ("left", "right")]
+    if not sides or bad:
+        raise EndoNavError(f"--sides {text!r}: expected left, right or left,right")
+    return sides
+
+
+def _scope(optics: int):
+    from endonav.endoscope.scope import Endoscope
+
+    if optics not in (0, 30):
+        raise EndoNavError(f"--scope {optics}: expected 0 or 30 (degrees)")
+    return Endoscope(optics_deg=float(optics))
+
+
+def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], scope: int, resume: bool,
+                 labelmap: Optional[str] = None, upper_bound: bool = True) -> dict:
+    """The body of ``endonav exam`` (also used by ``endonav demo``)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from endonav.anatomy.commands import load_head_for_cli
+    from endonav.exam.protocol import load_protocol
+    from endonav.exam.reporting import make_report
+    from endonav.exam.run import ExamConfig, Examination
+
+    side_list = _sides(sides)
+    proto = load_protocol(protocol)
+    endoscope = _scope(scope)
+    anatomy = load_head_for_cli(head, labelmap)
+    console = Console(stderr=True)
+    steps = len(side_list) * (len(proto.passes) + (1 if upper_bound else 0))
+    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                  TimeElapsedColumn(), console=console, transient=False) as bar:
+        task = bar.add_task("examination", total=steps)
+
+        def say(msg: str) -> None:
+            bar.console.print(f"  {msg}")
+            bar.update(task, description=msg[:60])
+            if ": done" in msg or "already done" in msg or msg.endswith("(dense feasible poses)"):
+                bar.advance(task)
+
+        exam = Examination(anatomy, head, out, side_list, proto, endoscope, ExamConfig(upper_bound=upper_bound),
+                           say)
+        state = exam.run(resume=resume)
+        bar.update(task, completed=steps, description="writing the report")
+        md, html = make_report(out, anatomy)
+    return state
+
+
+def _print_summary(state: dict, out: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from endonav.evaluation.report import coverage_rows, timing_rows
+
+    console = Console(width=140)
+    for title, (header, rows) in (("Coverage by structure (%)", coverage_rows(state)),
+                                  ("Planning and execution", timing_rows(state))):
+        t = Table(title=title)
+        for h in header:
+            t.add_column(h)
+        for r in rows:
+            t.add_row(*r)
+        console.print(t)
+    console.print(f"results: {out / 'exam.json'}; report: {out / 'report.html'}")
 
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to the endonav CLI."""
+
+    @app.command()
+    def exam(
+        head: str = typer.Option("demo", "--head", help="demo, phantom:SEED, a head directory or a label volume."),
+        out: Path = typer.Option(..., "--out", help="Examination directory to write (exam.json, report, ...)."),
+        sides: str = typer.Option("left,right", "--sides", help="Nostrils to examine: left, right or left,right."),
+        protocol: Optional[Path] = typer.Option(None, "--protocol", help="Protocol YAML/JSON (default: built-in "
+                                                "three-pass examination)."),
+        scope: int = typer.Option(0, "--scope", help="Optics angle: 0 or 30 degrees."),
+        resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run in --out."),
+        labelmap: Optional[str] = typer.Option(None, "--labelmap", help="Label map for a label-volume --head."),
+        no_upper_bound: bool = typer.Option(False, "--no-upper-bound", help="Skip the visibility upper bound."),
+        json_out: bool = typer.Option(False, "--json", help="Print exam.json instead of tables."),
+    ) -> None:
+        """Run the structured three-pass examination: interpret, plan, execute, evaluate, report."""
+        state = run_exam_cli(head, out, sides, protocol, scope, resume, labelmap, not no_upper_bound)
+        if json_out:
+            print(json.dumps(state, indent=1))
+        else:
+            _print_summary(state, out)
+
+    @app.command()
+    def report(
+        exam_dir: Path = typer.Argument(..., help="Examination directory (with exam.json)."),
+        head: Optional[str] = typer.Option(None, "--head", help="Head for the trajectory pictures (default: the "
+                                           "one in exam.json)."),
+    ) -> None:
+        """(Re)write report.md and report.html of an examination directory."""
+        from endonav.anatomy.commands import load_head_for_cli
+        from endonav.exam.reporting import make_report, read_exam
+
+        state = read_exam(exam_dir)
+        anatomy = load_head_for_cli(head or state["head"])
+        md, html = make_report(exam_dir, anatomy)
+        print(f"wrote {md} and {html}")
+
+    @app.command()
+    def demo(
+        out: Path = typer.Option(Path("out/demo"), "--out", help="Where to write the demo head and examination."),
+        resume: bool = typer.Option(True, "--resume/--fresh", help="Reuse finished passes of an earlier demo run."),
+    ) -> None:
+        """The main job on the built-in demo head: write the head and its picture, examine both sides, report."""
+        from endonav.anatomy.commands import load_head_for_cli
+        from endonav.anatomy.headdir import save_head
+        from endonav.anatomy.render import render_anatomy
+
+        anatomy = load_head_for_cli("demo")
+        save_head(anatomy, out / "head")
+        render_anatomy(anatomy, out / "head" / "anatomy.png")
+        print(f"demo head: {out / 'head'} (picture {out / 'head' / 'anatomy.png'})")
+        state = run_exam_cli("demo", out / "exam", "left,right", None, 0, resume)
+        _print_summary(state, out / "exam")

@@ -1,0 +1,317 @@
+"""The structured examination, end to end: words → objectives → viewpoints → plan → robot → coverage.
+
+For each side and each pass of the protocol:
+
+1. every command goes through the command interpreter (validated against
+   this head's scene graph);
+2. each objective gets its target viewpoint, the previous viewpoint being
+   the current pose (so "look up" is relative to where the scope is);
+3. the pass is planned entry → viewpoints → exit and safety-checked;
+4. the robot solves IK along it, times it, and executes it under the
+   independent safety monitor;
+5. the executed tip poses, sampled at the camera frame rate, are observed
+   against the anatomy's surface samples and accumulated into the side's
+   coverage map.
+
+Results are written as each pass ends: ``exam.json`` is rewritten
+atomically, the pass's plan, execution log and coverage map are saved
+beside it, so an interrupted run keeps what it finished and ``resume``
+continues from there.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from endonav.anatomy.ontology import STRUCTURES, structure_key
+from endonav.camera.rays import caster_for
+from endonav.endoscope.calibration import CameraIntrinsics
+from endonav.endoscope.scope import Endoscope
+from endonav.errors import EndoNavError
+from endonav.evaluation.coverage import CoverageMap
+from endonav.evaluation.report import EVALUATED
+from endonav.evaluation.samples import wall_samples
+from endonav.exam.protocol import Protocol, load_protocol
+
+REPORTED = EVALUATED + ("septum", "inferior_meatus", "choana")
+"""Structures whose coverage is recorded (the paper's six first)."""
+
+
+@dataclass(frozen=True)
+class ExamConfig:
+    """Settings of an examination run.
+
+    Attributes
+    ----------
+    sample_spacing_mm : float
+        Spacing of the surface samples coverage is counted on.
+    frame_fps : float
+        Camera frames per second of executed time used for coverage.
+    upper_bound : bool
+        Compute the visibility upper bound per side (dense feasible poses).
+    upper_bound_step_mm : float
+        Spacing of tip positions for the upper bound.
+    upper_bound_proposals : int
+        Nostril opening points tested per upper-bound position.
+    save_frames : int
+        Endoscope frames per pass saved as PNG for the report strip.
+    min_visible_fraction : float
+        A viewpoint must see at least this fraction of its target; lower than
+        the viewpoint stage's default, since an examination goes on with the
+        best view there is rather than stopping.
+    """
+
+    sample_spacing_mm: float = 1.0
+    frame_fps: float = 2.0
+    upper_bound: bool = True
+    upper_bound_step_mm: float = 3.0
+    upper_bound_proposals: int = 12
+    save_frames: int = 6
+    min_visible_fraction: float = 0.15
+
+
+def side_keys(side: str, structures=REPORTED) -> list[str]:
+    """Structure keys evaluated for one side (shared structures by their name)."""
+    return [structure_key(s, side) for s in structures]
+
+
+def _atomic_write_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
+def _by_structure(values: dict[str, float]) -> dict[str, float]:
+    """``{"middle_turbinate_left": v}`` → ``{"middle_turbinate": v}`` (rounded)."""
+    from endonav.anatomy.ontology import parse_structure_key
+
+    return {parse_structure_key(k)[0]: round(float(v), 2) for k, v in values.items()}
+
+
+def camera_frames(log, fps: float) -> np.ndarray:
+    """``world_T_camera`` of the executed run at ``fps``, shape (F, 4, 4)."""
+    from endonav.endoscope.scope import ScopePose
+    from endonav.sim.render import frame_steps
+
+    steps = frame_steps(log, fps)
+    return np.stack([ScopePose.from_matrix(log.world_T_tip_mm[k], log.optics_deg).world_T_camera for k in steps])
+
+
+class Examination:
+    """A resumable examination of one head, writing into ``out_dir`` as it goes.
+
+    Parameters
+    ----------
+    anatomy : Anatomy
+    head : str
+        How the head was named (recorded in ``exam.json``).
+    out_dir : Path
+    sides : sequence of {"left", "right"}
+    protocol : Protocol, optional
+        Default the built-in three-pass examination.
+    scope : Endoscope, optional
+    config : ExamConfig, optional
+    progress : callable(str), optional
+        Receives one line per step.
+    """
+
+    def __init__(self, anatomy, head: str, out_dir: Path, sides=("left", "right"), protocol: Protocol | None = None,
+                 scope: Endoscope | None = None, config: ExamConfig | None = None,
+                 progress: Callable[[str], None] | None = None):
+        from endonav.scene.graph import build_scene_graph
+
+        self.anatomy = anatomy
+        self.head = head
+        self.out = Path(out_dir)
+        self.sides = tuple(sides)
+        for s in self.sides:
+            if s not in ("left", "right"):
+                raise EndoNavError(f"unknown side {s!r}; expected left and/or right")
+            if s not in anatomy.nostrils:
+                raise EndoNavError(f"this head has no {s} nostril to examine through")
+        self.protocol = protocol or load_protocol()
+        self.scope = scope or Endoscope()
+        self.config = config or ExamConfig()
+        self.say = progress or (lambda msg: None)
+        self.intrinsics = CameraIntrinsics.default()
+        self.scene = build_scene_graph(anatomy)
+        self.caster = caster_for(anatomy)
+        self._setup = None
+        self.out.mkdir(parents=True, exist_ok=True)
+
+    # ----------------------------------------------------------- state
+    def _fresh_state(self) -> dict:
+        return {"head": self.head, "protocol": self.protocol.to_json(),
+                "scope": {"diameter_mm": self.scope.diameter_mm, "optics_deg": self.scope.optics_deg},
+                "config": self.config.__dict__, "sides": {}, "complete": False}
+
+    def load_state(self, resume: bool) -> dict:
+        path = self.out / "exam.json"
+        if resume and path.is_file():
+            try:
+                state = json.loads(path.read_text())
+            except ValueError:
+                raise EndoNavError(f"{path} is not valid JSON; cannot resume (remove it to start over)") from None
+            if state.get("head") != self.head:
+                raise EndoNavError(f"{path} is an examination of head {state.get('head')!r}, not {self.head!r}; "
+                                   "expected the same --head to resume")
+            if [p["name"] for p in state.get("protocol", {}).get("passes", [])] != \
+                    [p.name for p in self.protocol.passes]:
+                raise EndoNavError(f"{path} was run with another protocol; expected the same --protocol to resume")
+            return state
+        return self._fresh_state()
+
+    def samples(self, side: str):
+        keys = [k for k in side_keys(side) if k in self.anatomy.wall.keys]
+        return wall_samples(self.anatomy.wall, keys, self.config.sample_spacing_mm, seed=0)
+
+    def robot(self):
+        if self._setup is None:
+            from endonav.robot.model import load_robot
+            from endonav.robot.placement import place_base
+
+            self.say("placing the robot base")
+            setup = load_robot(endoscope=self.scope)
+            self._setup, self.placement = place_base(setup, self.anatomy, sides=self.sides)
+            self.say(f"robot base: {self.placement.description}")
+        return self._setup
+
+    # ----------------------------------------------------------- one pass
+    def plan_pass(self, side: str, exam_pass):
+        """Interpret, choose viewpoints and plan one pass; returns (objectives, viewpoints, plan, seconds)."""
+        from endonav.command.interpret import interpret
+        from endonav.planning.pass_plan import plan_pass
+        from endonav.viewpoint.select import home_pose, target_viewpoint, ViewpointConfig
+
+        t0 = time.perf_counter()
+        objectives, viewpoints, names = [], [], []
+        vp_config = ViewpointConfig(min_visible_fraction=self.config.min_visible_fraction)
+        current = home_pose(self.anatomy, side, self.scope, vp_config)
+        for cmd in exam_pass.commands:
+            try:
+                objs = interpret(cmd, self.scene, side=side)
+                for obj in objs:
+                    vp = target_viewpoint(self.anatomy, self.scene, obj, self.scope, current, vp_config,
+                                          intrinsics=self.intrinsics)
+                    objectives.append(obj)
+                    viewpoints.append(vp)
+                    names.append(cmd if len(objs) == 1 else f"{cmd} [{obj.describe()}]")
+                    current = vp.pose
+            except EndoNavError as exc:
+                raise EndoNavError(f"pass {exam_pass.name!r} ({side}): command {cmd!r}: {exc}") from None
+        plan = plan_pass(self.anatomy, side, [v.pose for v in viewpoints], self.scope, names=names)
+        return objectives, viewpoints, plan, time.perf_counter() - t0
+
+    def run_pass(self, side: str, k: int, exam_pass, coverage: CoverageMap, q_start):
+        """Plan, execute and observe pass ``k`` (1-based); returns (pass record, last joint state)."""
+        from endonav.sim.run import run_pass
+
+        self.say(f"{side} pass {k} ({exam_pass.name}): interpreting and planning")
+        objectives, viewpoints, plan, planning_s = self.plan_pass(side, exam_pass)
+        d = self.out / side / f"pass_{k}"
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "plan.json").write_text(json.dumps({
+            "objectives": [o.to_json() for o in objectives], "viewpoints": [v.to_json() for v in viewpoints],
+            "plan": plan.to_json()}))
+        self.say(f"{side} pass {k}: executing ({len(plan.trajectory)} poses)")
+        result = run_pass(self.robot(), self.anatomy, list(plan.trajectory.poses), side, name=exam_pass.name,
+                          endoscope=self.scope, q_start=q_start)
+        result.log.save(d)
+        (d / "joint_trajectory.json").write_text(json.dumps(result.trajectory.to_json()))
+        if not result.completed:
+            raise EndoNavError(f"{side} pass {k} stopped by the safety monitor: {result.log.stop.message()}")
+        frames = camera_frames(result.log, self.config.frame_fps)
+        coverage.add_views(self.caster, frames, self.intrinsics)
+        np.save(d / "camera_poses.npy", frames)
+        self._save_frame_strip(d, frames)
+        s = plan.safety
+        record = {
+            "name": exam_pass.name, "commands": list(exam_pass.commands),
+            "objectives": [o.describe() for o in objectives],
+            "planning_s": round(planning_s, 3), "execution_s": round(float(result.trajectory.duration), 2),
+            "path_length_mm": round(float(plan.path_length_mm), 2), "n_poses": len(plan.trajectory),
+            "ik_time_s": round(result.ik_time_s, 3), "n_frames": int(len(frames)),
+            "safety": {"ok": bool(s.ok and result.completed), "min_tip_clearance_mm": s.min_tip_clearance_mm,
+                       "min_shaft_clearance_mm": s.min_shaft_clearance_mm,
+                       "max_nostril_excess_mm": s.max_nostril_excess_mm,
+                       "max_orientation_step_deg": s.max_orientation_step_deg,
+                       "required_clearance_mm": s.required_clearance_mm,
+                       "monitor_stop": None},
+            "viewpoints": [{"objective": o.describe(), "visible_fraction": v.visible_fraction, "score": v.score}
+                           for o, v in zip(objectives, viewpoints)],
+        }
+        return record, result.log.q[-1]
+
+    def _save_frame_strip(self, d: Path, frames: np.ndarray) -> None:
+        """A few rendered endoscope frames of the pass (for the report)."""
+        from endonav.camera.render import render_view
+
+        n = self.config.save_frames
+        if n <= 0 or not len(frames):
+            return
+        for j, i in enumerate(np.linspace(0, len(frames) - 1, n).round().astype(int)):
+            render_view(self.anatomy, frames[i], self.intrinsics).save_png(d / f"frame_{j}.png", legend=False)
+
+    # ----------------------------------------------------------- all
+    def run(self, resume: bool = False) -> dict:
+        """Run (or resume) the whole examination; returns the content of ``exam.json``."""
+        state = self.load_state(resume)
+        path = self.out / "exam.json"
+        _atomic_write_json(path, state)
+        for side in self.sides:
+            entry = state["sides"].setdefault(side, {"passes": []})
+            samples = self.samples(side)
+            cov_path = self.out / side / "coverage.npz"
+            done = len(entry["passes"])
+            if done and cov_path.is_file():
+                coverage = CoverageMap.load(cov_path)
+            else:
+                entry["passes"], done, coverage = [], 0, CoverageMap(samples)
+            q = None
+            for k, exam_pass in enumerate(self.protocol.passes, start=1):
+                if k <= done:
+                    self.say(f"{side} pass {k} ({exam_pass.name}): already done, skipped")
+                    continue
+                record, q = self.run_pass(side, k, exam_pass, coverage, q)
+                entry["passes"].append(record)
+                (self.out / side).mkdir(parents=True, exist_ok=True)
+                coverage.save(cov_path)
+                entry["coverage"] = _by_structure(coverage.coverage())
+                entry["soft_coverage"] = _by_structure(coverage.soft_coverage())
+                _atomic_write_json(path, state)
+                self.say(f"{side} pass {k}: done in {record['execution_s']:.0f} s simulated; coverage so far "
+                         + ", ".join(f"{n} {v:.0f}%" for n, v in entry["coverage"].items() if n in EVALUATED))
+            entry["coverage"] = _by_structure(coverage.coverage())
+            entry["soft_coverage"] = _by_structure(coverage.soft_coverage())
+            if self.config.upper_bound and "upper_bound" not in entry:
+                self.say(f"{side}: visibility upper bound (dense feasible poses)")
+                from endonav.evaluation.upper_bound import visibility_upper_bound
+
+                bound = visibility_upper_bound(self.anatomy, side, samples, self.scope, self.intrinsics,
+                                               step_mm=self.config.upper_bound_step_mm,
+                                               n_proposals=self.config.upper_bound_proposals)
+                bound = bound.merged(coverage)  # the examination's own poses are feasible poses too
+                bound.save(self.out / side / "upper_bound.npz")
+                entry["upper_bound"] = _by_structure(bound.coverage())
+            _atomic_write_json(path, state)
+        state["complete"] = True
+        if getattr(self, "placement", None) is not None:
+            state["robot_base"] = self.placement.to_json()
+        _atomic_write_json(path, state)
+        return state
+
+
+def run_exam(anatomy, head: str, out_dir, sides=("left", "right"), protocol=None, scope=None, config=None,
+             resume: bool = False, progress=None) -> dict:
+    """Run the structured examination; see :class:`Examination`."""
+    return Examination(anatomy, head, Path(out_dir), sides, protocol, scope, config, progress).run(resume)
+
+
+__all__ = ["ExamConfig", "Examination", "run_exam", "REPORTED", "STRUCTURES"]
