@@ -225,11 +225,13 @@ def load_robot(urdf: str | Path | None = None, flange_frame: str | None = None, 
 def world_pose_to_base_m(setup: RobotSetup, pose: ScopePose) -> pin.SE3:
     """A scope pose in world mm as the tip target in the robot base frame (metres)."""
     world_T_tip_mm = pose.world_T_tip
-    base_T_world_mm = np.linalg.inv(setup.world_T_base_mm)
-    base_T_tip_mm = base_T_world_mm @ world_T_tip_mm
-    R = base_T_tip_mm[:3, :3]
-    U, _, Vt = np.linalg.svd(R)  # re-orthonormalize (ScopePose axes are unit but not exactly orthogonal)
-    return pin.SE3(U @ Vt, base_T_tip_mm[:3, 3] / MM_PER_M)
+    W = setup.world_T_base_mm
+    R = W[:3, :3].T @ world_T_tip_mm[:3, :3]
+    p_tip_base_mm = W[:3, :3].T @ (world_T_tip_mm[:3, 3] - W[:3, 3])
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-12:  # re-orthonormalize (a hand-made roll_up may be slightly off)
+        U, _, Vt = np.linalg.svd(R)
+        R = U @ Vt
+    return pin.SE3(R, p_tip_base_mm / MM_PER_M)
 
 
 def base_m_to_world_T_tip_mm(setup: RobotSetup, base_T_tip_m: pin.SE3) -> np.ndarray:
