@@ -92,7 +92,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from endonav.anatomy.meshing import label_meshes
+from endonav.anatomy.meshing import mask_surface
 from endonav.anatomy.model import Anatomy, LabelEntry, Nostril
 from endonav.errors import EndoNavError
 
@@ -403,15 +403,14 @@ def _block(lo_hi, coords):
 
 @dataclass
 class _Side:
-    """Masks and profiles of one side, on the side slab ``xs`` of the grid."""
+    """Masks of one side, on the block ``xs`` (a tuple of three slices) of the grid."""
 
-    xs: slice
-    air: np.ndarray  # bool (nxs, ny, nz): cavity + vestibule air, turbinates removed
+    xs: tuple
+    air: np.ndarray  # bool, block shape: cavity + vestibule air, turbinates removed
     it: np.ndarray  # bool: inferior turbinate tissue (labelled part)
     mt: np.ndarray  # bool: middle turbinate tissue (labelled part)
     im_region: np.ndarray  # bool: where air is inferior meatus
     mm_region: np.ndarray  # bool: where air is middle meatus
-    septum_band: np.ndarray | None = None
 
 
 def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
@@ -422,9 +421,6 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
     xs = np.flatnonzero(s * g.x >= -10.0)
     xs = slice(int(xs.min()), int(xs.max()) + 1)
     ell = (s * g.x[xs])[:, None, None].astype(np.float32)  # lateral distance from the midline
-    D = g.d[None, :, None].astype(np.float32)
-    Z = g.z[None, None, :].astype(np.float32)
-    Y = g.y[None, :, None].astype(np.float32)
     Xw = g.x[xs][:, None, None].astype(np.float32)
 
     # --- septal surface (lateral coordinate of this side's septal mucosa), (ny, nz)
@@ -458,7 +454,17 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
     z_mt_top = ndimage.gaussian_filter1d(p.mt_bottom_mm + mt_h, 1.0 / v, mode="nearest")
     z_tr = it_top + 1.5
 
-    roof = g.roof
+    # Work on the block that can hold this cavity (much smaller than the volume).
+    ysl = _block((-4.0, g.d_choana + 1.0), g.d)
+    zsl = _block((-3.0, p.cavity_height_mm + 4.0), g.z)
+    d, zv, yv = g.d[ysl], g.z[zsl], g.y[ysl]
+    W_lo, W_mt, ell_m, z_mt_top, sept_it = (a[ysl] for a in (W_lo, W_mt, ell_m, z_mt_top, sept_it))
+    t_mt = (d - g.d_mt0) / (g.d_mt1 - g.d_mt0)
+    sept = np.ascontiguousarray(sept[ysl][:, zsl])
+    roof = g.roof[ysl]
+    D = d[None, :, None].astype(np.float32)
+    Z = zv[None, None, :].astype(np.float32)
+    Y = yv[None, :, None].astype(np.float32)
     W_lo3, W_mt3, ell_m3 = (a[None, :, None].astype(np.float32) for a in (W_lo, W_mt, ell_m))
     z_top3 = z_mt_top[None, :, None].astype(np.float32)
     # Lateral wall: wide at the floor, stepping in at the middle meatus, then the olfactory cleft.
@@ -472,9 +478,9 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
     f = np.maximum(f, sept[None] - ell)  # septum: sharp medial wall
     cavity = f < 0
     # The floor passage aims at the centroid of this side's choana (cavity and the front of the nasopharynx).
-    ch_mask = (cavity | np_front[xs]) & (D >= np.float32(g.d_choana - 4.0))
+    ch_mask = (cavity | np_front[xs, ysl, zsl]) & (D >= np.float32(g.d_choana - 4.0))
     ch_idx = np.argwhere(ch_mask)
-    ch_c = np.array([g.x[xs][ch_idx[:, 0]].mean(), g.y[ch_idx[:, 1]].mean(), g.z[ch_idx[:, 2]].mean()])
+    ch_c = np.array([g.x[xs][ch_idx[:, 0]].mean(), yv[ch_idx[:, 1]].mean(), zv[ch_idx[:, 2]].mean()])
 
     # --- vestibule: oblique elliptic cylinder from the nostril towards the choana
     c, u_ax, v_ax, a_w, a_h = _nostril_geometry(g, side)
@@ -521,7 +527,7 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
     b_eff = np.maximum(0.5 * p.it_height_mm * (1.0 - 0.2 * np.clip(t_it, 0, 1)) * np.sqrt(env), 1e-3)
     ib = _block((g.d_it0 - 1.0, d_it1 + 1.0), d)
     zc = p.it_center_height_mm
-    kb = _block((zc - 0.5 * p.it_height_mm - 2.0, zc + 0.5 * p.it_height_mm + 2.0), g.z)
+    kb = _block((zc - 0.5 * p.it_height_mm - 2.0, zc + 0.5 * p.it_height_mm + 2.0), zv)
     Wb = W_lo[ib][None, :, None]
     wb = w_eff[ib][None, :, None]
     bb = b_eff[ib][None, :, None]
@@ -541,7 +547,7 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
 
     # --- middle turbinate: lamina hanging from the skull base, rounded lower edge curling laterally
     mb = _block((g.d_mt0 - 1.0, g.d_mt1 + 1.0), d)
-    kz = _block((p.mt_bottom_mm - 1.0, float(z_mt_top.max()) + 3.0), g.z)
+    kz = _block((p.mt_bottom_mm - 1.0, float(z_mt_top.max()) + 3.0), zv)
     Dm = D[:, mb]
     Zm = Z[:, :, kz]
     lm = ell_m[mb][None, :, None]
@@ -567,15 +573,17 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
     im_region = in_it & (ell >= ell_it_med + 0.5) & (Z <= zc)
     in_mt = ((d >= g.d_mt0 - 0.5) & (d <= g.d_mt1 + 0.5))[None, :, None]
     mm_region = in_mt & (ell >= ell_m3) & (Z >= it_top + 1.0) & (Z <= z_top3 + 2.0)
-    return _Side(xs, air, it_lab, mt_lab, im_region, mm_region)
+    return _Side((xs, ysl, zsl), air, it_lab, mt_lab, im_region, mm_region)
 
 
 def _nasopharynx(g: _Design):
-    """Nasopharynx air, Eustachian tube tissue (left, right) and their lateral-wall features."""
+    """Nasopharynx air and Eustachian tube tissue (left, right), full-volume bool masks."""
     p = g.p
+    ysl = _block((g.d_choana - 4.0, g.d_post + 1.0), g.d)
+    zsl = _block((-3.0, p.np_height_mm + 1.0), g.z)
     X = g.x[:, None, None]
-    D = g.d[None, :, None]
-    Z = g.z[None, None, :]
+    D = g.d[ysl][None, :, None]
+    Z = g.z[zsl][None, None, :]
     a, b, c = 0.5 * p.np_width_mm, 0.5 * p.np_depth_mm + 1.5, 0.5 * p.np_height_mm
     d_c = g.d_post - b
     z_c = -1.5 + c
@@ -587,6 +595,7 @@ def _nasopharynx(g: _Design):
     z_et = -1.5 + 0.6 * p.np_height_mm
     rem = 1.0 - ((d_et - d_c) / b) ** 4 - (abs(z_et - z_c) / c) ** 3
     ell_w = a * max(rem, 0.05) ** 0.25  # lateral wall at the orifice
+    shape = (len(g.x), len(g.y), len(g.z))
     for side in ("left", "right"):
         s = _SIDE_SIGN[side]
         L = s * X
@@ -596,8 +605,12 @@ def _nasopharynx(g: _Design):
         ring = (pit_r < 2.2) & ~pit
         fossa = ((L - (ell_w + 0.3)) / 2.0) ** 2 + ((D - (d_et + 5.8)) / 2.0) ** 2 + ((Z - (z_et + 1.5)) / 3.5) ** 2 < 1.0
         air = (air & ~torus) | pit | (fossa & (D < g.d_post - 1.0))
-        et[side] = (torus | ring) & ~pit
-    return air, et
+        full = np.zeros(shape, dtype=bool)
+        full[:, ysl, zsl] = (torus | ring) & ~pit
+        et[side] = full
+    air_full = np.zeros(shape, dtype=bool)
+    air_full[:, ysl, zsl] = air
+    return air_full, et
 
 
 def generate_phantom(seed: int = 0, params: PhantomParams | None = None, voxel_mm: float = 0.5) -> Anatomy:
@@ -631,18 +644,14 @@ def generate_phantom(seed: int = 0, params: PhantomParams | None = None, voxel_m
     np_air, et = _nasopharynx(g)
     # The nasopharynx shape in front of the choana joins its own side only (the septum reaches the choana).
     mid = g.deviation[None]
+    ahead = D < g.d_choana
     sept_band = np.abs(X - mid) <= g.half_thickness[None]
-    np_air = np_air & ~((D < g.d_choana) & sept_band)
-    np_front = np_air & (D < g.d_choana)
+    np_air &= ~(ahead & sept_band)
+    np_front = np_air & ahead
     np_front_side = {"left": np_front & (X < mid), "right": np_front & (X >= mid)}
+    np_air &= ~ahead
     sides = {side: _build_side(g, side, np_front_side[side]) for side in ("left", "right")}
 
-    # Air, per side, on the full grid.
-    air_side = {}
-    for side, sd in sides.items():
-        a = np.zeros((nx, ny, nz), dtype=bool)
-        a[sd.xs] = sd.air
-        air_side[side] = a
     # Exterior: in front of the face plane.
     fp, fn = g.face_point, g.face_normal
     front = ((g.y[:, None] - fp[1]) * fn[1] + (g.z[None, :] - fp[2]) * fn[2]) > 0  # (ny, nz)
@@ -650,24 +659,27 @@ def generate_phantom(seed: int = 0, params: PhantomParams | None = None, voxel_m
     z_cap = fp[2] + (g.y[-1] - 10.0 - fp[1]) * fn[1] / -fn[2]
     front &= g.z[None, :] <= z_cap
     exterior = np.broadcast_to(front[None], (nx, ny, nz))
-    air_side["left"] |= np_front_side["left"]
-    air_side["right"] |= np_front_side["right"]
-    np_air &= D >= g.d_choana
-    np_air &= ~(air_side["left"] | air_side["right"])
 
-    any_air = exterior | np_air | air_side["left"] | air_side["right"]
+    # Side airways (cavity, vestibule, front of the nasopharynx), behind the face.
+    air_side = {}
+    for side, sd in sides.items():
+        blk = sd.xs
+        a = sd.air | np_front_side[side][blk]
+        air_side[side] = a & ~exterior[blk]
+    any_air = exterior | np_air
+    for side, sd in sides.items():
+        any_air[sd.xs] |= air_side[side]
     # Air pockets not reachable from outside become tissue (6-connectivity, the strict one).
     comp, _ = ndimage.label(any_air)
-    outside_ids = np.unique(comp[exterior & any_air])
-    keep = np.isin(comp, outside_ids[outside_ids > 0])
+    outside_ids = np.unique(comp[:, -1, :][front[-1][None].repeat(nx, 0)])
+    outside_ids = outside_ids[outside_ids > 0]
+    keep = any_air if len(np.unique(comp)) - 1 == len(outside_ids) else np.isin(comp, outside_ids)
 
     # --- labels: tissue structures first (only where not air), then air structures
     for side, sd in sides.items():
-        xs = sd.xs
-        sub = labels[xs]
+        sub = labels[sd.xs]
         sub[sd.it] = _ID[("inferior_turbinate", side)]
         sub[sd.mt] = _ID[("middle_turbinate", side)]
-        labels[xs] = sub
         labels[et[side]] = _ID[("eustachian_tube", side)]
     septum = (np.abs(X - mid) <= g.half_thickness[None] + 1.0) & (D <= g.d_choana + 0.5) \
         & (Z >= -1.5) & (Z <= g.roof[None, :, None] + 1.0) & ~front[None]
@@ -675,18 +687,16 @@ def generate_phantom(seed: int = 0, params: PhantomParams | None = None, voxel_m
 
     labels[keep & np_air] = _ID[("nasopharynx", None)]
     for side, sd in sides.items():
-        a = air_side[side] & keep & ~exterior
-        lab = np.zeros((nx, ny, nz), dtype=np.int16)
-        lab[a] = _ID[("nasal_cavity", side)]
-        im = np.zeros_like(a)
-        im[sd.xs] = sd.im_region
-        mm = np.zeros_like(a)
-        mm[sd.xs] = sd.mm_region
-        lab[a & im] = _ID[("inferior_meatus", side)]
-        lab[a & mm] = _ID[("middle_meatus", side)]
-        lab[a & (D >= g.d_choana - 4.0)] = _ID[("choana", side)]
-        lab[a & (D < g.d_valve)] = _ID[("nostril", side)]
-        labels[a] = lab[a]
+        blk = sd.xs
+        a = air_side[side] & keep[blk]
+        Db = D[:, blk[1]]
+        lab = np.full(a.shape, _ID[("nasal_cavity", side)], dtype=np.int16)
+        lab[sd.im_region] = _ID[("inferior_meatus", side)]
+        lab[sd.mm_region] = _ID[("middle_meatus", side)]
+        lab[np.broadcast_to(Db >= g.d_choana - 4.0, a.shape)] = _ID[("choana", side)]
+        lab[np.broadcast_to(Db < g.d_valve, a.shape)] = _ID[("nostril", side)]
+        sub = labels[blk]
+        sub[a] = lab[a]
     ext = exterior & keep
     labels[ext & (X < 0)] = _ID[("exterior", "left")]
     labels[ext & (X >= 0)] = _ID[("exterior", "right")]
@@ -701,10 +711,25 @@ def generate_phantom(seed: int = 0, params: PhantomParams | None = None, voxel_m
         outline = c + (a_w * np.cos(th))[:, None] * u + (a_h * np.sin(th))[:, None] * vv
         nostrils[side] = Nostril(side, c, g.face_normal.copy(), outline)
 
-    present = tuple(e for e in LABEL_TABLE if np.any(labels == e.id))
-    missing = [e.key for e in LABEL_TABLE if e not in present]
+    boxes = ndimage.find_objects(labels, max_label=max(e.id for e in LABEL_TABLE))
+    missing = [e.key for e in LABEL_TABLE if boxes[e.id - 1] is None]
     if missing:  # a construction bug, never a user mistake
         raise RuntimeError(f"phantom seed {seed} lacks {missing}")
-    meshes = label_meshes(labels, affine, present)
+    meshes = _structure_meshes(labels, affine, boxes)
     source = {"kind": "phantom", "seed": int(seed), "params": p.to_json(), "voxel_mm": float(voxel_mm)}
-    return Anatomy(labels, affine, present, nostrils, meshes, source)
+    return Anatomy(labels, affine, LABEL_TABLE, nostrils, meshes, source)
+
+
+def _structure_meshes(labels: np.ndarray, affine: np.ndarray, boxes) -> dict:
+    """Per-structure meshes as :func:`endonav.anatomy.meshing.label_meshes` makes them, on cropped blocks."""
+    out = {}
+    pad = 4
+    for e in LABEL_TABLE:
+        box = boxes[e.id - 1]
+        lo = [max(b.start - pad, 0) for b in box]
+        hi = [min(b.stop + pad, n) for b, n in zip(box, labels.shape)]
+        crop = labels[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] == e.id
+        shift = np.eye(4)
+        shift[:3, 3] = lo
+        out[e.key] = mask_surface(crop, affine @ shift, faces_air=(e.kind == "air"))
+    return out
