@@ -67,7 +67,8 @@ def test_unreachable_goal_is_a_clear_error(tube, scope0):
 
 
 def test_a_plan_failing_the_safety_check_is_never_returned(tube, scope0, goal, monkeypatch):
-    # Fault injection: a proposer bug that tilts every shaft by 25° must be caught by the independent check.
+    # Fault injection: a proposer bug that tilts every shaft by 25° (and a planner that does not notice)
+    # must be caught by the independent check.
     import dataclasses
 
     import endonav.planning.planner as planner
@@ -83,6 +84,7 @@ def test_a_plan_failing_the_safety_check_is_never_returned(tube, scope0, goal, m
         return out
 
     monkeypatch.setattr(planner, "shaft_proposals_batch", buggy)
+    monkeypatch.setattr(planner, "_bad_transitions", lambda *a, **k: [])  # and its own motion check misses it
     ent = entry_axis(tube, "left", scope0, D_MIN)
     with pytest.raises(UnsafePlanError) as err:
         plan_to_pose(tube, "left", ent.inside, goal, scope0)

@@ -84,7 +84,7 @@ def sequence_cost(candidates: list[np.ndarray], baseline: np.ndarray, indices, w
 
 
 def select_orientations(candidates: list[np.ndarray], baseline: np.ndarray, w_loc: float = 1.0,
-                        w_goal: float = 1.0) -> OrientationChoice:
+                        w_goal: float = 1.0, forbidden: dict | None = None) -> OrientationChoice:
     """Exact minimizer of ``C`` over one candidate index per waypoint.
 
     Parameters
@@ -96,11 +96,14 @@ def select_orientations(candidates: list[np.ndarray], baseline: np.ndarray, w_lo
         Unit baseline directions ``c̄_i``.
     w_loc, w_goal : float
         Weights of the smoothness and baseline terms.
+    forbidden : dict of int -> iterable of (int, int), optional
+        Transitions ``(k_{i−1}, k_i)`` into waypoint ``i`` that are not allowed
+        (e.g. the shaft would sweep through tissue between the two poses).
 
     Raises
     ------
     EndoNavError
-        When a waypoint has no candidate.
+        When a waypoint has no candidate, or forbidden transitions leave no sequence.
     """
     n = len(candidates)
     if n == 0:
@@ -115,12 +118,17 @@ def select_orientations(candidates: list[np.ndarray], baseline: np.ndarray, w_lo
     back: list[np.ndarray] = []
     for i in range(1, n):
         pair = w_loc * angle_between(candidates[i - 1], candidates[i]) ** 2  # (K_{i-1}, K_i)
+        if forbidden and i in forbidden:
+            for a, b in forbidden[i]:
+                pair[a, b] = np.inf
         total = cost[:, None] + pair
         arg = np.argmin(total, axis=0)
         back.append(arg)
         cost = total[arg, np.arange(total.shape[1])] + unary[i]
     k = int(np.argmin(cost))
     best = float(cost[k])
+    if not np.isfinite(best):
+        raise EndoNavError("no orientation sequence avoids the forbidden transitions")
     idx = [k]
     for arg in reversed(back):
         idx.append(int(arg[idx[-1]]))

@@ -30,7 +30,8 @@ from endonav.planning.orientation_dp import OrientationChoice, baseline_directio
 from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
 from endonav.planning.smoothing import polyline_length, resample, shortcut_indices
 from endonav.planning.trajectory import PoseTrajectory
-from endonav.viewpoint.orientations import ROOF_UP, roll_candidates, rotate_about, shaft_proposals_batch
+from endonav.viewpoint.orientations import (ROOF_UP, certified_min_sdf, roll_candidates, rotate_about,
+                                            shaft_proposals_batch)
 
 
 @dataclass(frozen=True)
@@ -243,6 +244,32 @@ def _clear_subsequence(anatomy, raw: np.ndarray, keep: np.ndarray, d_min: float)
     return keep
 
 
+def _bad_transitions(anatomy, side: str, wps: np.ndarray, cand_axes: list, indices: np.ndarray, d_min: float,
+                     n_sub: int = 5) -> list[int]:
+    """Waypoints ``i`` whose motion from ``i − 1`` (tip lerp, shaft slerp) lets the shaft lose clearance."""
+    nos = anatomy.nostrils[side]
+    A = np.array([cand_axes[i][k] for i, k in enumerate(indices)])
+    t = np.arange(1, n_sub) / n_sub
+    P0, P1, A0, A1 = wps[:-1], wps[1:], A[:-1], A[1:]
+    om = np.arccos(np.clip(np.einsum("ij,ij->i", A0, A1), -1, 1))
+    so = np.where(om > 1e-9, np.sin(om), 1.0)
+    w0 = np.where(om[:, None] > 1e-9, np.sin((1 - t)[None] * om[:, None]) / so[:, None], 1 - t[None])
+    w1 = np.where(om[:, None] > 1e-9, np.sin(t[None] * om[:, None]) / so[:, None], t[None])
+    X = w0[..., None] * A0[:, None] + w1[..., None] * A1[:, None]
+    X /= np.linalg.norm(X, axis=2, keepdims=True)
+    T = P0[:, None] + t[None, :, None] * (P1 - P0)[:, None]
+    T, X = T.reshape(-1, 3), X.reshape(-1, 3)
+    owner = np.repeat(np.arange(1, len(wps)), len(t))
+    h = (T - nos.center_mm) @ nos.normal
+    an = X @ nos.normal
+    inside = (h < 0) & (an < -1e-9)
+    if not inside.any():
+        return []
+    Q = T[inside] - (h[inside] / an[inside])[:, None] * X[inside]
+    _, ok = certified_min_sdf(anatomy, T[inside], Q, d_min)
+    return sorted(set(owner[inside][~ok].tolist()))
+
+
 def _shaft_reachable_path(anatomy, fs, side: str, scope: Endoscope, cfg: "PlannerConfig", p0: np.ndarray,
                           p1: np.ndarray, probe_radius_mm: float = 2.0, max_replans: int = 60):
     """A* path whose nodes a straight shaft through the nostril can reach (lazy, cached per node).
@@ -375,7 +402,17 @@ def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: E
     seg = np.linalg.norm(np.diff(wps, axis=0), axis=1)
     frac = np.concatenate([[0.0], np.cumsum(seg)]) / max(float(seg.sum()), 1e-12)
     baseline = baseline_directions(start.forward, goal.forward, frac)
-    choice = select_orientations(candidates, baseline, cfg.w_loc, cfg.w_goal)
+    # Lazy DP: a chosen transition whose interpolated shaft dips below d_min is
+    # forbidden and the programme re-solved (checked with the proposals' own
+    # certified sampler; the independent safety check comes after).
+    forbidden: dict[int, set] = {}
+    for _ in range(200):
+        choice = select_orientations(candidates, baseline, cfg.w_loc, cfg.w_goal, forbidden)
+        bad = _bad_transitions(anatomy, side, wps, cand_axes, choice.indices, d_min)
+        if not bad:
+            break
+        for i in bad:
+            forbidden.setdefault(i, set()).add((int(choice.indices[i - 1]), int(choice.indices[i])))
     chosen = [ScopePose(wps[i].copy(), cand_axes[i][k], cand_rolls[i][k], scope.optics_deg)
               for i, k in enumerate(choice.indices)]
     if scope.optics_deg == 0:

@@ -51,6 +51,8 @@ class SafetyReport:
         Index of the pose segment where each margin is worst.
     failures : tuple of str
         One line per violated margin.
+    tolerance_mm : float
+        Numerical tolerance the clearances and the nostril excess were judged with.
     """
 
     ok: bool
@@ -65,6 +67,7 @@ class SafetyReport:
     n_samples: int
     worst: dict
     failures: tuple[str, ...]
+    tolerance_mm: float = 0.0
 
     def to_json(self) -> dict:
         def f(x):
@@ -83,6 +86,7 @@ class SafetyReport:
             "n_samples": self.n_samples,
             "worst": {k: int(v) for k, v in self.worst.items()},
             "failures": list(self.failures),
+            "tolerance_mm": self.tolerance_mm,
         }
 
     def summary(self) -> str:
@@ -151,7 +155,7 @@ def _rim_signed_distance(nostril, pts: np.ndarray) -> np.ndarray:
 
 def check_trajectory(anatomy, side: str, poses, scope, clearance_mm: float, *,
                      position_step_mm: float = 0.2, angle_step_deg: float = 0.5, shaft_step_mm: float = 0.25,
-                     max_orientation_step_deg: float = 15.0) -> SafetyReport:
+                     max_orientation_step_deg: float = 15.0, tolerance_mm: float = 0.01) -> SafetyReport:
     """Check a pose trajectory against the anatomy; see the module docstring.
 
     Parameters
@@ -164,6 +168,11 @@ def check_trajectory(anatomy, side: str, poses, scope, clearance_mm: float, *,
         Its radius is the nostril margin.
     clearance_mm : float
         ``d_min`` required at the tip and along the shaft.
+    tolerance_mm : float
+        Numerical tolerance on sampled clearances: a trilinear SDF sampled
+        every ¼ voxel is only known to a few hundredths of a mm between
+        samples, so ``d_min − tolerance`` passes (the physical margin beyond
+        the scope radius is ``d_min − radius − tolerance``).
 
     Returns
     -------
@@ -232,11 +241,12 @@ def check_trajectory(anatomy, side: str, poses, scope, clearance_mm: float, *,
     max_exc = float(excess.max())
     max_step = float(max(steps))
     failures = []
-    if min_tip < clearance_mm:
+    need = clearance_mm - tolerance_mm
+    if min_tip < need:
         failures.append(f"tip clearance {min_tip:.2f} mm < {clearance_mm:.2f} mm near pose {int(seg[np.argmin(phi_tip)])}")
-    if min_shaft < clearance_mm:
+    if min_shaft < need:
         failures.append(f"shaft clearance {min_shaft:.2f} mm < {clearance_mm:.2f} mm near pose {int(seg[np.argmin(sh_min)])}")
-    if max_exc > 0:
+    if max_exc > tolerance_mm:
         failures.append(f"shaft leaves the {side} nostril opening by {max_exc:.2f} mm near pose {int(seg[np.argmax(excess)])}")
     if max_step > max_orientation_step_deg:
         failures.append(f"orientation step {max_step:.1f}° > {max_orientation_step_deg:.1f}° at pose {int(np.argmax(steps))}")
@@ -245,4 +255,5 @@ def check_trajectory(anatomy, side: str, poses, scope, clearance_mm: float, *,
     worst = {"tip": int(seg[np.argmin(phi_tip)]), "shaft": int(seg[np.argmin(sh_min)]),
              "nostril": int(seg[np.argmax(excess)]), "orientation_step": int(np.argmax(steps))}
     return SafetyReport(not failures, float(clearance_mm), min_tip, min_shaft, max_exc, max_step,
-                        float(max_orientation_step_deg), in_airway, len(poses), int(len(T)), worst, tuple(failures))
+                        float(max_orientation_step_deg), in_airway, len(poses), int(len(T)), worst, tuple(failures),
+                        float(tolerance_mm))

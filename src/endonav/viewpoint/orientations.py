@@ -159,7 +159,7 @@ def sdf_at(anatomy, p_mm: np.ndarray) -> np.ndarray:
     return ndimage.map_coordinates(anatomy.sdf, ijk, order=1, mode="constant", cval=-10.0)
 
 
-def _certified_min_sdf(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm: float,
+def certified_min_sdf(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm: float,
                        coarse_mm: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Minimum sampled SDF on segments ``a → b`` and whether ``φ ≥ clearance`` holds all along.
 
@@ -280,7 +280,7 @@ def shaft_proposals_batch(anatomy, side: str, p_tips_mm: np.ndarray, scope: Endo
             vis = hits.distance_mm >= dist_f[keep] - 1e-3
             visible[np.flatnonzero(keep)] = vis
         cand = np.flatnonzero(visible)
-        mins, ok = _certified_min_sdf(anatomy, T[tip_i[cand]], q_f[cand], clearance_mm)
+        mins, ok = certified_min_sdf(anatomy, T[tip_i[cand]], q_f[cand], clearance_mm)
         good = cand[ok]
         return tip_i, axes_f, q_f, visible, good, dict(zip(cand[ok].tolist(), mins[ok].tolist()))
 

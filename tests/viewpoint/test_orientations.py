@@ -1,0 +1,104 @@
+"""Nostril-pivot orientation proposals, checked with independent code (dense SDF, outline polygon, fresh rays)."""
+
+import numpy as np
+import pytest
+
+from endonav.camera.rays import RayCaster
+from endonav.endoscope.scope import Endoscope
+from endonav.planning.freespace import free_space
+from endonav.viewpoint.orientations import (orientation_proposals, roll_for, shaft_proposals,
+                                            shaft_proposals_batch)
+
+SCOPE = Endoscope(diameter_mm=4.0)
+D_MIN = 2.5
+
+
+@pytest.fixture(scope="module")
+def head(demo_head):
+    demo_head.sdf, demo_head.wall
+    return demo_head
+
+
+@pytest.fixture(scope="module")
+def tips(head):
+    """Tip positions spread through each side's free space (nostril to nasopharynx)."""
+    out = {}
+    for side in ("left", "right"):
+        fs = free_space(head, side, D_MIN)
+        nos = head.nostrils[side]
+        inside = fs.nodes_mm[(fs.nodes_mm - nos.center_mm) @ nos.normal < -3]
+        rng = np.random.default_rng(1)
+        out[side] = inside[rng.choice(len(inside), 40, replace=False)]
+    return out
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_every_proposal_passes_independent_checks(head, tips, side):
+    nos = head.nostrils[side]
+    caster = RayCaster({"wall": head.wall.mesh})
+    n_props = 0
+    for p, props in zip(tips[side], shaft_proposals_batch(head, side, tips[side], SCOPE, D_MIN)):
+        for a, q in zip(props.shaft_axes, props.crossing_mm):
+            n_props += 1
+            assert abs(np.linalg.norm(a) - 1) < 1e-9
+            assert a @ -nos.normal > 0  # distal axis points into the nose
+            assert abs((q - nos.center_mm) @ nos.normal) < 1e-6  # crossing on the opening plane
+            assert np.allclose(np.cross(p - q, a), 0, atol=1e-6)  # crossing on the shaft line
+            assert nos.contains(q[None], SCOPE.radius_mm)[0]  # shaft inside the opening by its radius
+            s = np.linspace(0, 1, int(np.linalg.norm(p - q) / 0.1) + 2)
+            assert head.sdf_at(p + s[:, None] * (q - p)).min() >= D_MIN - 1e-3  # whole shaft inside keeps clearance
+        if len(props):
+            hits = caster.cast(np.repeat(p[None], len(props), 0), -props.shaft_axes)
+            assert (hits.distance_mm >= np.linalg.norm(props.crossing_mm - p, axis=1) - 0.05).all()
+    assert n_props > 100  # the cavity is mostly reachable by a straight shaft
+
+
+def test_tip_without_clearance_or_on_the_other_side_has_no_proposals(head):
+    left = head.nostrils["left"].center_mm
+    assert len(shaft_proposals(head, "left", [0.0, left[1] - 30, left[2]], SCOPE, D_MIN)) == 0  # in the septum
+    right_tip = free_space(head, "right", D_MIN).nodes_mm
+    right_tip = right_tip[np.argmax((right_tip - head.nostrils["right"].center_mm) @ -head.nostrils["right"].normal
+                                    * (np.abs(right_tip[:, 0] - 8) < 6))]
+    assert len(shaft_proposals(head, "left", right_tip, SCOPE, D_MIN)) == 0
+
+
+def test_tip_outside_the_nostril_lies_on_the_axis(head):
+    nos = head.nostrils["left"]
+    props = shaft_proposals(head, "left", nos.center_mm + 3 * nos.normal, SCOPE, D_MIN)
+    assert props.source == "outside" and len(props) == 1
+    assert np.allclose(props.shaft_axes[0], -nos.normal)
+
+
+def test_batch_equals_single(head, tips):
+    p = tips["left"][:5]
+    batch = shaft_proposals_batch(head, "left", p, SCOPE, D_MIN)
+    for q, b in zip(p, batch):
+        s = shaft_proposals(head, "left", q, SCOPE, D_MIN)
+        assert np.allclose(s.shaft_axes, b.shaft_axes)
+
+
+def test_roll_image_up_and_continuity(head, tips):
+    p = tips["left"][0]
+    poses = orientation_proposals(head, "left", p, SCOPE, D_MIN)
+    up = np.array([0.0, 0.0, 1.0])
+    for pose in poses:
+        z = pose.shaft_axis
+        assert abs(pose.roll_up @ z) < 1e-9
+        proj = up - (up @ z) * z
+        assert pose.roll_up @ up == pytest.approx(np.linalg.norm(proj))  # as close to the roof as possible
+    prev = np.array([1.0, 0.0, 0.0])
+    cont = orientation_proposals(head, "left", p, SCOPE, D_MIN, prev_roll_up=prev)
+    for pose in cont:
+        assert np.allclose(pose.roll_up, roll_for(pose.shaft_axis, prev))
+        assert pose.roll_up @ prev > 0
+
+
+def test_angled_scope_enumerates_rolls(head, tips):
+    sc30 = Endoscope(optics_deg=30.0)
+    p = tips["left"][0]
+    shafts = shaft_proposals(head, "left", p, sc30, D_MIN)
+    poses = orientation_proposals(head, "left", p, sc30, D_MIN)
+    assert len(poses) == 6 * len(shafts)
+    f = np.array([q.forward for q in poses[:6]])
+    assert np.allclose(np.degrees(np.arccos(np.clip(f @ shafts.shaft_axes[0], -1, 1))), 30.0)
+    assert len({tuple(np.round(v, 6)) for v in f}) == 6
