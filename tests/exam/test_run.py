@@ -1,0 +1,76 @@
+"""The examination runner on the demo head: results as it goes, resume, bad protocol commands."""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from endonav.errors import EndoNavError
+from endonav.exam.protocol import load_protocol
+from endonav.exam.run import ExamConfig, Examination
+
+FAST = ExamConfig(upper_bound=False, save_frames=1)
+
+
+def write_protocol(path, passes):
+    path.write_text(yaml.safe_dump({"name": "test", "passes": [{"name": n, "commands": c} for n, c in passes]}))
+    return path
+
+
+def test_bad_command_stops_with_its_name_and_keeps_done_passes(tmp_path, demo_head):
+    proto = write_protocol(tmp_path / "p.yaml", [("posterior", ["inspect the choana"]),
+                                                 ("bad", ["inspect the kidney"])])
+    out = tmp_path / "exam"
+    exam = Examination(demo_head, "demo", out, ("left",), load_protocol(proto), config=FAST)
+    with pytest.raises(EndoNavError, match=r"command 'inspect the kidney'"):
+        exam.run()
+    state = json.loads((out / "exam.json").read_text())
+    done = state["sides"]["left"]["passes"]
+    assert [p["name"] for p in done] == ["posterior"]
+    assert done[0]["safety"]["ok"] and done[0]["execution_s"] > 0
+    assert (out / "left" / "coverage.npz").is_file() and not state["complete"]
+
+    # Resume with the command fixed: the finished pass is kept, the rest is run.
+    fixed = write_protocol(tmp_path / "q.yaml", [("posterior", ["inspect the choana"]),
+                                                 ("bad", ["inspect the nasopharynx"])])
+    lines = []
+    state2 = Examination(demo_head, "demo", out, ("left",), load_protocol(fixed), config=FAST,
+                         progress=lines.append).run(resume=True)
+    passes = state2["sides"]["left"]["passes"]
+    assert [p["name"] for p in passes] == ["posterior", "bad"]
+    assert passes[0] == done[0]  # untouched
+    assert any("already done" in m for m in lines)
+    assert state2["complete"]
+    cov = state2["sides"]["left"]["coverage"]
+    assert cov["nasopharynx"] > 10 and cov["choana"] > 10
+    # Coverage only grows: the second pass adds to the first one's map.
+    assert cov["nasopharynx"] >= state["sides"]["left"]["coverage"]["nasopharynx"]
+
+
+def test_resume_refuses_another_head(tmp_path, demo_head):
+    proto = write_protocol(tmp_path / "p.yaml", [("one", ["inspect the choana"])])
+    out = tmp_path / "exam"
+    (out).mkdir()
+    (out / "exam.json").write_text(json.dumps({"head": "phantom:7", "protocol": {"passes": [{"name": "one"}]},
+                                               "sides": {}}))
+    with pytest.raises(EndoNavError, match="not 'demo'"):
+        Examination(demo_head, "demo", out, ("left",), load_protocol(proto), config=FAST).run(resume=True)
+
+
+def test_builtin_protocol_is_three_passes():
+    p = load_protocol()
+    assert len(p.passes) == 3
+    assert any("middle turbinate" in c for c in p.passes[1].commands)
+    assert any("Eustachian" in c for c in p.passes[2].commands)
+
+
+@pytest.mark.parametrize("text, match", [
+    ("passes: []", "non-empty 'passes'"),
+    ("passes:\n  - name: a\n    commands: []", "non-empty list of command"),
+    ("[1, 2", "cannot read protocol"),
+])
+def test_bad_protocol_files(tmp_path, text, match):
+    (tmp_path / "p.yaml").write_text(text)
+    with pytest.raises(EndoNavError, match=match):
+        load_protocol(tmp_path / "p.yaml")
