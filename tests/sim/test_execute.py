@@ -79,5 +79,16 @@ def test_execute_plan_writes_a_report(setup, tmp_path):
     assert d["total_execution_time_s"] == pytest.approx(report.passes[0].trajectory.duration)
     # 70 mm of travel at ≤ 5 mm/s
     assert d["total_execution_time_s"] >= 70.0 / 5.0
-    for f in ("joint_trajectory.json", "execution.npz", "execution.json"):
+    for f in ("joint_trajectory.json", "execution.npz", "execution.json", "execution.png"):
         assert (tmp_path / "pass_1" / f).is_file()
+
+
+def test_unreachable_planned_pose_is_named_by_its_plan_index(setup):
+    from endonav.errors import EndoNavError
+    from endonav.sim.run import run_pass
+
+    head = robot_cases.phantom_head(0)
+    poses = list(robot_cases.insertion("left").poses[:4])
+    far = ScopePose.from_axis(poses[-1].position_mm + [0.0, 2000.0, 0.0], poses[-1].shaft_axis)
+    with pytest.raises(EndoNavError, match=r"planned pose 4 is unreachable: residual"):
+        run_pass(setup, head, poses + [far], "left", name="far pass")

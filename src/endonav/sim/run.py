@@ -9,6 +9,7 @@ Output directory layout (``execute_plan(..., out_dir)``)::
     report.json                  placement, robot, per-pass summaries, total time
     pass_<k>/joint_trajectory.json   timed joint trajectory (times, q, qd)
     pass_<k>/execution.npz|.json     executed joint states, FK tip frames, times; summary
+    pass_<k>/execution.png           tip / rotation speed and joint positions against the limits
     pass_<k>/observations.npz        camera observations along the run (if observed)
     pass_<k>/frames/frame_<step>.png rendered frames (with ``frames=True``)
 """
@@ -278,6 +279,10 @@ def execute_plan(anatomy, plan, out_dir: Path | str | None = None, *, setup: Rob
             d.mkdir(parents=True, exist_ok=True)
             (d / "joint_trajectory.json").write_text(json.dumps(r.trajectory.to_json()))
             r.log.save(d)
+            from endonav.sim.plot import plot_execution
+
+            plot_execution(r.log, setup.q_lower, setup.q_upper, d / "execution.png", limits.tip_mm_s,
+                           limits.angular_deg_s, setup.joint_names)
             if r.observations is not None:
                 r.observations.save(d / "observations.npz")
     report = ExecutionReport(setup, placement, results, failures)
