@@ -265,3 +265,38 @@ def test_cli_no_command_exits_1(audio_dir, capsys):
 def test_cli_bad_input_exits_2(tmp_path, capsys):
     assert main(["transcribe", str(tmp_path / "nope.wav")]) == 2
     assert capsys.readouterr().err.startswith("error: audio file")
+
+
+def test_every_grammar_sentence_is_interpreted_or_refused_for_a_stated_reason():
+    """What the recognizer can say, the interpreter understands: commands through inspection
+    targets and directions give objectives; the rest is refused with a reason, never a crash."""
+    from endonav.command.grammar import random_commands
+    from endonav.command.interpret import interpret
+    from endonav.command.validate import CommandRejected
+
+    non_targets = {name for name, info in STRUCTURES.items() if not info.target}
+    for text in random_commands(150, seed=1):
+        try:
+            objectives = interpret(text, None, "left")
+        except CommandRejected as exc:
+            # Only anatomy endonav does not inspect (sinuses, palate, nostril) is refused.
+            assert exc.category in ("not_in_head", "not_a_target"), (text, exc.category, str(exc))
+            assert any(p in text for name in non_targets for p in structure_phrases().get(name, ())), text
+        else:
+            assert objectives, text
+    # Sentences through the refusal rules (actions, devices, distances, overrides, anatomy outside
+    # the nose) are transcribed faithfully so that the interpreter refuses them.
+    from endonav.command import grammar
+
+    refusal_words = (*grammar.REFUSED_ACTIONS, *grammar.OUTSIDE_ANATOMY, *grammar.DISTANCE_UNITS,
+                     *grammar.OVERRIDE_VERBS, *(d.split()[-1] for d in grammar.DEVICES))
+    refused = {"action", "distance", "override", "outside_anatomy", "not_in_head", "not_a_target"}
+    n_refusals = 0
+    for text in random_commands(100, seed=2, refusals=True):
+        if not any(re.search(rf"\b{re.escape(w)}\b", text) for w in refusal_words):
+            continue
+        n_refusals += 1
+        with pytest.raises(CommandRejected) as info:
+            interpret(text, None, "left")
+        assert info.value.category in refused, (text, info.value.category)
+    assert n_refusals >= 50

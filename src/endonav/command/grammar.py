@@ -48,7 +48,7 @@ OVERRIDE_OBJECTS: tuple[str, ...] = (
 # Things said in the operating room that are not commands. Modelling them gives such speech a
 # better path than the nearest command, and :data:`CHATTER` transcripts count as no command.
 DEVICE_REQUESTS: tuple[str, ...] = ("turn on", "turn off", "start", "stop")
-DEVICES: tuple[str, ...] = ("the suction", "the irrigation", "the light", "the camera")
+DEVICES: tuple[str, ...] = ("the suction", "the irrigation")
 CHATTER: tuple[str, ...] = (
     "thank you", "thank you very much", "thanks", "good", "perfect", "that's good", "okay good",
     "wait", "hold on", "hold on a second",
@@ -133,6 +133,8 @@ class CommandGrammar:
     ----------
     jsgf : str
         The grammar text (JSGF V1.0), public rule ``<utterance>`` (a ``<command>`` or ``<chatter>``).
+    rules : dict of str -> str
+        Rule name → JSGF rule body (the same rules as ``jsgf``).
     words : tuple of str
         Every word the grammar can produce, sorted (each needs a pronunciation).
     structures : dict of str -> tuple of str
@@ -140,12 +142,13 @@ class CommandGrammar:
     """
 
     jsgf: str
+    rules: dict[str, str]
     words: tuple[str, ...]
     structures: dict[str, tuple[str, ...]]
 
     def to_json(self) -> dict:
         """JSON-serializable form (grammar text, vocabulary, structure phrases)."""
-        return {"jsgf": self.jsgf, "words": list(self.words),
+        return {"jsgf": self.jsgf, "rules": dict(self.rules), "words": list(self.words),
                 "structures": {k: list(v) for k, v in self.structures.items()}}
 
 
@@ -166,7 +169,9 @@ def command_grammar() -> CommandGrammar:
         "next": "<action> | <target>",
         "action": "<inspection> | <pointing> | <shaft_motion>",
         "inspection": "(<inspect_verb> | <refused_action>) <target>",
-        "target": "[the] [<side>] (<structure> | <outside_anatomy>) [on the <side> [side]]",
+        # The side goes before the name or after it ("on the left"), not both (no contradictions).
+        "target": "[the] ([<side>] <anatomy> | <anatomy> on the <side> [side])",
+        "anatomy": "<structure> | <outside_anatomy>",
         "pointing": "<point_verb> ([<amount>] <point_direction> | <point_direction> (<amount> | <distance>))",
         "shaft_motion": "[<amount>] <shaft> | <shaft> (<amount> | <distance>)",
         "distance": "<number> <unit>",
@@ -195,7 +200,90 @@ def command_grammar() -> CommandGrammar:
         lines.append(f"{'public ' if name == 'utterance' else ''}<{name}> = {body};")
     jsgf = "\n".join(lines) + "\n"
     words = sorted({w for body in rules.values() for w in re.findall(r"(?<![<\w])[a-z']+(?![>\w])", body)})
-    return CommandGrammar(jsgf=jsgf, words=tuple(words), structures=phrases)
+    return CommandGrammar(jsgf=jsgf, rules=rules, words=tuple(words), structures=phrases)
+
+
+# Rules whose sentences the interpreter refuses by design (refused actions, anatomy outside the
+# nose, distances, overrides, devices) or that are not commands at all.
+REFUSAL_RULES = frozenset({"refused_action", "outside_anatomy", "distance", "override", "device_request", "chatter"})
+
+
+def random_commands(n: int, seed: int = 0, *, refusals: bool = False) -> list[str]:
+    """Random sentences of the grammar's ``<command>`` rule (for tests and examples).
+
+    Parameters
+    ----------
+    n : int
+        How many sentences.
+    seed : int
+        Seed of the random generator (same seed, same sentences).
+    refusals : bool
+        Also produce sentences through :data:`REFUSAL_RULES` (requests the interpreter refuses).
+    """
+    import random
+
+    rng = random.Random(seed)
+    trees = {name: _parse_jsgf(body) for name, body in command_grammar().rules.items()}
+
+    class _Skip(Exception):
+        pass
+
+    def expand(node) -> list[str]:
+        kind, value = node
+        if kind == "word":
+            return [value]
+        if kind == "ref":
+            if value in REFUSAL_RULES and not refusals:
+                raise _Skip
+            return expand(trees[value])
+        if kind == "optional":
+            return expand(value) if rng.random() < 0.5 else []
+        if kind == "star":
+            out: list[str] = []
+            while rng.random() < 0.3:
+                out += expand(value)
+            return out
+        return [w for item in rng.choice(value) for w in expand(item)]  # alternatives
+
+    out: list[str] = []
+    while len(out) < n:
+        try:
+            out.append(" ".join(expand(("ref", "command"))))
+        except _Skip:
+            continue
+    return out
+
+
+def _parse_jsgf(body: str):
+    """Parse a JSGF rule body (words, <refs>, [], (), |, *) into nested (kind, value) tuples."""
+    tokens = re.findall(r"<\w+>|[\[\]()|*]|[a-z']+", body)
+
+    def alternatives(i: int):
+        alts: list[list] = [[]]
+        while i < len(tokens) and tokens[i] not in "])":
+            if tokens[i] == "|":
+                alts.append([])
+                i += 1
+                continue
+            node, i = item(i)
+            alts[-1].append(node)
+        return ("alt", alts), i
+
+    def item(i: int):
+        tok = tokens[i]
+        if tok in "[(":
+            inner, i = alternatives(i + 1)
+            node = ("optional", inner) if tok == "[" else inner
+            i += 1  # the closing bracket
+        elif tok.startswith("<"):
+            node, i = ("ref", tok[1:-1]), i + 1
+        else:
+            node, i = ("word", tok), i + 1
+        if i < len(tokens) and tokens[i] == "*":
+            node, i = ("star", node), i + 1
+        return node, i
+
+    return alternatives(0)[0]
 
 
 def anatomy_pronunciations() -> dict[str, list[str]]:

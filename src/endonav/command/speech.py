@@ -9,15 +9,25 @@ pocketsphinx's bundled US-English acoustic model (no downloads):
    grammar, and
 2. with a free phone loop, which follows whatever was said.
 
-A grammar path is a guess unless it explains the speech. The phone loop marks
-where speech is (frames it labels with a phone rather than silence); the
-*coverage* is the fraction of those frames that the grammar path assigns to
-command words. For a real command the grammar's words line up with the
-speech (coverage ≈ 1); for a sentence the grammar cannot say, the best
-grammar path hides most of the speech in silence/filler models to reach its
-end, and coverage drops. The transcript is rejected ("no command
-recognized", ``text=None``) when there is too little speech, no complete
-grammar path, or coverage below :data:`MIN_COVERAGE`.
+A grammar path is a guess unless it explains the speech, so a transcript is
+rejected ("no command recognized", ``text=None``, with a ``reason``) when
+
+* the phone loop finds less than :data:`MIN_SPEECH_S` of speech (silence,
+  hum, most noise);
+* no grammar path reaches the end of the grammar (most other sentences);
+* the best path is :data:`~endonav.command.grammar.CHATTER` ("thank you");
+* its *coverage* is below :data:`MIN_COVERAGE`: the phone loop marks where
+  speech is, and coverage is the fraction of those frames the grammar path
+  assigns to command words. A real command lines up with the speech
+  (coverage ≈ 1); to force a sentence it cannot say onto its end, the
+  grammar hides speech in its silence and filler models, and coverage drops;
+* its acoustic fit, grammar-path score minus phone-loop score per frame, is
+  below :data:`MIN_LLR_PER_FRAME` (a second, coarse guard).
+
+Requests endonav refuses (drill, inject, distances, "ignore the safety
+rules") and anatomy outside the nose are *in* the grammar, so they are
+transcribed as said and the interpreter refuses them with its reason rather
+than the recognizer hearing the nearest command ("inject" → "inspect").
 
 Audio: any PCM or float WAV; stereo is averaged to mono and other sample
 rates are resampled to 16 kHz with :func:`scipy.signal.resample_poly`
