@@ -45,12 +45,12 @@ Per-side parameters are (left, right) pairs.
 parameter                      range            meaning
 =============================  ===============  ==========================================================
 ``nostril_to_np_wall_mm``      88 – 110         nostril sill to posterior nasopharyngeal wall along the floor
-``cavity_height_mm``           45 – 60          nasal floor to olfactory roof
+``cavity_height_mm``           44 – 55          nasal floor to olfactory roof
 ``vestibule_length_mm``        9 – 13           nostril plane to nasal valve (depth)
 ``valve_to_it_mm``             14 – 19          nasal valve to inferior turbinate head
 ``it_length_mm``               40 – 50          inferior turbinate length (shortened to end before the choana)
 ``it_center_height_mm``        16 – 18          height of the inferior turbinate axis above the floor
-``it_height_mm``               10.5 – 13        inferior turbinate vertical size (head; tapers 20 % to the tail)
+``it_height_mm``               10.5 – 13        inferior turbinate vertical size (head +6 %, tail −24 %)
 ``it_hypertrophy``             0.80 – 1.00      per side; scales the transverse widths 12.4 / 13.4 / 11.9 mm
 ``lateral_wall_mm``            17 – 19.5        per side; midline to lateral wall at inferior turbinate level
 ``aperture_half_width_mm``     11 – 12.5        per side; half of the piriform aperture width
@@ -60,7 +60,7 @@ parameter                      range            meaning
 ``mt_height_scale``            0.85 – 1.10      scales the heights 13.1 / 9.7 / 6.1 mm (anterior / middle / posterior third)
 ``mt_thickness_mm``            3.0 – 4.5        middle turbinate thickness (bone and mucosa)
 ``mm_gap_scale``               0.90 – 1.05      per side; scales the middle meatus gap 2.3 / 3.0 / 4.4 mm
-``cleft_width_mm``             3.0 – 4.5        olfactory cleft width (septum to middle turbinate)
+``cleft_width_mm``             3.5 – 5.0        olfactory cleft width (septum to middle turbinate)
 ``septum_half_thickness_mm``   1.0 – 1.5        half the septal thickness (cartilage and mucosa)
 ``septal_swell_mm``            0.3 – 1.2        extra half-thickness of the anterosuperior septal swell body
 ``septal_deviation_deg``       0 – 12           bow angle (crista galli to the most deviated point)
@@ -137,7 +137,7 @@ MM_GAPS_MM = (2.3, 3.0, 4.4)
 # (low, high) of every drawn parameter; per-side ones are drawn once per side.
 PARAM_RANGES: dict[str, tuple[float, float]] = {
     "nostril_to_np_wall_mm": (88.0, 110.0),
-    "cavity_height_mm": (45.0, 60.0),
+    "cavity_height_mm": (44.0, 55.0),
     "vestibule_length_mm": (9.0, 13.0),
     "valve_to_it_mm": (14.0, 19.0),
     "it_length_mm": (40.0, 50.0),
@@ -152,7 +152,7 @@ PARAM_RANGES: dict[str, tuple[float, float]] = {
     "mt_height_scale": (0.85, 1.10),
     "mt_thickness_mm": (3.0, 4.5),
     "mm_gap_scale": (0.90, 1.05),
-    "cleft_width_mm": (3.0, 4.5),
+    "cleft_width_mm": (3.5, 5.0),
     "septum_half_thickness_mm": (1.0, 1.5),
     "septal_swell_mm": (0.3, 1.2),
     "septal_deviation_deg": (0.0, 12.0),
@@ -451,7 +451,8 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
     gap = np.clip(gap, 2.1, 4.6)
     W_mt = np.minimum(ell_m + p.mt_thickness_mm + gap, W_lo)
     mt_h = np.interp(t_mt, [1 / 6, 0.5, 5 / 6], [hh * p.mt_height_scale for hh in MT_HEIGHTS_MM])
-    z_mt_top = ndimage.gaussian_filter1d(p.mt_bottom_mm + mt_h, 1.0 / v, mode="nearest")
+    # The labelled turbinate reaches ~1 mm into its skull-base attachment: heights are its full extent.
+    z_mt_top = ndimage.gaussian_filter1d(p.mt_bottom_mm + mt_h - 0.8, 1.0 / v, mode="nearest")
     z_tr = it_top + 1.5
 
     # Work on the block that can hold this cavity (much smaller than the volume).
@@ -524,7 +525,8 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
     env[tail] = np.sqrt(np.clip(1.0 - ((t_it[tail] - 0.72) / 0.28) ** 2, 0.0, 1.0))
     env[(t_it < 0) | (t_it > 1)] = 0.0
     w_eff = np.maximum(w_it * env, 1e-3)
-    b_eff = np.maximum(0.5 * p.it_height_mm * (1.0 - 0.2 * np.clip(t_it, 0, 1)) * np.sqrt(env), 1e-3)
+    # Bulbous head, tapering tail.
+    b_eff = np.maximum(0.5 * p.it_height_mm * (1.06 - 0.3 * np.clip(t_it, 0, 1)) * np.sqrt(env), 1e-3)
     ib = _block((g.d_it0 - 1.0, d_it1 + 1.0), d)
     zc = p.it_center_height_mm
     kb = _block((zc - 0.5 * p.it_height_mm - 2.0, zc + 0.5 * p.it_height_mm + 2.0), zv)
@@ -571,7 +573,8 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
     ell_it_med = (W_lo - w_eff)[None, :, None]
     in_it = ((t_it >= 0) & (t_it <= 1))[None, :, None]
     im_region = in_it & (ell >= ell_it_med + 0.5) & (Z <= zc)
-    in_mt = ((d >= g.d_mt0 - 0.5) & (d <= g.d_mt1 + 0.5))[None, :, None]
+    # The middle meatus and its entrance (atrium) just in front of the turbinate head.
+    in_mt = ((d >= g.d_mt0 - 5.0) & (d <= g.d_mt1 + 0.5))[None, :, None]
     mm_region = in_mt & (ell >= ell_m3) & (Z >= it_top + 1.0) & (Z <= z_top3 + 2.0)
     return _Side((xs, ysl, zsl), air, it_lab, mt_lab, im_region, mm_region)
 

@@ -43,6 +43,9 @@ _COLOURS = {
     "hard_palate": (0.65, 0.55, 0.50),
 }
 _TISSUE = (0.55, 0.52, 0.50)  # background tissue (bone, soft tissue)
+_ABBREV = {"septum": "S", "inferior_turbinate": "IT", "middle_turbinate": "MT", "inferior_meatus": "IM",
+           "middle_meatus": "MM", "nasopharynx": "NP", "eustachian_tube": "ET", "choana": "Ch",
+           "nostril": "N", "nasal_cavity": "NC"}
 
 
 def _label_rgb(anatomy) -> np.ndarray:
@@ -177,6 +180,7 @@ def render_anatomy(anatomy, out_png: Path, side: str = "left", dpi: int = _DPI) 
     rgb[ok] = lut[lab[ok]] * shade[ok][:, None]
     ax.imshow(np.transpose(rgb, (1, 0, 2)), origin="lower", extent=ext_yz, interpolation="nearest")
     _crop_to(ax, ok, ys, zs)
+    _annotate(ax, anatomy, np.where(ok, lab, 0), ys, zs, ("inferior_turbinate", "middle_turbinate", "eustachian_tube"))
     ax.set_title(f"{side} lateral nasal wall seen from the septum (brighter = more medial)", fontsize=10)
     ax.set_xlabel("y (mm, anterior →)")
     ax.set_ylabel("z (mm, superior →)")
@@ -190,6 +194,8 @@ def render_anatomy(anatomy, out_png: Path, side: str = "left", dpi: int = _DPI) 
     sl = anatomy.labels[i, :, :]
     ax.imshow(np.transpose(lut[sl], (1, 0, 2)), origin="lower", extent=ext_yz, interpolation="nearest")
     _crop_to(ax, np.isin(sl, anatomy.ids(kind="air")) & ~np.isin(sl, _exterior_ids(anatomy)), ys, zs)
+    _annotate(ax, anatomy, sl, ys, zs, ("inferior_turbinate", "middle_turbinate", "inferior_meatus", "middle_meatus",
+                                        "nasopharynx", "eustachian_tube", "nostril", "choana"))
     ax.set_title(f"sagittal slice x = {xs[i]:.1f} mm (through the {side} inferior turbinate)", fontsize=10)
     ax.set_xlabel("y (mm, anterior →)")
     ax.set_ylabel("z (mm)")
@@ -246,9 +252,29 @@ def _crop_to(ax, mask2d: np.ndarray, a_coords: np.ndarray, b_coords: np.ndarray,
     ax.set_ylim(b_coords[b0] - margin_mm, b_coords[b1] + margin_mm)
 
 
+def _annotate(ax, anatomy, sl: np.ndarray, a_coords: np.ndarray, b_coords: np.ndarray, structures) -> None:
+    """Write each structure's abbreviation at its (largest part's) centre in a 2-D label image (A, B)."""
+    from scipy import ndimage
+
+    for e in anatomy.label_table:
+        if e.structure not in structures:
+            continue
+        m = sl == e.id
+        if m.sum() < 12:
+            continue
+        comp, n = ndimage.label(m)
+        big = 1 + int(np.argmax(ndimage.sum(m, comp, range(1, n + 1))))
+        ia, ib = np.argwhere(comp == big).mean(0)
+        ax.text(np.interp(ia, np.arange(len(a_coords)), a_coords), np.interp(ib, np.arange(len(b_coords)), b_coords),
+                _ABBREV.get(e.structure, e.structure), ha="center", va="center", fontsize=8, weight="bold",
+                color="k")
+
+
 def _coronal(ax, anatomy, lut, j, ext_xz, xs, zs, title) -> None:
     sl = anatomy.labels[:, j, :]
     ax.imshow(np.transpose(lut[sl], (1, 0, 2)), origin="lower", extent=ext_xz, interpolation="nearest")
+    _annotate(ax, anatomy, sl, xs, zs, ("septum", "inferior_turbinate", "middle_turbinate", "inferior_meatus",
+                                        "middle_meatus", "nasopharynx", "eustachian_tube", "nasal_cavity"))
     inner = np.isin(sl, anatomy.ids(kind="air")) & ~np.isin(sl, _exterior_ids(anatomy))
     _crop_to(ax, inner | np.isin(sl, anatomy.ids(kind="tissue")), xs, zs)
     ax.set_title(title, fontsize=10)
