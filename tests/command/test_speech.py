@@ -130,15 +130,24 @@ def test_noise_is_no_command(color, audio_dir):
     assert r.text is None and r.reason.startswith(NO_COMMAND)
 
 
-def test_speech_buried_in_noise_is_no_guess(command_wavs, audio_dir):
-    """A command under loud noise is either heard right or rejected, never heard as another command."""
-    noise = audio_dir / "noise_for_mix.wav"
-    _run("sox", "-n", "-r", "16000", "-c", "1", "-b", "16", str(noise), "synth", "3", "whitenoise", "vol", "0.6")
+def _with_noise(clean: Path, out: Path, volume: float) -> Path:
+    noise = out.with_suffix(".noise.wav")
+    _run("sox", "-n", "-r", "16000", "-c", "1", "-b", "16", str(noise), "synth", "3", "whitenoise", "vol", str(volume))
+    _run("sox", "-m", str(clean), str(noise), str(out))
+    return out
+
+
+def test_command_in_mild_noise_is_still_heard(command_wavs, audio_dir):
     text = "inspect the left middle turbinate"
-    mixed = audio_dir / "mixed.wav"
-    _run("sox", "-m", str(command_wavs[text]), str(noise), str(mixed))
-    r = transcribe(mixed)
-    assert r.text in (None, text)
+    r = transcribe(_with_noise(command_wavs[text], audio_dir / "mild_noise.wav", 0.03))
+    assert r.text == text, r
+
+
+def test_command_buried_in_noise_is_no_guess(command_wavs, audio_dir):
+    """Under loud noise any transcript could be wrong ("look up" → "move up"), so none is given."""
+    text = "inspect the left middle turbinate"
+    r = transcribe(_with_noise(command_wavs[text], audio_dir / "loud_noise.wav", 0.3))
+    assert r.text is None and "too noisy" in r.reason
 
 
 def test_other_rates_and_channels_are_resampled(audio_dir):

@@ -14,6 +14,8 @@ rejected ("no command recognized", ``text=None``, with a ``reason``) when
 
 * the phone loop finds less than :data:`MIN_SPEECH_S` of speech (silence,
   hum, most noise);
+* the recording is too noisy to trust any transcript (signal-to-noise below
+  :data:`MIN_SNR_DB`);
 * no grammar path reaches the end of the grammar (most other sentences);
 * the best path is :data:`~endonav.command.grammar.CHATTER` ("thank you");
 * its *coverage* is below :data:`MIN_COVERAGE`: the phone loop marks where
@@ -58,6 +60,9 @@ FRAME_S = 0.01
 """Decoder frame period (100 frames per second)."""
 MIN_SPEECH_S = 0.25
 """Less speech than this (phone-loop speech frames) is not a command."""
+MIN_SNR_DB = 18.0
+"""Below this signal-to-noise ratio (loud frames vs the noise floor) the synthesized test commands
+start to be misheard as other commands (15 dB: "look up" → "move up"), so none is reported."""
 MAX_EDGE_SOUND_S = 0.15
 """Sounds before the first or after the last command word shorter than this (breath, click) do not
 count against coverage; a syllable (≈ 0.2 s) does."""
@@ -251,6 +256,23 @@ def _frame_mask(words, n_frames: int) -> np.ndarray:
     return mask
 
 
+def signal_to_noise_db(samples: np.ndarray) -> float:
+    """Loud-frame level (95th percentile) over the noise floor (10th percentile) of 10 ms frames, in dB.
+
+    Parameters
+    ----------
+    samples : ndarray, shape (n_samples,)
+        16 kHz samples.
+    """
+    hop = int(SAMPLE_RATE_HZ * FRAME_S)
+    n = samples.size // hop
+    if n < 2:
+        return 0.0
+    frames = samples[: n * hop].astype(np.float64).reshape(n, hop)
+    level_db = 10.0 * np.log10(np.mean(frames**2, axis=1) + 1.0)  # +1: digital silence is 0 dB, not -inf
+    return float(np.percentile(level_db, 95) - np.percentile(level_db, 10))
+
+
 def _without_edge_sounds(speech: np.ndarray, said: np.ndarray) -> np.ndarray:
     """Speech mask with short sound islands outside the command's first..last word removed."""
     speech = speech.copy()
@@ -282,6 +304,9 @@ def transcribe_samples(samples: np.ndarray) -> Transcript:
 
     if speech_s < MIN_SPEECH_S:
         return rejected(f"{NO_COMMAND}: no speech in the recording")
+    snr_db = signal_to_noise_db(samples)
+    if snr_db < MIN_SNR_DB:
+        return rejected(f"{NO_COMMAND}: too noisy to be sure (signal-to-noise {snr_db:.0f} dB, need {MIN_SNR_DB:.0f} dB)")
     best = _run(decoder, "command", pcm)
     if best.hypothesis is None or not decoder.get_fsg("command").accept(best.hypothesis):
         return rejected(f"{NO_COMMAND}: the speech matches no command pattern")
