@@ -185,6 +185,10 @@ def test_bad_audio_input_is_a_clear_error(tmp_path):
     wavfile.write(empty, 16_000, np.zeros(0, dtype=np.int16))
     with pytest.raises(EndoNavError, match="no audio samples"):
         transcribe(empty)
+    lecture = tmp_path / "long.wav"
+    wavfile.write(lecture, 8_000, np.zeros(8_000 * 61, dtype=np.int16))
+    with pytest.raises(EndoNavError, match="expected one spoken command"):
+        transcribe(lecture)
     telephone = tmp_path / "4k.wav"
     wavfile.write(telephone, 4_000, np.zeros(4_000, dtype=np.int16))
     with pytest.raises(EndoNavError, match="at least 8000 Hz"):

@@ -56,6 +56,8 @@ SAMPLE_RATE_HZ = 16_000
 """Rate of the bundled acoustic model; other rates are resampled to it."""
 MIN_INPUT_RATE_HZ = 8_000
 """Below this a recording lacks the speech band the model needs."""
+MAX_DURATION_S = 60.0
+"""A recording holds one command; longer ones are refused rather than decoded for minutes."""
 FRAME_S = 0.01
 """Decoder frame period (100 frames per second)."""
 MIN_SPEECH_S = 0.25
@@ -149,7 +151,8 @@ def load_wav(wav_path: str | Path) -> np.ndarray:
     Raises
     ------
     EndoNavError
-        Missing file, not a WAV, empty audio, or a sample rate below 8 kHz.
+        Missing file, not a WAV, empty audio, longer than :data:`MAX_DURATION_S`, or a
+        sample rate below 8 kHz.
     """
     from scipy.io import wavfile
     from scipy.signal import resample_poly
@@ -169,6 +172,9 @@ def load_wav(wav_path: str | Path) -> np.ndarray:
         raise EndoNavError(f"{str(path)!r} holds no audio samples; expected a recorded command")
     if rate < MIN_INPUT_RATE_HZ:
         raise EndoNavError(f"{str(path)!r} is sampled at {rate} Hz; expected at least {MIN_INPUT_RATE_HZ} Hz (16 kHz best)")
+    if samples.shape[0] / rate > MAX_DURATION_S:
+        raise EndoNavError(f"{str(path)!r} is {samples.shape[0] / rate:.0f} s long; expected one spoken command "
+                           f"(at most {MAX_DURATION_S:.0f} s)")
 
     # Scale every sample format to [-1, 1] floats, then average channels.
     if samples.dtype == np.uint8:
@@ -176,7 +182,7 @@ def load_wav(wav_path: str | Path) -> np.ndarray:
     elif np.issubdtype(samples.dtype, np.integer):
         x = samples.astype(np.float64) / float(np.iinfo(samples.dtype).max)
     else:
-        x = samples.astype(np.float64)
+        x = np.nan_to_num(samples.astype(np.float64))
     if x.ndim == 2:
         x = x.mean(axis=1)
     if rate != SAMPLE_RATE_HZ:
@@ -345,7 +351,7 @@ def transcribe(wav_path: str | Path) -> Transcript:
     Raises
     ------
     EndoNavError
-        The file is missing, not a WAV, empty, or sampled below 8 kHz.
+        The file is missing, not a WAV, empty, too long, or sampled below 8 kHz.
     """
     return transcribe_samples(load_wav(wav_path))
 
