@@ -78,3 +78,21 @@ def test_bad_limits_are_user_errors():
         SpeedLimits(tip_mm_s=0)
     with pytest.raises(EndoNavError, match="at most 1"):
         SpeedLimits(joint_velocity_scale=1.5)
+
+
+def test_faster_outside_the_nose_only_outside(setup):
+    head = robot_cases.phantom_head(0)
+    n = head.nostrils["left"]
+    q = robot_cases.ik_solution("left").q[:60]  # from 10 mm outside to ~40 mm inside
+
+    def inside(p):
+        return (p - n.center_mm) @ n.normal < 0
+
+    slow = time_parameterize(setup, q, SpeedLimits(tip_mm_s=5.0))
+    mixed = time_parameterize(setup, q, SpeedLimits(tip_mm_s=5.0, outside_tip_mm_s=20.0), inside=inside)
+    assert mixed.duration < slow.duration - 1.0
+    T = forward_kinematics_mm(setup, mixed.q)
+    v = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1) / np.diff(mixed.times)
+    mid_inside = inside(0.5 * (T[1:, :3, 3] + T[:-1, :3, 3]))
+    assert v[mid_inside].max() <= 5.0 * 1.01
+    assert v[~mid_inside].max() > 8.0

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import robot_cases
 
-from endonav.camera.render import render_view  # noqa: F401  (the camera stage must be importable)
 from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.scope import ScopePose
 from endonav.robot.model import forward_kinematics_mm

@@ -1,14 +1,18 @@
 """Time parameterization of a joint path: TOPP-RA under tip, angular and joint limits.
 
-The joint path (IK solutions along a pose trajectory) is augmented with two
-extra coordinates, the tip's arc length ``s`` (mm) and the tip frame's
-accumulated rotation ``theta`` (deg), computed by forward kinematics. Giving
-those "virtual joints" velocity limits makes TOPP-RA enforce
-``|ds/dt| <= v_tip_max`` and ``|dtheta/dt| <= w_max`` together with the URDF
-joint velocity limits and the joint acceleration limits. The result is then
-sampled at the control rate and checked by forward kinematics; if
-interpolation between waypoints overshoots a speed limit, time is stretched
-uniformly until it does not.
+The joint path (IK solutions along a pose trajectory, a cubic spline over a
+path parameter that grows with tip travel and rotation) is augmented with two
+"virtual joints": the tip's arc length ``s`` (mm) and the tip frame's
+accumulated rotation ``theta`` (deg). Their path derivatives come exactly from
+the tip Jacobian (``|J_v q'|``, ``|J_w q'|``), so velocity limits on them make
+TOPP-RA enforce ``|ds/dt| <= v_tip_max`` and ``|dtheta/dt| <= w_max`` together
+with the URDF joint velocity limits and the joint acceleration limits (Franka's
+datasheet values for the Panda, see :mod:`endonav.robot.model`).
+
+TOPP-RA checks constraints at grid points only, so the result is sampled at
+the control rate, interpolated 4x finer and checked by forward kinematics; if
+it overshoots a limit anywhere, time is stretched uniformly until it does not
+(``stats["time_stretch"]``, typically 1.00-1.05).
 """
 
 from __future__ import annotations
@@ -33,6 +37,8 @@ class SpeedLimits:
     ----------
     tip_mm_s : float
         Tip speed inside the nose (default 5 mm/s).
+    outside_tip_mm_s : float or None
+        Tip speed while the tip is outside the nose (None: ``tip_mm_s`` everywhere).
     angular_deg_s : float
         Rotation speed of the scope (default 10 °/s).
     joint_velocity_scale, joint_acceleration_scale : float
@@ -43,9 +49,11 @@ class SpeedLimits:
     angular_deg_s: float = 10.0
     joint_velocity_scale: float = 1.0
     joint_acceleration_scale: float = 1.0
+    outside_tip_mm_s: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("tip_mm_s", "angular_deg_s", "joint_velocity_scale", "joint_acceleration_scale"):
+        names = ("tip_mm_s", "angular_deg_s", "joint_velocity_scale", "joint_acceleration_scale")
+        for name in names + (("outside_tip_mm_s",) if self.outside_tip_mm_s is not None else ()):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise EndoNavError(f"speed limit {name}={v} must be a positive number")
@@ -53,7 +61,8 @@ class SpeedLimits:
             raise EndoNavError("joint limit scales must be at most 1 (a fraction of the robot's limits)")
 
     def to_json(self) -> dict:
-        return {"tip_mm_s": self.tip_mm_s, "angular_deg_s": self.angular_deg_s,
+        return {"tip_mm_s": self.tip_mm_s, "outside_tip_mm_s": self.outside_tip_mm_s,
+                "angular_deg_s": self.angular_deg_s,
                 "joint_velocity_scale": self.joint_velocity_scale,
                 "joint_acceleration_scale": self.joint_acceleration_scale}
 
@@ -146,7 +155,9 @@ class _TipAugmentedPath:
     Their path derivatives are the exact tip speeds per unit ``u`` from the
     tip Jacobian, ``|J_v(q) q'(u)|`` and ``|J_w(q) q'(u)|``, so velocity limits
     on them are the tip and angular speed limits. Their values and second
-    derivatives are not needed (only velocity limits act on them).
+    second derivatives are not needed (only velocity limits act on them); as
+    values both return the path parameter ``u`` itself, so a timed trajectory
+    tells where on the path it is.
     """
 
     def __init__(self, setup: RobotSetup, u: np.ndarray, q_path: np.ndarray) -> None:
@@ -183,7 +194,10 @@ class _TipAugmentedPath:
     def __call__(self, path_positions, order: int = 0) -> np.ndarray:
         uu = np.atleast_1d(np.asarray(path_positions, dtype=float))
         qs = self.spline(uu, order)
-        extra = self._tip_rates(uu) if order == 1 else np.zeros((len(uu), 2))
+        if order == 0:
+            extra = np.column_stack([uu, uu])
+        else:
+            extra = self._tip_rates(uu) if order == 1 else np.zeros((len(uu), 2))
         out = np.hstack([qs, extra])
         return out if np.ndim(path_positions) else out[0]
 
@@ -198,7 +212,7 @@ class _TipAugmentedPath:
 
 
 def time_parameterize(setup: RobotSetup, q_path: np.ndarray, limits: SpeedLimits = SpeedLimits(),
-                      rate_hz: float = 100.0) -> JointTrajectory:
+                      rate_hz: float = 100.0, inside=None) -> JointTrajectory:
     """Fastest timing of a joint path within the tip, angular and joint limits (TOPP-RA).
 
     Parameters
@@ -209,13 +223,15 @@ def time_parameterize(setup: RobotSetup, q_path: np.ndarray, limits: SpeedLimits
     limits : SpeedLimits
     rate_hz : float
         Sampling rate of the result (the controller's rate).
+    inside : callable, optional
+        ``inside(p_tip_mm (M, 3)) -> bool (M,)``: where the tip is inside the
+        nose (``limits.outside_tip_mm_s`` applies elsewhere, when set).
 
     Returns
     -------
     JointTrajectory
         Starts and ends at rest; ``stats`` records the sampled peak speeds.
     """
-    import toppra as ta
     import toppra.algorithm as algo
     import toppra.constraint as constraint
 
@@ -241,35 +257,68 @@ def time_parameterize(setup: RobotSetup, q_path: np.ndarray, limits: SpeedLimits
     u /= u[-1]
     path = _TipAugmentedPath(setup, u, q_path)
     nq = q_path.shape[1]
-    # TOPP-RA enforces limits at grid points only: aim slightly below them.
-    vmax = np.concatenate([setup.velocity_limit * limits.joint_velocity_scale,
-                           [TOPPRA_SAFETY * limits.tip_mm_s, TOPPRA_SAFETY * limits.angular_deg_s]])
-    amax = np.concatenate([setup.acceleration_limit * limits.joint_acceleration_scale, [1e9, 1e9]])
-    pc_vel = constraint.JointVelocityConstraint(np.column_stack([-vmax, vmax]))
-    pc_acc = constraint.JointAccelerationConstraint(np.column_stack([-amax, amax]))
     n_grid = int(np.clip(8 * len(u), 100, 8000))
-    instance = algo.TOPPRA([pc_vel, pc_acc], path, gridpoints=np.linspace(0, 1, n_grid),
-                           parametrizer="ParametrizeConstAccel")
-    timed = instance.compute_trajectory(0.0, 0.0)
-    if timed is None:
-        raise EndoNavError("time parameterization failed: the path is infeasible under the joint limits")
-    duration = float(timed.duration)
+    grid = np.linspace(0.0, 1.0, n_grid)
+
+    # Tip speed limit along the path (inside / outside the nose).
+    tip_grid = np.full(n_grid, limits.tip_mm_s)
+    if inside is not None and limits.outside_tip_mm_s is not None:
+        p_grid = forward_kinematics_mm(setup, path.spline(grid))[:, :3, 3]
+        tip_grid = np.where(np.asarray(inside(p_grid), bool), limits.tip_mm_s, limits.outside_tip_mm_s)
+    v_joint = setup.velocity_limit * limits.joint_velocity_scale
+    amax = np.concatenate([setup.acceleration_limit * limits.joint_acceleration_scale, [1e9, 1e9]])
+    pc_acc = constraint.JointAccelerationConstraint(np.column_stack([-amax, amax]))
+
+    def overshoot(t_s, q, u_s):
+        """Speed / limit between consecutive samples, and the path position there."""
+        v, w = tip_speeds(setup, t_s, q)
+        u_mid = 0.5 * (u_s[1:] + u_s[:-1])
+        return np.maximum(v / np.interp(u_mid, grid, tip_grid), w / limits.angular_deg_s), u_mid, v, w
+
+    # TOPP-RA enforces limits at grid points only; where the sampled motion still
+    # overshoots (sharp corners of the path), lower the limits locally and re-solve.
+    factor = np.ones(n_grid)
+    for _ in range(4):
+        lim = np.column_stack([TOPPRA_SAFETY * tip_grid * factor,
+                               TOPPRA_SAFETY * limits.angular_deg_s * factor])
+
+        def vlim(s_, lim=lim):
+            i = int(round(float(s_) * (n_grid - 1)))
+            v = np.concatenate([v_joint, lim[min(max(i, 0), n_grid - 1)]])
+            return np.column_stack([-v, v])
+
+        pc_vel = constraint.JointVelocityConstraintVarying(vlim)
+        instance = algo.TOPPRA([pc_vel, pc_acc], path, gridpoints=grid, parametrizer="ParametrizeConstAccel")
+        timed = instance.compute_trajectory(0.0, 0.0)
+        if timed is None:
+            raise EndoNavError("time parameterization failed: the path is infeasible under the joint limits")
+        duration = float(timed.duration)
+        t_fine = np.linspace(0.0, duration, int(np.ceil(duration * rate_hz * 4)) + 2)
+        vals = timed(t_fine)
+        ratio, u_mid, _, _ = overshoot(t_fine, vals[:, :nq], vals[:, nq])
+        over = ratio > 1.0
+        if not over.any():
+            break
+        idx = np.rint(u_mid[over] * (n_grid - 1)).astype(int)
+        for off in range(-4, 5):
+            np.minimum.at(factor, np.clip(idx + off, 0, n_grid - 1), 1.0 / (1.02 * ratio[over]))
 
     dt = 1.0 / rate_hz
     stretch = 1.0
     for _ in range(5):
-        # Sample the (possibly stretched) trajectory on the uniform control grid and check by FK.
+        # Sample on the uniform control grid; check what users sample (Hermite interpolation
+        # of these samples, 4x finer) by forward kinematics; stretch time if anything overshoots.
         n = int(np.ceil(duration * stretch / dt)) + 1
         times = np.arange(n) * dt
         t_orig = np.minimum(times / stretch, duration)
-        q = timed(t_orig)[:, :nq]
+        vals = timed(t_orig)
+        q = vals[:, :nq]
         qd = timed(t_orig, 1)[:, :nq] / stretch
         q[-1], qd[-1] = q_path[-1], 0.0
-        # Check what users will sample: the Hermite interpolation of these samples, 4x finer.
         fine = np.linspace(0.0, times[-1], 4 * (len(times) - 1) + 1)
-        v_tip, w = tip_speeds(setup, fine, JointTrajectory(times, q, qd).sample(fine)[0])
-        ratio = max(v_tip.max() / limits.tip_mm_s, w.max() / limits.angular_deg_s,
-                    float((np.abs(qd) / (setup.velocity_limit * limits.joint_velocity_scale)).max()))
+        u_fine = np.interp(fine, times, vals[:, nq])
+        ratio, _, v_tip, w = overshoot(fine, JointTrajectory(times, q, qd).sample(fine)[0], u_fine)
+        ratio = max(float(ratio.max()), float((np.abs(qd) / v_joint).max()))
         if ratio <= 1.0:
             break
         stretch *= ratio * 1.01
@@ -278,6 +327,7 @@ def time_parameterize(setup: RobotSetup, q_path: np.ndarray, limits: SpeedLimits
         "limits": limits.to_json(),
         "toppra_duration_s": duration,
         "time_stretch": stretch,
+        "locally_slowed_fraction": float((factor < 1).mean()),
         "max_tip_speed_mm_s": float(v_tip.max()),
         "max_angular_speed_deg_s": float(w.max()),
         "max_joint_velocity_fraction": float((np.abs(qd) / setup.velocity_limit).max()),
@@ -287,10 +337,3 @@ def time_parameterize(setup: RobotSetup, q_path: np.ndarray, limits: SpeedLimits
     }
     return JointTrajectory(times, q, qd, names, stats)
 
-
-def pose_errors_along(setup: RobotSetup, q: np.ndarray, world_T_tip_ref: np.ndarray) -> tuple[float, float]:
-    """Largest position (mm) / rotation (°) gap between FK of ``q`` (N, nq) and reference frames (N, 4, 4)."""
-    T = forward_kinematics_mm(setup, q)
-    d_mm = np.linalg.norm(T[:, :3, 3] - world_T_tip_ref[:, :3, 3], axis=1).max()
-    ang = [np.rad2deg(np.linalg.norm(pin.log3(a[:3, :3].T @ b[:3, :3]))) for a, b in zip(T, world_T_tip_ref)]
-    return float(d_mm), float(max(ang))

@@ -42,6 +42,8 @@ def register(app: typer.Typer) -> None:
         fps: float = typer.Option(2.0, "--fps", help="Camera frame rate along the executed run (0: no camera)."),
         rate: float = typer.Option(100.0, "--rate", help="Control rate (Hz)."),
         tip_speed: float = typer.Option(5.0, "--tip-speed", help="Tip speed limit (mm/s)."),
+        outside_speed: float = typer.Option(None, "--outside-speed",
+                                            help="Tip speed limit outside the nose (mm/s; default: --tip-speed)."),
         angular_speed: float = typer.Option(10.0, "--angular-speed", help="Angular speed limit (deg/s)."),
         margin: float = typer.Option(0.0, "--margin", help="Safety monitor: clearance beyond the shaft radius (mm)."),
         base: Path = typer.Option(None, "--base", help="JSON with a 4x4 world_T_base_mm (default: automatic)."),
@@ -70,7 +72,7 @@ def register(app: typer.Typer) -> None:
             raise EndoNavError(f"--margin {margin} must not be negative")
         passes = load_plan(plan)  # fail early on a bad plan, before loading the head
         T_base = read_base(base) if base is not None else None
-        limits = SpeedLimits(tip_speed, angular_speed)
+        limits = SpeedLimits(tip_speed, angular_speed, outside_tip_mm_s=outside_speed)
         with console.status("loading the head"):
             anatomy = resolve_head(head)
         setup = None

@@ -164,7 +164,9 @@ def run_pass(setup: RobotSetup, anatomy, poses: list[ScopePose], side: str, *, n
                                f"{m.group(2)}") from None
         raise
     ik_time = time.perf_counter() - t0
-    traj = time_parameterize(setup, ik.q, limits, rate_hz)
+    nostril = anatomy.nostrils[side] if side in anatomy.nostrils else None
+    inside = None if nostril is None else (lambda p_mm: (p_mm - nostril.center_mm) @ nostril.normal < 0)
+    traj = time_parameterize(setup, ik.q, limits, rate_hz, inside=inside)
     monitor = SafetyMonitor(anatomy, side, scope, setup.q_lower, setup.q_upper, setup.velocity_limit,
                             setup.joint_names, safety)
     log = execute(setup, traj, monitor, rate_hz=rate_hz, name=name, side=side, optics_deg=scope.optics_deg)
