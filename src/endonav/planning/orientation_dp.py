@@ -20,6 +20,14 @@ import numpy as np
 from endonav.errors import EndoNavError
 
 
+class NoOrientationSequence(EndoNavError):
+    """Forbidden transitions leave no candidate sequence; ``waypoint`` is where the last one died."""
+
+    def __init__(self, waypoint: int):
+        self.waypoint = waypoint
+        super().__init__(f"no orientation sequence reaches waypoint {waypoint} without a forbidden transition")
+
+
 def angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angles (rad) between rows of unit vectors ``a`` (M, 3) and ``b`` (K, 3), shape (M, K)."""
     return np.arccos(np.clip(np.atleast_2d(a) @ np.atleast_2d(b).T, -1.0, 1.0))
@@ -125,10 +133,10 @@ def select_orientations(candidates: list[np.ndarray], baseline: np.ndarray, w_lo
         arg = np.argmin(total, axis=0)
         back.append(arg)
         cost = total[arg, np.arange(total.shape[1])] + unary[i]
+        if not np.isfinite(cost).any():
+            raise NoOrientationSequence(i)
     k = int(np.argmin(cost))
     best = float(cost[k])
-    if not np.isfinite(best):
-        raise EndoNavError("no orientation sequence avoids the forbidden transitions")
     idx = [k]
     for arg in reversed(back):
         idx.append(int(arg[idx[-1]]))

@@ -26,7 +26,8 @@ from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 from endonav.planning.astar import plan_tip_path
 from endonav.planning.freespace import free_space, segment_clearance
-from endonav.planning.orientation_dp import OrientationChoice, baseline_directions, select_orientations
+from endonav.planning.orientation_dp import (NoOrientationSequence, OrientationChoice, baseline_directions,
+                                             select_orientations)
 from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
 from endonav.planning.smoothing import polyline_length, resample, shortcut_indices
 from endonav.planning.trajectory import PoseTrajectory
@@ -384,35 +385,66 @@ def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: E
     times["proposals"] = time.perf_counter() - t - t_resample
     t = time.perf_counter()
     n_rolls = 1 if scope.optics_deg == 0 else cfg.n_rolls
-    # Candidate (shaft, roll) per waypoint as arrays; poses are built only for the chosen ones.
-    cand_axes = [start.shaft_axis[None]]
-    cand_rolls = [start.roll_up[None]]
-    for p in props:
-        z, r = roll_candidates(p.shaft_axes, n_rolls, None, ROOF_UP)
-        cand_axes.append(z)
-        cand_rolls.append(r)
-    cand_axes.append(goal.shaft_axis[None])
-    cand_rolls.append(goal.roll_up[None])
     a = math.radians(scope.optics_deg)
-    candidates = [math.cos(a) * z + math.sin(a) * r for z, r in zip(cand_axes, cand_rolls)]
-    candidates[0], candidates[-1] = start.forward[None], goal.forward[None]
+
+    def candidate_sets(props_list):
+        """Candidate (shaft, roll, view) arrays per waypoint; start and goal are fixed."""
+        axes, rolls = [start.shaft_axis[None]], [start.roll_up[None]]
+        for p in props_list:
+            z, r = roll_candidates(p.shaft_axes, n_rolls, None, ROOF_UP)
+            axes.append(z)
+            rolls.append(r)
+        axes.append(goal.shaft_axis[None])
+        rolls.append(goal.roll_up[None])
+        views = [math.cos(a) * z + math.sin(a) * r for z, r in zip(axes, rolls)]
+        views[0], views[-1] = start.forward[None], goal.forward[None]
+        return axes, rolls, views
+
+    cand_axes, cand_rolls, candidates = candidate_sets(props)
     times["proposals"] += time.perf_counter() - t
 
     t = time.perf_counter()
-    seg = np.linalg.norm(np.diff(wps, axis=0), axis=1)
-    frac = np.concatenate([[0.0], np.cumsum(seg)]) / max(float(seg.sum()), 1e-12)
-    baseline = baseline_directions(start.forward, goal.forward, frac)
     # Lazy DP: a chosen transition whose interpolated shaft dips below d_min is
     # forbidden and the programme re-solved (checked with the proposals' own
-    # certified sampler; the independent safety check comes after).
-    forbidden: dict[int, set] = {}
-    for _ in range(200):
-        choice = select_orientations(candidates, baseline, cfg.w_loc, cfg.w_goal, forbidden)
-        bad = _bad_transitions(anatomy, side, wps, cand_axes, choice.indices, d_min)
-        if not bad:
+    # certified sampler; the independent safety check comes after). Where no
+    # sequence survives, the motion there is refined: a waypoint is inserted
+    # halfway and the neighbours get denser proposals.
+    def baseline_for(w: np.ndarray) -> np.ndarray:
+        seg = np.linalg.norm(np.diff(w, axis=0), axis=1)
+        frac = np.concatenate([[0.0], np.cumsum(seg)]) / max(float(seg.sum()), 1e-12)
+        return baseline_directions(start.forward, goal.forward, frac)
+
+    dense: dict[tuple, object] = {}
+    for _refine in range(6):
+        forbidden: dict[int, set] = {}
+        try:
+            for _ in range(200):
+                choice = select_orientations(candidates, baseline_for(wps), cfg.w_loc, cfg.w_goal, forbidden)
+                bad = _bad_transitions(anatomy, side, wps, cand_axes, choice.indices, d_min)
+                if not bad:
+                    break
+                for i in bad:
+                    forbidden.setdefault(i, set()).add((int(choice.indices[i - 1]), int(choice.indices[i])))
+            else:
+                raise NoOrientationSequence(int(bad[0]))
             break
-        for i in bad:
-            forbidden.setdefault(i, set()).add((int(choice.indices[i - 1]), int(choice.indices[i])))
+        except NoOrientationSequence as exc:
+            i = max(1, min(exc.waypoint, len(wps) - 1))
+            mid = 0.5 * (wps[i - 1] + wps[i])
+            wps = np.concatenate([wps[:i], mid[None], wps[i:]])
+            inner = list(props[:i - 1]) + [None] + list(props[i - 1:])
+            for j in range(max(1, i - 1), min(len(wps) - 1, i + 2)):  # interior neighbours, denser
+                key = tuple(np.round(wps[j], 6))
+                if key not in dense:
+                    dense[key] = shaft_proposals_batch(anatomy, side, wps[j][None], scope, d_min,
+                                                       4 * cfg.n_proposals)[0]
+                inner[j - 1] = dense[key]
+            props = inner
+            cand_axes, cand_rolls, candidates = candidate_sets(props)
+    else:
+        raise EndoNavError(f"no smooth orientation sequence through the {side} nostril keeps the shaft clear "
+                           f"near ({wps[i][0]:.1f}, {wps[i][1]:.1f}, {wps[i][2]:.1f}) mm; expected a wider passage")
+    n = len(wps)
     chosen = [ScopePose(wps[i].copy(), cand_axes[i][k], cand_rolls[i][k], scope.optics_deg)
               for i, k in enumerate(choice.indices)]
     if scope.optics_deg == 0:
