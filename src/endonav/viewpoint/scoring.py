@@ -13,6 +13,7 @@ and not hidden behind other anatomy (a ray cast to each sample).
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,11 +41,24 @@ class TargetSurface:
     normals: np.ndarray
     facing: np.ndarray
 
+    def thinned(self, n_max: int) -> "TargetSurface":
+        """Every k-th sample, at most ``n_max`` of them (for fast occlusion-free ranking)."""
+        step = max(1, int(np.ceil(len(self.points_mm) / n_max)))
+        return TargetSurface(self.key, self.points_mm[::step], self.normals[::step], self.facing)
+
+
+_SURFACES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
 
 def target_surface(anatomy, key: str, facing: np.ndarray, n_samples: int = 400, seed: int = 0) -> TargetSurface:
-    """Even samples of a structure's wall surface (about ``n_samples`` of them)."""
+    """Even samples of a structure's wall surface (about ``n_samples`` of them), cached per anatomy."""
     from endonav.errors import EndoNavError
 
+    cache_key = (key, int(n_samples), int(seed))
+    per = _SURFACES.setdefault(anatomy, {})
+    if cache_key in per:
+        pts, nrm = per[cache_key]
+        return TargetSurface(key, pts, nrm, np.asarray(facing, float))
     wall = anatomy.wall
     faces = wall.faces_of(key)
     if not len(faces):
@@ -52,7 +66,8 @@ def target_surface(anatomy, key: str, facing: np.ndarray, n_samples: int = 400, 
     sub = wall.mesh.submesh([faces], append=True, repair=False)
     spacing = max(float(np.sqrt(sub.area / n_samples)), 0.3)
     pts, f = sample_mesh_even(sub, spacing, seed=seed)
-    return TargetSurface(key, pts, np.asarray(sub.face_normals)[f], np.asarray(facing, float))
+    per[cache_key] = (pts, np.asarray(sub.face_normals)[f])
+    return TargetSurface(key, pts, per[cache_key][1], np.asarray(facing, float))
 
 
 @dataclass(frozen=True)
@@ -92,12 +107,13 @@ def score_candidates(positions_mm: np.ndarray, world_R_cameras: np.ndarray, targ
     intrinsics : CameraIntrinsics
     """
     K = len(positions_mm)
-    rel = target.points_mm[None] - positions_mm[:, None]  # (K, N, 3)
-    p_cam = np.einsum("kni,kij->knj", rel, world_R_cameras)
+    # p_cam = (x − c) R, laid out as batched 3×3 matmuls (much faster than einsum here).
+    p_cam = np.matmul(target.points_mm[None], world_R_cameras) - np.matmul(positions_mm[:, None], world_R_cameras)
     uv, inside = intrinsics.project(p_cam.reshape(-1, 3))
     uv = uv.reshape(K, -1, 2)
     inside = inside.reshape(K, -1)
-    facing = np.einsum("knj,nj->kn", -rel, target.normals) > 0
+    # Sample faces the camera: nᵀ(c − x) > 0, with the per-sample nᵀx computed once.
+    facing = positions_mm @ target.normals.T > np.einsum("ni,ni->n", target.normals, target.points_mm)[None]
     mask = inside & facing
     forward = world_R_cameras[:, :, 2]
     s_align = forward @ (-target.facing)
@@ -115,3 +131,48 @@ def visible_terms(caster, world_T_camera: np.ndarray, target: TargetSurface, int
     uv, _ = intrinsics.project((target.points_mm[vis] - c) @ R)
     span = _spans(uv[None], np.ones((1, len(uv)), bool), 2.0 * intrinsics.aperture_radius_px)[0]
     return float(vis.mean()), float(1.0 / (1.0 + span))
+
+
+def visible_fractions(caster, positions_mm: np.ndarray, world_R_cameras: np.ndarray, target: TargetSurface,
+                      intrinsics, tolerance_mm: float = 0.25,
+                      max_depth_mm: float = 120.0) -> tuple[np.ndarray, np.ndarray]:
+    """Occlusion-aware visible fraction and ``S_framing`` of many poses with one batched ray cast.
+
+    A sample is visible from a pose when it projects inside the aperture,
+    faces the camera, and the ray from the camera centre reaches it unoccluded
+    (the same test as :func:`endonav.evaluation.visibility.observe_samples`).
+
+    Parameters
+    ----------
+    caster : RayCaster
+        Over the airway wall.
+    positions_mm : ndarray, shape (K, 3)
+    world_R_cameras : ndarray, shape (K, 3, 3)
+    target : TargetSurface
+    intrinsics : CameraIntrinsics
+
+    Returns
+    -------
+    visible : ndarray, shape (K,)
+        Fraction of the target's samples visible.
+    s_framing : ndarray, shape (K,)
+        ``1 / (1 + Δx + Δy)`` of the visible samples (0 where none is visible).
+    """
+    K, N = len(positions_mm), len(target.points_mm)
+    if K == 0:
+        return np.zeros(0), np.zeros(0)
+    rel = target.points_mm[None] - positions_mm[:, None]  # (K, N, 3) camera → sample
+    p_cam = np.matmul(rel, world_R_cameras)
+    uv, inside = intrinsics.project(p_cam.reshape(-1, 3))
+    uv, inside = uv.reshape(K, N, 2), inside.reshape(K, N)
+    dist = np.linalg.norm(rel, axis=2)
+    facing = np.einsum("kni,ni->kn", rel, target.normals) < 0
+    cand = inside & facing & (dist < max_depth_mm) & (dist > 1e-6)
+    observed = np.zeros((K, N), dtype=bool)
+    k, n = np.nonzero(cand)
+    if len(k):
+        hits = caster.cast(positions_mm[k], rel[k, n])
+        first = np.where(hits.hit, hits.distance_mm, np.inf)
+        observed[k, n] = first >= dist[k, n] - tolerance_mm
+    span = _spans(uv, observed, 2.0 * intrinsics.aperture_radius_px)
+    return observed.mean(1), np.where(np.isfinite(span), 1.0 / (1.0 + span), 0.0)

@@ -4,28 +4,41 @@ Structure objectives (paper, "Target Viewpoint Optimization"):
 
 1. the tip search region ``B`` from the objective's region buckets
    (:mod:`endonav.viewpoint.region`), grown in steps when it holds no
-   feasible tip;
+   feasible view;
 2. feasible tip positions: nodes of the approach side's free-space graph
    (inside the airway, reachable from that nostril, SDF ≥ scope radius +
-   margin) that lie in ``B``;
+   margin) that lie in ``B``, thinned to one per ``position_step_mm`` cube;
 3. nostril-pivot orientation proposals at each position
    (:mod:`endonav.viewpoint.orientations`: only shafts that pass the nostril
-   opening and keep clearance along their whole length);
-4. every candidate is scored ``S = ½ S_align + ½ S_framing``
-   (:mod:`endonav.viewpoint.scoring`); the best by an occlusion-free score
-   are ray cast, and only those that see at least ``min_visible_fraction``
-   of the target's surface samples are feasible; the best feasible wins.
+   opening and keep clearance along their whole length), cached per
+   free-space node so that later commands on the same head reuse them;
+4. every candidate is scored ``S = ½ S_align + ½ S_framing`` without
+   occlusion (:func:`~endonav.viewpoint.scoring.score_candidates`); the best
+   that have enough of the target in the aperture are ray cast in one batch
+   (:func:`~endonav.viewpoint.scoring.visible_fractions`) and only those that
+   see at least ``min_visible_fraction`` of the target's surface samples are
+   feasible;
+5. when ``B`` (grown) holds no feasible view, a coarse lattice of the whole
+   reachable airway is searched, ranked by how much of the target is in view;
+6. a refinement round around the best candidate: every free-space node
+   within ``refine_radius_mm`` with twice as many shaft proposals;
+7. the winner is re-certified (clearance along the shaft, nostril passage)
+   before it is returned.
 
-Direction objectives ("look up", "advance"): among the feasible poses near
-the current tip (within a radius set by the magnitude), the one whose
-forward direction best points the requested way; advance and withdraw move
-the tip along the cavity's EN axis by a magnitude-dependent distance and keep
-the view direction closest to the current one.
+Direction objectives ("look up", "advance"): among the feasible poses at the
+current tip the one whose forward direction best points the requested way;
+with a 0° scope the shaft through the nostril fixes the view, so when the
+view cannot turn there the tip may move within a magnitude-dependent radius.
+Advance and withdraw move the tip along the cavity's EN axis by a
+magnitude-dependent distance and keep the view direction closest to the
+current one.
 """
 
 from __future__ import annotations
 
+import math
 import time
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,15 +49,24 @@ from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 from endonav.planning.freespace import free_space
-from endonav.viewpoint.orientations import poses_from_shafts, shaft_proposals_batch
+from endonav.viewpoint.orientations import certified_min_sdf, roll_candidates, shaft_proposals_batch
 from endonav.viewpoint.region import SearchRegion, search_region
-from endonav.viewpoint.scoring import score_candidates, target_surface, visible_terms
+from endonav.viewpoint.scoring import score_candidates, target_surface, visible_fractions
 
 MOVE_MM = {"slightly": 5.0, "moderately": 10.0, "considerably": 18.0, "extremely": 28.0}
 """Tip travel along EN of advance/withdraw commands, by magnitude."""
 
 LOOK_RADIUS_MM = {"slightly": 4.0, "moderately": 8.0, "considerably": 12.0, "extremely": 16.0}
 """How far the tip may move to turn the view for look-up/down/lateral/septal commands, by magnitude."""
+
+RANK_SAMPLES = 100
+"""Target samples used for the occlusion-free ranking of all candidates (the ray cast uses all)."""
+
+RANK_SLACK = 0.08
+"""How far below ``min_visible_fraction`` the subsampled in-view fraction may be and still be ray cast."""
+
+MIN_TURN = math.sin(math.radians(3.0))
+"""A look command must turn the view at least this much toward the requested way (else the tip moves)."""
 
 
 @dataclass(frozen=True)
@@ -59,26 +81,32 @@ class ViewpointConfig:
         Spacing of candidate tip positions in ``B``.
     max_positions : int
         Most tip positions evaluated in the region (evenly thinned beyond).
-    max_positions_fallback : int
-        Most tip positions evaluated when the whole airway is searched.
+    fallback_step_mm : float
+        Spacing of the tip positions when the whole airway is searched.
     n_proposals : int
         Nostril opening points tested per position.
     n_visibility : int
         Best candidates (by occlusion-free score) that are ray cast.
+    n_visibility_fallback : int
+        Candidates ray cast when the whole airway is searched.
+    refine_radius_mm : float
+        Radius of the refinement round around the best candidate (0: none).
     min_visible_fraction : float
         Fraction of the target's samples that must be visible for feasibility.
     grow_steps_mm : tuple of float
-        How ``B`` is grown when it holds no feasible tip.
+        How ``B`` is grown when it holds no feasible view.
     """
 
     margin_mm: float = 0.5
     position_step_mm: float = 2.0
-    max_positions: int = 120
-    max_positions_fallback: int = 300
+    max_positions: int = 160
+    fallback_step_mm: float = 3.0
     n_proposals: int = 32
-    n_visibility: int = 40
+    n_visibility: int = 96
+    n_visibility_fallback: int = 320
+    refine_radius_mm: float = 3.0
     min_visible_fraction: float = 0.3
-    grow_steps_mm: tuple = (0.0, 3.0, 6.0, 10.0, 16.0)
+    grow_steps_mm: tuple = (0.0, 4.0, 10.0)
 
     def clearance_mm(self, scope: Endoscope) -> float:
         return scope.radius_mm + self.margin_mm
@@ -94,14 +122,18 @@ class Viewpoint:
     objective : dict
         The objective (JSON) it serves.
     score, s_align, s_framing, visible_fraction : float
-        Score terms (NaN where not applicable, e.g. direction objectives).
+        Score terms (NaN where not applicable; for direction objectives
+        ``s_align`` is ``f̂ᵀ`` times the requested direction).
     n_positions, n_candidates : int
         Feasible tip positions and orientation candidates considered.
     region : dict
         The search region actually used (JSON).
     clearance_mm : float
-        SDF at the tip.
+        Smallest SDF along the shaft from the tip to the nostril plane.
     time_s : float
+    notes : tuple of str
+    n_ray_cast : int
+        Candidates whose visibility was ray cast.
     """
 
     pose: ScopePose
@@ -116,46 +148,223 @@ class Viewpoint:
     clearance_mm: float
     time_s: float
     notes: tuple = field(default=())
+    n_ray_cast: int = 0
 
     def to_json(self) -> dict:
         f = lambda v: None if not np.isfinite(v) else float(v)  # noqa: E731
         return {"pose": self.pose.to_json(), "objective": self.objective, "score": f(self.score),
                 "s_align": f(self.s_align), "s_framing": f(self.s_framing),
                 "visible_fraction": f(self.visible_fraction), "n_positions": self.n_positions,
-                "n_candidates": self.n_candidates, "region": self.region, "clearance_mm": float(self.clearance_mm),
-                "time_s": self.time_s, "notes": list(self.notes)}
+                "n_candidates": self.n_candidates, "n_ray_cast": self.n_ray_cast, "region": self.region,
+                "clearance_mm": float(self.clearance_mm), "time_s": self.time_s, "notes": list(self.notes)}
 
 
-def _thin(points: np.ndarray, n: int) -> np.ndarray:
-    if len(points) <= n:
-        return points
-    return points[np.linspace(0, len(points) - 1, n).round().astype(int)]
+# ------------------------------------------------------------ candidate poses
+@dataclass(frozen=True)
+class Candidates:
+    """Candidate scope poses as arrays (no per-candidate objects in the hot loops).
+
+    Attributes
+    ----------
+    node : ndarray of int, shape (K,)
+        Free-space node of each candidate's tip.
+    positions_mm, shaft_axes, roll_up : ndarray, shape (K, 3)
+    optics_deg : float
+    """
+
+    node: np.ndarray
+    positions_mm: np.ndarray
+    shaft_axes: np.ndarray
+    roll_up: np.ndarray
+    optics_deg: float
+
+    def __len__(self) -> int:
+        return len(self.node)
+
+    @property
+    def forward(self) -> np.ndarray:
+        """Optical forward directions, shape (K, 3) (as :attr:`ScopePose.forward`)."""
+        a = math.radians(self.optics_deg)
+        return math.cos(a) * self.shaft_axes + math.sin(a) * self.roll_up
+
+    @property
+    def up(self) -> np.ndarray:
+        """Image-up directions, shape (K, 3) (as :attr:`ScopePose.up`)."""
+        a = math.radians(self.optics_deg)
+        return -math.sin(a) * self.shaft_axes + math.cos(a) * self.roll_up
+
+    @property
+    def world_R_cameras(self) -> np.ndarray:
+        """Camera rotations (columns x right, y down, z forward), shape (K, 3, 3)."""
+        z, y = self.forward, -self.up
+        return np.stack([np.cross(y, z), y, z], axis=2)
+
+    def take(self, idx) -> "Candidates":
+        idx = np.asarray(idx, dtype=int)
+        return Candidates(self.node[idx], self.positions_mm[idx], self.shaft_axes[idx], self.roll_up[idx],
+                          self.optics_deg)
+
+    def pose(self, i: int) -> ScopePose:
+        return ScopePose(self.positions_mm[i].copy(), self.shaft_axes[i].copy(), self.roll_up[i].copy(),
+                         self.optics_deg)
 
 
-def _lattice_positions(fs, region: SearchRegion, step_mm: float) -> np.ndarray:
-    """Free-space nodes inside the region, thinned to about one per ``step_mm`` cube."""
-    nodes = fs.nodes_mm[region.contains(fs.nodes_mm)]
-    if not len(nodes):
-        return nodes
-    cell = np.floor(region.coordinates(nodes) / step_mm).astype(np.int64)
+_SHAFTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def node_shafts(anatomy, fs, nodes: np.ndarray, scope: Endoscope, n_proposals: int) -> list[np.ndarray]:
+    """Feasible shaft axes at free-space nodes, computed once per node (cached on the anatomy).
+
+    Parameters
+    ----------
+    fs : FreeSpace
+        Its side and clearance ``d_min`` are those of the shafts.
+    nodes : ndarray of int, shape (M,)
+
+    Returns
+    -------
+    list of ndarray, each shape (K_i, 3)
+    """
+    key = (fs.side, round(fs.clearance_mm, 6), round(scope.radius_mm, 6), int(n_proposals))
+    per = _SHAFTS.setdefault(anatomy, {}).setdefault(key, {})
+    nodes = [int(n) for n in nodes]
+    todo = sorted({n for n in nodes if n not in per})
+    if todo:
+        props = shaft_proposals_batch(anatomy, fs.side, fs.nodes_mm[todo], scope, fs.clearance_mm, n_proposals)
+        for n, pr in zip(todo, props):
+            per[n] = pr.shaft_axes
+            if len(pr):  # share what is known with the planner's lazy reachability
+                fs.shaft_status[n] = 1
+    return [per[n] for n in nodes]
+
+
+def candidates_at(anatomy, fs, nodes: np.ndarray, scope: Endoscope, n_proposals: int, up: np.ndarray,
+                  prev_roll_up: np.ndarray | None = None) -> Candidates:
+    """All orientation candidates at the given free-space nodes (rolls enumerated for angled optics)."""
+    nodes = np.asarray(nodes, dtype=int)
+    axes = node_shafts(anatomy, fs, nodes, scope, n_proposals)
+    counts = np.array([len(a) for a in axes], dtype=int)
+    if not counts.sum():
+        e = np.zeros((0, 3))
+        return Candidates(np.zeros(0, dtype=int), e, e, e, scope.optics_deg)
+    z = np.concatenate([a for a in axes if len(a)])
+    n_rolls = 1 if scope.optics_deg == 0 else 6
+    z, roll_up = roll_candidates(z, n_rolls, prev_roll_up, up)
+    node = np.repeat(nodes, counts * n_rolls)
+    return Candidates(node, fs.nodes_mm[node], z, roll_up, scope.optics_deg)
+
+
+def _lattice_nodes(fs, region: SearchRegion, step_mm: float) -> np.ndarray:
+    """Free-space nodes inside the region, thinned to one per ``step_mm`` cube (node indices)."""
+    idx = np.flatnonzero(region.contains(fs.nodes_mm))
+    if not len(idx):
+        return idx
+    cell = np.floor(region.coordinates(fs.nodes_mm[idx]) / step_mm).astype(np.int64)
     _, first = np.unique(cell, axis=0, return_index=True)
-    return nodes[np.sort(first)]
+    return idx[np.sort(first)]
 
 
-def _candidates(anatomy, side, positions, scope, d_min, n_proposals, up, prev_roll_up=None):
-    """Poses (list) and their tip indices for all proposals at all positions."""
-    props = shaft_proposals_batch(anatomy, side, positions, scope, d_min, n_proposals)
-    poses, owner = [], []
-    for i, pr in enumerate(props):
-        if len(pr):
-            ps = poses_from_shafts(pr, scope, prev_roll_up, up)
-            poses += ps
-            owner += [i] * len(ps)
-    return poses, np.array(owner, dtype=int)
+def _thin(idx: np.ndarray, n: int) -> np.ndarray:
+    if len(idx) <= n:
+        return idx
+    return idx[np.linspace(0, len(idx) - 1, n).round().astype(int)]
 
 
-def _rotations(poses: list[ScopePose]) -> np.ndarray:
-    return np.stack([p.world_T_camera[:3, :3] for p in poses]) if poses else np.zeros((0, 3, 3))
+def shaft_clearance(anatomy, side: str, positions_mm: np.ndarray, shaft_axes: np.ndarray, scope: Endoscope,
+                    clearance_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Independent re-check of poses: clearance along the shaft and passage through the nostril opening.
+
+    The shaft is followed from the tip back to where it crosses the nostril
+    plane (a tip outside the nose: its foot on the plane); the whole segment
+    must keep ``φ ≥ clearance_mm`` and the crossing must lie inside the
+    opening shrunk by the scope radius.
+
+    Parameters
+    ----------
+    positions_mm, shaft_axes : ndarray, shape (K, 3)
+
+    Returns
+    -------
+    min_sdf_mm : ndarray, shape (K,)
+        Smallest SDF along each shaft segment.
+    ok : ndarray of bool, shape (K,)
+    """
+    nostril = anatomy.nostrils[side]
+    p = np.atleast_2d(positions_mm)
+    z = np.atleast_2d(shaft_axes)
+    h = (p - nostril.center_mm) @ nostril.normal  # < 0: tip inside the nose
+    zn = z @ nostril.normal
+    through = (h < 0) & (zn < -1e-9)
+    s = np.where(through, h / np.where(through, zn, -1.0), 0.0)
+    q = np.where(through[:, None], p - s[:, None] * z, p - np.maximum(h, 0.0)[:, None] * nostril.normal)
+    phi, ok = certified_min_sdf(anatomy, p, q, clearance_mm - 1e-6)
+    ok &= nostril.contains(q, scope.radius_mm) & ((h >= 0) | through)
+    return phi, ok
+
+
+def certify_pose(anatomy, side: str, pose: ScopePose, scope: Endoscope, clearance_mm: float) -> float:
+    """:func:`shaft_clearance` of one pose; raises rather than return an unsafe pose.
+
+    Raises
+    ------
+    EndoNavError
+        When the shaft lacks clearance or misses the nostril opening (never expected).
+    """
+    phi, ok = shaft_clearance(anatomy, side, pose.position_mm[None], pose.shaft_axis[None], scope, clearance_mm)
+    if not ok[0]:
+        raise EndoNavError(f"internal check failed: the chosen {side} pose's shaft has {phi[0]:.2f} mm clearance "
+                           f"(needs {clearance_mm:.2f}) or misses the nostril opening; no pose is given")
+    return float(phi[0])
+
+
+# -------------------------------------------------------- structure objectives
+@dataclass
+class _Search:
+    """Running best of a structure search (mutable bookkeeping inside one call)."""
+
+    best: tuple | None = None  # (S, s_align, s_framing, visible, pose)
+    nodes: set = field(default_factory=set)
+    n_candidates: int = 0
+    n_cast: int = 0
+
+
+def _evaluate(cands: Candidates, target, caster, intrinsics, config: ViewpointConfig, n_cast: int,
+              by_view: bool, search: _Search, anatomy, side: str, scope: Endoscope, d_min: float) -> bool:
+    """Score candidates, ray cast the most promising, keep the best feasible in ``search``; True if one was."""
+    if not len(cands):
+        return False
+    search.nodes.update(np.unique(cands.node).tolist())
+    search.n_candidates += len(cands)
+    R = cands.world_R_cameras
+    coarse = target.thinned(RANK_SAMPLES)
+    chunk = 4000  # bounds the (K, N, 3) temporaries
+    parts = [score_candidates(cands.positions_mm[i:i + chunk], R[i:i + chunk], coarse, intrinsics)
+             for i in range(0, len(cands), chunk)]
+    s_align = np.concatenate([p.s_align for p in parts])
+    in_view = np.concatenate([p.in_view for p in parts])
+    score = 0.5 * s_align + 0.5 * np.concatenate([p.s_framing for p in parts])
+    # Occlusion only removes samples, so in_view (on a subsample: with some slack) bounds the visible fraction.
+    ok = np.flatnonzero(in_view >= config.min_visible_fraction - RANK_SLACK)
+    if not len(ok):
+        return False
+    rank = in_view[ok] + 0.25 * score[ok] if by_view else score[ok] + 0.5 * in_view[ok]
+    order = ok[np.argsort(-rank)[:n_cast]]
+    vis, s_framing = visible_fractions(caster, cands.positions_mm[order], R[order], target, intrinsics)
+    search.n_cast += len(order)
+    good = np.flatnonzero(vis >= config.min_visible_fraction)
+    if len(good):
+        _, safe = shaft_clearance(anatomy, side, cands.positions_mm[order[good]], cands.shaft_axes[order[good]],
+                                  scope, d_min)
+        good = good[safe]
+    if not len(good):
+        return False
+    s = 0.5 * s_align[order] + 0.5 * s_framing
+    j = int(good[np.argmax(s[good])])
+    i = int(order[j])
+    if search.best is None or s[j] > search.best[0]:
+        search.best = (float(s[j]), float(s_align[i]), float(s_framing[j]), float(vis[j]), cands.pose(i),
+                       int(cands.node[i]))
+    return True
 
 
 def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: ViewpointConfig,
@@ -169,71 +378,86 @@ def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
     target = target_surface(anatomy, key, node.facing_vector)
     d_min = config.clearance_mm(scope)
     fs = free_space(anatomy, side, d_min)
-    up = -cavity.axis("RF")  # image up toward the roof of this cavity
+    up = cavity.direction("roof")  # image up toward the roof of this cavity
     caster = caster_for(anatomy)
     base = search_region(objective.region.to_json(), cavity)
     notes = []
-    n_pos = n_cand = 0
-    best = None
-
-    def best_among(positions, by_view: bool):
-        """Best feasible candidate at these tip positions (None if none sees enough)."""
-        nonlocal n_pos, n_cand
-        poses, owner = _candidates(anatomy, side, positions, scope, d_min, config.n_proposals, up)
-        if not poses:
-            return None
-        n_pos, n_cand = len(np.unique(owner)), len(poses)
-        pos = np.stack([p.position_mm for p in poses])
-        sc = score_candidates(pos, _rotations(poses), target, intrinsics)
-        enough = sc.in_view >= config.min_visible_fraction
-        # Ray cast the most promising: enough of the target in view first, then by score
-        # (or, searching the whole airway, by how much of the target is in view).
-        order = np.lexsort((-(sc.in_view if by_view else sc.score), ~enough))
-        order = order[sc.in_view[order] > 0][: config.n_visibility]
-        found = None
-        for i in order:
-            vis, s_framing = visible_terms(caster, poses[i].world_T_camera, target, intrinsics)
-            if vis < config.min_visible_fraction:
-                continue
-            s = 0.5 * sc.s_align[i] + 0.5 * s_framing
-            if found is None or s > found[0]:
-                found = (s, i, sc.s_align[i], s_framing, vis, poses[i])
-        return found
-
+    search = _Search()
+    safety = (anatomy, side, scope, d_min)
+    region = base
+    seen = np.zeros(0, dtype=int)
     for grow in config.grow_steps_mm:
         region = base.grown(grow) if grow else base
-        positions = _thin(_lattice_positions(fs, region, config.position_step_mm), config.max_positions)
-        if len(positions):
-            best = best_among(positions, by_view=False)
-        if best is not None:
+        nodes = _thin(_lattice_nodes(fs, region, config.position_step_mm), config.max_positions)
+        nodes = np.setdiff1d(nodes, seen)  # a grown region re-scores only its new positions
+        seen = np.union1d(seen, nodes)
+        cands = candidates_at(anatomy, fs, nodes, scope, config.n_proposals, up)
+        if _evaluate(cands, target, caster, intrinsics, config, config.n_visibility, False, search, *safety):
             if grow:
                 notes.append(f"search region grown by {grow:g} mm to find a feasible view")
             break
-    if best is None:
+    if search.best is None:
         # The predicted region holds no good view: search the whole reachable airway.
         region = SearchRegion(side, cavity.center_mm, cavity.axes, np.full(3, -np.inf), np.full(3, np.inf),
                               {"EN": "any", "LS": "any", "RF": "any"})
-        positions = _thin(_lattice_positions(fs, base.grown(1e6), 2 * config.position_step_mm),
-                          config.max_positions_fallback)
-        best = best_among(positions, by_view=True)
-        if best is not None:
+        nodes = np.setdiff1d(_lattice_nodes(fs, region, config.fallback_step_mm), seen)
+        cands = candidates_at(anatomy, fs, nodes, scope, config.n_proposals, up)
+        if _evaluate(cands, target, caster, intrinsics, config, config.n_visibility_fallback, True, search, *safety):
             notes.append("no good view in the predicted region; searched the whole airway")
-    if best is None:
+    if search.best is None:
         raise EndoNavError(
             f"the {node.structure.replace('_', ' ')} ({side}) cannot be seen well from any feasible pose: no "
             f"pose through the {side} nostril with {d_min:.2f} mm clearance sees "
             f"{100 * config.min_visible_fraction:.0f}% of it")
-    s, i, s_align, s_framing, vis, pose = best
-    phi = float(anatomy.sdf_at(pose.position_mm[None])[0])
-    return Viewpoint(pose, objective.to_json(), float(s), float(s_align), float(s_framing), float(vis), n_pos,
-                     n_cand, region.to_json(), phi, time.perf_counter() - t0, tuple(notes))
+    if config.refine_radius_mm > 0:
+        # Second round: every node near the winner, with a denser fan of shafts through the nostril.
+        near = fs.kdtree.query_ball_point(search.best[4].position_mm, config.refine_radius_mm)
+        cands = candidates_at(anatomy, fs, np.asarray(near, dtype=int), scope, 2 * config.n_proposals, up)
+        _evaluate(cands, target, caster, intrinsics, config, config.n_visibility, False, search, *safety)
+    s, s_align, s_framing, vis, pose, _ = search.best
+    phi = certify_pose(anatomy, side, pose, scope, d_min)
+    return Viewpoint(pose, objective.to_json(), s, s_align, s_framing, vis, len(search.nodes),
+                     search.n_candidates, region.to_json(), phi, time.perf_counter() - t0, tuple(notes),
+                     search.n_cast)
 
 
+# -------------------------------------------------------- direction objectives
 def home_pose(anatomy, side: str, scope: Endoscope, config: ViewpointConfig) -> ScopePose:
     """The pose just inside the nostril on its axis, where a pass starts."""
     from endonav.planning.pass_plan import entry_axis
 
     return entry_axis(anatomy, side, scope, config.clearance_mm(scope)).inside
+
+
+def pose_at(anatomy, scene, side: str, p_tip_mm, scope: Endoscope | None = None,
+            config: ViewpointConfig | None = None, prev_roll_up=None) -> ScopePose:
+    """A feasible pose with the tip at (the free-space node nearest) ``p_tip_mm``.
+
+    The shaft is the proposal closest to the middle of the fan of feasible
+    shafts there (the most central passage through the nostril).
+
+    Raises
+    ------
+    EndoNavError
+        When the point is not in the reachable airway or no shaft reaches it.
+    """
+    from endonav.planning.freespace import project_to_graph
+
+    scope = scope or Endoscope()
+    config = config or ViewpointConfig()
+    fs = free_space(anatomy, side, config.clearance_mm(scope))
+    n = project_to_graph(anatomy, fs, np.asarray(p_tip_mm, dtype=float), what="tip position")
+    near = np.asarray(fs.kdtree.query_ball_point(fs.nodes_mm[n], 4.0), dtype=int)
+    near = near[np.argsort(np.linalg.norm(fs.nodes_mm[near] - fs.nodes_mm[n], axis=1))]
+    cands = candidates_at(anatomy, fs, near[:40], scope, config.n_proposals, scene.cavity(side).direction("roof"),
+                          prev_roll_up)
+    if not len(cands):
+        p = np.asarray(p_tip_mm, dtype=float)
+        raise EndoNavError(f"no straight shaft through the {side} nostril reaches ({p[0]:.1f}, {p[1]:.1f}, "
+                           f"{p[2]:.1f}) mm with {fs.clearance_mm:.2f} mm clearance; expected a reachable tip")
+    first = cands.take(np.flatnonzero(cands.node == cands.node[0]))
+    mean = first.shaft_axes.mean(0)
+    return first.pose(int(np.argmax(first.shaft_axes @ mean)))
 
 
 def direction_viewpoint(anatomy, scene, objective, scope: Endoscope, config: ViewpointConfig,
@@ -247,41 +471,66 @@ def direction_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
     d_min = config.clearance_mm(scope)
     fs = free_space(anatomy, side, d_min)
     current = current or home_pose(anatomy, side, scope, config)
-    up = -cavity.axis("RF")
+    up = cavity.direction("roof")
     want = cavity.direction(objective.direction)
     p0 = current.position_mm
     mag = objective.magnitude
+    f0 = current.forward
+    notes = []
+    dist = np.linalg.norm(fs.nodes_mm - p0, axis=1)
     if objective.direction in ("entry", "nasopharynx"):
-        goal = p0 + MOVE_MM[mag] * want
-        d = np.linalg.norm(fs.nodes_mm - goal, axis=1)
-        near = fs.nodes_mm[np.argsort(d)[:60]]
-        positions = _thin(near, 30)
-    else:
-        d = np.linalg.norm(fs.nodes_mm - p0, axis=1)
-        positions = _thin(fs.nodes_mm[d <= LOOK_RADIUS_MM[mag]], config.max_positions)
-    if not len(positions):
-        raise EndoNavError(f"no feasible tip position near ({p0[0]:.1f}, {p0[1]:.1f}, {p0[2]:.1f}) mm "
-                           f"to move {mag} toward the {objective.direction}")
-    poses, owner = _candidates(anatomy, side, positions, scope, d_min, config.n_proposals, up, current.roll_up)
-    if not poses:
-        raise EndoNavError(f"no shaft through the {side} nostril reaches the tip positions near the current one "
-                           f"with {d_min:.2f} mm clearance")
-    fwd = np.stack([p.forward for p in poses])
-    pos = np.stack([p.position_mm for p in poses])
-    if objective.direction in ("entry", "nasopharynx"):
-        # Reach the new depth first, then keep looking the same way.
+        move = MOVE_MM[mag]
+        goal = p0 + move * want
+        # Nodes around the goal depth, not behind the start: the tip must travel the requested way.
+        depth_all = (fs.nodes_mm - p0) @ want
+        d_goal = np.linalg.norm(fs.nodes_mm - goal, axis=1)
+        idx = np.flatnonzero((depth_all > 0.3 * move) & (d_goal < 0.6 * move + 4.0))
+        idx = _thin(idx[np.argsort(d_goal[idx])], 4 * config.max_positions)[: config.max_positions]
+        cands = candidates_at(anatomy, fs, idx, scope, config.n_proposals, up, current.roll_up)
+        if not len(cands):
+            raise EndoNavError(f"the tip cannot move {mag} toward the {objective.direction} from "
+                               f"({p0[0]:.1f}, {p0[1]:.1f}, {p0[2]:.1f}) mm with {d_min:.2f} mm clearance")
+        fwd, pos = cands.forward, cands.positions_mm
         depth = (pos - p0) @ want
-        cost = np.abs(depth - MOVE_MM[mag]) - 5.0 * (fwd @ current.forward)
+        off = np.linalg.norm((pos - p0) - depth[:, None] * want, axis=1)
+        # Reach the new depth along EN, stay on the line, keep looking the same way.
+        cost = np.abs(depth - move) + 0.3 * off - 4.0 * (fwd @ f0)
+        _, safe = shaft_clearance(anatomy, side, pos, cands.shaft_axes, scope, d_min)
+        if not safe.any():
+            raise EndoNavError(f"the tip cannot move {mag} toward the {objective.direction} from "
+                               f"({p0[0]:.1f}, {p0[1]:.1f}, {p0[2]:.1f}) mm with {d_min:.2f} mm clearance")
+        i = int(np.argmin(np.where(safe, cost, np.inf)))
+        n_positions = len(np.unique(cands.node))
     else:
-        # Point the requested way; barely move the tip to do it.
-        cost = -(fwd @ want) + 0.01 * np.linalg.norm(pos - p0, axis=1)
-    i = int(np.argmin(cost))
-    pose = poses[i]
-    phi = float(anatomy.sdf_at(pose.position_mm[None])[0])
+        i, cands, n_positions = None, None, 0
+        for radius in (1.5, LOOK_RADIUS_MM[mag] / 2, LOOK_RADIUS_MM[mag]):
+            idx = np.flatnonzero(dist <= radius)
+            idx = _thin(idx[np.argsort(dist[idx])], config.max_positions)
+            c = candidates_at(anatomy, fs, idx, scope, config.n_proposals, up, current.roll_up)
+            if not len(c):
+                continue
+            gain = c.forward @ want
+            _, safe = shaft_clearance(anatomy, side, c.positions_mm, c.shaft_axes, scope, d_min)
+            if not safe.any():
+                continue
+            gain = np.where(safe, gain, -np.inf)
+            # Point the requested way; barely move the tip to do it.
+            j = int(np.argmax(gain - 0.01 * np.linalg.norm(c.positions_mm - p0, axis=1)))
+            i, cands, n_positions = j, c, len(np.unique(c.node))
+            if gain[j] - f0 @ want >= MIN_TURN and gain[j] > 0:
+                break
+        if cands is None:
+            raise EndoNavError(f"no feasible pose within {LOOK_RADIUS_MM[mag]:g} mm of ({p0[0]:.1f}, {p0[1]:.1f}, "
+                               f"{p0[2]:.1f}) mm to look toward the {objective.direction}")
+        if cands.forward[i] @ want <= f0 @ want:
+            notes.append(f"the view cannot turn further toward the {objective.direction} from here")
+    pose = cands.pose(i)
+    phi = certify_pose(anatomy, side, pose, scope, d_min)
     nan = float("nan")
-    region = {"from_mm": p0.tolist(), "direction": objective.direction, "magnitude": mag}
-    return Viewpoint(pose, objective.to_json(), nan, float(fwd[i] @ want), nan, nan, len(positions), len(poses),
-                     region, phi, time.perf_counter() - t0)
+    region = {"from_mm": p0.tolist(), "direction": objective.direction, "magnitude": mag,
+              "moved_mm": float(np.linalg.norm(pose.position_mm - p0))}
+    return Viewpoint(pose, objective.to_json(), nan, float(pose.forward @ want), nan, nan, n_positions,
+                     len(cands), region, phi, time.perf_counter() - t0, tuple(notes))
 
 
 def target_viewpoint(anatomy, scene, objective, scope: Endoscope | None = None, current: ScopePose | None = None,
@@ -313,3 +562,7 @@ def target_viewpoint(anatomy, scene, objective, scope: Endoscope | None = None, 
     if objective.kind == "structure":
         return structure_viewpoint(anatomy, scene, objective, scope, config, intrinsics)
     return direction_viewpoint(anatomy, scene, objective, scope, config, current)
+
+
+__all__ = ["Candidates", "Viewpoint", "ViewpointConfig", "candidates_at", "certify_pose", "home_pose",
+           "node_shafts", "pose_at", "target_viewpoint"]
