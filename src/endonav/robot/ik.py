@@ -179,7 +179,7 @@ def solve_ik(setup: RobotSetup, target_m: pin.SE3, q0: np.ndarray, options: IKOp
     return IKResult(q, False, it, err_p * MM_PER_M, float(np.rad2deg(err_r)))
 
 
-def _joint_margin(setup: RobotSetup, q: np.ndarray) -> float:
+def joint_margin(setup: RobotSetup, q: np.ndarray) -> float:
     """Smallest distance to a joint limit as a fraction of the joint's range."""
     rng = setup.q_upper - setup.q_lower
     return float(np.min(np.minimum(q - setup.q_lower, setup.q_upper - q) / rng))
@@ -194,7 +194,7 @@ def flange_reach_m(setup: RobotSetup, samples: int = 3000) -> tuple[np.ndarray, 
     The shoulder is the origin of the second joint (on the first joint's axis
     for the usual arms); a flange farther than the reach cannot be placed.
     """
-    key = (id(setup.model), samples)
+    key = (setup.urdf, setup.flange_frame, setup.model.nq, samples)  # same URDF + flange: same kinematics
     if key not in _REACH_CACHE:
         model, data = setup.model, setup.model.createData()
         fid = model.getFrameId(setup.flange_frame)
@@ -234,7 +234,7 @@ def solve_ik_cold(setup: RobotSetup, target_m: pin.SE3, options: IKOptions = IKO
     best, best_key = None, None
     for q0 in seeds:
         r = solve_ik(setup, target_m, q0, options, data)
-        key = (r.converged, _joint_margin(setup, r.q) if r.converged else -r.error_mm - r.error_deg)
+        key = (r.converged, joint_margin(setup, r.q) if r.converged else -r.error_mm - r.error_deg)
         if best_key is None or key > best_key:
             best, best_key = r, key
         if r.converged and key[1] > 0.15:  # comfortably inside the limits: good enough
@@ -242,7 +242,7 @@ def solve_ik_cold(setup: RobotSetup, target_m: pin.SE3, options: IKOptions = IKO
     return best
 
 
-def _interpolate(a: pin.SE3, b: pin.SE3, n: int) -> list[pin.SE3]:
+def interpolate_se3(a: pin.SE3, b: pin.SE3, n: int) -> list[pin.SE3]:
     """``n`` poses from ``a`` to ``b`` (excluding ``a``, including ``b``): geodesic on SE(3)."""
     d = pin.log6(a.actInv(b)).vector
     return [a * pin.exp6(d * (k / n)) for k in range(1, n + 1)]
@@ -283,7 +283,7 @@ def solve_trajectory(setup: RobotSetup, poses: list[ScopePose], q_start: np.ndar
         n = max(1, int(np.ceil(max(np.linalg.norm(d[:3]) * MM_PER_M / options.max_substep_mm,
                                    np.rad2deg(np.linalg.norm(d[3:])) / options.max_substep_deg))))
         q, spent = qs[-1], 0
-        for k, sub in enumerate(_interpolate(prev, goal, n) if n > 1 else [goal]):
+        for k, sub in enumerate(interpolate_se3(prev, goal, n) if n > 1 else [goal]):
             r = solve_ik(setup, sub, q, options, data)
             q, spent = r.q, spent + r.iterations
             if not r.converged and k == n - 1:

@@ -20,7 +20,7 @@ import pinocchio as pin
 
 from endonav.endoscope.scope import ScopePose
 from endonav.errors import EndoNavError
-from endonav.robot.ik import IKOptions, _interpolate, _joint_margin, flange_reach_m, solve_ik, solve_ik_cold
+from endonav.robot.ik import IKOptions, flange_reach_m, interpolate_se3, joint_margin, solve_ik, solve_ik_cold
 from endonav.robot.model import MM_PER_M, RobotSetup, world_pose_to_base_m
 
 #: Smallest joint-limit margin (fraction of each joint's range) a good placement keeps.
@@ -123,14 +123,14 @@ def evaluate_base(setup: RobotSetup, poses: list[ScopePose], options: IKOptions 
             n = max(1, int(np.ceil(max(np.linalg.norm(d[:3]) * MM_PER_M / max_substep_mm,
                                        np.rad2deg(np.linalg.norm(d[3:])) / max_substep_deg))))
             qq = q
-            for sub in _interpolate(prev, target, n):
+            for sub in interpolate_se3(prev, target, n):
                 r = solve_ik(setup, sub, qq, options, data)
                 qq = r.q
         if r is None or not r.converged:
             r = solve_ik_cold(setup, target, options, data, q_seeds=[q] if q is not None else None)
         if r.converged:
             reached += 1
-            margin = min(margin, _joint_margin(setup, r.q))
+            margin = min(margin, joint_margin(setup, r.q))
             q, prev = r.q, target
         elif max_failures is not None and (i + 1 - reached) > max_failures:
             break
