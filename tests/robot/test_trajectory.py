@@ -47,6 +47,8 @@ def test_load_plan_layouts(tmp_path):
     assert [n for n, _ in many] == ["pass 1", "second"]
     assert np.allclose(many[1][1].positions_mm, traj.positions_mm)
     assert load_plan(many) == many
+    wrapped = load_plan({"head": "demo", "plan": {"objectives": ["choana"], "trajectory": d}})
+    assert wrapped[0][0] == "choana" and len(wrapped[0][1]) == len(traj)
     assert load_plan(traj)[0][1] is traj
 
 

@@ -32,8 +32,9 @@ def load_plan(source, name: str = "") -> list[tuple[str, PoseTrajectory]]:
         Accepted layouts: one trajectory ``{"side", "poses": [...]}``;
         ``{"passes": [...]}`` or ``{"trajectories": [...]}`` whose items are
         trajectories or objects holding one under ``"trajectory"`` (with an
-        optional ``"name"``); a list of those. A plan object may offer
-        ``pose_trajectories()`` or ``passes``.
+        optional ``"name"``; a planner's pass plan); ``{"plan": ...}`` (the
+        ``endonav plan --json`` output); a list of those. Plan objects with a
+        ``trajectory`` attribute or ``pose_trajectories()`` are accepted too.
     name : str
         Name given to an unnamed single trajectory.
 
@@ -76,6 +77,8 @@ def load_plan(source, name: str = "") -> list[tuple[str, PoseTrajectory]]:
                 for k, item in enumerate(source[key]):
                     out += load_plan(item, f"{label + ' ' if label else ''}pass {k + 1}")
                 return out
+        if isinstance(source.get("plan"), dict):  # ``endonav plan --json`` output
+            return load_plan(source["plan"], label)
         for key in ("trajectory", "pose_trajectory"):
             if isinstance(source.get(key), dict):
                 inner = dict(source[key])
