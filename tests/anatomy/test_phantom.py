@@ -6,6 +6,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import ndimage
 
 from endonav.anatomy.phantom import LABEL_TABLE, PARAM_RANGES, PER_SIDE, PhantomParams, generate_phantom
@@ -183,3 +185,22 @@ def test_the_airway_wall_names_every_face_and_shows_the_turbinates():
         assert wall.area_mm2(key) > 50.0, key
     # The turbinates face the airway with most of their surface.
     assert wall.area_mm2("inferior_turbinate_left") > 0.5 * head.meshes["inferior_turbinate_left"].area
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(min_value=0, max_value=2**31 - 1))
+def test_any_seed_draws_parameters_inside_the_population_ranges(seed):
+    p = PhantomParams.sample(seed)
+    for name, (lo, hi) in PARAM_RANGES.items():
+        values = getattr(p, name) if name in PER_SIDE else (getattr(p, name),)
+        assert all(lo <= v <= hi + (0.05 if name == "it_hypertrophy" else 0.0) for v in values), name
+
+
+def test_the_documented_parameter_table_matches_the_sampled_ranges():
+    import re
+
+    import endonav.anatomy.phantom as phantom
+
+    rows = {m[0]: (float(m[1]), float(m[2]))
+            for m in re.findall(r"``(\w+)``\s+([\d.]+) – ([\d.]+)", phantom.__doc__)}
+    assert rows == PARAM_RANGES
