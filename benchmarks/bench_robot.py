@@ -1,11 +1,12 @@
 """Robot stage benchmark: IK per pose and per pass, TOPP-RA timing, monitored execution, placement.
 
-Run:  .venv/bin/python benchmarks/bench_robot.py [--planner]
+Run:  .venv/bin/python benchmarks/bench_robot.py [--planner] [--exam EXAM_DIR]
 
 Passes: the straight insertion test passes of both nostrils of the demo head
 (entry along the nasal floor, ±30° roll at depth, exit), densified to
 ≤ 1 mm / 1° between poses as execution does; with ``--planner`` also the
-planner's trajectories to the left/right choana (``plan_pass``: entry, to the choana, exit).
+planner's trajectories to the left/right choana (``plan_pass``: entry, to the choana, exit), and with ``--exam DIR`` the
+three passes per side an ``endonav exam --out DIR`` run planned.
 Prints a markdown table (CPU time = process time, wall = elapsed).
 """
 
@@ -33,6 +34,7 @@ def _timed(fn, repeat=1):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--planner", action="store_true", help="also time the planner's choana trajectories")
+    ap.add_argument("--exam", help="also time the passes planned in an exam directory (<side>/pass_<k>/plan.json)")
     args = ap.parse_args()
 
     from endonav.anatomy.phantom import generate_phantom
@@ -51,7 +53,7 @@ def main() -> None:
     robot = load_robot()
     (setup, placement), cpu_place, wall_place = _timed(lambda: place_base(robot, head))
 
-    passes = {f"insertion {s}": list(insertion_trajectory(head, s).poses) for s in ("left", "right")}
+    passes = {f"insertion {s}": (s, list(insertion_trajectory(head, s).poses)) for s in ("left", "right")}
     if args.planner:
         from endonav.planning.pass_plan import entry_axis, plan_pass
         from endonav.planning.planner import PlannerConfig
@@ -62,13 +64,22 @@ def main() -> None:
                 ent = entry_axis(head, s, scope, PlannerConfig().clearance_mm(scope))
                 goal_pose = scope.pose(goal, np.asarray(goal) - ent.inside.position_mm)
                 pp = plan_pass(head, s, [goal_pose], scope, names=["choana"])
-                passes[f"planner pass to choana {s}"] = list(pp.trajectory.poses)
+                passes[f"planner pass to choana {s}"] = (s, list(pp.trajectory.poses))
             except Exception as exc:  # the planner is another stage: report, do not fail the bench
                 print(f"(planner {s} skipped: {exc})")
 
+    if args.exam:
+        from pathlib import Path
+
+        from endonav.robot.trajectory import load_plan
+
+        for f in sorted(Path(args.exam).glob("*/pass_*/plan.json")):
+            (_, traj), = load_plan(f)
+            passes[f"exam {traj.side} {f.parent.name.replace('_', ' ')}"] = (traj.side, list(traj.poses))
+
     rows = []
     data = setup.model.createData()
-    for name, poses in passes.items():
+    for name, (side, poses) in passes.items():
         dense, _ = densify(poses)
         ik, cpu_ik, wall_ik = _timed(lambda: solve_trajectory(setup, dense), repeat=3)
         # One warm-started DLS solve: re-solve each pose from the previous solution (what the loop does).
@@ -79,7 +90,7 @@ def main() -> None:
         per_solve_ms = 1e3 * (time.process_time() - w) / (len(targets) - 1)
         _, cpu_cold, wall_cold = _timed(lambda: solve_ik_cold(setup, targets[len(targets) // 2], data=data))
         traj, cpu_topp, wall_topp = _timed(lambda: time_parameterize(setup, ik.q))
-        mon = SafetyMonitor(head, name.split()[-1], Endoscope(), setup.q_lower, setup.q_upper,
+        mon = SafetyMonitor(head, side, Endoscope(), setup.q_lower, setup.q_upper,
                             setup.velocity_limit, setup.joint_names)
         log, cpu_exec, wall_exec = _timed(lambda: execute(setup, traj, mon))
         rows.append((name, len(poses), len(dense), 1e3 * cpu_ik / len(dense), per_solve_ms,

@@ -69,8 +69,8 @@ def load_plan(source, name: str = "") -> list[tuple[str, PoseTrajectory]]:
             raise EndoNavError(f"plan is not valid JSON ({exc.msg})") from None
     if isinstance(source, dict):
         objectives = source.get("objectives")
-        label = str(source.get("name") or source.get("pass") or name
-                    or (", ".join(map(str, objectives)) if isinstance(objectives, list) else ""))
+        named = isinstance(objectives, list) and objectives and all(isinstance(o, str) for o in objectives)
+        label = str(source.get("name") or source.get("pass") or name or (", ".join(objectives) if named else ""))
         for key in ("passes", "trajectories"):
             if isinstance(source.get(key), list):
                 out = []
