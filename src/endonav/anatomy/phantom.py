@@ -469,7 +469,10 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
     W_lo3, W_mt3, ell_m3 = (a[None, :, None].astype(np.float32) for a in (W_lo, W_mt, ell_m))
     z_top3 = z_mt_top[None, :, None].astype(np.float32)
     # Lateral wall: wide at the floor, stepping in at the middle meatus, then the olfactory cleft.
-    ell_lat = W_lo3 + (W_mt3 - W_lo3) * _sigmoid((Z - z_tr) / 1.5) + (ell_m3 - W_mt3) * _sigmoid((Z - z_top3) / 0.7)
+    # The middle turbinate's lamina curls laterally towards its free edge, and the middle meatus with it.
+    curl3 = _mt_curl(Z, z_top3, p.mt_bottom_mm)
+    W_mtc = W_mt3 + curl3
+    ell_lat = W_lo3 + (W_mtc - W_lo3) * _sigmoid((Z - z_tr) / 1.5) + (ell_m3 - W_mtc) * _sigmoid((Z - z_top3) / 0.7)
     # The lower lateral wall bulges (maxillary wall) above a well-rounded inferior meatus floor.
     ell_lat = ell_lat + 1.2 * np.exp(-0.5 * ((Z - 9.0) / 5.0) ** 2)
     f = _smax(-Z, ell - ell_lat, 5.0)
@@ -556,6 +559,7 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
     th = p.mt_thickness_mm
     zb = p.mt_bottom_mm
     ztop = z_mt_top[mb][None, :, None]
+    lm = lm + _mt_curl(Zm, ztop, zb)
     plate = np.maximum(np.maximum(lm - ell, ell - (lm + th)), np.maximum(zb + 2.0 - Zm, Zm - (ztop + 1.0)))
     bulb = _ellipse_f(ell - (lm + 0.55 * th), Zm - (zb + 2.2), 0.62 * th, 2.2)
     mt_f = np.minimum(plate, bulb)
@@ -577,6 +581,12 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
     in_mt = ((d >= g.d_mt0 - 5.0) & (d <= g.d_mt1 + 0.5))[None, :, None]
     mm_region = in_mt & (ell >= ell_m3) & (Z >= it_top + 1.0) & (Z <= z_top3 + 2.0)
     return _Side((xs, ysl, zsl), air, it_lab, mt_lab, im_region, mm_region)
+
+
+def _mt_curl(z, z_top, z_bottom: float, curl_mm: float = 1.6):
+    """Lateral offset of the middle turbinate lamina: 0 at its attachment, ``curl_mm`` at its free edge."""
+    u = np.clip((z_top - z) / np.maximum(z_top - z_bottom, 1.0), 0.0, 1.0)
+    return (curl_mm * u * u).astype(np.float32)
 
 
 def _nasopharynx(g: _Design):
