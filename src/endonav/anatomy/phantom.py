@@ -29,13 +29,16 @@ turbinate (a scroll: bulbous medially, its lower edge curled laterally over
 the inferior meatus, blunt head, tapering tail) and the middle turbinate (a
 vertical lamina from the skull base with a rounded lower edge curling
 laterally, heights decreasing posteriorly), with the middle meatus as the
-slot lateral to and under it. Posteriorly each cavity opens through its
+slot lateral to and under it (its label includes the 5 mm entrance in front of
+the turbinate head). Posteriorly each cavity opens through its
 choana into the shared nasopharynx (a rounded box), whose lateral walls carry
 the Eustachian tube orifice (a pit) in a raised torus tubarius, with the
 fossa of Rosenmüller behind it. The straight floor passage from each nostril
-to its choana is kept at least 6.6 mm wide (a 4 mm 0° scope passes there in
-real noses): where a hypertrophic inferior turbinate would reach into it, its
-underside is grooved.
+centre to the centroid of its choana is kept clear within 3.6 mm of the line
+(a 4 mm 0° scope passes there in real noses): where a hypertrophic inferior
+turbinate would reach into it, its underside is grooved, and a low septal bow
+is held back from it (rising with at most 45° above it, so the septum never
+overhangs and stays whole).
 
 Parameters (each seed draws them uniformly in these ranges)
 ------------------------------------------------------------
