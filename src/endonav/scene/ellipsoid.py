@@ -107,12 +107,14 @@ class VoxelMoments:
         return Ellipsoid(center, vec[:, order].T.copy(), np.sqrt(5.0 * lam))
 
 
-def label_moments(labels: np.ndarray) -> dict[int, VoxelMoments]:
-    """Moments of every non-zero label, in one pass over the volume.
+def label_moments(labels: np.ndarray, ids=None) -> dict[int, VoxelMoments]:
+    """Moments of every non-zero label (or of the given ids), in one pass over the volume.
 
     Parameters
     ----------
     labels : ndarray of int, shape (I, J, K)
+    ids : iterable of int, optional
+        Only these labels (skipping big unneeded ones, such as the air outside the face).
 
     Returns
     -------
@@ -120,11 +122,16 @@ def label_moments(labels: np.ndarray) -> dict[int, VoxelMoments]:
     """
     flat = labels.ravel()
     nz = np.flatnonzero(flat)
+    lab = flat[nz].astype(np.int64)
+    if len(lab) and lab.min() < 0:
+        raise EndoNavError("label ids must be non-negative")
+    if ids is not None and len(lab):
+        wanted = np.zeros(int(lab.max()) + 1, dtype=bool)
+        wanted[[i for i in ids if 0 < i < len(wanted)]] = True
+        keep = wanted[lab]
+        nz, lab = nz[keep], lab[keep]
     if len(nz) == 0:
         return {}
-    lab = flat[nz].astype(np.int64)
-    if lab.min() < 0:
-        raise EndoNavError("label ids must be non-negative")
     n = int(lab.max()) + 1  # label ids are small integers: bin by id directly
     ijk = np.unravel_index(nz, labels.shape)
     count = np.bincount(lab, minlength=n).astype(float)

@@ -9,25 +9,23 @@ oriented toward the cavity and averaged.
 
 What we evaluate, and why
 -------------------------
-* The cavity is the side's nasal fossa air (the region the frame is fitted
-  to, :data:`endonav.scene.frames.CAVITY_STRUCTURES`) without the structure
-  itself (a meatus must not see itself).
-* We require the ray to reach the cavity's **open lumen**, ``φ_c ≤ −d`` with
-  ``d`` = :data:`LUMEN_DEPTH_MM` (1 mm), not merely air: a turbinate's face
-  that only touches a crevice thinner than 2 mm (the slit between the
-  inferior turbinate and the lateral wall above it) is not what a surgeon
-  means by "what it faces". With ``d = 0`` (the paper's literal test) the
-  inferior turbinate of the phantom "faces the roof", because its broad upper
-  surface touches a thin sheet of cavity air; with the lumen it faces the
-  septum, as its free convex surface does.
-* ``φ_c ≤ −d`` is read as: the voxel at the point has a label of the region
-  and the region's inside distance (``edt`` of the fossa mask, on a crop) is
-  at least ``d``. Excluding the structure's own label is then a table
-  lookup, so no SDF is rebuilt per structure.
-* ``λ`` runs over ``(0, d + λ_max]`` in half-voxel steps with ``λ_max`` =
-  :data:`LAMBDA_MAX_MM`: a wall sees the lumen directly or through a thin
-  sheet (the septum seen from the other side), not across the head. A normal
-  is oriented along whichever sense reaches the lumen first.
+* A region is a set of labels (the structure's own label always left out: a
+  meatus must not see itself), optionally restricted to its **lumen**
+  ``φ ≤ −d``: the part at least ``d`` deep, i.e. at least ``2d`` across.
+  The scene graph uses two regions (see :mod:`endonav.scene.graph`): the
+  side's ``nasal_cavity`` label with ``d = 0`` (the paper's test, λ up to
+  :data:`LAMBDA_MAX_MM`), and the lumen of the whole nasal fossa with
+  ``d`` = :data:`LUMEN_DEPTH_MM`, which a face must *border* (λ up to
+  ``d +`` :data:`LUMEN_REACH_MM`): a face that only touches a crevice of
+  air is not what a surgeon means by "what it faces".
+* ``φ ≤ −d`` is read at the nearest voxel: its label is one of the region's
+  and, for a lumen, the region's inside distance (``edt`` of its mask, on a
+  crop, once per side; zero level on the voxel faces) is at least ``d``.
+  Excluding the structure's own label is then a table lookup, so nothing is
+  rebuilt per structure.
+* ``λ`` runs in half-voxel steps. A wall sees the region directly or through
+  a thin sheet (the septum seen from the other side), not across the head.
+  A normal is oriented along whichever sense reaches the region first.
 """
 
 from __future__ import annotations
@@ -40,54 +38,125 @@ from scipy import ndimage
 LAMBDA_MAX_MM = 3.0
 """How far beyond the lumen depth a surface sample may look along ± its normal."""
 
-LUMEN_DEPTH_MM = 1.0
-"""Depth inside the cavity that counts as its open lumen (``φ_c ≤ −d``)."""
+LUMEN_DEPTH_MM = 1.25
+"""Depth inside the fossa that counts as its open lumen (``φ ≤ −d``: at least 2.5 mm across)."""
+
+LUMEN_REACH_MM = 0.5
+"""How far beyond the lumen depth a face may look for the lumen (it must border it, not see it across air)."""
 
 MAX_SAMPLES = 2500
 """Surface samples per structure (faces are strided down to this many)."""
 
 
 @dataclass(frozen=True)
-class DepthField:
-    """Inside distance of a region on a cropped grid: mm from the region's boundary, 0 outside.
+class CavityRegion:
+    """The region a surface must see, as a lookup on (a crop of) the label volume.
+
+    ``contains(p)`` is ``φ_c(p) ≤ −min_depth`` read at the nearest voxel: the
+    voxel's label is one of the region's and, when a lumen mask is given, the
+    voxel lies in the lumen (inside distance ≥ ``min_depth``).
 
     Attributes
     ----------
-    depth : ndarray of float32, shape (I', J', K')
-    world_T_crop : ndarray, shape (4, 4)
-        Crop voxel index to world mm.
+    labels : ndarray of int, shape (I', J', K')
+        The label volume, or a crop of it starting at voxel ``lo``.
+    lo : ndarray of int, shape (3,)
+        Index of the crop's first voxel in the full volume.
+    voxel_T_world : ndarray, shape (4, 4)
+        World mm to (full-volume) voxel index.
+    lut : ndarray of bool, shape (max_id + 1,)
+        Which label ids belong to the region.
+    lumen : ndarray of bool, shape (I', J', K'), optional
+        Voxels deep enough inside the region (None: no depth requirement).
     """
 
-    depth: np.ndarray
-    world_T_crop: np.ndarray
+    labels: np.ndarray
+    lo: np.ndarray
+    voxel_T_world: np.ndarray
+    lut: np.ndarray
+    lumen: np.ndarray | None = None
 
-    def at(self, p_mm: np.ndarray) -> np.ndarray:
-        """Trilinear depth at world points (N, 3) → (N,); 0 outside the crop."""
+    def __post_init__(self) -> None:
+        # Lookups index the flattened arrays: they must be C-contiguous (ravel would copy per call).
+        if not self.labels.flags.c_contiguous or (self.lumen is not None and not self.lumen.flags.c_contiguous):
+            raise ValueError("CavityRegion needs C-contiguous label and lumen arrays")
+
+    @staticmethod
+    def of(anatomy, ids, *, lumen: "Lumen | None" = None, labels: np.ndarray | None = None) -> "CavityRegion":
+        """Region of some label ids of an anatomy (within a lumen crop when given).
+
+        ``labels`` is a C-contiguous copy of ``anatomy.labels`` to share between
+        regions (made here when not given and no lumen is used).
+        """
+        top = max([e.id for e in anatomy.label_table] + [0])
+        lut = np.zeros(top + 1, dtype=bool)
+        lut[[i for i in ids if 0 < i <= top]] = True
+        inv = np.linalg.inv(anatomy.affine)
+        if lumen is None:
+            full = np.ascontiguousarray(anatomy.labels) if labels is None else labels
+            return CavityRegion(full, np.zeros(3, int), inv, lut)
+        return CavityRegion(lumen.labels, lumen.lo, inv, lut, lumen.mask)
+
+    @property
+    def empty(self) -> bool:
+        return not self.lut.any()
+
+    def contains(self, p_mm: np.ndarray) -> np.ndarray:
+        """Whether world points (N, 3) are in the region, shape (N,) bool."""
         p = np.atleast_2d(np.asarray(p_mm, dtype=float))
-        A = self.world_T_crop
-        ijk = (p - A[:3, 3]) @ np.linalg.inv(A[:3, :3]).T
-        return ndimage.map_coordinates(self.depth, ijk.T, order=1, mode="constant", cval=0.0)
+        ijk = np.rint(p @ self.voxel_T_world[:3, :3].T + self.voxel_T_world[:3, 3]).astype(np.intp) - self.lo
+        shape = self.labels.shape
+        ok = np.all((ijk >= 0) & (ijk < np.array(shape)), axis=1)
+        flat = (ijk[ok, 0] * shape[1] + ijk[ok, 1]) * shape[2] + ijk[ok, 2]
+        lab = self.labels.reshape(-1)[flat].astype(np.intp)
+        inside = (lab < len(self.lut)) & self.lut[np.clip(lab, 0, len(self.lut) - 1)]
+        if self.lumen is not None:
+            inside &= self.lumen.reshape(-1)[flat]
+        ok[ok] = inside
+        return ok
 
 
-def depth_field(labels: np.ndarray, affine: np.ndarray, ids: list[int], boxes: list | None = None,
-                margin_vox: int = 2) -> DepthField | None:
-    """Inside distance (``edt``) of the voxels whose label is in ``ids``, cropped to them.
+@dataclass(frozen=True)
+class Lumen:
+    """The open lumen of a region: voxels at least ``depth_mm`` inside it, on a crop.
+
+    Attributes
+    ----------
+    labels : ndarray of int, shape (I', J', K')
+        Crop of the label volume.
+    lo : ndarray of int, shape (3,)
+        Index of the crop's first voxel.
+    mask : ndarray of bool, shape (I', J', K')
+        ``edt`` inside distance (zero level on the voxel faces) ≥ ``depth_mm``,
+        i.e. ``φ_c ≤ −depth_mm``.
+    depth_mm : float
+    """
+
+    labels: np.ndarray
+    lo: np.ndarray
+    mask: np.ndarray
+    depth_mm: float
+
+
+def lumen(labels: np.ndarray, affine: np.ndarray, ids: list[int], depth_mm: float,
+          boxes: list | None = None, margin_mm: float = LUMEN_DEPTH_MM + LUMEN_REACH_MM) -> Lumen | None:
+    """The lumen of the voxels whose label is in ``ids`` (``edt`` on a crop around them).
 
     Parameters
     ----------
     labels : ndarray of int, shape (I, J, K)
     affine : ndarray, shape (4, 4)
     ids : list of int
+    depth_mm : float
     boxes : list of slice tuples, optional
         ``scipy.ndimage.find_objects(labels)``, when already computed.
-    margin_vox : int
-        Extra voxels around the region's bounding box.
+    margin_mm : float
+        Room kept around the region (rays start on surfaces just outside it).
 
     Returns
     -------
-    DepthField or None
-        None when the region is empty. The zero level sits on the voxel faces
-        (half a voxel is removed), so ``depth ≥ d`` is ``φ_c ≤ −d``.
+    Lumen or None
+        None when the region is empty.
     """
     import edt
 
@@ -97,55 +166,14 @@ def depth_field(labels: np.ndarray, affine: np.ndarray, ids: list[int], boxes: l
     if not sl:
         return None
     spacing = np.linalg.norm(np.asarray(affine)[:3, :3], axis=0)
-    lo = np.maximum(np.min([[s.start for s in b] for b in sl], axis=0) - margin_vox, 0)
-    hi = np.minimum(np.max([[s.stop for s in b] for b in sl], axis=0) + margin_vox, labels.shape)
-    inside = np.isin(labels[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]], ids)
+    pad = np.ceil(margin_mm / spacing).astype(int) + 1
+    lo = np.maximum(np.min([[s.start for s in b] for b in sl], axis=0) - pad, 0)
+    hi = np.minimum(np.max([[s.stop for s in b] for b in sl], axis=0) + pad, labels.shape)
+    crop = np.ascontiguousarray(labels[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]])
+    inside = np.isin(crop, ids)
     d_in = edt.edt(inside, anisotropy=tuple(float(s) for s in spacing), black_border=False, parallel=1)
-    depth = np.clip(d_in - 0.5 * float(spacing.min()), 0.0, None).astype(np.float32)
-    T = np.array(affine, dtype=float)
-    T[:3, 3] = T[:3, :3] @ lo + T[:3, 3]
-    return DepthField(depth, T)
-
-
-@dataclass(frozen=True)
-class CavityRegion:
-    """The region a surface must see: some labels, optionally only deeper than ``min_depth_mm``.
-
-    Attributes
-    ----------
-    anatomy : Anatomy
-        For the label lookup (nearest voxel).
-    lut : ndarray of bool, shape (max_id + 1,)
-        Which label ids belong to the region.
-    depth : DepthField or None
-        Inside distance of the region (None: no depth requirement).
-    min_depth_mm : float
-    """
-
-    anatomy: object
-    lut: np.ndarray
-    depth: DepthField | None = None
-    min_depth_mm: float = 0.0
-
-    @staticmethod
-    def of(anatomy, ids, depth: DepthField | None = None, min_depth_mm: float = 0.0) -> "CavityRegion":
-        top = max([e.id for e in anatomy.label_table] + [0])
-        lut = np.zeros(top + 1, dtype=bool)
-        lut[[i for i in ids if 0 < i <= top]] = True
-        return CavityRegion(anatomy, lut, depth, min_depth_mm)
-
-    @property
-    def empty(self) -> bool:
-        return not self.lut.any()
-
-    def contains(self, p_mm: np.ndarray) -> np.ndarray:
-        """Whether world points (N, 3) are in the region: ``φ_c ≤ −min_depth``, shape (N,) bool."""
-        lab = self.anatomy.label_at(p_mm).astype(np.int64)
-        ok = (lab < len(self.lut)) & self.lut[np.clip(lab, 0, len(self.lut) - 1)]
-        if self.depth is not None and self.min_depth_mm > 0:
-            idx = np.flatnonzero(ok)
-            ok[idx] = self.depth.at(np.atleast_2d(p_mm)[idx]) >= self.min_depth_mm
-        return ok
+    mask = np.ascontiguousarray((d_in - 0.5 * float(spacing.min())) >= depth_mm)
+    return Lumen(crop, lo, mask, depth_mm)
 
 
 @dataclass(frozen=True)
@@ -201,13 +229,23 @@ def exposed_orientation(samples: SurfaceSamples, region: CavityRegion, step_mm: 
     lam = np.arange(step_mm, lambda_max_mm + 1e-9, step_mm)
     x, n = samples.points_mm, samples.normals
     M, K = len(x), len(lam)
-    first = {}
-    for sign in (+1.0, -1.0):
-        p = x[:, None, :] + sign * lam[None, :, None] * n[:, None, :]
-        hit = region.contains(p.reshape(-1, 3)).reshape(M, K)
-        first[sign] = np.where(hit.any(axis=1), hit.argmax(axis=1), K)  # first λ index reaching the region
+    # March outward step by step, only for the samples still looking (most walls hit at once).
+    plus = np.full(M, K)
+    active = np.arange(M)
+    for k, l in enumerate(lam):
+        if not len(active):
+            break
+        hit = region.contains(x[active] + l * n[active])
+        plus[active[hit]] = k
+        active = active[~hit]
+    minus = np.full(M, K)
+    for k, l in enumerate(lam):
+        active = np.flatnonzero((minus == K) & (plus > k))  # −n only matters where it would come first
+        if not len(active):
+            break
+        hit = region.contains(x[active] - l * n[active])
+        minus[active[hit]] = k
     out = np.zeros(M)
-    plus, minus = first[+1.0], first[-1.0]
     out[(plus < K) & (plus <= minus)] = 1.0
     out[(minus < K) & (minus < plus)] = -1.0
     return out

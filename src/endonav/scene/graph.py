@@ -23,15 +23,27 @@ Conventions
   structure that is not labelled has no node. An anatomy lacking structures
   (a NasalSeg-style volume) thus gives the graph of what it has.
 
-Facing: samples are tested against the lumen of the side's nasal fossa (the
-cavity the frame is fitted to, without the structure itself; see
-:mod:`endonav.scene.exposure`). A structure with less than
-:data:`MIN_EXPOSED_FRACTION` of its surface exposed there (the Eustachian
-tube in the nasopharynx) is tested against the airway reachable from that
-nostril instead (that side's air and the shared air, without the structure
-itself and the air outside the face); failing that, its facing is the
-direction from it toward the cavity centre. ``StructureNode.facing_source``
-records which.
+Facing (see :mod:`endonav.scene.exposure` for the exposed-normal test): the
+mean exposed normal is taken in two views of "the cavity", and the two unit
+vectors are added:
+
+1. the side's ``nasal_cavity`` label (the paper's ``φ_c ≤ 0``): which way the
+   structure looks into the main channel;
+2. the open lumen of the whole nasal fossa (cavity ∪ meatuses ∪ choana ∪
+   nostril, ``φ ≤ −d``): which way its free surface opens once the meatus
+   beside it counts as cavity.
+
+Each view alone is fooled by one phantom feature: (1) by the thin band of
+main channel over the inferior turbinate (it would "face the roof"), (2) by
+the narrow olfactory strip beside the middle turbinate, whose medial face
+then barely sees the lumen (it would "face the floor"). On a NasalSeg-style
+head both views are the same cavity. A view in which less than
+:data:`MIN_EXPOSED_FRACTION` of the surface is exposed is ignored; with no
+view left (the Eustachian tube in the nasopharynx) the structure is tested
+against the airway reachable from that nostril (that side's air and the
+shared air, without the structure itself and the air outside the face);
+failing that, its facing is the direction from it toward the cavity centre.
+``StructureNode.facing_source`` records which ("cavity", "airway", "centre").
 """
 
 from __future__ import annotations
@@ -47,8 +59,8 @@ from endonav.scene.buckets import bucket_of
 from endonav.scene.describe import describe_scene, structure_sentence
 from endonav.scene.descriptors import facing_direction, location, span
 from endonav.scene.ellipsoid import label_moments
-from endonav.scene.exposure import (LAMBDA_MAX_MM, LUMEN_DEPTH_MM, CavityRegion, SurfaceSamples, depth_field,
-                                    facing_vector)
+from endonav.scene.exposure import (LAMBDA_MAX_MM, LUMEN_DEPTH_MM, LUMEN_REACH_MM, CavityRegion, SurfaceSamples,
+                                    facing_vector, lumen)
 from endonav.scene.frames import AXIS_NAMES, CAVITY_STRUCTURES, CavityFrame, cavity_frames
 
 EXCLUDED_STRUCTURES: frozenset[str] = frozenset()
@@ -258,17 +270,18 @@ def _sign_axes(axes: np.ndarray, frame: CavityFrame) -> np.ndarray:
     return axes * s[:, None]
 
 
-def build_scene_graph(anatomy, *, lambda_max_mm: float = LAMBDA_MAX_MM,
-                      lumen_depth_mm: float = LUMEN_DEPTH_MM) -> SceneGraph:
+def build_scene_graph(anatomy, *, lambda_max_mm: float = LAMBDA_MAX_MM, lumen_depth_mm: float = LUMEN_DEPTH_MM,
+                      lumen_reach_mm: float = LUMEN_REACH_MM) -> SceneGraph:
     """Build the scene graph of a head.
 
     Parameters
     ----------
     anatomy : Anatomy
     lambda_max_mm : float
-        How far beyond the lumen depth the exposed-normal test looks along ± a normal.
-    lumen_depth_mm : float
-        Depth inside the cavity that counts as its open lumen (see :mod:`endonav.scene.exposure`).
+        How far along ± a normal the exposed-normal test looks for the cavity label.
+    lumen_depth_mm, lumen_reach_mm : float
+        The fossa lumen (``φ ≤ −depth``) and how far beyond that depth a face may
+        look for it (see :mod:`endonav.scene.exposure`).
 
     Returns
     -------
@@ -280,16 +293,23 @@ def build_scene_graph(anatomy, *, lambda_max_mm: float = LAMBDA_MAX_MM,
         When the anatomy has no nasal cavity label.
     """
     labels, affine = anatomy.labels, anatomy.affine
-    moments = label_moments(labels)
+    # Only the labels the graph uses (the air outside the face is a third of the labelled voxels).
+    used = [e.id for e in anatomy.label_table
+            if e.structure in CAVITY_STRUCTURES or e.structure in ("choana", "nasopharynx")
+            or is_described(e.structure)]
+    moments = label_moments(labels, used)
     frames = cavity_frames(anatomy, moments)
     boxes = ndimage.find_objects(labels)
-    step = 0.5 * float(anatomy.spacing_mm.min())
-    fossa_ids = {side: [e.id for e in anatomy.label_table if e.structure in CAVITY_STRUCTURES and e.side == side]
-                 for side in frames}
-    fossa_depth = {side: depth_field(labels, affine, ids, boxes) for side, ids in fossa_ids.items()}
-    airway_ids = {side: [e.id for e in anatomy.label_table
-                         if e.kind == "air" and e.side in (side, None) and e.structure != "exterior"]
-                  for side in frames}
+    step = 0.5 * float(anatomy.spacing_mm.min())  # half a voxel
+    labels_c = np.ascontiguousarray(labels)  # shared by every region lookup
+    views = {}
+    for side in frames:
+        cavity_ids = anatomy.ids(structures=("nasal_cavity",), side=side)
+        fossa_ids = [e.id for e in anatomy.label_table if e.structure in CAVITY_STRUCTURES and e.side == side]
+        airway_ids = [e.id for e in anatomy.label_table
+                      if e.kind == "air" and e.side in (side, None) and e.structure != "exterior"]
+        fossa_lumen = lumen(labels, affine, fossa_ids, lumen_depth_mm, boxes, lumen_depth_mm + lumen_reach_mm)
+        views[side] = (cavity_ids, fossa_ids, fossa_lumen, airway_ids)
 
     by_name: dict[str, list] = {}
     for e in anatomy.label_table:
@@ -297,6 +317,7 @@ def build_scene_graph(anatomy, *, lambda_max_mm: float = LAMBDA_MAX_MM,
 
     nodes = []
     for side, frame in frames.items():
+        cavity_ids, fossa_ids, fossa_lumen, airway_ids = views[side]
         for structure in STRUCTURES:
             if structure not in by_name or not is_described(structure):
                 continue
@@ -306,16 +327,42 @@ def build_scene_graph(anatomy, *, lambda_max_mm: float = LAMBDA_MAX_MM,
                     continue
                 if e.id not in moments:
                     continue  # listed in the table but no voxels
-                nodes.append(_node(anatomy, frame, e, moments[e.id].ellipsoid(affine), step, lambda_max_mm,
-                                   CavityRegion.of(anatomy, [i for i in fossa_ids[side] if i != e.id],
-                                                   fossa_depth[side], lumen_depth_mm),
-                                   CavityRegion.of(anatomy, [i for i in airway_ids[side] if i != e.id]),
-                                   lumen_depth_mm))
+                others = lambda ids: [i for i in ids if i != e.id]  # noqa: E731 - a structure never sees itself
+                exposures = (
+                    (CavityRegion.of(anatomy, others(cavity_ids), labels=labels_c), lambda_max_mm),
+                    (CavityRegion.of(anatomy, others(fossa_ids), lumen=fossa_lumen), lumen_depth_mm + lumen_reach_mm),
+                )
+                airway = (CavityRegion.of(anatomy, others(airway_ids), labels=labels_c), lambda_max_mm)
+                nodes.append(_node(anatomy, frame, e, moments[e.id].ellipsoid(affine), step, exposures, airway))
     return SceneGraph(frames, tuple(nodes))
 
 
-def _node(anatomy, frame: CavityFrame, entry, ell, step: float, lambda_max_mm: float, lumen: CavityRegion,
-          airway: CavityRegion, lumen_depth_mm: float) -> StructureNode:
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    return v / n if n > 1e-12 else np.zeros(3)
+
+
+def _facing(samples: SurfaceSamples, step: float, exposures, airway) -> tuple[np.ndarray, str]:
+    """Facing vector (world, not normalized) and its source; see the module docstring."""
+    need = MIN_EXPOSED_FRACTION * samples.area_mm2
+    g, seen = np.zeros(3), False
+    for region, reach in exposures:
+        if region.empty:
+            continue
+        gi, area = facing_vector(samples, region, step, reach)
+        if area >= need:
+            g, seen = g + _unit(gi), True
+    if seen and np.linalg.norm(g) > 1e-9:
+        return g, "cavity"
+    region, reach = airway
+    if not region.empty:
+        gi, area = facing_vector(samples, region, step, reach)
+        if area > 0 and np.linalg.norm(gi) > 1e-9:
+            return gi, "airway"
+    return np.zeros(3), "centre"
+
+
+def _node(anatomy, frame: CavityFrame, entry, ell, step: float, exposures, airway) -> StructureNode:
     """Descriptors and sentence of one label in one cavity frame."""
     info = STRUCTURES[entry.structure]
     mesh = _surface(anatomy, entry)
@@ -323,18 +370,10 @@ def _node(anatomy, frame: CavityFrame, entry, ell, step: float, lambda_max_mm: f
         loc, q = location(frame, frame.center_mm[None])  # the centre lies inside the structure
     else:
         loc, q = location(frame, np.asarray(mesh.vertices))
-    samples = SurfaceSamples.from_mesh(mesh)
-    need = MIN_EXPOSED_FRACTION * samples.area_mm2
-    source, g, area = "cavity", np.zeros(3), 0.0
-    if not lumen.empty:
-        g, area = facing_vector(samples, lumen, step, lumen_depth_mm + lambda_max_mm)
-    if area < need or np.linalg.norm(g) < 1e-9:
-        source, g, area = "airway", np.zeros(3), 0.0
-        if not airway.empty:
-            g, area = facing_vector(samples, airway, step, lambda_max_mm)
-    if area <= 0 or np.linalg.norm(g) < 1e-9:
-        source, g = "centre", frame.center_mm - q
-    g = g / max(float(np.linalg.norm(g)), 1e-12)
+    g, source = _facing(SurfaceSamples.from_mesh(mesh), step, exposures, airway)
+    if source == "centre":
+        g = frame.center_mm - q
+    g = _unit(g) if np.linalg.norm(g) > 1e-12 else frame.axis("LS")
     facing = facing_direction(frame, g)
     sp = span(frame, ell)
     text = structure_sentence(entry.structure, frame.side if info.sided else None, frame.side, loc, facing, sp)
