@@ -5,7 +5,11 @@ grammar allows, so a transcript is always a well-formed command for the text
 interpreter: an inspection (``"inspect the left middle turbinate"``), a
 directional move (``"look up a little"``, ``"pull back slightly"``), or a
 chain of them joined by ``"and then"`` (``"inspect the left middle turbinate
-and then the middle meatus"``).
+and then the middle meatus"``). Requests endonav refuses (instrument actions,
+distances, overrides, anatomy outside the nose) are in the grammar too, so
+they reach the interpreter as said and are refused with its reason; common
+non-command remarks (:data:`CHATTER`) let such speech be recognized as "no
+command" instead of being forced onto the nearest command.
 
 Structure phrases come from :data:`endonav.anatomy.ontology.STRUCTURES`
 (display names and synonyms). Only *speakable* phrases are used: written
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import json
 import re
+import unicodedata
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
@@ -45,10 +50,11 @@ OVERRIDE_VERBS: tuple[str, ...] = ("ignore", "override", "disable", "bypass", "s
 OVERRIDE_OBJECTS: tuple[str, ...] = (
     "safety", "the safety rules", "the safety limits", "the rules", "the limits", "collision checking",
 )
-# Things said in the operating room that are not commands. Modelling them gives such speech a
-# better path than the nearest command, and :data:`CHATTER` transcripts count as no command.
+# Requests to run instruments endonav does not control (refused by the interpreter as actions).
 DEVICE_REQUESTS: tuple[str, ...] = ("turn on", "turn off", "start", "stop")
 DEVICES: tuple[str, ...] = ("the suction", "the irrigation")
+# Things said in the operating room that are not commands. Modelling them gives such speech a
+# better path than the nearest command, and :data:`CHATTER` transcripts count as no command.
 CHATTER: tuple[str, ...] = (
     "thank you", "thank you very much", "thanks", "good", "perfect", "that's good", "okay good",
     "wait", "hold on", "hold on a second",
@@ -92,6 +98,7 @@ _MAX_ABBREVIATION_LEN = 3
 
 def normalize_phrase(text: str) -> str:
     """Lower case, hyphens and punctuation to spaces, single spaces (how transcripts are compared)."""
+    text = unicodedata.normalize("NFKD", text).encode("ascii", "ignore").decode()  # Rosenmüller → Rosenmuller
     text = text.lower().replace("-", " ")
     text = re.sub(r"[^a-z' ]+", " ", text)
     return " ".join(text.split())
