@@ -60,7 +60,7 @@ class PlannerConfig:
     margin_mm: float = 0.5
     grid_step_mm: float = 1.0
     waypoint_spacing_mm: float = 1.0
-    n_proposals: int = 64
+    n_proposals: int = 32
     w_loc: float = 1.0
     w_goal: float = 0.5
     max_orientation_step_deg: float = 15.0
@@ -352,6 +352,7 @@ def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: E
     # middle A* vertex and try again (A* vertices are known to be reachable).
     t = time.perf_counter()
     cache: dict[tuple, object] = {}
+    looked_harder: set[tuple] = set()
     t_resample = 0.0
     for _ in range(4 * len(raw)):
         t0 = time.perf_counter()
@@ -366,6 +367,15 @@ def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: E
                 cache[keys[i]] = pr
         props = [cache[k] for k in keys]
         missing = [i + 1 for i, p in enumerate(props) if len(p) == 0]
+        if missing:  # first look harder there: 4× denser opening samples
+            retry = [i - 1 for i in missing if keys[i - 1] not in looked_harder]
+            if retry:
+                for i, pr in zip(retry, shaft_proposals_batch(anatomy, side, wps[1:-1][retry], scope, d_min,
+                                                              4 * cfg.n_proposals)):
+                    cache[keys[i]] = pr
+                    looked_harder.add(keys[i])
+                props = [cache[k] for k in keys]
+                missing = [i + 1 for i, p in enumerate(props) if len(p) == 0]
         if not missing:
             break
         split = sorted({(int(keep[s]) + int(keep[s + 1])) // 2 for s in set(segs[missing].tolist())

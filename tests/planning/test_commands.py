@@ -1,0 +1,42 @@
+import json
+
+import numpy as np
+import pytest
+
+from endonav.cli.main import main
+
+
+def _err(capsys):
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and err.count("\n") == 1
+    return err
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["plan"], "exactly one of"),
+    (["plan", "--goal", "1,2"], "three numbers"),
+    (["plan", "--goal=-8,-40,10", "--side", "up"], "left or right"),
+    (["plan", "--pass", "/nonexistent/pass.txt"], "does not exist"),
+    (["plan", "--look", "0,0,0", "inspect the septum"], "--look needs --goal"),
+])
+def test_bad_input_is_a_one_line_error(capsys, argv, words):
+    assert main(argv) == 2
+    assert words in _err(capsys)
+
+
+def test_plan_to_a_tip_goal_as_json(capsys, tmp_path):
+    out = tmp_path / "traj.json"
+    assert main(["plan", "--goal=-8,-40,10", "--head", "demo", "--side", "left", "--json", "--out", str(out)]) == 0
+    d = json.loads(capsys.readouterr().out)
+    plan = d["plan"]
+    assert plan["safety"]["ok"] and plan["side"] == "left"
+    poses = plan["trajectory"]["poses"]
+    assert np.allclose(poses[-1]["position_mm"], [-8, -40, 10])
+    assert [s["label"] for s in plan["trajectory"]["segments"]] == ["entry", "to:goal"]
+    assert {"astar", "proposals", "dp", "safety", "total"} <= set(plan["timings_s"])
+    assert plan["path_length_mm"] > 0 and json.loads(out.read_text())["side"] == "left"
+
+
+def test_unreachable_goal_is_a_user_error(capsys):
+    assert main(["plan", "--goal=0,-40,10", "--head", "demo", "--side", "left"]) == 2  # inside the septum
+    assert "clearance" in _err(capsys)
