@@ -502,7 +502,8 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
     qz = Zb - (c[2] + along * axis[2])
     qu = qx * u_ax[0] + qy * u_ax[1] + qz * u_ax[2]
     qv = qx * v_ax[0] + qy * v_ax[1] + qz * v_ax[2]
-    fv = _ellipse_f(qu, qv, a_w, a_h)
+    flare = 1.0 + 0.025 * np.clip(depth - 3.0, 0.0, None)  # the vestibule widens a little behind the rim
+    fv = _ellipse_f(qu, qv, a_w * flare, a_h * flare)
     fv = np.maximum(fv, -depth - 1.5)  # pokes 1.5 mm out of the face (into the exterior)
     fv = np.maximum(fv, D[:, vb] - np.float32(g.d_valve + 5.0))
     fv = np.maximum(fv, sept[None, vb] - ell)
