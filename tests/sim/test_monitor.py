@@ -61,7 +61,7 @@ def test_nostril_check_agrees_with_nostril_contains(setup):
     head = robot_cases.phantom_head(0)
     n = head.nostrils["left"]
     u, v = n.plane_basis()
-    mon = _monitor(setup, clearance_margin_mm=-100.0)  # isolate the nostril check
+    mon = _monitor(setup, clearance_margin_mm=-100.0, external_check_mm=0.0)  # isolate the nostril check
     rng = np.random.default_rng(1)
     agree = 0
     for a, b in rng.uniform(-9, 9, (200, 2)):
@@ -80,7 +80,7 @@ def test_nostril_check_agrees_with_nostril_contains(setup):
 def test_shaft_not_leaving_through_the_nostril_and_too_deep(setup):
     head = robot_cases.phantom_head(0)
     n = head.nostrils["left"]
-    mon = _monitor(setup, clearance_margin_mm=-100.0)
+    mon = _monitor(setup, clearance_margin_mm=-100.0, external_check_mm=0.0)
     backwards = ScopePose.from_axis(n.center_mm - 10.0 * n.normal, n.normal).world_T_tip
     assert mon.check_shaft(0, 0.0, backwards).check == "nostril"
     deep = ScopePose.from_axis(n.center_mm - 180.0 * n.normal, -n.normal).world_T_tip
@@ -98,3 +98,16 @@ def test_joint_limit_stop_at_the_right_step(robot):
     assert log.stop.check == "joint_limit" and log.stop.step == 506
     assert log.stop.limit == pytest.approx(robot.q_upper[0])
     assert "panda_joint1" in log.stop.detail and log.stop.message().startswith("safety stop at step 506")
+
+
+def test_shaft_outside_the_nose_must_not_touch_the_face(setup):
+    head = robot_cases.phantom_head(0)
+    n = head.nostrils["left"]
+    u, _ = n.plane_basis()
+    a = np.deg2rad(70.0)  # pivoting hard sideways about the nostril: the outer shaft meets the face
+    d = np.cos(a) * (-n.normal) + np.sin(a) * u
+    T = ScopePose.from_axis(n.center_mm + 1.0 * d, d).world_T_tip
+    v = _monitor(setup).check_shaft(7, 0.07, T)
+    assert v is not None and v.check == "face_clearance" and v.value < v.limit == 2.0
+    assert (np.asarray(v.point_mm) - n.center_mm) @ n.normal > 0  # the contact is outside the nostril plane
+    assert _monitor(setup, external_check_mm=0.0).check_shaft(7, 0.07, T) is None

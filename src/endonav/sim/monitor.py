@@ -9,6 +9,10 @@ the pose the robot actually reaches (forward kinematics):
   ``radius + clearance_margin`` from tissue (anatomy SDF, sampled every
   ``shaft_step_mm``); a tip still outside the nostril plane must itself be
   clear (a tip beyond the scanned volume is away from the head: not checked);
+* ``face_clearance``: the first ``external_check_mm`` of shaft outside the
+  nostril plane does not touch the face (nose tip, lip), where the anatomy
+  labels the air outside the face (``exterior``; skipped otherwise, since an
+  unlabelled outside reads as tissue);
 * ``nostril``: where the shaft crosses the nostril plane it lies inside the
   opening by at least the shaft radius (the nostril is the pivot), and the
   shaft does leave the nose through that plane;
@@ -48,6 +52,8 @@ class SafetyLimits:
         Numerical slack on joint position limits.
     velocity_tolerance : float
         Allowed fraction over the joint velocity limits.
+    external_check_mm : float
+        Length of shaft outside the nostril plane checked against the face (0: off).
     """
 
     clearance_margin_mm: float = 0.0
@@ -55,11 +61,12 @@ class SafetyLimits:
     shaft_step_mm: float = 0.5
     joint_tolerance_rad: float = 1e-6
     velocity_tolerance: float = 0.01
+    external_check_mm: float = 20.0
 
     def to_json(self) -> dict:
         return {"clearance_margin_mm": self.clearance_margin_mm, "nostril_margin_mm": self.nostril_margin_mm,
                 "shaft_step_mm": self.shaft_step_mm, "joint_tolerance_rad": self.joint_tolerance_rad,
-                "velocity_tolerance": self.velocity_tolerance}
+                "velocity_tolerance": self.velocity_tolerance, "external_check_mm": self.external_check_mm}
 
 
 @dataclass(frozen=True)
@@ -72,7 +79,8 @@ class SafetyViolation:
         Control step index.
     time_s : float
     check : str
-        ``shaft_clearance``, ``nostril``, ``insertion_depth``, ``joint_limit`` or ``joint_velocity``.
+        ``shaft_clearance``, ``face_clearance``, ``nostril``, ``insertion_depth``, ``joint_limit``
+        or ``joint_velocity``.
     value, limit : float
         Measured value and the limit it broke (mm, rad or rad/s).
     detail : str
@@ -123,6 +131,7 @@ class SafetyMonitor:
         self.velocity_limit = None if velocity_limit is None else np.asarray(velocity_limit, float)
         self.joint_names = list(joint_names) or [f"joint {i + 1}" for i in range(len(self.q_lower))]
         self._bounds = anatomy.bounds_mm()
+        self._check_face = limits.external_check_mm > 0 and anatomy.has("exterior", side)
         # The opening in its plane's 2-D coordinates, prepared once (same test as Nostril.contains).
         from matplotlib.path import Path as _Path
 
@@ -164,14 +173,14 @@ class SafetyMonitor:
         need = radius + self.limits.clearance_margin_mm
         height_mm = float((p_tip_mm - n.center_mm) @ n.normal)  # > 0: tip outside the nostril plane
         inside_volume = bool(np.all((p_tip_mm >= self._bounds[0]) & (p_tip_mm <= self._bounds[1])))
-        if height_mm >= 0:  # tip in front of the nostril plane: only the tip can touch the face
+        if height_mm >= 0:  # tip in front of the nostril plane: only the tip and shaft can touch the face
             if inside_volume:
                 phi = float(self.anatomy.sdf_at(p_tip_mm[None])[0])
                 if phi < need:
                     return SafetyViolation(step, time_s, "shaft_clearance", phi, need,
                                            "the tip (outside the nostril) is too close to tissue",
                                            p_tip_mm.tolist())
-            return None
+            return self._check_face_clearance(step, time_s, p_tip_mm, shaft, 0.0)
         along = float(shaft @ n.normal)  # < 0 when the shaft points into the nose
         through_nose = along < -1e-6 and np.linalg.norm(
             p_tip_mm - (height_mm / along) * shaft - n.center_mm) < NEAR_NOSTRIL_MM
@@ -199,6 +208,24 @@ class SafetyMonitor:
             return SafetyViolation(step, time_s, "nostril", rim, rim_need,
                                    f"the shaft crosses the {self.side} nostril plane outside the opening "
                                    f"(less than {rim_need:.2f} mm inside the rim)", crossing.tolist())
+        return self._check_face_clearance(step, time_s, p_tip_mm, shaft, s_cross)
+
+    def _check_face_clearance(self, step, time_s, p_tip_mm, shaft, s_from_mm: float):
+        """The shaft from ``s_from_mm`` behind the tip, for ``external_check_mm``, keeps a radius from tissue."""
+        if not self._check_face:
+            return None
+        s = np.arange(s_from_mm + self.limits.shaft_step_mm, s_from_mm + self.limits.external_check_mm + 1e-9,
+                      self.limits.shaft_step_mm)
+        pts = p_tip_mm[None] - s[:, None] * shaft[None]
+        pts = pts[np.all((pts >= self._bounds[0]) & (pts <= self._bounds[1]), axis=1)]
+        if not len(pts):
+            return None
+        phi = self.anatomy.sdf_at(pts)
+        k = int(np.argmin(phi))
+        radius = self.endoscope.radius_mm
+        if phi[k] < radius:
+            return SafetyViolation(step, time_s, "face_clearance", float(phi[k]), radius,
+                                   "the shaft outside the nose touches the face", pts[k].tolist())
         return None
 
     def _rim_distance(self, p_mm: np.ndarray) -> float:
