@@ -1,7 +1,106 @@
-"""CLI commands of the viewpoint stage."""
+"""CLI commands of the viewpoint stage: ``endonav viewpoint``."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Optional
 
 import typer
+
+from endonav.errors import EndoNavError
+
+
+def _summary_line(vp) -> str:
+    p, f = vp.pose.position_mm, vp.pose.forward
+    obj = vp.objective
+    what = obj.get("structure") or obj.get("direction")
+    terms = (f"S={vp.score:.2f} (align {vp.s_align:.2f}, framing {vp.s_framing:.2f}), "
+             f"visible {100 * vp.visible_fraction:.0f}%" if vp.objective.get("kind") == "structure"
+             else f"forward·{what} = {vp.s_align:.2f}")
+    return (f"{what} ({obj.get('side')}): tip ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm, forward "
+            f"({f[0]:.2f}, {f[1]:.2f}, {f[2]:.2f}); {terms}; clearance {vp.clearance_mm:.2f} mm; "
+            f"{vp.n_candidates} candidates at {vp.n_positions} positions; {vp.time_s:.2f} s"
+            + "".join(f"\n  note: {n}" for n in vp.notes))
 
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to the endonav CLI."""
+
+    @app.command()
+    def viewpoint(
+        command: str = typer.Argument(..., help='What to show, e.g. "inspect the left middle turbinate" or '
+                                                '"look up".'),
+        head: str = typer.Option("demo", "--head", help="Head: demo, phantom:SEED, or a saved head dir / "
+                                                        "label volume."),
+        side: Optional[str] = typer.Option(None, "--side", help="Approach side when the command names none: "
+                                                                "left|right."),
+        scope: float = typer.Option(0.0, "--scope", help="Optics angle in degrees: 0 or 30."),
+        start: Optional[str] = typer.Option(None, "--from", help="Current tip position X,Y,Z (mm) that "
+                                                                 "direction commands move from (default: just "
+                                                                 "inside the nostril)."),
+        margin: float = typer.Option(0.5, "--margin", help="Clearance beyond the scope radius (mm)."),
+        as_json: bool = typer.Option(False, "--json", help="Print the viewpoint(s) as JSON."),
+        png: Optional[Path] = typer.Option(None, "--png", help="Write the rendered view from the (last) pose."),
+    ) -> None:
+        """Choose the endoscope pose that shows what a command asks for, reachable through the nostril."""
+        from endonav.camera.commands import parse_point
+        from endonav.endoscope.calibration import CameraIntrinsics
+        from endonav.endoscope.scope import Endoscope
+
+        if side is not None and side not in ("left", "right"):
+            raise EndoNavError(f"--side must be 'left' or 'right', got {side!r}")
+        if scope not in (0.0, 30.0):
+            raise EndoNavError(f"--scope {scope:g} is not available; expected 0 or 30")
+        if not margin >= 0:
+            raise EndoNavError(f"--margin {margin:g} must be a non-negative number of mm")
+        if png is not None and png.suffix.lower() != ".png":
+            raise EndoNavError(f"--png {png} must end in .png")
+        p_from = parse_point(start, "--from") if start is not None else None
+
+        from rich.console import Console
+
+        from endonav.anatomy.head import resolve_head  # lazily: heavy
+        from endonav.command.interpret import interpret
+                from endonav.scene.graph import build_scene_graph
+        from endonav.viewpoint.select import ViewpointConfig, pose_at, prepare_viewpoints, target_viewpoint
+
+        err = Console(stderr=True)
+        t0 = time.perf_counter()
+        with err.status("loading the head and its scene graph"):
+            anatomy = resolve_head(head)
+            scene = build_scene_graph(anatomy)
+        objectives = interpret(command, scene, side=side)
+        if not objectives:
+            raise EndoNavError(f"{command!r} asks for nothing to view; expected e.g. 'inspect the middle turbinate'")
+        endoscope = Endoscope(optics_deg=scope)
+        config = ViewpointConfig(margin_mm=margin)
+        intrinsics = CameraIntrinsics.default()
+        setup_s = time.perf_counter() - t0
+        current, viewpoints, prepare_s = None, [], 0.0
+        for obj in objectives:
+            if obj.side is None:
+                raise EndoNavError(f"{command!r} names no side; pass --side left or right")
+            with err.status(f"free space and shafts of the {obj.side} cavity (once per head)"):
+                prepare_s = prepare_viewpoints(anatomy, obj.side, endoscope, config)
+            if current is None and p_from is not None:
+                current = pose_at(anatomy, scene, obj.side, p_from, endoscope, config)
+            with err.status(f"viewpoint for {obj.describe()}"):
+                vp = target_viewpoint(anatomy, scene, obj, endoscope, current, config, intrinsics)
+            viewpoints.append(vp)
+            current = vp.pose
+        if png is not None:
+            from endonav.camera.render import render_view
+
+            png.parent.mkdir(parents=True, exist_ok=True)
+            render_view(anatomy, viewpoints[-1].pose, intrinsics).save_png(png)
+        if as_json:
+            out = {"command": command, "head": head, "setup_s": setup_s, "prepare_s": prepare_s,
+                   "viewpoints": [v.to_json() for v in viewpoints]}
+            print(json.dumps(out, indent=2))
+        else:
+            for v in viewpoints:
+                print(_summary_line(v))
+        if png is not None:
+            err.print(f"wrote {png}")

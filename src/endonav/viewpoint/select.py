@@ -65,6 +65,15 @@ RANK_SAMPLES = 100
 RANK_SLACK = 0.08
 """How far below ``min_visible_fraction`` the subsampled in-view fraction may be and still be ray cast."""
 
+NEAR_MISSES = 3
+"""How many of the best infeasible views a failed coarse search refines around."""
+
+NEAR_MISS_ROUNDS = 3
+"""Rounds of that dense search (each around the best views of the previous one)."""
+
+NEAR_MISS_SLACK = 0.06
+"""How far below ``min_visible_fraction`` a near miss may be and still be refined."""
+
 MIN_TURN = math.sin(math.radians(3.0))
 """A look command must turn the view at least this much toward the requested way (else the tip moves)."""
 
@@ -240,8 +249,14 @@ def node_shafts(anatomy, fs, nodes: np.ndarray, scope: Endoscope, n_proposals: i
 
 def candidates_at(anatomy, fs, nodes: np.ndarray, scope: Endoscope, n_proposals: int, up: np.ndarray,
                   prev_roll_up: np.ndarray | None = None) -> Candidates:
-    """All orientation candidates at the given free-space nodes (rolls enumerated for angled optics)."""
+    """All orientation candidates at the given free-space nodes (rolls enumerated for angled optics).
+
+    Tips on the outer side of the nostril plane are left out: a viewpoint is
+    a pose inside the nose, with the shaft passing the nostril opening.
+    """
     nodes = np.asarray(nodes, dtype=int)
+    nostril = anatomy.nostrils[fs.side]
+    nodes = nodes[(fs.nodes_mm[nodes] - nostril.center_mm) @ nostril.normal < 0]
     axes = node_shafts(anatomy, fs, nodes, scope, n_proposals)
     counts = np.array([len(a) for a in axes], dtype=int)
     if not counts.sum():
@@ -262,6 +277,13 @@ def _lattice_nodes(fs, region: SearchRegion, step_mm: float) -> np.ndarray:
     cell = np.floor(region.coordinates(fs.nodes_mm[idx]) / step_mm).astype(np.int64)
     _, first = np.unique(cell, axis=0, return_index=True)
     return idx[np.sort(first)]
+
+
+def _airway_lattice(fs, step_mm: float) -> np.ndarray:
+    """All free-space nodes thinned to one per world-aligned ``step_mm`` cube (the whole-airway search)."""
+    cell = np.floor(fs.nodes_mm / step_mm).astype(np.int64)
+    _, first = np.unique(cell, axis=0, return_index=True)
+    return np.sort(first)
 
 
 def _thin(idx: np.ndarray, n: int) -> np.ndarray:
@@ -322,7 +344,8 @@ def certify_pose(anatomy, side: str, pose: ScopePose, scope: Endoscope, clearanc
 class _Search:
     """Running best of a structure search (mutable bookkeeping inside one call)."""
 
-    best: tuple | None = None  # (S, s_align, s_framing, visible, pose)
+    best: tuple | None = None  # (S, s_align, s_framing, visible, pose, node)
+    near: list = field(default_factory=list)  # (visible, tip position) of the best infeasible casts
     nodes: set = field(default_factory=set)
     n_candidates: int = 0
     n_cast: int = 0
@@ -351,6 +374,8 @@ def _evaluate(cands: Candidates, target, caster, intrinsics, config: ViewpointCo
     order = ok[np.argsort(-rank)[:n_cast]]
     vis, s_framing = visible_fractions(caster, cands.positions_mm[order], R[order], target, intrinsics)
     search.n_cast += len(order)
+    top = np.argsort(-vis)[:NEAR_MISSES]
+    search.near += [(float(vis[j]), cands.positions_mm[order[j]]) for j in top]
     good = np.flatnonzero(vis >= config.min_visible_fraction)
     if len(good):
         _, safe = shaft_clearance(anatomy, side, cands.positions_mm[order[good]], cands.shaft_axes[order[good]],
@@ -400,15 +425,36 @@ def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
         # The predicted region holds no good view: search the whole reachable airway.
         region = SearchRegion(side, cavity.center_mm, cavity.axes, np.full(3, -np.inf), np.full(3, np.inf),
                               {"EN": "any", "LS": "any", "RF": "any"})
-        nodes = np.setdiff1d(_lattice_nodes(fs, region, config.fallback_step_mm), seen)
+        nodes = np.setdiff1d(_airway_lattice(fs, config.fallback_step_mm), seen)
         cands = candidates_at(anatomy, fs, nodes, scope, config.n_proposals, up)
         if _evaluate(cands, target, caster, intrinsics, config, config.n_visibility_fallback, True, search, *safety):
             notes.append("no good view in the predicted region; searched the whole airway")
+    if search.best is None and config.refine_radius_mm > 0:
+        # Nothing reached the threshold on the coarse lattice: climb densely from the near misses.
+        done: list = []
+        for _ in range(NEAR_MISS_ROUNDS):
+            centres = []
+            for v, p in sorted(search.near, key=lambda t: -t[0]):
+                if v < config.min_visible_fraction - NEAR_MISS_SLACK or len(centres) == NEAR_MISSES:
+                    break
+                if all(np.linalg.norm(p - c) > 0.5 * config.refine_radius_mm for c in centres + done):
+                    centres.append(p)
+            if not centres:
+                break
+            for c in centres:
+                idx = np.asarray(fs.kdtree.query_ball_point(c, config.refine_radius_mm), dtype=int)
+                cands = candidates_at(anatomy, fs, idx, scope, 2 * config.n_proposals, up)
+                _evaluate(cands, target, caster, intrinsics, config, config.n_visibility, False, search, *safety)
+            done += centres
+            if search.best is not None:
+                notes.append("found by a dense search around the best views of the coarse search")
+                break
     if search.best is None:
         raise EndoNavError(
             f"the {node.structure.replace('_', ' ')} ({side}) cannot be seen well from any feasible pose: no "
             f"pose through the {side} nostril with {d_min:.2f} mm clearance sees "
-            f"{100 * config.min_visible_fraction:.0f}% of it")
+            f"{100 * config.min_visible_fraction:.0f}% of it (best found: "
+            f"{100 * max([v for v, _ in search.near], default=0.0):.1f}%)")
     if config.refine_radius_mm > 0:
         # Second round: every node near the winner, with a denser fan of shafts through the nostril.
         near = fs.kdtree.query_ball_point(search.best[4].position_mm, config.refine_radius_mm)
@@ -419,6 +465,28 @@ def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
     return Viewpoint(pose, objective.to_json(), s, s_align, s_framing, vis, len(search.nodes),
                      search.n_candidates, region.to_json(), phi, time.perf_counter() - t0, tuple(notes),
                      search.n_cast)
+
+
+def prepare_viewpoints(anatomy, side: str, scope: Endoscope | None = None,
+                       config: ViewpointConfig | None = None) -> float:
+    """The per-head, per-side precomputation: free space and the shafts of the whole-airway lattice.
+
+    Everything it builds is cached on the anatomy, so it is paid once per head
+    (like the free-space graph); viewpoint generation works without it, only
+    the first whole-airway search is then slower.
+
+    Returns
+    -------
+    float
+        Seconds it took.
+    """
+    t0 = time.perf_counter()
+    scope = scope or Endoscope()
+    config = config or ViewpointConfig()
+    fs = free_space(anatomy, side, config.clearance_mm(scope))
+    node_shafts(anatomy, fs, _airway_lattice(fs, config.fallback_step_mm), scope, config.n_proposals)
+    caster_for(anatomy)
+    return time.perf_counter() - t0
 
 
 # -------------------------------------------------------- direction objectives
@@ -565,4 +633,4 @@ def target_viewpoint(anatomy, scene, objective, scope: Endoscope | None = None, 
 
 
 __all__ = ["Candidates", "Viewpoint", "ViewpointConfig", "candidates_at", "certify_pose", "home_pose",
-           "node_shafts", "pose_at", "target_viewpoint"]
+           "node_shafts", "pose_at", "prepare_viewpoints", "shaft_clearance", "target_viewpoint"]
