@@ -163,6 +163,8 @@ def main() -> None:
             rows.append((side, name, statistics.mean(walls), statistics.mean(cpus), pp.path_length_mm,
                          len(pp.trajectory), pp.safety.ok, stage))
             for leg in pp.legs:
+                if np.linalg.norm(leg.waypoints_mm[-1] - leg.waypoints_mm[0]) < 1e-6:
+                    continue  # two objectives share a viewpoint: nothing to plan for the tip
                 queries.append((side, name, leg.waypoints_mm[0], leg.waypoints_mm[-1],
                                 leg.timings_s["astar"] + leg.timings_s["smoothing"], leg.smoothed_length_mm))
 

@@ -52,3 +52,15 @@ def test_orientation_step_is_measured_including_roll(tube, scope0):
     assert r.max_orientation_step_deg == pytest.approx(90.0, abs=1e-6)
     assert not r.ok and any("orientation step" in f for f in r.failures)
     assert r.to_json()["ok"] is False
+
+
+def test_safety_check_shares_no_code_with_the_planner():
+    import ast
+    import inspect
+
+    import endonav.planning.safety as safety
+
+    tree = ast.parse(inspect.getsource(safety))
+    imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert not {m for m in imported if m and (m.startswith("endonav.planning") or m.startswith("endonav.viewpoint"))}
