@@ -44,7 +44,7 @@ LUMEN_DEPTH_MM = 1.25
 LUMEN_REACH_MM = 0.5
 """How far beyond the lumen depth a face may look for the lumen (it must border it, not see it across air)."""
 
-MAX_SAMPLES = 2500
+MAX_SAMPLES = 1500
 """Surface samples per structure (faces are strided down to this many)."""
 
 
