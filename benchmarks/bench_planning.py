@@ -97,7 +97,7 @@ def scalar_sdf(anatomy, side: str, d_min: float):
 
 
 def ompl_query(valid, lo, hi, p0, p1, planner: str, budget_s: float, resolution_mm: float):
-    """One OMPL query: (success, wall time s, path length mm)."""
+    """One OMPL query: (success, wall time s, path length mm, path points (M, 3) or None)."""
     from ompl import base as ob
     from ompl import geometric as og
 
@@ -122,8 +122,21 @@ def ompl_query(valid, lo, hi, p0, p1, planner: str, budget_s: float, resolution_
     if ok and planner == "RRTConnect":
         ss.simplifySolution(max(0.0, budget_s - (time.perf_counter() - t)))
     dt = time.perf_counter() - t
-    length = float(ss.getSolutionPath().length()) if ok else float("nan")
-    return ok, dt, length
+    if not ok:
+        return False, dt, float("nan"), None
+    path = ss.getSolutionPath()
+    pts = np.array([[path.getState(i)[a] for a in range(3)] for i in range(path.getStateCount())])
+    return True, dt, float(path.length()), pts
+
+
+def rigid_fraction(anatomy, side, scope, d_min, pts) -> float:
+    """Fraction of 1 mm waypoints along a tip path that some straight shaft through the nostril reaches."""
+    from endonav.planning.smoothing import resample
+    from endonav.viewpoint.orientations import shaft_proposals_batch
+
+    w = resample(pts, 1.0)
+    props = shaft_proposals_batch(anatomy, side, w, scope, d_min, 128)
+    return float(np.mean([len(p) > 0 for p in props]))
 
 
 def main() -> None:
@@ -185,25 +198,37 @@ def main() -> None:
     ou.setLogLevel(ou.LOG_NONE)
     print(f"\nOMPL on the same {len(queries)} start → goal tip queries (budget {args.budget:.1f} s each, "
           f"validity φ ≥ {d_min} mm on the same SDF, motion resolution 0.125 mm)")
-    res = {"A* (ours: A* + smoothing)": [], "RRTConnect + simplify": [], "RRT*": []}
+    from endonav.planning.astar import plan_tip_path
+    from endonav.planning.smoothing import polyline_length, shortcut
+
+    res = {"ours: shaft-reachable A* + smoothing": [], "A* + smoothing, tip only": [], "RRTConnect + simplify": [], "RRT*": []}
     for side, name, p0, p1, t_ours, len_ours in queries:
         fs = free_space(anatomy, side, d_min, cfg.grid_step_mm)
         lo, hi = fs.nodes_mm.min(0) - 3.0, fs.nodes_mm.max(0) + 3.0
         lo, hi = np.minimum(lo, np.minimum(p0, p1) - 1), np.maximum(hi, np.maximum(p0, p1) + 1)
         valid = scalar_sdf(anatomy, side, d_min)
-        res["A* (ours: A* + smoothing)"].append((True, t_ours, len_ours))
+        res["ours: shaft-reachable A* + smoothing"].append((True, t_ours, len_ours, None))
+        t = time.perf_counter()
+        tip = shortcut(anatomy, plan_tip_path(anatomy, fs, p0, p1).points_mm, d_min)
+        res["A* + smoothing, tip only"].append((True, time.perf_counter() - t, polyline_length(tip), tip))
         for planner, key in (("RRTConnect", "RRTConnect + simplify"), ("RRTstar", "RRT*")):
             res[key].append(ompl_query(valid, lo, hi, p0, p1, planner, args.budget, 0.125))
-    print("\n| planner | success | mean time s | mean path mm (successes) | mean path / A* path |")
-    print("|---|---:|---:|---:|---:|")
-    ours = np.array([r[2] for r in res["A* (ours: A* + smoothing)"]])
+        for key in ("A* + smoothing, tip only", "RRTConnect + simplify", "RRT*"):
+            r = res[key][-1]
+            res[key][-1] = r[:3] + (rigid_fraction(anatomy, side, scope, d_min, r[3]) if r[0] else float("nan"),)
+    print("\n| planner | success | mean time s | mean path mm (successes) | mean path / ours | "
+          "waypoints a straight shaft reaches |")
+    print("|---|---:|---:|---:|---:|---:|")
+    ours = np.array([r[2] for r in res["ours: shaft-reachable A* + smoothing"]])
     for key, rr in res.items():
         ok = np.array([r[0] for r in rr])
         tt = np.array([r[1] for r in rr])
         ll = np.array([r[2] for r in rr])
+        fr = np.array([r[3] if r[3] is not None else 1.0 for r in rr])
         ratio = np.nanmean(ll[ok] / ours[ok]) if ok.any() else float("nan")
-        print(f"| {key} | {ok.sum()}/{len(ok)} | {tt.mean():.3f} | {np.nanmean(ll[ok]) if ok.any() else float('nan'):.1f} "
-              f"| {ratio:.2f} |")
+        mean_len = np.nanmean(ll[ok]) if ok.any() else float("nan")
+        print(f"| {key} | {ok.sum()}/{len(ok)} | {tt.mean():.3f} | {mean_len:.1f} | {ratio:.2f} | "
+              f"{100 * np.nanmean(fr[ok]):.0f} % |")
     print(f"\nload average at the end: {os.getloadavg()[0]:.1f} (2 cores shared with other work)")
 
 
