@@ -66,8 +66,8 @@ def main() -> None:
     rows.append(("build_scene_graph phantom:0 without meshes (meshed on the fly)",
                  *_median_best(lambda: build_scene_graph(bare), max(1, args.repeats // 2))))
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "scene"))
-    from synthetic import synthetic_head
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from scene.synthetic import synthetic_head
 
     ns = synthetic_head(nasalseg=True)
     rows.append(("build_scene_graph NasalSeg-style synthetic (cavities + nasopharynx)",

@@ -2,14 +2,9 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from synthetic import synthetic_head  # noqa: E402
+from scene.synthetic import synthetic_head
 
 
 @pytest.fixture(scope="session")

@@ -73,3 +73,27 @@ def test_cli_bad_head_is_one_line_error(tmp_path, capsys):
     assert main(["describe", "--head", str(tmp_path / "nope")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and err.count("\n") == 1
+
+
+def test_cli_describes_a_nasalseg_label_volume(tmp_path, capsys):
+    """A NasalSeg-style NIfTI (cavities, sinuses, nasopharynx only) is described without error."""
+    import nibabel as nib
+    import numpy as np
+
+    from anatomy.synthetic import label_volume  # the anatomy-I/O helper's hand-made head
+
+    from endonav.cli.main import main
+
+    ids = {"maxillary_sinus_right": 1, "maxillary_sinus_left": 2, "nasal_cavity_right": 3,
+           "nasal_cavity_left": 4, "nasopharynx": 5}
+    labels, affine = label_volume(1.0, ids, with_sinuses=True)
+    path = tmp_path / "P000_seg.nii.gz"
+    nib.save(nib.Nifti1Image(labels.astype(np.int16), affine), str(path))
+    assert main(["describe", "--head", str(path), "--labelmap", "nasalseg", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert set(d["cavities"]) == {"left", "right"}
+    names = {(n["structure"], n["side"]) for n in d["structures"]}
+    assert names == {(s, side) for s in ("nasal_cavity", "nasopharynx") for side in ("left", "right")}
+    for n in d["structures"]:
+        if n["structure"] == "nasopharynx":
+            assert n["location"]["EN"] > 0.35 and n["facing"] == "entry"

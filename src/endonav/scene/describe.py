@@ -62,9 +62,9 @@ def structure_sentence(structure: str, side: str | None, cavity_side: str, locat
 
 
 def cavity_sentence(frame) -> str:
-    """Size of one cavity in words and mm."""
+    """Size of one cavity's fitted ellipsoid in words and mm."""
     en, ls, rf = (2 * frame.radius_mm(k) for k in ("EN", "LS", "RF"))
-    return (f"The {frame.side} nasal cavity measures about {en:.0f} mm from entry to nasopharynx, "
+    return (f"The {frame.side} nasal cavity's fitted ellipsoid spans about {en:.0f} mm from entry to nasopharynx, "
             f"{rf:.0f} mm from roof to floor and {ls:.0f} mm from the lateral wall to the septum.")
 
 

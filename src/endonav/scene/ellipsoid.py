@@ -63,12 +63,6 @@ class Ellipsoid:
         d = self.radii_mm[0] * self.axes[0]
         return np.stack([self.center_mm - d, self.center_mm + d])
 
-    def second_moment_radius_mm(self, direction: np.ndarray) -> float:
-        """Semi-axis length the same moments give along any unit direction: ``sqrt(5 dᵀΣd)``."""
-        d = np.asarray(direction, dtype=float)
-        lam = (self.radii_mm**2) / 5.0
-        return float(np.sqrt(5.0 * np.sum(lam * (self.axes @ d) ** 2)))
-
 
 @dataclass(frozen=True)
 class VoxelMoments:
