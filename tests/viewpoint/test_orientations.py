@@ -102,3 +102,19 @@ def test_angled_scope_enumerates_rolls(head, tips):
     f = np.array([q.forward for q in poses[:6]])
     assert np.allclose(np.degrees(np.arccos(np.clip(f @ shafts.shaft_axes[0], -1, 1))), 30.0)
     assert len({tuple(np.round(v, 6)) for v in f}) == 6
+
+
+def test_backward_camera_route_agrees_with_the_geometric_one(head, tips):
+    from endonav.viewpoint.orientations import camera_shaft_proposals
+
+    nos = head.nostrils["left"]
+    agree = 0
+    for p in tips["left"][:8]:
+        cam = camera_shaft_proposals(head, "left", p, SCOPE, D_MIN)
+        geo = shaft_proposals(head, "left", p, SCOPE, D_MIN)
+        for a, q in zip(cam.shaft_axes, cam.crossing_mm):
+            assert nos.contains(q[None], SCOPE.radius_mm - 1e-6)[0]
+            s = np.linspace(0, 1, int(np.linalg.norm(p - q) / 0.1) + 2)
+            assert head.sdf_at(p + s[:, None] * (q - p)).min() >= D_MIN - 1e-3
+        agree += (len(cam) > 0) == (len(geo) > 0)
+    assert agree >= 7  # both routes find (or miss) a shaft at the same tips

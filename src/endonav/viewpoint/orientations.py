@@ -25,6 +25,10 @@ directions. This module computes the geometric equivalent directly:
 A tip outside the nostril plane (entry and exit, in the exterior slab) has
 one proposal: the shaft along the inward nostril axis.
 
+:func:`camera_shaft_proposals` takes the paper's route literally with the
+backward fisheye depth camera of :mod:`endonav.camera.backward` (one image
+per tip, slower); both routes apply the same shaft clearance test.
+
 Roll is resolved by continuity with a previous ``roll_up`` when given, else
 by the image-up convention (``roll_up`` as close as possible to the anatomy's
 up, the roof, +z superior in RAS); for an angled (30°) scope a few rolls
@@ -58,9 +62,10 @@ class ShaftProposals:
         Where each shaft crosses the nostril plane.
     clearance_mm : ndarray, shape (K,)
         Minimum SDF sampled along each shaft from the tip to its crossing.
-    source : {"boundary", "periphery", "outside", "none"}
+    source : {"boundary", "periphery", "camera", "outside", "none"}
         How they were found: visible nostril opening (ray cast), the
-        periphery-plane fallback, the tip outside the nostril, or nothing feasible.
+        periphery-plane fallback, the backward depth camera
+        (:func:`camera_shaft_proposals`), the tip outside the nostril, or nothing feasible.
     n_tested : int
         Candidate directions examined.
     """
@@ -306,6 +311,35 @@ def shaft_proposals_batch(anatomy, side: str, p_tips_mm: np.ndarray, scope: Endo
             results[i] = ShaftProposals(P[i].copy(), axes_f[sel], q_f[sel], np.array([mins[s] for s in sel]),
                                         "periphery" if len(sel) else "none", len(plane))
     return results  # type: ignore[return-value]
+
+
+def camera_shaft_proposals(anatomy, side: str, p_tip_mm, scope: Endoscope, clearance_mm: float,
+                           n_max: int = 64, fov_deg: float = 150.0, resolution: int = 48) -> ShaftProposals:
+    """The paper's route: back-project the backward depth camera's view of the nostril.
+
+    The fisheye camera at the tip (:func:`endonav.camera.backward.backward_view`)
+    marks the pixels whose ray leaves through the opening (by the scope
+    radius) before meeting tissue; their reversed rays are candidate shaft
+    axes, thinned evenly to ``n_max``, and kept when the SDF along the shaft
+    keeps ``clearance_mm``. When no pixel sees the opening, the
+    periphery-plane fallback of :func:`shaft_proposals` is used. Slower than
+    the batched geometric route (one image per tip), so the planner uses that.
+    """
+    from endonav.camera.backward import backward_view
+
+    p = np.asarray(p_tip_mm, dtype=float).reshape(3)
+    nostril = anatomy.nostrils[side]
+    if float(sdf_at(anatomy, p[None])[0]) < clearance_mm or (p - nostril.center_mm) @ nostril.normal >= 0:
+        return shaft_proposals(anatomy, side, p, scope, clearance_mm, n_max)
+    view = backward_view(anatomy, p, nostril, fov_deg=fov_deg, resolution=resolution, margin_mm=scope.radius_mm)
+    axes, q = view.shaft_axes(), view.crossings_mm()
+    if len(axes) == 0:
+        return shaft_proposals(anatomy, side, p, scope, clearance_mm, n_max)
+    if len(axes) > n_max:
+        keep = np.linspace(0, len(axes) - 1, n_max).round().astype(int)
+        axes, q = axes[keep], q[keep]
+    mins, ok = certified_min_sdf(anatomy, np.repeat(p[None], len(q), 0), q, clearance_mm)
+    return ShaftProposals(p.copy(), axes[ok], q[ok], mins[ok], "camera" if ok.any() else "none", len(q))
 
 
 def shaft_proposals(anatomy, side: str, p_tip_mm, scope: Endoscope, clearance_mm: float,
