@@ -63,7 +63,7 @@ def register(app: typer.Typer) -> None:
 
         from endonav.anatomy.head import resolve_head  # lazily: heavy
         from endonav.command.interpret import interpret
-                from endonav.scene.graph import build_scene_graph
+        from endonav.scene.graph import build_scene_graph
         from endonav.viewpoint.select import ViewpointConfig, pose_at, prepare_viewpoints, target_viewpoint
 
         err = Console(stderr=True)
