@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from endonav.scene.buckets import AXES, DIRECTIONS
+from endonav.scene.buckets import DIRECTIONS
 from endonav.scene.ellipsoid import Ellipsoid
 from endonav.scene.frames import AXIS_NAMES, CavityFrame
 
@@ -96,5 +96,3 @@ def span(frame: CavityFrame, ellipsoid: Ellipsoid) -> tuple[float, float]:
     lo, hi = sorted(float(v) for v in ends)
     return lo, hi
 
-
-assert tuple(AXES) == AXIS_NAMES
