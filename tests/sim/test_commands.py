@@ -35,6 +35,7 @@ def test_execute_command_user_errors(tmp_path, capsys):
         (["execute", str(bad), "--out", str(tmp_path), "--rate", "0"], "--rate"),
         (["execute", str(bad), "--out", str(tmp_path), "--frames", "--fps", "0"], "--frames"),
         (["execute", str(bad), "--out", str(tmp_path), "--base", str(tmp_path / "nobase.json")], ""),
+        (["execute", str(bad), "--out", str(tmp_path), "--patient", "sideways"], "--patient"),
     ]:
         rc = main(argv)
         err = capsys.readouterr().err

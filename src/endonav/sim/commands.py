@@ -68,6 +68,8 @@ def register(app: typer.Typer) -> None:
             raise EndoNavError(f"--fps {fps} must be positive (or 0 for no camera)")
         if frames and fps == 0:
             raise EndoNavError("--frames needs a camera frame rate (--fps > 0)")
+        if patient not in ("supine", "upright"):
+            raise EndoNavError(f"--patient {patient!r} is not 'supine' or 'upright'")
         if margin < 0:
             raise EndoNavError(f"--margin {margin} must not be negative")
         passes = load_plan(plan)  # fail early on a bad plan, before loading the head
