@@ -16,8 +16,9 @@ Conventions
   inspection targets (air outside the face, sinuses, palate) are left out,
   except the nostril, which is the entry.
 * Location: when the cavity centre lies *inside* a structure's voxels (the
-  nasal cavity itself, or a meatus the centre falls in), the closest point of
-  the structure to the centre is the centre itself, so its location is 0 on
+  nasal cavity itself; on the phantom also the inferior turbinate, which the
+  centroid of the C-shaped airway falls in), the closest point of the
+  structure to the centre is the centre itself, so its location is 0 on
   every axis; otherwise it is the nearest surface vertex, as in the paper.
 * A side whose nasal cavity is not labelled has no frame and no nodes; a
   structure that is not labelled has no node. An anatomy lacking structures
