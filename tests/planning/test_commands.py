@@ -40,3 +40,14 @@ def test_plan_to_a_tip_goal_as_json(capsys, tmp_path):
 def test_unreachable_goal_is_a_user_error(capsys):
     assert main(["plan", "--goal=0,-40,10", "--head", "demo", "--side", "left"]) == 2  # inside the septum
     assert "clearance" in _err(capsys)
+
+
+@pytest.mark.slow
+def test_plan_a_spoken_command_end_to_end(capsys):
+    # Command → interpreter → scene-graph objective → viewpoint stage → planner.
+    assert main(["plan", "inspect the left middle turbinate", "--head", "demo", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["side"] == "left" and d["plan"]["safety"]["ok"]
+    assert d["objectives"][0]["structure"] == "middle_turbinate"
+    vp = d["viewpoints"][0]["pose"]
+    assert np.allclose(d["plan"]["trajectory"]["poses"][-1]["position_mm"], vp["position_mm"])

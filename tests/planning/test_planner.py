@@ -89,3 +89,18 @@ def test_a_plan_failing_the_safety_check_is_never_returned(tube, scope0, goal, m
     with pytest.raises(UnsafePlanError) as err:
         plan_to_pose(tube, "left", ent.inside, goal, scope0)
     assert not err.value.report.ok and "safety check" in str(err.value)
+
+
+def test_sides_are_treated_alike_on_a_mirrored_head(tube, scope0, goal):
+    mirror = tube.mirrored()
+    ent = entry_axis(tube, "left", scope0, D_MIN)
+    flip = np.array([-1.0, 1.0, 1.0])
+    from endonav.endoscope.scope import ScopePose
+
+    m_start = ScopePose(ent.inside.position_mm * flip, ent.inside.shaft_axis * flip, ent.inside.roll_up * flip)
+    m_goal = ScopePose(goal.position_mm * flip, goal.shaft_axis * flip, goal.roll_up * flip)
+    a = plan_to_pose(tube, "left", ent.inside, goal, scope0)
+    b = plan_to_pose(mirror, "right", m_start, m_goal, scope0)
+    assert a.safety.ok and b.safety.ok
+    assert b.extra["astar"]["cost_mm"] == pytest.approx(a.extra["astar"]["cost_mm"], abs=1e-9)
+    assert b.smoothed_length_mm == pytest.approx(a.smoothed_length_mm, rel=0.02)
