@@ -4,7 +4,7 @@ import pytest
 from endonav.endoscope.scope import Endoscope
 from endonav.errors import EndoNavError
 from endonav.planning.pass_plan import entry_axis, plan_pass
-from endonav.planning.planner import PlannerConfig, plan_to_pose
+from endonav.planning.planner import plan_to_pose
 from endonav.planning.safety import UnsafePlanError
 from endonav.planning.targets import look_at_goal
 

@@ -3,14 +3,22 @@
 Stages (each timed; see :class:`Plan`):
 
 1. free space — the navigation graph of the side (cached per anatomy);
-2. A* — tip path between the projected start and goal;
+2. A* — tip path between the projected start and goal. A rigid scope can
+   only put its tip where a straight shaft through the nostril reaches, so
+   the nodes on the path are tested with the orientation proposals (lazily,
+   results cached on the graph); a path through an unreachable node blocks
+   it and its neighbourhood is tested, and A* runs again;
 3. smoothing — shortcuts under the same clearance, never longer;
-4. resampling — waypoints every ``waypoint_spacing_mm``;
-5. proposals — nostril-pivot shaft orientations at every waypoint
-   (:mod:`endonav.viewpoint.orientations`, one batch);
-6. DP — global orientation selection against a slerped baseline of view
-   directions, first pose = start, last pose = goal;
-7. safety — the independent check (:mod:`endonav.planning.safety`); a plan
+4. resampling and proposals — waypoints every ``waypoint_spacing_mm`` and
+   the nostril-pivot shaft orientations at each
+   (:mod:`endonav.viewpoint.orientations`, one batch); a shortcut that
+   crosses a region no straight shaft reaches is split at an A* vertex;
+5. DP — global orientation selection against a slerped baseline of view
+   directions, first pose = start, last pose = goal. Transitions whose
+   interpolated shaft would lose clearance are forbidden and the programme
+   re-solved; where none survives, a waypoint is inserted there and its
+   neighbours get denser proposals;
+6. safety — the independent check (:mod:`endonav.planning.safety`); a plan
    that fails it is never returned.
 """
 
