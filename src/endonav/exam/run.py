@@ -66,6 +66,9 @@ class ExamConfig:
         A viewpoint must see at least this fraction of its target; lower than
         the viewpoint stage's default, since an examination goes on with the
         best view there is rather than stopping.
+    extra_views : int
+        Next-best views added after each structure viewpoint (0: the
+        paper's single viewpoint per objective).
     """
 
     sample_spacing_mm: float = 1.0
@@ -75,6 +78,7 @@ class ExamConfig:
     upper_bound_proposals: int = 12
     save_frames: int = 6
     min_visible_fraction: float = 0.15
+    extra_views: int = 2
 
 
 def side_keys(side: str, structures=REPORTED) -> list[str]:
@@ -192,6 +196,7 @@ class Examination:
 
         t0 = time.perf_counter()
         objectives, viewpoints, names = [], [], []
+        extra_poses = []  # (index of the viewpoint they follow, pose, name)
         vp_config = ViewpointConfig(min_visible_fraction=self.config.min_visible_fraction)
         current = home_pose(self.anatomy, side, self.scope, vp_config)
         for cmd in exam_pass.commands:
@@ -202,12 +207,37 @@ class Examination:
                                           intrinsics=self.intrinsics)
                     objectives.append(obj)
                     viewpoints.append(vp)
-                    names.append(cmd if len(objs) == 1 else f"{cmd} [{obj.describe()}]")
+                    name = cmd if len(objs) == 1 else f"{cmd} [{obj.describe()}]"
+                    names.append(name)
                     current = vp.pose
+                    for j, pose in enumerate(self.extra_views(side, obj, vp.pose), start=2):
+                        extra_poses.append((len(viewpoints) - 1, pose, f"{name} (view {j})"))
             except EndoNavError as exc:
                 raise EndoNavError(f"pass {exam_pass.name!r} ({side}): command {cmd!r}: {exc}") from None
-        plan = plan_pass(self.anatomy, side, [v.pose for v in viewpoints], self.scope, names=names)
+        poses, pose_names = [], []
+        for i, (v, n) in enumerate(zip(viewpoints, names)):
+            poses.append(v.pose)
+            pose_names.append(n)
+            for owner, pose, extra_name in extra_poses:
+                if owner == i:
+                    poses.append(pose)
+                    pose_names.append(extra_name)
+        plan = plan_pass(self.anatomy, side, poses, self.scope, names=pose_names)
         return objectives, viewpoints, plan, time.perf_counter() - t0
+
+    def extra_views(self, side: str, objective, first):
+        """Next-best views that complete the inspection of a structure (see :mod:`endonav.exam.inspection`)."""
+        if objective.kind != "structure" or self.config.extra_views <= 0:
+            return []
+        from endonav.anatomy.ontology import structure_key
+        from endonav.exam.inspection import extra_views
+        from endonav.viewpoint.scoring import target_surface
+
+        node = self.scene.structure(objective.structure, side)
+        target = target_surface(self.anatomy, structure_key(objective.structure, side), node.facing_vector)
+        up = -self.scene.cavity(side).axis("RF")
+        return extra_views(self.anatomy, side, target, first, self.scope, self.caster, self.intrinsics,
+                           n_extra=self.config.extra_views, up=up)
 
     def run_pass(self, side: str, k: int, exam_pass, coverage: CoverageMap, q_start):
         """Plan, execute and observe pass ``k`` (1-based); returns (pass record, last joint state)."""
