@@ -1,0 +1,64 @@
+"""Scoring terms against the one-pose reference code (observe_samples, ScopePose frames, CameraIntrinsics)."""
+
+import numpy as np
+import pytest
+from conftest import phantom_head
+
+from endonav.camera.rays import caster_for
+from endonav.endoscope.calibration import CameraIntrinsics
+from endonav.endoscope.scope import Endoscope
+from endonav.evaluation.visibility import observe_samples
+from endonav.planning.freespace import free_space
+from endonav.scene.graph import build_scene_graph
+from endonav.viewpoint.scoring import score_candidates, target_surface, visible_fractions
+from endonav.viewpoint.select import candidates_at
+
+K = CameraIntrinsics.default()
+
+
+@pytest.fixture(scope="module")
+def setup():
+    anatomy = phantom_head(0)
+    scene = build_scene_graph(anatomy)
+    fs = free_space(anatomy, "left", 2.5)
+    target = target_surface(anatomy, "middle_turbinate_left", scene.structure("middle_turbinate", "left").facing_vector)
+    # Tip positions 8-20 mm in front of the middle turbinate (many see part of it, some none).
+    g = scene.structure("middle_turbinate", "left").facing_vector
+    d = np.linalg.norm(fs.nodes_mm - target.points_mm.mean(0), axis=1)
+    near = np.flatnonzero((d > 8) & (d < 20) & ((fs.nodes_mm - target.points_mm.mean(0)) @ g > 0))[::37][:40]
+    return anatomy, scene, fs, near, target
+
+
+@pytest.mark.parametrize("optics", [0.0, 30.0])
+def test_candidate_frames_match_scope_poses(setup, optics):
+    anatomy, scene, fs, near, _ = setup
+    c = candidates_at(anatomy, fs, near, Endoscope(optics_deg=optics), 16, scene.cavity("left").direction("roof"))
+    assert len(c) > 0
+    R = c.world_R_cameras
+    for i in range(0, len(c), max(1, len(c) // 15)):
+        T = c.pose(i).world_T_camera
+        assert np.allclose(R[i], T[:3, :3], atol=1e-12)
+        assert np.allclose(c.forward[i], c.pose(i).forward) and np.allclose(c.up[i], c.pose(i).up)
+    assert np.allclose(np.matmul(R.transpose(0, 2, 1), R), np.eye(3), atol=1e-12)
+
+
+def test_batched_visibility_equals_observe_samples(setup):
+    anatomy, scene, fs, near, target = setup
+    c = candidates_at(anatomy, fs, near, Endoscope(), 8, scene.cavity("left").direction("roof"))
+    caster = caster_for(anatomy)
+    vis, framing = visible_fractions(caster, c.positions_mm, c.world_R_cameras, target, K)
+    sc = score_candidates(c.positions_mm, c.world_R_cameras, target, K)
+    assert np.all(sc.in_view >= vis - 1e-12)  # occlusion only removes samples
+    for i in range(len(c)):
+        obs = observe_samples(caster, target.points_mm, target.normals, c.pose(i).world_T_camera, K)
+        assert vis[i] == pytest.approx(obs.observed.mean(), abs=1e-12)
+    assert np.all((framing >= 0) & (framing <= 1))
+    assert vis.max() > 0.05  # some of these mid-cavity poses do see the middle turbinate
+
+
+def test_align_term_is_forward_against_facing(setup):
+    anatomy, scene, fs, near, target = setup
+    c = candidates_at(anatomy, fs, near, Endoscope(), 8, scene.cavity("left").direction("roof"))
+    sc = score_candidates(c.positions_mm, c.world_R_cameras, target, K)
+    assert np.allclose(sc.s_align, c.forward @ -target.facing)
+    assert np.allclose(sc.score, 0.5 * sc.s_align + 0.5 * sc.s_framing)
