@@ -191,6 +191,19 @@ def main() -> None:
     mc = statistics.mean(r[3] for r in rows)
     print(f"\nmean per pass: wall {mw:.3f} s, CPU {mc:.3f} s (target ≤ 1 s; paper 17 / 14 / 23 s)")
 
+    # Orientation proposals alone: one batch for 100 waypoints along a pass (what the planner does per leg).
+    from endonav.viewpoint.orientations import shaft_proposals_batch
+
+    wps = rows and np.concatenate([leg.waypoints_mm for leg in pp.legs])[:100]
+    for n_max in (32, 64):
+        ts = []
+        for _ in range(3):
+            c0 = time.process_time()
+            props = shaft_proposals_batch(anatomy, "right", wps, scope, d_min, n_max)
+            ts.append(time.process_time() - c0)
+        print(f"orientation proposals, {len(wps)} waypoints, n_max {n_max}: {1000 * min(ts):.0f} ms CPU "
+              f"({1000 * min(ts) / len(wps):.2f} ms per waypoint, {np.mean([len(p) for p in props]):.1f} proposals each)")
+
     if args.no_ompl:
         return
     from ompl import util as ou
