@@ -57,6 +57,11 @@ def test_pass_plan_enters_and_exits_on_the_nostril_axis(tube, scope0, goal):
     assert np.allclose(t[vi[0]].position_mm, goal.position_mm) and np.allclose(t[vi[1]].position_mm, g2.position_mm)
     assert pp.safety.ok
     assert_trajectory_safe(tube, "left", t.poses, scope0.radius_mm, D_MIN)
+    import json
+
+    d = json.loads(json.dumps(pp.to_json()))  # every value a person can inspect
+    assert d["objectives"] == ["a", "b"] and d["safety"]["ok"] and len(d["legs"]) == 3
+    assert len(d["trajectory"]["poses"]) == len(t)
 
 
 def test_unreachable_goal_is_a_clear_error(tube, scope0):
