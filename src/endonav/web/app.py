@@ -1,0 +1,549 @@
+"""The interactive viewer: one page to talk to the scope and watch it move.
+
+:class:`ViewerApp` holds one head (anatomy + scene graph), the state of the
+simulated examination (side, scope, current pose, robot joints, last plan,
+coverage per side) and a viser server showing it: the labelled airway wall
+with per-structure toggles, the scope (shaft + camera frame), the planned
+path, the live endoscope image, and the controls (command box, Submit /
+Execute, side, 0°/30° scope, protocol pass, coverage heatmap, WAV upload).
+
+Every action is a job on one :class:`~endonav.web.session.JobRunner`, so one
+command runs at a time whichever tab sent it; GUI elements are server-wide,
+so every tab sees the same objective, path, pose, image and progress.
+
+Planning a command moves nothing: it interprets the words, picks the target
+viewpoint from the *current* pose and plans a path there (``plan_to_pose``).
+Executing runs the plan on the simulated robot (IK → timing → monitored
+execution) and then streams the executed tip frames to the page at
+``stream_hz`` (simulated time × ``playback_speed``), rendering the endoscope
+view of each streamed frame.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import threading
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from endonav.endoscope.scope import Endoscope, ScopePose
+from endonav.errors import EndoNavError
+from endonav.web import scene3d
+from endonav.web.session import JobContext, JobRunner, JobStatus
+
+OPTICS = {"0°": 0.0, "30°": 30.0}
+
+#: Fraction of the target a chosen view must see (the examination's value, see ``ExamConfig``).
+MIN_VISIBLE_FRACTION = 0.15
+
+
+# ------------------------------------------------------------------ page text
+def _vec(v, digits: int = 1) -> str:
+    return "(" + ", ".join(f"{x:.{digits}f}" for x in np.asarray(v, float)) + ")"
+
+
+def objective_markdown(objectives) -> str:
+    """The interpreted objectives, one-line descriptions plus their JSON."""
+    lines = [f"**Objective**: {o.describe()}" for o in objectives]
+    body = json.dumps([o.to_json() for o in objectives] if len(objectives) > 1 else objectives[0].to_json())
+    return "\n\n".join(lines) + f"\n\n```json\n{body}\n```"
+
+
+def rejection_markdown(message: str) -> str:
+    return f"**Rejected**: {message}"
+
+
+def viewpoint_markdown(viewpoints) -> str:
+    """Target viewpoints: tip position, view direction, visible fraction."""
+    out = []
+    for i, vp in enumerate(viewpoints, 1):
+        p = vp.pose
+        out.append(f"**Viewpoint {i}**: tip {_vec(p.position_mm)} mm, forward {_vec(p.forward, 2)}, "
+                   f"sees {100 * vp.visible_fraction:.0f}% of the target (score {vp.score:.2f})")
+    return "\n\n".join(out)
+
+
+def path_markdown(n_poses: int, length_mm: float, safety) -> str:
+    """Planned path: pose count, tip path length and its safety margins."""
+    s = safety.to_json() if hasattr(safety, "to_json") else dict(safety or {})
+    ok = "safe" if s.get("ok", True) else "NOT SAFE"
+    tip = s.get("min_tip_clearance_mm")
+    shaft = s.get("min_shaft_clearance_mm")
+    extra = ""
+    if tip is not None and shaft is not None:
+        extra = f", min clearance tip {tip:.2f} mm / shaft {shaft:.2f} mm"
+    return f"**Path**: {n_poses} poses, {length_mm:.1f} mm, {ok}{extra}"
+
+
+def pose_markdown(pose: ScopePose, frame: int, t_s: float | None = None) -> str:
+    """The scope's pose as the page shows it (with the frame counter of the endoscope image)."""
+    when = "" if t_s is None else f" · t {t_s:.2f} s"
+    return (f"**Scope pose** (frame {frame}{when}): tip {_vec(pose.position_mm)} mm, "
+            f"shaft {_vec(pose.shaft_axis, 2)}, forward {_vec(pose.forward, 2)}, {pose.optics_deg:.0f}° optics")
+
+
+def status_markdown(status: JobStatus) -> str:
+    head = f"**Running**: {status.running}" if status.running else "**Idle**"
+    lines = [head, status.message]
+    if status.queued:
+        lines.append("waiting: " + ", ".join(status.queued))
+    if status.error:
+        lines.append(f"**Error**: {status.error}")
+    return "\n\n".join(lines)
+
+
+@dataclass
+class ExamState:
+    """What the simulated examination is doing now (mutated only by the job worker).
+
+    Attributes
+    ----------
+    side : str
+    optics_deg : float
+    pose : ScopePose
+        Where the scope is.
+    q : ndarray or None
+        Robot joints at ``pose`` (``None`` before the first execution: IK starts cold).
+    command : str
+        The command the current plan answers.
+    planned : list of ScopePose
+        Poses of the planned but not yet executed move (empty if none).
+    frame : int
+        Endoscope images rendered so far (the page's frame counter).
+    """
+
+    side: str
+    optics_deg: float
+    pose: ScopePose
+    q: np.ndarray | None = None
+    command: str = ""
+    planned: list = field(default_factory=list)
+    frame: int = 0
+
+    def to_json(self) -> dict:
+        return {"side": self.side, "optics_deg": self.optics_deg, "pose": self.pose.to_json(),
+                "command": self.command, "planned_poses": len(self.planned), "frame": self.frame,
+                "robot_joints": None if self.q is None else [float(x) for x in self.q]}
+
+
+class ViewerApp:
+    """The web viewer of one head.
+
+    Parameters
+    ----------
+    anatomy : Anatomy
+    head : str
+        How the head was named (shown on the page).
+    host, port : str, int
+        Where to serve (loopback by default; viser moves to the next port if busy).
+    playback_speed : float
+        Executed motion is streamed at this multiple of simulated time.
+    stream_hz : float
+        Pose/image updates per second of wall time while executing.
+    verbose : bool
+        Let viser print its banner.
+    """
+
+    def __init__(self, anatomy, head: str = "demo", host: str = "127.0.0.1", port: int = 8080,
+                 playback_speed: float = 1.0, stream_hz: float = 12.0, verbose: bool = False):
+        import viser
+
+        from endonav.scene.graph import build_scene_graph
+
+        if playback_speed <= 0 or stream_hz <= 0:
+            raise EndoNavError("playback speed and stream rate must be positive")
+        self.anatomy = anatomy
+        self.head = head
+        self.playback_speed = float(playback_speed)
+        self.stream_hz = float(stream_hz)
+        self.sides = [s for s in ("left", "right") if s in anatomy.nostrils]
+        if not self.sides:
+            raise EndoNavError("this head has no nostril to enter through; expected a head with nostrils")
+        self.scene_graph = build_scene_graph(anatomy)
+        self._homes: dict = {}
+        self._robots: dict[float, Future] = {}
+        self._exams: dict = {}
+        self._coverage: dict = {}
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="endonav-web-robot")
+        self._view_lock = threading.Lock()
+        self.state = ExamState(self.sides[0], 0.0, self.home(self.sides[0], 0.0))
+
+        self.server = viser.ViserServer(host=host, port=port, label="EndoNav", verbose=verbose)
+        self.server.scene.set_up_direction("+z")
+        # GUI first: a new tab receives messages in order, so the controls show before the meshes arrive
+        self._build_gui()
+        self._build_scene()
+        self._build_structure_toggles()
+        self.runner = JobRunner(on_status=self._show_status)
+        self._show_pose(self.state.pose)
+        self._robot(self.state.optics_deg)  # place the robot base in the background
+
+    # ----------------------------------------------------------- lifecycle
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}/"
+
+    def stop(self) -> None:
+        self.runner.stop()
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        self.server.stop()
+
+    def serve_forever(self) -> None:
+        """Block until interrupted (Ctrl-C)."""
+        try:
+            while True:
+                time.sleep(1.0)
+        finally:
+            self.stop()
+
+    # ----------------------------------------------------------- models
+    @property
+    def scope(self) -> Endoscope:
+        return Endoscope(optics_deg=self.state.optics_deg)
+
+    def home(self, side: str, optics_deg: float) -> ScopePose:
+        """Start pose of a side (just inside the nostril), cached."""
+        from endonav.viewpoint.select import ViewpointConfig, home_pose
+
+        key = (side, optics_deg)
+        if key not in self._homes:
+            self._homes[key] = home_pose(self.anatomy, side, Endoscope(optics_deg=optics_deg), ViewpointConfig())
+        return self._homes[key]
+
+    def _robot(self, optics_deg: float) -> Future:
+        """The robot with its base placed for this scope (computed once, in the background)."""
+        if optics_deg not in self._robots:
+            def place():
+                from endonav.robot.model import load_robot
+                from endonav.robot.placement import place_base
+
+                setup, _ = place_base(load_robot(endoscope=Endoscope(optics_deg=optics_deg)), self.anatomy,
+                                      sides=tuple(self.sides))
+                return setup
+            self._robots[optics_deg] = self._pool.submit(place)
+        return self._robots[optics_deg]
+
+    def _exam(self, optics_deg: float):
+        from endonav.exam.run import Examination
+
+        if optics_deg not in self._exams:
+            out = Path(tempfile.mkdtemp(prefix="endonav-web-exam-"))
+            self._exams[optics_deg] = Examination(self.anatomy, self.head, out, tuple(self.sides),
+                                                  scope=Endoscope(optics_deg=optics_deg))
+        return self._exams[optics_deg]
+
+    def coverage(self, side: str):
+        """The coverage map accumulated on one side (created on first use)."""
+        if side not in self._coverage:
+            from endonav.evaluation.coverage import CoverageMap
+            from endonav.evaluation.samples import wall_samples
+            from endonav.exam.run import side_keys
+
+            keys = [k for k in side_keys(side) if k in self.anatomy.wall.keys]
+            self._coverage[side] = CoverageMap(wall_samples(self.anatomy.wall, keys, 1.0, seed=0))
+        return self._coverage[side]
+
+    # ----------------------------------------------------------- drawing
+    def _build_scene(self) -> None:
+        scene = self.server.scene
+        wall = self.anatomy.wall
+        self.wall_handles = scene3d.add_wall(scene, wall)
+        lo, hi = wall.mesh.bounds
+        center = 0.5 * (lo + hi)
+        cam = self.server.initial_camera
+        cam.near, cam.far, cam.fov = 1.0, 5000.0, np.deg2rad(50.0)
+        cam.look_at = center
+        cam.position = center + np.array([-150.0, 70.0, 60.0])  # from the patient's left, in front
+        cam.up = (0.0, 0.0, 1.0)
+        scene.add_light_ambient("/light/ambient", intensity=0.6)
+        self.scope_drawing = scene3d.add_scope(scene, "/scope", self.state.pose, scene3d.SCOPE_RGB,
+                                               self.scope.diameter_mm)
+        self.goal_drawing = scene3d.add_scope(scene, "/plan/goal", self.state.pose, scene3d.GOAL_RGB, 2.0)
+        self.goal_drawing.visible = False
+        self.path_handle = None
+        self.coverage_handle = None
+
+    def _draw_path(self, poses: list[ScopePose]) -> None:
+        p_tip_mm = np.array([p.position_mm for p in poses])
+        if len(p_tip_mm) < 2:
+            p_tip_mm = np.vstack([p_tip_mm, p_tip_mm])
+        self.path_handle = self.server.scene.add_line_segments(
+            "/plan/path", scene3d.polyline_segments(p_tip_mm).astype(np.float32), scene3d.PATH_RGB,
+            thickness=1.0, thickness_units="world")
+        self.goal_drawing.move(poses[-1])
+        self.goal_drawing.visible = True
+
+    def _clear_path(self) -> None:
+        if self.path_handle is not None:
+            self.path_handle.remove()
+            self.path_handle = None
+        self.goal_drawing.visible = False
+
+    def _show_pose(self, pose: ScopePose, t_s: float | None = None) -> None:
+        """Move the scope drawing, render its endoscope view and update the pose text."""
+        from endonav.camera.render import render_view
+
+        with self._view_lock:
+            image = render_view(self.anatomy, pose).color
+            self.state.frame += 1
+            self.scope_drawing.move(pose)
+            self.gui_image.image = image
+            self.gui_pose.content = pose_markdown(pose, self.state.frame, t_s)
+
+    def _draw_coverage(self) -> None:
+        if not self.gui_coverage.value:
+            if self.coverage_handle is not None:
+                self.coverage_handle.visible = False
+            return
+        cov = self.coverage(self.state.side)
+        colors = scene3d.heat_colors(cov.weight, cov.observed)
+        self.coverage_handle = self.server.scene.add_point_cloud(
+            "/coverage", cov.samples.points_mm.astype(np.float32), colors, point_size=0.9)
+        pct = ", ".join(f"{k.replace('_' + self.state.side, '')} {v:.0f}%" for k, v in cov.coverage().items())
+        self.gui_coverage_text.content = f"**Coverage ({self.state.side}, {cov.n_views} views)**: {pct}"
+
+    # ----------------------------------------------------------- GUI
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        gui.configure_theme(control_width="large")
+        gui.add_markdown(f"**EndoNav** · head `{self.head}`")
+        self.gui_image = gui.add_image(np.zeros((256, 256, 3), np.uint8), label="Endoscope view",
+                                       format="jpeg", jpeg_quality=85)
+        self.gui_pose = gui.add_markdown("")
+        with gui.add_folder("Command"):
+            self.gui_side = gui.add_dropdown("Side", tuple(self.sides), initial_value=self.state.side)
+            self.gui_optics = gui.add_dropdown("Scope", tuple(OPTICS), initial_value="0°")
+            self.gui_command = gui.add_text("Command", initial_value="", hint="e.g. inspect the left middle turbinate")
+            self.gui_submit = gui.add_button("Submit", icon=None)
+            self.gui_execute = gui.add_button("Execute", disabled=True)
+            self.gui_upload = gui.add_upload_button("Upload WAV", mime_type="audio/wav,audio/x-wav,.wav",
+                                                    hint="a spoken command, transcribed offline")
+            self.gui_result = gui.add_markdown("Type a command and press Submit.")
+            self.gui_viewpoint = gui.add_markdown("")
+            self.gui_path = gui.add_markdown("")
+        with gui.add_folder("Protocol"):
+            from endonav.exam.protocol import load_protocol
+
+            self.protocol = load_protocol()
+            names = tuple(p.name for p in self.protocol.passes)
+            self.gui_pass = gui.add_dropdown("Pass", names, initial_value=names[0])
+            self.gui_run_pass = gui.add_button("Run protocol pass")
+        with gui.add_folder("Progress"):
+            self.gui_status = gui.add_markdown("**Idle**")
+            self.gui_progress = gui.add_progress_bar(0.0, animated=False)
+        with gui.add_folder("Display"):
+            self.gui_coverage = gui.add_checkbox("Coverage heatmap", initial_value=False)
+            self.gui_coverage_text = gui.add_markdown("")
+            self.gui_opacity = gui.add_slider("Wall opacity", min=0.1, max=1.0, step=0.05, initial_value=0.55)
+            self.gui_structures_folder = gui.add_folder("Structures", expand_by_default=False)
+
+        self.gui_submit.on_click(lambda _e: self.submit_command(self.gui_command.value))
+        self.gui_execute.on_click(lambda _e: self.execute())
+        self.gui_run_pass.on_click(lambda _e: self.run_protocol_pass(self.gui_pass.value))
+        self.gui_side.on_update(lambda _e: self._submit("change side", self._change_scope_job))
+        self.gui_optics.on_update(lambda _e: self._submit("change scope", self._change_scope_job))
+        self.gui_coverage.on_update(lambda _e: self._draw_coverage())
+        self.gui_opacity.on_update(lambda _e: self._set_opacity(float(self.gui_opacity.value)))
+        self.gui_upload.on_upload(lambda _e: self.submit_wav(self.gui_upload.value.name,
+                                                             self.gui_upload.value.content))
+
+    def _build_structure_toggles(self) -> None:
+        """One checkbox per drawn structure (after the scene: it needs the mesh handles)."""
+        self.gui_structures = {}
+        with self.gui_structures_folder:
+            for key, handle in self.wall_handles.items():
+                cb = self.server.gui.add_checkbox(key.replace("_", " "), initial_value=handle.visible)
+                cb.on_update(lambda _e, h=handle, c=cb: setattr(h, "visible", c.value))
+                self.gui_structures[key] = cb
+
+    def _set_opacity(self, opacity: float) -> None:
+        for handle in self.wall_handles.values():
+            handle.opacity = opacity
+
+    def _show_status(self, status: JobStatus) -> None:
+        self.gui_status.content = status_markdown(status)
+        self.gui_progress.value = 100.0 * status.fraction
+        busy = status.running is not None
+        for b in (self.gui_submit, self.gui_run_pass):
+            b.disabled = busy
+        self.gui_execute.disabled = busy or not self.state.planned
+
+    # ----------------------------------------------------------- actions
+    def _submit(self, name: str, job) -> threading.Event | None:
+        done = self.runner.submit(name, job)
+        if done is None:
+            self.gui_status.content = status_markdown(self.runner.status) + \
+                f"\n\n**Busy**: {name!r} was not queued; wait for the running command"
+        return done
+
+    def submit_command(self, text: str) -> threading.Event | None:
+        """Interpret and plan a typed command (a job); returns its done-event."""
+        return self._submit(f"plan {text.strip()!r}", lambda ctx: self._plan_job(ctx, text))
+
+    def execute(self) -> threading.Event | None:
+        """Execute the planned move in simulation (a job)."""
+        return self._submit("execute", self._execute_job)
+
+    def run_protocol_pass(self, pass_name: str) -> threading.Event | None:
+        """Plan and execute one pass of the structured examination on the current side (a job)."""
+        return self._submit(f"protocol pass {pass_name!r}", lambda ctx: self._protocol_job(ctx, pass_name))
+
+    def submit_wav(self, name: str, content: bytes) -> threading.Event | None:
+        """Transcribe an uploaded WAV with the offline recognizer, then plan the command heard (a job)."""
+        return self._submit(f"transcribe {name!r}", lambda ctx: self._speech_job(ctx, name, content))
+
+    # ----------------------------------------------------------- jobs (worker thread)
+    def _plan_job(self, ctx: JobContext, text: str) -> None:
+        from endonav.command.interpret import interpret
+        from endonav.planning.planner import plan_to_pose
+        from endonav.viewpoint.select import ViewpointConfig, target_viewpoint
+
+        st, scope = self.state, self.scope
+        # like the examination, go for the best view there is rather than refuse a poor one
+        config = ViewpointConfig(min_visible_fraction=MIN_VISIBLE_FRACTION)
+        st.planned, st.command = [], text
+        self._clear_path()
+        self.gui_viewpoint.content = self.gui_path.content = ""
+        ctx.progress("interpreting", 0.05)
+        try:
+            objectives = interpret(text, self.scene_graph, side=st.side)
+        except EndoNavError as exc:
+            self.gui_result.content = rejection_markdown(str(exc))
+            raise
+        self.gui_result.content = objective_markdown(objectives)
+        viewpoints, poses, current = [], [st.pose], st.pose
+        length_mm, safety = 0.0, None
+        for i, obj in enumerate(objectives):
+            ctx.progress(f"choosing the viewpoint for '{obj.describe()}'", 0.1 + 0.8 * i / len(objectives))
+            vp = target_viewpoint(self.anatomy, self.scene_graph, obj, scope, current, config)
+            viewpoints.append(vp)
+            self.gui_viewpoint.content = viewpoint_markdown(viewpoints)
+            ctx.progress(f"planning the path to viewpoint {i + 1}", 0.1 + 0.8 * (i + 0.6) / len(objectives))
+            plan = plan_to_pose(self.anatomy, st.side, current, vp.pose, scope)
+            poses.extend(plan.poses[1:])
+            length_mm += plan.path_length_mm
+            safety = plan.safety
+            current = vp.pose
+        st.planned = poses
+        self.gui_path.content = path_markdown(len(poses), length_mm, safety)
+        self._draw_path(poses)
+        ctx.progress(f"planned {len(poses)} poses; press Execute", 1.0)
+
+    def _execute_job(self, ctx: JobContext) -> None:
+        st = self.state
+        if not st.planned:
+            raise EndoNavError("nothing planned to execute; type a command and press Submit first")
+        poses, st.planned = st.planned, []
+        result = self._run(ctx, poses, st.command or "command")
+        st.pose = ScopePose.from_matrix(result.log.world_T_tip_mm[-1], st.optics_deg)
+        st.q = result.log.q[-1]
+        if not result.completed:
+            raise EndoNavError(f"stopped by the safety monitor: {result.log.stop.message()}")
+
+    def _run(self, ctx: JobContext, poses: list[ScopePose], name: str):
+        """Execute poses on the robot, stream the motion, accumulate coverage; returns the PassResult."""
+        from endonav.camera.rays import caster_for
+        from endonav.endoscope.calibration import CameraIntrinsics
+        from endonav.exam.run import camera_frames
+        from endonav.sim.run import run_pass
+
+        st = self.state
+        ctx.progress("waiting for the robot base placement", 0.02)
+        setup = self._robot(st.optics_deg).result()
+        ctx.progress(f"solving IK and timing {len(poses)} poses", 0.05)
+        result = run_pass(setup, self.anatomy, poses, st.side, name=name, endoscope=self.scope, q_start=st.q)
+        self._stream(ctx, result.log)
+        ctx.progress("updating coverage", 0.97)
+        frames = camera_frames(result.log, 2.0)
+        self.coverage(st.side).add_views(caster_for(self.anatomy), frames, CameraIntrinsics.default())
+        self._draw_coverage()
+        self.goal_drawing.visible = False  # the scope is there now; the path stays until the next plan
+        return result
+
+    def _stream(self, ctx: JobContext, log) -> None:
+        """Play the executed tip frames back to the page at ``stream_hz`` (wall clock)."""
+        times = np.asarray(log.times, float)
+        duration = float(times[-1]) if len(times) else 0.0
+        t0 = time.monotonic()
+        while True:
+            t_sim = min((time.monotonic() - t0) * self.playback_speed, duration)
+            k = min(int(np.searchsorted(times, t_sim)), len(times) - 1)
+            self._show_pose(ScopePose.from_matrix(log.world_T_tip_mm[k], log.optics_deg), float(times[k]))
+            ctx.progress(f"executing: {t_sim:.1f} / {duration:.1f} s", 0.1 + 0.85 * t_sim / max(duration, 1e-9))
+            if t_sim >= duration:
+                return
+            # sleep off the rest of the tick: frees the GIL for viser's event loop
+            t_next = t0 + (np.floor((time.monotonic() - t0) * self.stream_hz) + 1) / self.stream_hz
+            time.sleep(max(0.0, t_next - time.monotonic()))
+
+    def _protocol_job(self, ctx: JobContext, pass_name: str) -> None:
+        st = self.state
+        passes = {p.name: p for p in self.protocol.passes}
+        if pass_name not in passes:
+            raise EndoNavError(f"unknown protocol pass {pass_name!r}; expected one of {', '.join(passes)}")
+        exam_pass = passes[pass_name]
+        st.planned, st.command = [], pass_name
+        self._clear_path()
+        ctx.progress(f"planning pass {pass_name!r} ({len(exam_pass.commands)} commands)", 0.05)
+        objectives, viewpoints, plan, _ = self._exam(st.optics_deg).plan_pass(st.side, exam_pass)
+        self.gui_result.content = f"**Protocol pass** {pass_name!r}\n\n" + objective_markdown(objectives)
+        self.gui_viewpoint.content = viewpoint_markdown(viewpoints)
+        poses = list(plan.trajectory.poses)
+        self.gui_path.content = path_markdown(len(poses), plan.path_length_mm, plan.safety)
+        self._draw_path(poses)
+        # a pass enters from outside the nostril: start the robot cold there
+        st.q = None
+        result = self._run(ctx, poses, pass_name)
+        # the pass ends withdrawn; the next command starts from the nostril again
+        st.pose, st.q = self.home(st.side, st.optics_deg), None
+        self._show_pose(st.pose)
+        if not result.completed:
+            raise EndoNavError(f"pass {pass_name!r} stopped by the safety monitor: {result.log.stop.message()}")
+
+    def _change_scope_job(self, ctx: JobContext) -> None:
+        st = self.state
+        side, optics = self.gui_side.value, OPTICS[self.gui_optics.value]
+        if (side, optics) == (st.side, st.optics_deg):
+            return
+        ctx.progress(f"withdrawing to the {side} nostril with the {optics:.0f}° scope", 0.3)
+        st.side, st.optics_deg = side, optics
+        st.pose, st.q, st.planned = self.home(side, optics), None, []
+        self._clear_path()
+        self.gui_viewpoint.content = self.gui_path.content = ""
+        self._robot(optics)
+        self._show_pose(st.pose)
+        self._draw_coverage()
+
+    def _speech_job(self, ctx: JobContext, name: str, content: bytes) -> None:
+        from endonav.command.speech import transcribe
+
+        ctx.progress(f"transcribing {name}", 0.05)
+        with tempfile.TemporaryDirectory(prefix="endonav-web-wav-") as d:
+            path = Path(d) / "command.wav"
+            path.write_bytes(content)
+            transcript = transcribe(path)
+        if transcript.text is None:
+            self.gui_result.content = rejection_markdown(f"no command recognized in {name}")
+            raise EndoNavError(f"no command recognized in {name}")
+        self.gui_command.value = transcript.text
+        self._plan_job(ctx, transcript.text)
+
+
+def serve(head: str = "demo", host: str = "127.0.0.1", port: int = 8080, **kwargs) -> ViewerApp:
+    """Resolve a head and start its viewer (non-blocking); see :class:`ViewerApp`."""
+    from endonav.anatomy.head import resolve_head
+
+    return ViewerApp(resolve_head(head), head=head, host=host, port=port, **kwargs)
+
+
+__all__ = ["ViewerApp", "ExamState", "serve", "objective_markdown", "viewpoint_markdown", "path_markdown",
+           "pose_markdown", "rejection_markdown", "status_markdown", "OPTICS"]

@@ -1,0 +1,201 @@
+"""The page in a real browser: Debian's headless chromium driven by Playwright.
+
+Artifacts (screenshots) go to ``tests/artifacts/web/``; one is kept as
+``docs/web_viewer.png``.
+"""
+
+from __future__ import annotations
+
+import io
+import re
+import shutil
+import time
+from pathlib import Path
+from urllib.parse import urlparse
+from urllib.request import urlopen
+
+import numpy as np
+import pytest
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+ROOT = Path(__file__).resolve().parents[2]
+ARTIFACTS = ROOT / "tests" / "artifacts" / "web"
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin/chromium "
+                                                     "(apt-get install chromium); no browser is downloaded"),
+]
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        yield b
+        b.close()
+
+
+def open_page(browser, viewer, requests: list | None = None, size=(1280, 800)):
+    # software WebGL redraws the 3-D view continuously: small tabs keep the CPU for the server
+    page = browser.new_page(viewport={"width": size[0], "height": size[1]})
+    if requests is not None:
+        page.on("request", lambda r: requests.append(r.url))
+    page.goto(viewer.url)
+    page.get_by_text("Endoscope view").wait_for(timeout=30_000)
+    return page
+
+
+def command_input(page):
+    """The text input in the row labelled "Command" (viser labels are not bound to their inputs)."""
+    row = page.locator("div.mantine-Flex-root").filter(has=page.locator("label", has_text=re.compile(r"^Command$")))
+    return row.locator("input").first
+
+
+def button(page, name: str):
+    return page.get_by_role("button", name=name, exact=True)
+
+
+def endoscope_image(page) -> np.ndarray:
+    """Pixels of the endoscope view element as the browser shows it, float (H, W, 3)."""
+    from PIL import Image
+
+    img = page.locator("img[src^='blob:']").first
+    return np.asarray(Image.open(io.BytesIO(img.screenshot())).convert("RGB"), float)
+
+
+def wait_idle(page, timeout_ms: int = 60_000) -> None:
+    page.get_by_text("Idle", exact=True).wait_for(timeout=timeout_ms)
+
+
+def shot(page, name: str) -> Path:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    path = ARTIFACTS / f"{name}.png"
+    page.screenshot(path=str(path))
+    return path
+
+
+def test_command_plan_execute_and_rejection(browser, viewer):
+    requests: list[str] = []
+    page = open_page(browser, viewer, requests)
+    other_tab = open_page(browser, viewer, size=(480, 360))
+    page.wait_for_timeout(500)
+    before = endoscope_image(page)
+    shot(page, "0_opened")
+
+    # type a command: the objective, the viewpoint and the path appear
+    command_input(page).fill("inspect the left middle turbinate")
+    button(page, "Submit").click()
+    page.get_by_text(re.compile(r"Path: \d+ poses")).wait_for(timeout=60_000)
+    wait_idle(page)
+    objective = page.get_by_text(re.compile(r"^Objective: inspect the left middle turbinate$"))
+    assert objective.count() == 1
+    assert page.locator("pre, code").filter(has_text='"structure": "middle_turbinate"').count() >= 1
+    vp = viewer.state.planned[-1]
+    tip = "(" + ", ".join(f"{x:.1f}" for x in vp.position_mm) + ")"
+    assert page.get_by_text(re.compile(r"Viewpoint 1: tip " + re.escape(tip) + " mm")).count() == 1
+    path_text = page.get_by_text(re.compile(r"Path: \d+ poses")).inner_text()
+    assert f"{len(viewer.state.planned)} poses" in path_text and "safe" in path_text
+    assert viewer.path_handle is not None
+    # the other tab sees the same plan
+    other_tab.get_by_text(re.compile(r"^Objective: inspect the left middle turbinate$")).wait_for(timeout=10_000)
+    shot(page, "1_planned")
+
+    # execute: the scope moves to the viewpoint and the endoscope view changes
+    pose_before = page.get_by_text(re.compile(r"^Scope pose \(frame")).inner_text()
+    button(page, "Execute").click()
+    page.get_by_text(re.compile(r"execute: done")).wait_for(timeout=60_000)
+    page.wait_for_timeout(500)
+    pose_after = page.get_by_text(re.compile(r"^Scope pose \(frame")).inner_text()
+    assert pose_after != pose_before
+    frames = [int(re.search(r"frame (\d+)", t).group(1)) for t in (pose_before, pose_after)]
+    assert frames[1] > frames[0] + 3  # several images were streamed during the motion
+    tip_after = np.array([float(x) for x in re.search(r"tip \(([^)]*)\)", pose_after).group(1).split(",")])
+    assert np.linalg.norm(tip_after - vp.position_mm) < 1.0  # arrived at the chosen viewpoint
+    after = endoscope_image(page)
+    assert before.shape == after.shape
+    assert np.abs(after - before).mean() > 5.0, "the endoscope view did not change"
+    assert "execute: done" in other_tab.get_by_text(re.compile(r"execute: done")).inner_text()
+    other_tab.close()
+    executed = shot(page, "2_executed")
+    shutil.copy(executed, ROOT / "docs" / "web_viewer.png")
+
+    # a command the interpreter rejects shows its message
+    command_input(page).fill("inspect the left kidney")
+    button(page, "Submit").click()
+    rejected = page.get_by_text(re.compile(r"^Rejected: the kidney is outside the nasal cavity"))
+    rejected.wait_for(timeout=30_000)
+    assert "cannot be reached through the nostril" in rejected.inner_text()
+    shot(page, "3_rejected")
+
+    # offline: everything came from the server itself (no CDN fonts, no external assets)
+    hosts = {urlparse(u.removeprefix("blob:")).hostname for u in requests if not u.startswith("data:")}
+    assert hosts == {"127.0.0.1"}, hosts
+    page.close()
+
+
+def reload_over_the_wire(url: str) -> tuple[float, list[str]]:
+    """What a page reload asks of the server: the page itself, then the whole scene over the websocket.
+
+    Returns the seconds until viser's end-of-replay marker arrived and the
+    message types replayed (so a caller can check the full state came).
+    """
+    import msgspec
+    import viser
+    import zstandard
+    from websockets.sync.client import connect
+
+    t0 = time.perf_counter()
+    with urlopen(url, timeout=10) as r:
+        assert b"<html" in r.read()
+    types: list[str] = []
+    ws_url = url.replace("http://", "ws://")
+    with connect(ws_url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None, open_timeout=10) as ws:
+        while "ReplayDoneMessage" not in types:
+            frame = ws.recv(timeout=10)
+            n, c = int.from_bytes(frame[:8], "little"), int.from_bytes(frame[8:16], "little")
+            inner = zstandard.ZstdDecompressor().decompress(frame[16:16 + c], max_output_size=n)
+            types += [m.get("type") for m in msgspec.msgpack.decode(inner)["messages"]]
+    return time.perf_counter() - t0, types
+
+
+def test_server_stays_responsive_while_a_pass_executes(browser, viewer):
+    page = open_page(browser, viewer)
+    viewer.playback_speed = 1.0  # a longer execution to reload during
+    try:
+        viewer.submit_command("inspect the left nasopharynx").wait(60)
+        assert viewer.runner.status.error is None, viewer.runner.status.error
+        viewer.execute()
+        t_end = time.monotonic() + 30
+        while not viewer.runner.status.message.startswith("executing") and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert viewer.runner.status.message.startswith("executing"), viewer.runner.status
+
+        # the server side of a reload: page + full scene replay
+        wire_s, types = reload_over_the_wire(viewer.url)
+        assert types.count("MeshMessage") >= len(viewer.wall_handles)  # the whole anatomy came again
+        # and a real browser reload of the open page
+        t0 = time.perf_counter()
+        page.reload()
+        page.get_by_text("Endoscope view").wait_for(timeout=30_000)
+        page.get_by_text(re.compile(r"^Scope pose \(frame")).wait_for(timeout=30_000)
+        browser_s = time.perf_counter() - t0
+        still_running = viewer.runner.status.running == "execute"
+        shot(page, "4_reload_during_execution")
+        ARTIFACTS.joinpath("reload_during_execution.txt").write_text(
+            f"server (HTTP page + websocket replay): {wire_s:.3f} s\n"
+            f"headless chromium reload (software WebGL): {browser_s:.2f} s\n"
+            f"execution still running after the browser reload: {still_running}\n")
+        print(f"reload during execution: server {wire_s:.3f} s, browser {browser_s:.2f} s, running {still_running}")
+        assert wire_s < 2.0, f"the server took {wire_s:.2f} s to serve a reload during execution"
+        # headless chromium renders WebGL in software; on a loaded 2-core machine its own start-up
+        # of the 3-D view takes seconds whatever the server does, so only a hang fails here
+        assert browser_s < 20.0, f"browser reload took {browser_s:.1f} s during execution"
+        assert viewer.runner.wait_idle(60)
+    finally:
+        viewer.playback_speed = 2.0
+        page.close()
