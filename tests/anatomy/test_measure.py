@@ -9,7 +9,7 @@ from endonav.anatomy.measure import REFERENCE_RANGES as R
 from endonav.anatomy.measure import measure_dimensions
 from endonav.anatomy.phantom import PhantomParams
 from endonav.errors import EndoNavError
-from conftest import phantom_head
+from tests.conftest import phantom_head
 
 
 def _within(v, rng, name):

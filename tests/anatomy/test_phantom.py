@@ -12,7 +12,7 @@ from scipy import ndimage
 
 from endonav.anatomy.phantom import LABEL_TABLE, PARAM_RANGES, PER_SIDE, PhantomParams, generate_phantom
 from endonav.errors import EndoNavError
-from conftest import phantom_head
+from tests.conftest import phantom_head
 
 SEEDS = list(range(10))
 

@@ -8,7 +8,7 @@ from PIL import Image
 
 from endonav.anatomy.render import FIGURE_SIZE_PX, lateral_wall_view, render_anatomy
 from endonav.errors import EndoNavError
-from conftest import phantom_head
+from tests.conftest import phantom_head
 
 
 def test_render_writes_a_png_of_the_expected_size(tmp_path):

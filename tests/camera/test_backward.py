@@ -8,7 +8,7 @@ from endonav.camera.backward import backward_view, fisheye_rays
 from endonav.camera.rays import RayCaster
 from endonav.errors import EndoNavError
 
-from camera_scenes import open_tube
+from tests.camera.camera_scenes import open_tube
 
 
 def circle_nostril(radius=5.0, y=30.0):

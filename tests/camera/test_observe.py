@@ -11,7 +11,7 @@ from endonav.camera.rays import RayCaster
 from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.scope import ScopePose
 
-from camera_scenes import inward_sphere, two_boxes
+from tests.camera.camera_scenes import inward_sphere, two_boxes
 
 K = CameraIntrinsics.default().scaled(0.5)
 

@@ -6,7 +6,7 @@ import pytest
 from endonav.camera.rays import RayCaster, caster_for
 from endonav.errors import EndoNavError
 
-from camera_scenes import box_hit_distance, inward_sphere, two_boxes
+from tests.camera.camera_scenes import box_hit_distance, inward_sphere, two_boxes
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ from endonav.camera.render import Shading, render_view, structure_colors
 from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.scope import ScopePose
 
-from camera_scenes import box_hit_distance, inward_sphere, two_boxes
+from tests.camera.camera_scenes import box_hit_distance, inward_sphere, two_boxes
 
 K = CameraIntrinsics.default()
 

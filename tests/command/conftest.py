@@ -1,11 +1,6 @@
 """Fixtures of the command tests (the corpus helper lives next to them)."""
 
-import sys
-from pathlib import Path
-
 import pytest
-
-sys.path.insert(0, str(Path(__file__).parent))
 
 
 @pytest.fixture(scope="session")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import collections
 
-from corpus_check import load_corpus, run_entry
+from tests.command.corpus_check import load_corpus, run_entry
 
 CATEGORIES = {"empty", "meaningless", "outside_anatomy", "not_in_head", "not_a_target", "action", "distance", "override",
               "ambiguous", "no_side"}

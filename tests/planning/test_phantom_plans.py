@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import phantom_head
+from tests.conftest import phantom_head
 
 from endonav.anatomy.ontology import SIDES, STRUCTURES, structure_key
 from endonav.endoscope.scope import Endoscope

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-import robot_cases
+from tests.robot import robot_cases
 
 
 @pytest.fixture(scope="session")

@@ -3,7 +3,7 @@
 import numpy as np
 import pinocchio as pin
 import pytest
-import robot_cases
+from tests.robot import robot_cases
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

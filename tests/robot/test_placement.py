@@ -3,7 +3,7 @@
 import json
 
 import numpy as np
-import robot_cases
+from tests.robot import robot_cases
 
 from endonav.robot.ik import solve_trajectory
 from endonav.robot.placement import candidate_bases, place_base, representative_poses

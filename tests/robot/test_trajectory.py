@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-import robot_cases
+from tests.robot import robot_cases
 
 from endonav.errors import EndoNavError
 from endonav.robot.trajectory import clear_insertion_line, insertion_trajectory, load_plan

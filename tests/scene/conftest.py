@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from scene.synthetic import synthetic_head
+from tests.scene.synthetic import synthetic_head
 
 
 @pytest.fixture(scope="session")

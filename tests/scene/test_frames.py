@@ -4,7 +4,7 @@ import pytest
 from endonav.anatomy.model import Anatomy
 from endonav.errors import EndoNavError
 from endonav.scene.frames import cavity_frames
-from scene.synthetic import synthetic_head
+from tests.scene.synthetic import synthetic_head
 
 
 def test_frame_axes_point_the_anatomical_ways_on_both_sides(synth_head):

@@ -6,8 +6,8 @@ import pytest
 from endonav.errors import EndoNavError
 from endonav.scene.buckets import DIRECTIONS
 from endonav.scene.graph import SceneGraph, build_scene_graph
-from scene.acceptance import check_acceptance
-from scene.synthetic import synthetic_head
+from tests.scene.acceptance import check_acceptance
+from tests.scene.synthetic import synthetic_head
 
 
 def test_synthetic_head_meets_the_anatomical_acceptance_checks(synth_graph):

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from endonav.scene.graph import build_scene_graph
-from scene.acceptance import assert_same_descriptors, check_acceptance
-from scene.test_properties import _rigid
+from tests.scene.acceptance import assert_same_descriptors, check_acceptance
+from tests.scene.test_properties import _rigid
 
 
 @pytest.mark.parametrize("seed", [0] + [pytest.param(s, marks=pytest.mark.slow) for s in range(1, 10)])

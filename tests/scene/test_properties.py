@@ -5,7 +5,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from endonav.scene.graph import build_scene_graph
-from scene.acceptance import assert_same_descriptors
+from tests.scene.acceptance import assert_same_descriptors
 
 
 def _rigid(q, t):

@@ -2,14 +2,9 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "robot"))
-
-import robot_cases  # noqa: E402
+from tests.robot import robot_cases
 
 
 @pytest.fixture(scope="session")

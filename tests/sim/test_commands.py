@@ -2,7 +2,7 @@
 
 import json
 
-import robot_cases
+from tests.robot import robot_cases
 
 from endonav.cli.main import main
 from endonav.robot.trajectory import insertion_trajectory

@@ -4,7 +4,7 @@ import json
 
 import numpy as np
 import pytest
-import robot_cases
+from tests.robot import robot_cases
 
 from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.scope import ScopePose

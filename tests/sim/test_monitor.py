@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import robot_cases
+from tests.robot import robot_cases
 
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.robot.ik import solve_trajectory
