@@ -47,6 +47,12 @@ def open_page(browser, viewer, requests: list | None = None, size=(1280, 800)):
         page.on("request", lambda r: requests.append(r.url))
     page.goto(viewer.url)
     page.get_by_text("Endoscope view").wait_for(timeout=30_000)
+    # headless chromium has no GPU: viser says so in a notification that would cover the view
+    note = page.locator(".mantine-Notification-closeButton")
+    try:
+        note.first.click(timeout=3_000)
+    except Exception:
+        pass
     return page
 
 
@@ -90,8 +96,7 @@ def test_command_plan_execute_and_rejection(browser, viewer):
     # type a command: the objective, the viewpoint and the path appear
     command_input(page).fill("inspect the left middle turbinate")
     button(page, "Submit").click()
-    page.get_by_text(re.compile(r"Path: \d+ poses")).wait_for(timeout=60_000)
-    wait_idle(page)
+    page.get_by_text("plan 'inspect the left middle turbinate': done", exact=True).wait_for(timeout=60_000)
     objective = page.get_by_text(re.compile(r"^Objective: inspect the left middle turbinate$"))
     assert objective.count() == 1
     assert page.locator("pre, code").filter(has_text='"structure": "middle_turbinate"').count() >= 1
@@ -127,6 +132,7 @@ def test_command_plan_execute_and_rejection(browser, viewer):
     # a command the interpreter rejects shows its message
     command_input(page).fill("inspect the left kidney")
     button(page, "Submit").click()
+    page.get_by_text("plan 'inspect the left kidney': failed", exact=True).wait_for(timeout=30_000)
     rejected = page.get_by_text(re.compile(r"^Rejected: the kidney is outside the nasal cavity"))
     rejected.wait_for(timeout=30_000)
     assert "cannot be reached through the nostril" in rejected.inner_text()
@@ -185,6 +191,7 @@ def test_server_stays_responsive_while_a_pass_executes(browser, viewer):
         page.get_by_text(re.compile(r"^Scope pose \(frame")).wait_for(timeout=30_000)
         browser_s = time.perf_counter() - t0
         still_running = viewer.runner.status.running == "execute"
+        viewer.playback_speed = 10.0  # measured: play the rest back quickly
         shot(page, "4_reload_during_execution")
         ARTIFACTS.joinpath("reload_during_execution.txt").write_text(
             f"server (HTTP page + websocket replay): {wire_s:.3f} s\n"
@@ -199,3 +206,23 @@ def test_server_stays_responsive_while_a_pass_executes(browser, viewer):
     finally:
         viewer.playback_speed = 2.0
         page.close()
+
+
+@pytest.mark.skipif(shutil.which("espeak-ng") is None or shutil.which("sox") is None,
+                    reason="needs espeak-ng and sox to synthesize the spoken command")
+def test_a_spoken_command_uploaded_in_the_page(browser, viewer, tmp_path):
+    import subprocess
+
+    raw, wav = tmp_path / "raw.wav", tmp_path / "spoken.wav"
+    subprocess.run(["espeak-ng", "-v", "en-us", "-s", "150", "-w", str(raw), "inspect the left middle meatus"],
+                   check=True, capture_output=True)
+    subprocess.run(["sox", str(raw), "-r", "16000", "-c", "1", "-b", "16", str(wav)], check=True, capture_output=True)
+    page = open_page(browser, viewer)
+    with page.expect_file_chooser() as chooser:
+        button(page, "Upload WAV").click()
+    chooser.value.set_files(str(wav))
+    page.get_by_text("transcribe 'spoken.wav': done", exact=True).wait_for(timeout=60_000)
+    assert page.get_by_text(re.compile(r"^Objective: inspect the left middle meatus$")).count() == 1
+    assert command_input(page).input_value() == "inspect the left middle meatus"
+    shot(page, "5_spoken_command")
+    page.close()

@@ -145,12 +145,15 @@ class ViewerApp:
         Executed motion is streamed at this multiple of simulated time.
     stream_hz : float
         Pose/image updates per second of wall time while executing.
+    protocol : Protocol, optional
+        Passes offered by "Run protocol pass" (default the built-in structured examination).
     verbose : bool
         Let viser print its banner.
     """
 
     def __init__(self, anatomy, head: str = "demo", host: str = "127.0.0.1", port: int = 8080,
-                 playback_speed: float = 1.0, stream_hz: float = 12.0, verbose: bool = False):
+                 playback_speed: float = 1.0, stream_hz: float = 12.0, protocol=None, verbose: bool = False):
+        from endonav.exam.protocol import load_protocol
         import viser
 
         from endonav.scene.graph import build_scene_graph
@@ -159,6 +162,7 @@ class ViewerApp:
             raise EndoNavError("playback speed and stream rate must be positive")
         self.anatomy = anatomy
         self.head = head
+        self.protocol = protocol or load_protocol()
         self.playback_speed = float(playback_speed)
         self.stream_hz = float(stream_hz)
         self.sides = [s for s in ("left", "right") if s in anatomy.nostrils]
@@ -237,7 +241,7 @@ class ViewerApp:
 
         if optics_deg not in self._exams:
             out = Path(tempfile.mkdtemp(prefix="endonav-web-exam-"))
-            self._exams[optics_deg] = Examination(self.anatomy, self.head, out, tuple(self.sides),
+            self._exams[optics_deg] = Examination(self.anatomy, self.head, out, tuple(self.sides), self.protocol,
                                                   scope=Endoscope(optics_deg=optics_deg))
         return self._exams[optics_deg]
 
@@ -331,9 +335,6 @@ class ViewerApp:
             self.gui_viewpoint = gui.add_markdown("")
             self.gui_path = gui.add_markdown("")
         with gui.add_folder("Protocol"):
-            from endonav.exam.protocol import load_protocol
-
-            self.protocol = load_protocol()
             names = tuple(p.name for p in self.protocol.passes)
             self.gui_pass = gui.add_dropdown("Pass", names, initial_value=names[0])
             self.gui_run_pass = gui.add_button("Run protocol pass")
