@@ -1,19 +1,13 @@
-"""Viewpoint stage: from a validated objective to one reachable endoscope pose.
+"""Viewpoint stage: turn a validated objective into one reachable endoscope pose that shows it.
 
-Modules
--------
-region
-    The bounded tip search region ``B`` from the objective's region buckets,
-    scaled by the cavity's semi-axes.
-orientations
-    Nostril-pivot orientation proposals: at a tip position, the straight
-    shafts through the nostril opening (shrunk by the scope radius) that the
-    backward view sees and that keep SDF clearance along their whole length
-    inside the anatomy; roll by continuity or the image-up convention, several
-    rolls for angled optics. Shared with the planner, which calls it per
-    waypoint (:func:`~endonav.viewpoint.orientations.shaft_proposals_batch`).
-scoring
-    ``S = ½ S_align + ½ S_framing`` and the visibility of the target.
-select
-    Structure and direction viewpoints (:func:`~endonav.viewpoint.select.target_viewpoint`).
+Paper, "Target Viewpoint Optimization" and "Nostril-Constrained Orientation Generation".
+
+* :mod:`endonav.viewpoint.region` — the tip search region ``B`` (objective buckets × cavity semi-axes);
+* :mod:`endonav.viewpoint.orientations` — nostril-pivot shaft proposals at a tip position (planning stage's);
+* :mod:`endonav.viewpoint.scoring` — target surface samples, ``S = ½ S_align + ½ S_framing``, batched
+  occlusion-aware visibility;
+* :mod:`endonav.viewpoint.select` — :func:`~endonav.viewpoint.select.target_viewpoint` (structure and
+  direction objectives), :func:`~endonav.viewpoint.select.prepare_viewpoints` (per-head precomputation),
+  :func:`~endonav.viewpoint.select.pose_at`, :func:`~endonav.viewpoint.select.shaft_clearance`;
+* :mod:`endonav.viewpoint.commands` — ``endonav viewpoint "COMMAND" --head HEAD --side left --json``.
 """
