@@ -47,13 +47,17 @@ def open_page(browser, viewer, requests: list | None = None, size=(1280, 800)):
         page.on("request", lambda r: requests.append(r.url))
     page.goto(viewer.url)
     page.get_by_text("Endoscope view").wait_for(timeout=30_000)
-    # headless chromium has no GPU: viser says so in a notification that would cover the view
-    note = page.locator(".mantine-Notification-closeButton")
-    try:
-        note.first.click(timeout=3_000)
-    except Exception:
-        pass
     return page
+
+
+def close_notifications(page) -> None:
+    """Headless chromium has no GPU: viser says so in a notification that would cover the view."""
+    for close in page.locator(".mantine-Notification-closeButton").all():
+        try:
+            close.click(timeout=1_000)
+        except Exception:  # it went away by itself
+            pass
+    page.wait_for_timeout(300)
 
 
 def command_input(page):
@@ -81,6 +85,7 @@ def wait_idle(page, timeout_ms: int = 60_000) -> None:
 def shot(page, name: str) -> Path:
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     path = ARTIFACTS / f"{name}.png"
+    close_notifications(page)
     page.screenshot(path=str(path))
     return path
 

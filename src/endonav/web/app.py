@@ -261,12 +261,13 @@ class ViewerApp:
         scene = self.server.scene
         wall = self.anatomy.wall
         self.wall_handles = scene3d.add_wall(scene, wall)
-        lo, hi = wall.mesh.bounds
-        center = 0.5 * (lo + hi)
+        # look at the cavities (not the face outside them) from the patient's left, a little in front
+        inside = [wall.submesh(k).bounds for k in wall.keys if not k.startswith(("exterior", "nostril"))]
+        center = 0.5 * (np.min([b[0] for b in inside], axis=0) + np.max([b[1] for b in inside], axis=0))
         cam = self.server.initial_camera
         cam.near, cam.far, cam.fov = 1.0, 5000.0, np.deg2rad(50.0)
         cam.look_at = center
-        cam.position = center + np.array([-150.0, 70.0, 60.0])  # from the patient's left, in front
+        cam.position = center + np.array([-125.0, 40.0, 40.0])
         cam.up = (0.0, 0.0, 1.0)
         scene.add_light_ambient("/light/ambient", intensity=0.6)
         self.scope_drawing = scene3d.add_scope(scene, "/scope", self.state.pose, scene3d.SCOPE_RGB,
@@ -344,7 +345,7 @@ class ViewerApp:
         with gui.add_folder("Display"):
             self.gui_coverage = gui.add_checkbox("Coverage heatmap", initial_value=False)
             self.gui_coverage_text = gui.add_markdown("")
-            self.gui_opacity = gui.add_slider("Wall opacity", min=0.1, max=1.0, step=0.05, initial_value=0.55)
+            self.gui_opacity = gui.add_slider("Wall opacity", min=0.1, max=1.0, step=0.05, initial_value=scene3d.WALL_OPACITY)
             self.gui_structures_folder = gui.add_folder("Structures", expand_by_default=False)
 
         self.gui_submit.on_click(lambda _e: self.submit_command(self.gui_command.value))

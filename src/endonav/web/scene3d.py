@@ -22,6 +22,9 @@ SCOPE_RGB = (235, 235, 235)
 GOAL_RGB = (255, 200, 0)
 PATH_RGB = (255, 60, 200)
 
+#: Opacity of the drawn wall: see-through enough to show the scope and path inside.
+WALL_OPACITY = 0.45
+
 #: Structures hidden when the page opens (they hide the cavity from outside).
 HIDDEN_AT_START = ("exterior_left", "exterior_right", "nasal_cavity_left", "nasal_cavity_right")
 
@@ -134,7 +137,7 @@ def add_scope(scene, name: str, pose: ScopePose, rgb=SCOPE_RGB, diameter_mm: flo
     return ScopeDrawing(shaft, camera)
 
 
-def add_wall(scene, wall, hidden=HIDDEN_AT_START, opacity: float = 0.55,
+def add_wall(scene, wall, hidden=HIDDEN_AT_START, opacity: float = WALL_OPACITY,
              cell_mm: float | None = 1.5) -> dict[str, object]:
     """Draw each structure of the labelled wall; returns key → mesh handle.
 
