@@ -80,7 +80,7 @@ def test_cli_describes_a_nasalseg_label_volume(tmp_path, capsys):
     import nibabel as nib
     import numpy as np
 
-    from anatomy.synthetic import label_volume  # the anatomy-I/O helper's hand-made head
+    from tests.anatomy.synthetic import label_volume  # the anatomy-I/O helper's hand-made head
 
     from endonav.cli.main import main
 
