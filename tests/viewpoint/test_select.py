@@ -21,8 +21,7 @@ from endonav.viewpoint.select import (MOVE_MM, ViewpointConfig, candidates_at, p
 
 SIDED = ["nasal_cavity", "inferior_turbinate", "middle_turbinate", "inferior_meatus", "middle_meatus",
          "eustachian_tube", "choana"]
-TARGETS = [(s, side) for side in ("left", "right") for s in SIDED] + [("nasopharynx", "left"),
-                                                                       ("nasopharynx", "right")]
+TARGETS = [(s, side) for side in ("left", "right") for s in SIDED + ["nasopharynx", "septum"]]
 SEEDS = [0] + [pytest.param(s, marks=pytest.mark.slow) for s in range(1, 6)]
 SCOPE = Endoscope()
 CONFIG = ViewpointConfig()
@@ -78,7 +77,8 @@ def test_structure_viewpoint_is_safe_and_sees_the_target(seed, structure, side):
     # The shaft passes the nostril opening, at least the scope radius inside its outline.
     assert nostril_margin_mm(anatomy, side, vp.pose) >= SCOPE.radius_mm - 0.05
     # Visibility by a fresh ray cast over the wall mesh with an own projection.
-    target = target_surface(anatomy, structure_key(structure, side), scene.structure(structure, side).facing_vector)
+    target = target_surface(anatomy, structure_key(structure, side), scene.structure(structure, side).facing_vector,
+                            side=side)
     seen = visible_fraction(caster, target.points_mm, target.normals, vp.pose, K)
     assert seen >= CONFIG.min_visible_fraction
     assert seen == pytest.approx(vp.visible_fraction, abs=0.02)
@@ -86,6 +86,15 @@ def test_structure_viewpoint_is_safe_and_sees_the_target(seed, structure, side):
     assert vp.s_align == pytest.approx(vp.pose.forward @ -scene.structure(structure, side).facing_vector, abs=1e-6)
     assert vp.score == pytest.approx(0.5 * vp.s_align + 0.5 * vp.s_framing, abs=1e-9)
     assert 0 < vp.s_framing <= 1 and vp.n_candidates >= vp.n_positions > 0
+
+
+def test_shared_septum_is_viewed_on_the_approach_side_face():
+    anatomy, scene, _ = _head(0)
+    both = target_surface(anatomy, "septum", np.zeros(3))
+    for side, sign in (("left", -1), ("right", 1)):  # RAS: patient right is +x
+        face = target_surface(anatomy, "septum", np.zeros(3), side=side)
+        assert 0.3 * len(both.points_mm) < len(face.points_mm) < 0.7 * len(both.points_mm)
+        assert np.mean(sign * face.normals[:, 0] > 0.3) > 0.75  # the rest: floor and roof edges
 
 
 def test_viewpoint_json_round_trip():

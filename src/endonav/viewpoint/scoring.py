@@ -50,11 +50,19 @@ class TargetSurface:
 _SURFACES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
-def target_surface(anatomy, key: str, facing: np.ndarray, n_samples: int = 400, seed: int = 0) -> TargetSurface:
-    """Even samples of a structure's wall surface (about ``n_samples`` of them), cached per anatomy."""
+def target_surface(anatomy, key: str, facing: np.ndarray, n_samples: int = 400, seed: int = 0,
+                   side: str | None = None) -> TargetSurface:
+    """Even samples of a structure's wall surface (about ``n_samples`` of them), cached per anatomy.
+
+    With ``side``, only the part of the surface that faces that side's
+    airway is kept (a shared structure seen through one nostril: the septum
+    approached from the right is its right face); a sample belongs to it
+    when the air 1 mm off the surface along its normal is in
+    ``anatomy.air_mask(side)``. Sided structures are unaffected.
+    """
     from endonav.errors import EndoNavError
 
-    cache_key = (key, int(n_samples), int(seed))
+    cache_key = (key, int(n_samples), int(seed), side)
     per = _SURFACES.setdefault(anatomy, {})
     if cache_key in per:
         pts, nrm = per[cache_key]
@@ -66,7 +74,16 @@ def target_surface(anatomy, key: str, facing: np.ndarray, n_samples: int = 400, 
     sub = wall.mesh.submesh([faces], append=True, repair=False)
     spacing = max(float(np.sqrt(sub.area / n_samples)), 0.3)
     pts, f = sample_mesh_even(sub, spacing, seed=seed)
-    per[cache_key] = (pts, np.asarray(sub.face_normals)[f])
+    nrm = np.asarray(sub.face_normals)[f]
+    if side is not None and not key.endswith(("_left", "_right")):
+        off = np.rint(anatomy.world_to_voxel(pts + 1.0 * nrm)).astype(int)
+        shape = np.array(anatomy.labels.shape)
+        ok = np.all((off >= 0) & (off < shape), axis=1)
+        mine = np.zeros(len(pts), dtype=bool)
+        mine[ok] = anatomy.air_mask(side)[tuple(off[ok].T)]
+        if mine.any():
+            pts, nrm = pts[mine], nrm[mine]
+    per[cache_key] = (pts, nrm)
     return TargetSurface(key, pts, per[cache_key][1], np.asarray(facing, float))
 
 

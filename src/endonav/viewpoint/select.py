@@ -400,7 +400,7 @@ def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
     node = scene.structure(objective.structure, side)
     cavity = scene.cavity(side)
     key = structure_key(objective.structure, side)
-    target = target_surface(anatomy, key, node.facing_vector)
+    target = target_surface(anatomy, key, node.facing_vector, side=side)
     d_min = config.clearance_mm(scope)
     fs = free_space(anatomy, side, d_min)
     up = cavity.direction("roof")  # image up toward the roof of this cavity
