@@ -227,3 +227,21 @@ class ScopePose:
                                        float(d.get("optics_deg", 0.0)))
         except KeyError as exc:
             raise EndoNavError(f"pose lacks {exc.args[0]!r}; expected position_mm, shaft_axis, roll_up") from None
+
+
+def world_T_cameras(poses) -> np.ndarray:
+    """Camera frames of many poses at once (as :attr:`ScopePose.world_T_camera`), shape (K, 4, 4)."""
+    poses = list(poses)
+    T = np.tile(np.eye(4), (len(poses), 1, 1))
+    if not poses:
+        return T
+    shaft = np.stack([p.shaft_axis for p in poses])
+    roll = np.stack([p.roll_up for p in poses])
+    a = np.deg2rad(np.array([p.optics_deg for p in poses]))[:, None]
+    z = np.cos(a) * shaft + np.sin(a) * roll
+    y = -(-np.sin(a) * shaft + np.cos(a) * roll)
+    T[:, :3, 0] = np.cross(y, z)
+    T[:, :3, 1] = y
+    T[:, :3, 2] = z
+    T[:, :3, 3] = np.stack([p.position_mm for p in poses])
+    return T

@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from endonav.evaluation.samples import SurfaceSamples
-from endonav.evaluation.visibility import observe_samples
+from endonav.evaluation.visibility import observation_weight, observed_batch
 
 SOFT_SIGMA_MM = 1.5
 
@@ -63,11 +63,15 @@ class CoverageMap:
             Camera intrinsics with a circular aperture.
         """
         s = self.samples
-        for T in world_T_cameras:
-            obs = observe_samples(caster, s.points_mm, s.normals, np.asarray(T), intrinsics)
-            self.observed |= obs.observed
-            self.weight += obs.weight
-            self.n_views += 1
+        T_all = np.asarray(list(world_T_cameras), dtype=float).reshape(-1, 4, 4)
+        # Batches of poses: one ray cast each, bounded memory (batch × samples × 3 floats).
+        batch = max(1, int(2_000_000 // max(len(s), 1)))
+        for i in range(0, len(T_all), batch):
+            obs, p_cam = observed_batch(caster, s.points_mm, s.normals, T_all[i:i + batch], intrinsics)
+            self.observed |= obs.any(0)
+            w, _ = observation_weight(p_cam, intrinsics)
+            self.weight += np.where(obs, w, 0.0).sum(0)
+            self.n_views += len(obs)
 
     def merged(self, other: "CoverageMap") -> "CoverageMap":
         """Union of two maps on the same samples."""

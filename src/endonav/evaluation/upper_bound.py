@@ -50,5 +50,7 @@ def visibility_upper_bound(anatomy, side: str, samples, scope, intrinsics, step_
     """Coverage map of the union of every feasible pose's view (see module docstring)."""
     poses = feasible_poses(anatomy, side, scope, step_mm, n_proposals, max_per_position=max_per_position)
     cov = CoverageMap(samples)
-    cov.add_views(caster_for(anatomy), [p.world_T_camera for p in poses], intrinsics)
+    from endonav.endoscope.scope import world_T_cameras
+
+    cov.add_views(caster_for(anatomy), world_T_cameras(poses), intrinsics)
     return cov

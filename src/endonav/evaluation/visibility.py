@@ -43,9 +43,9 @@ class SampleObservation:
     radius_norm: np.ndarray
 
 
-def observe_samples(caster, points_mm: np.ndarray, normals: np.ndarray, world_T_camera: np.ndarray, intrinsics,
-                    tolerance_mm: float = 0.25, max_depth_mm: float = 120.0) -> SampleObservation:
-    """Samples observed from one camera pose.
+def observed_batch(caster, points_mm: np.ndarray, normals: np.ndarray, world_T_cameras: np.ndarray, intrinsics,
+                   tolerance_mm: float = 0.25, max_depth_mm: float = 120.0) -> tuple[np.ndarray, np.ndarray]:
+    """Which samples each of many camera poses observes, with one batched ray cast.
 
     Parameters
     ----------
@@ -53,35 +53,63 @@ def observe_samples(caster, points_mm: np.ndarray, normals: np.ndarray, world_T_
         Over the airway wall (the surface that occludes).
     points_mm, normals : ndarray, shape (N, 3)
         Samples and their airway-facing normals.
-    world_T_camera : ndarray, shape (4, 4)
+    world_T_cameras : ndarray, shape (K, 4, 4)
     intrinsics : CameraIntrinsics
         Pinhole intrinsics with the circular aperture.
     tolerance_mm : float
         How far before the sample the first hit may be and still count as the sample.
+
+    Returns
+    -------
+    observed : ndarray of bool, shape (K, N)
+    p_cam : ndarray, shape (K, N, 3)
+        Samples in each camera frame (for depth, image position and framing).
     """
-    n = len(points_mm)
-    c = world_T_camera[:3, 3]
-    R = world_T_camera[:3, :3]
-    p_cam = (points_mm - c) @ R
-    _, inside = intrinsics.project(p_cam)
-    to_cam = c - points_mm
-    dist = np.linalg.norm(to_cam, axis=1)
-    facing = np.einsum("ij,ij->i", normals, to_cam) > 0
-    cand = np.flatnonzero(inside & facing & (dist < max_depth_mm) & (dist > 1e-6))
-    observed = np.zeros(n, dtype=bool)
-    if len(cand):
-        hits = caster.cast(np.repeat(c[None], len(cand), axis=0), points_mm[cand] - c)
+    T = np.asarray(world_T_cameras, dtype=float).reshape(-1, 4, 4)
+    K, N = len(T), len(points_mm)
+    c = T[:, :3, 3]
+    rel = points_mm[None] - c[:, None]  # camera → sample, (K, N, 3)
+    p_cam = np.matmul(rel, T[:, :3, :3])
+    _, inside = intrinsics.project(p_cam.reshape(-1, 3))
+    dist = np.linalg.norm(rel, axis=2)
+    facing = np.einsum("kni,ni->kn", rel, normals) < 0
+    cand = inside.reshape(K, N) & facing & (dist < max_depth_mm) & (dist > 1e-6)
+    observed = np.zeros((K, N), dtype=bool)
+    k, n = np.nonzero(cand)
+    if len(k):
+        hits = caster.cast(c[k], rel[k, n])
         first = np.where(hits.hit, hits.distance_mm, np.inf)
-        observed[cand] = first >= dist[cand] - tolerance_mm
+        observed[k, n] = first >= dist[k, n] - tolerance_mm
+    return observed, p_cam
+
+
+def observation_weight(p_cam: np.ndarray, intrinsics) -> np.ndarray:
+    """Centreness × depth-preference weight and normalized image radius of camera-frame points (see module doc).
+
+    Returns
+    -------
+    weight, radius_norm : ndarray, shape (...,)
+    """
+    z = p_cam[..., 2]
+    zs = np.where(z > 1e-9, z, 1.0)
+    r_px = np.hypot(intrinsics.fx * p_cam[..., 0] / zs, intrinsics.fy * p_cam[..., 1] / zs)
+    rho = r_px / intrinsics.aperture_radius_px
+    return np.exp(-0.5 * (rho / CENTRENESS_SIGMA) ** 2) * np.exp(-z / DEPTH_SCALE_MM), rho
+
+
+def observe_samples(caster, points_mm: np.ndarray, normals: np.ndarray, world_T_camera: np.ndarray, intrinsics,
+                    tolerance_mm: float = 0.25, max_depth_mm: float = 120.0) -> SampleObservation:
+    """Samples observed from one camera pose, with depth, image radius and weight.
+
+    Parameters as :func:`observed_batch`, with a single ``world_T_camera`` (4, 4).
+    """
+    obs, p_cam = observed_batch(caster, points_mm, normals, world_T_camera, intrinsics, tolerance_mm, max_depth_mm)
+    observed, pc = obs[0], p_cam[0]
+    n = len(points_mm)
     depth = np.full(n, np.nan)
     rho = np.full(n, np.nan)
     weight = np.zeros(n)
     if observed.any():
-        pc = p_cam[observed]
-        depth[observed] = pc[:, 2]
-        fx, fy = intrinsics.fx, intrinsics.fy
-        r_px = np.hypot(fx * pc[:, 0] / pc[:, 2], fy * pc[:, 1] / pc[:, 2])
-        rho[observed] = r_px / intrinsics.aperture_radius_px
-        weight[observed] = np.exp(-0.5 * (rho[observed] / CENTRENESS_SIGMA) ** 2) * np.exp(
-            -depth[observed] / DEPTH_SCALE_MM)
+        depth[observed] = pc[observed, 2]
+        weight[observed], rho[observed] = observation_weight(pc[observed], intrinsics)
     return SampleObservation(observed, weight, depth, rho)

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from endonav.endoscope.scope import ScopePose
-from endonav.evaluation.visibility import observe_samples
+from endonav.endoscope.scope import ScopePose, world_T_cameras
+from endonav.evaluation.visibility import observe_samples, observed_batch
 
 
 def candidate_poses(anatomy, side: str, around_mm: np.ndarray, scope, radius_mm: float = 18.0,
@@ -66,7 +66,7 @@ def extra_views(anatomy, side: str, target, first: ScopePose, scope, caster, int
     cands = candidate_poses(anatomy, side, first.position_mm, scope, radius_mm, up=up)
     if not cands:
         return []
-    vis = np.stack([observe_samples(caster, pts, nrm, p.world_T_camera, intrinsics).observed for p in cands])
+    vis, _ = observed_batch(caster, pts, nrm, world_T_cameras(cands), intrinsics)
     chosen = []
     for _ in range(n_extra):
         gain = (vis & ~seen).sum(1)
