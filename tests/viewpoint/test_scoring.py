@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import phantom_head
+from tests.conftest import phantom_head
 
 from endonav.camera.rays import caster_for
 from endonav.endoscope.calibration import CameraIntrinsics
