@@ -90,14 +90,10 @@ class CameraIntrinsics:
         if isinstance(source, dict):
             d, where = source, "calibration"
         else:
+            from endonav.jsonfile import read_json
+
             path = Path(source)
-            if not path.is_file():
-                raise EndoNavError(f"calibration file {path} does not exist")
-            try:
-                d = json.loads(path.read_text())
-            except json.JSONDecodeError as exc:
-                raise EndoNavError(
-                    f"calibration file {path} is not valid JSON ({exc.msg}, line {exc.lineno})") from None
+            d = read_json(path, "calibration file")
             where = str(path)
         if isinstance(d, dict) and isinstance(d.get("camera"), dict):
             d = d["camera"]

@@ -62,18 +62,9 @@ class Endoscope:
     @staticmethod
     def from_json(source) -> "Endoscope":
         """Scope from a dict or a JSON file (top level or under ``"scope"``); missing keys take defaults."""
-        import json
-        from pathlib import Path
+        from endonav.jsonfile import read_json
 
-        d = source
-        if not isinstance(source, dict):
-            path = Path(source)
-            if not path.is_file():
-                raise EndoNavError(f"scope file {path} does not exist")
-            try:
-                d = json.loads(path.read_text())
-            except json.JSONDecodeError as exc:
-                raise EndoNavError(f"scope file {path} is not valid JSON ({exc.msg})") from None
+        d = source if isinstance(source, dict) else read_json(source, "scope file")
         if isinstance(d, dict) and isinstance(d.get("scope"), dict):
             d = d["scope"]
         if not isinstance(d, dict):

@@ -15,13 +15,12 @@ from endonav.evaluation.report import write_report
 
 def read_exam(exam_dir: Path) -> dict:
     """The ``exam.json`` of an examination directory, with a clear error when it is not one."""
+    from endonav.jsonfile import read_json
+
     path = Path(exam_dir) / "exam.json"
     if not path.is_file():
         raise EndoNavError(f"{exam_dir} is not an examination directory: it has no exam.json")
-    try:
-        return json.loads(path.read_text())
-    except ValueError:
-        raise EndoNavError(f"{path} is not valid JSON") from None
+    return read_json(path, "examination file")
 
 
 def coverage_maps(exam_dir: Path, exam: dict) -> dict[str, CoverageMap]:

@@ -20,6 +20,7 @@ import numpy as np
 
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
+from endonav.jsonfile import read_json
 from endonav.planning.trajectory import PoseTrajectory
 
 
@@ -55,13 +56,7 @@ def load_plan(source, name: str = "") -> list[tuple[str, PoseTrajectory]]:
     if hasattr(source, "to_json") and not isinstance(source, (dict, list, str, Path)):
         return load_plan(source.to_json(), name)
     if isinstance(source, Path) or (isinstance(source, str) and not source.lstrip().startswith(("{", "["))):
-        path = Path(source)
-        if not path.is_file():
-            raise EndoNavError(f"plan file {path} does not exist")
-        try:
-            source = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise EndoNavError(f"plan file {path} is not valid JSON ({exc.msg})") from None
+        source = read_json(source, "plan file")
     elif isinstance(source, str):
         try:
             source = json.loads(source)

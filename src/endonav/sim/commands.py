@@ -2,23 +2,18 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import typer
 
 from endonav.errors import EndoNavError
+from endonav.jsonfile import read_json
 
 
 def read_base(path: Path) -> np.ndarray:
     """A 4x4 world_T_base (mm) from a JSON file: a bare matrix or ``{"world_T_base_mm": ...}``."""
-    if not path.is_file():
-        raise EndoNavError(f"base file {path} does not exist")
-    try:
-        d = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise EndoNavError(f"base file {path} is not valid JSON ({exc.msg})") from None
+    d = read_json(path, "base file")
     if isinstance(d, dict):
         d = d.get("world_T_base_mm", (d.get("placement") or {}).get("world_T_base_mm"))
     try:
