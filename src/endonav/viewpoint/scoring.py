@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from endonav.evaluation.samples import sample_mesh_even
-from endonav.evaluation.visibility import observe_samples
+from endonav.evaluation.visibility import observe_samples, observed_batch
 
 
 @dataclass(frozen=True)
@@ -175,21 +175,14 @@ def visible_fractions(caster, positions_mm: np.ndarray, world_R_cameras: np.ndar
     s_framing : ndarray, shape (K,)
         ``1 / (1 + Δx + Δy)`` of the visible samples (0 where none is visible).
     """
-    K, N = len(positions_mm), len(target.points_mm)
+    K = len(positions_mm)
     if K == 0:
         return np.zeros(0), np.zeros(0)
-    rel = target.points_mm[None] - positions_mm[:, None]  # (K, N, 3) camera → sample
-    p_cam = np.matmul(rel, world_R_cameras)
-    uv, inside = intrinsics.project(p_cam.reshape(-1, 3))
-    uv, inside = uv.reshape(K, N, 2), inside.reshape(K, N)
-    dist = np.linalg.norm(rel, axis=2)
-    facing = np.einsum("kni,ni->kn", rel, target.normals) < 0
-    cand = inside & facing & (dist < max_depth_mm) & (dist > 1e-6)
-    observed = np.zeros((K, N), dtype=bool)
-    k, n = np.nonzero(cand)
-    if len(k):
-        hits = caster.cast(positions_mm[k], rel[k, n])
-        first = np.where(hits.hit, hits.distance_mm, np.inf)
-        observed[k, n] = first >= dist[k, n] - tolerance_mm
-    span = _spans(uv, observed, 2.0 * intrinsics.aperture_radius_px)
+    world_T_cameras = np.tile(np.eye(4), (K, 1, 1))
+    world_T_cameras[:, :3, :3] = world_R_cameras
+    world_T_cameras[:, :3, 3] = positions_mm
+    observed, p_cam = observed_batch(caster, target.points_mm, target.normals, world_T_cameras, intrinsics,
+                                     tolerance_mm, max_depth_mm)
+    uv, _ = intrinsics.project(p_cam.reshape(-1, 3))
+    span = _spans(uv.reshape(K, -1, 2), observed, 2.0 * intrinsics.aperture_radius_px)
     return observed.mean(1), np.where(np.isfinite(span), 1.0 / (1.0 + span), 0.0)
