@@ -3,8 +3,9 @@
 Everything is in the anatomy's world frame (RAS mm), so viser's scene units
 are millimetres.  The wall is drawn per structure (the air–tissue interface
 the endoscope actually sees, coloured like the endoscope's label overlay) so
-each structure can be toggled on its own; it is drawn double-sided and
-translucent because the scope is *inside* it.
+each structure can be toggled on its own.  The scope is *inside* the wall:
+only the wall's airway-facing sides are drawn, so from outside one looks
+through the near side into the cavity.
 """
 
 from __future__ import annotations
@@ -22,8 +23,10 @@ SCOPE_RGB = (235, 235, 235)
 GOAL_RGB = (255, 200, 0)
 PATH_RGB = (255, 60, 200)
 
-#: Opacity of the drawn wall: see-through enough to show the scope and path inside.
-WALL_OPACITY = 0.45
+#: Opacity of the drawn wall. Opaque by default: the wall is drawn front-faces only (its normals face
+#: the airway), so the near side of the cavity is culled and one looks *into* the airway, scope and path
+#: included — a cutaway without translucency, which software WebGL renders several times faster.
+WALL_OPACITY = 1.0
 
 #: Structures hidden when the page opens (they hide the cavity from outside).
 HIDDEN_AT_START = ("exterior_left", "exterior_right", "nasal_cavity_left", "nasal_cavity_right")
@@ -138,10 +141,11 @@ def add_scope(scene, name: str, pose: ScopePose, rgb=SCOPE_RGB, diameter_mm: flo
 
 
 def add_wall(scene, wall, hidden=HIDDEN_AT_START, opacity: float = WALL_OPACITY,
-             cell_mm: float | None = 1.5) -> dict[str, object]:
+             cell_mm: float | None = 1.5, side: str = "front") -> dict[str, object]:
     """Draw each structure of the labelled wall; returns key → mesh handle.
 
-    ``cell_mm`` is the display decimation (see :func:`cluster_decimate`; None: full resolution).
+    ``cell_mm`` is the display decimation (see :func:`cluster_decimate`; None: full resolution);
+    ``side`` which faces are drawn ("front": the airway side only, a cutaway from outside).
     """
     colors = wall_colors(wall.keys)
     handles = {}
@@ -156,7 +160,7 @@ def add_wall(scene, wall, hidden=HIDDEN_AT_START, opacity: float = WALL_OPACITY,
             continue
         handles[key] = scene.add_mesh_simple(
             f"/anatomy/{key}", vertices.astype(np.float32), faces.astype(np.uint32),
-            color=colors[key], opacity=opacity, side="double", cast_shadow=False, receive_shadow=False,
+            color=colors[key], opacity=None if opacity >= 1.0 else opacity, side=side, cast_shadow=False, receive_shadow=False,
             visible=key not in hidden)
     return handles
 
