@@ -61,7 +61,7 @@ def main(argv=None) -> int:
 
     cov_header = ["Structure"] + [f"{h} {s[0].upper()}" for h in heads for s in ("left", "right")] + \
         ["Mean ± SD", "Cov./bound mean", "Paper mean"]
-    cov_rows, ok_rows = [], []
+    cov_rows = []
     all_ok = True
     for name in EVALUATED:
         vals, rel = [], []

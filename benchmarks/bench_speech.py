@@ -85,7 +85,7 @@ def main() -> None:
                 cpus.append(time.process_time() - p0)
             rows.append((label, result, median(walls), median(cpus)))
 
-    print(f"## Speech (`benchmarks/bench_speech.py`)\n")
+    print("## Speech (`benchmarks/bench_speech.py`)\n")
     print(f"Machine: {os.cpu_count()}-core {platform.machine()}, {cpu_model()} (shared with other jobs); "
           f"{date.today().isoformat()}. pocketsphinx bundled en-us model, espeak-ng en-us 150 wpm → sox "
           f"16 kHz mono. Median of {args.repeat} runs; RTF = time / audio duration. Load average at start: "

@@ -91,6 +91,13 @@ def _unit(v: np.ndarray, what: str) -> np.ndarray:
     return v / n
 
 
+def _frame(y: np.ndarray, z: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """Right-handed 4×4 frame with the given y and z axes (x = y × z) and origin."""
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = np.cross(y, z), y, z, origin
+    return T
+
+
 @dataclass(frozen=True)
 class ScopePose:
     """Pose of the endoscope tip, in world mm.
@@ -179,22 +186,12 @@ class ScopePose:
     @property
     def world_T_tip(self) -> np.ndarray:
         """Tip frame as a 4×4 homogeneous transform."""
-        z = self.shaft_axis
-        y = -self.roll_up
-        x = np.cross(y, z)
-        T = np.eye(4)
-        T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, self.position_mm
-        return T
+        return _frame(-self.roll_up, self.shaft_axis, self.position_mm)
 
     @property
     def world_T_camera(self) -> np.ndarray:
         """Camera frame (OpenCV: x right, y down, z forward) as a 4×4 transform."""
-        z = self.forward
-        y = -self.up
-        x = np.cross(y, z)
-        T = np.eye(4)
-        T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, self.position_mm
-        return T
+        return _frame(-self.up, self.forward, self.position_mm)
 
     def shaft_points(self, length_mm: float, step_mm: float = 0.5) -> np.ndarray:
         """Points on the shaft axis from the tip back ``length_mm``, shape (N, 3)."""
