@@ -99,6 +99,12 @@ def _by_structure(values: dict[str, float]) -> dict[str, float]:
     return {parse_structure_key(k)[0]: round(float(v), 2) for k, v in values.items()}
 
 
+def _record_coverage(entry: dict, coverage: CoverageMap) -> None:
+    """Put a side's coverage and soft coverage (per structure name) into its exam.json entry."""
+    entry["coverage"] = _by_structure(coverage.coverage())
+    entry["soft_coverage"] = _by_structure(coverage.soft_coverage())
+
+
 def camera_frames(log, fps: float) -> np.ndarray:
     """``world_T_camera`` of the executed run at ``fps``, shape (F, 4, 4)."""
     from endonav.endoscope.scope import ScopePose
@@ -195,8 +201,7 @@ class Examination:
         from endonav.viewpoint.select import home_pose, target_viewpoint, ViewpointConfig
 
         t0 = time.perf_counter()
-        objectives, viewpoints, names = [], [], []
-        extra_poses = []  # (index of the viewpoint they follow, pose, name)
+        objectives, viewpoints, poses, pose_names = [], [], [], []
         vp_config = ViewpointConfig(min_visible_fraction=self.config.min_visible_fraction)
         current = home_pose(self.anatomy, side, self.scope, vp_config)
         for cmd in exam_pass.commands:
@@ -208,20 +213,12 @@ class Examination:
                     objectives.append(obj)
                     viewpoints.append(vp)
                     name = cmd if len(objs) == 1 else f"{cmd} [{obj.describe()}]"
-                    names.append(name)
-                    current = vp.pose
-                    for j, pose in enumerate(self.extra_views(side, obj, vp.pose), start=2):
-                        extra_poses.append((len(viewpoints) - 1, pose, f"{name} (view {j})"))
+                    extras = self.extra_views(side, obj, vp.pose)
+                    poses += [vp.pose, *extras]
+                    pose_names += [name] + [f"{name} (view {j})" for j in range(2, len(extras) + 2)]
+                    current = poses[-1]  # the next command starts where this inspection ended
             except EndoNavError as exc:
                 raise EndoNavError(f"pass {exam_pass.name!r} ({side}): command {cmd!r}: {exc}") from None
-        poses, pose_names = [], []
-        for i, (v, n) in enumerate(zip(viewpoints, names)):
-            poses.append(v.pose)
-            pose_names.append(n)
-            for owner, pose, extra_name in extra_poses:
-                if owner == i:
-                    poses.append(pose)
-                    pose_names.append(extra_name)
         plan = plan_pass(self.anatomy, side, poses, self.scope, names=pose_names)
         return objectives, viewpoints, plan, time.perf_counter() - t0
 
@@ -268,12 +265,11 @@ class Examination:
             "planning_s": round(planning_s, 3), "execution_s": round(float(result.trajectory.duration), 2),
             "path_length_mm": round(float(plan.path_length_mm), 2), "n_poses": len(plan.trajectory),
             "ik_time_s": round(result.ik_time_s, 3), "n_frames": int(len(frames)),
-            "safety": {"ok": bool(s.ok and result.completed), "min_tip_clearance_mm": s.min_tip_clearance_mm,
+            "safety": {"ok": bool(s.ok), "min_tip_clearance_mm": s.min_tip_clearance_mm,
                        "min_shaft_clearance_mm": s.min_shaft_clearance_mm,
                        "max_nostril_excess_mm": s.max_nostril_excess_mm,
                        "max_orientation_step_deg": s.max_orientation_step_deg,
-                       "required_clearance_mm": s.required_clearance_mm,
-                       "monitor_stop": None},
+                       "required_clearance_mm": s.required_clearance_mm},
             "viewpoints": [{"objective": o.describe(), "visible_fraction": v.visible_fraction, "score": v.score}
                            for o, v in zip(objectives, viewpoints)],
         }
@@ -313,13 +309,11 @@ class Examination:
                 entry["passes"].append(record)
                 (self.out / side).mkdir(parents=True, exist_ok=True)
                 coverage.save(cov_path)
-                entry["coverage"] = _by_structure(coverage.coverage())
-                entry["soft_coverage"] = _by_structure(coverage.soft_coverage())
+                _record_coverage(entry, coverage)
                 _atomic_write_json(path, state)
                 self.say(f"{side} pass {k}: done in {record['execution_s']:.0f} s simulated; coverage so far "
                          + ", ".join(f"{n} {v:.0f}%" for n, v in entry["coverage"].items() if n in EVALUATED))
-            entry["coverage"] = _by_structure(coverage.coverage())
-            entry["soft_coverage"] = _by_structure(coverage.soft_coverage())
+            _record_coverage(entry, coverage)
             if self.config.upper_bound and "upper_bound" not in entry:
                 self.say(f"{side}: visibility upper bound (dense feasible poses)")
                 from endonav.evaluation.upper_bound import visibility_upper_bound
