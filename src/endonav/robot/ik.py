@@ -218,7 +218,7 @@ def solve_ik_cold(setup: RobotSetup, target_m: pin.SE3, options: IKOptions = IKO
     """
     data = data or setup.model.createData()
     shoulder, reach = flange_reach_m(setup)
-    flange_m = target_m * pin.SE3(setup.flange_T_tip_m[:3, :3].copy(), setup.flange_T_tip_m[:3, 3].copy()).inverse()
+    flange_m = target_m * tip_T_flange_m(setup)
     beyond_m = np.linalg.norm(flange_m.translation - shoulder) - reach
     if beyond_m > 0:  # hopeless: report how far out of reach instead of iterating
         q = setup.q_home.copy()
@@ -243,9 +243,23 @@ def solve_ik_cold(setup: RobotSetup, target_m: pin.SE3, options: IKOptions = IKO
 
 
 def interpolate_se3(a: pin.SE3, b: pin.SE3, n: int) -> list[pin.SE3]:
-    """``n`` poses from ``a`` to ``b`` (excluding ``a``, including ``b``): geodesic on SE(3)."""
+    """``n`` poses from ``a`` to ``b`` (excluding ``a``, ending exactly at ``b``): geodesic on SE(3)."""
     d = pin.log6(a.actInv(b)).vector
-    return [a * pin.exp6(d * (k / n)) for k in range(1, n + 1)]
+    return [a * pin.exp6(d * (k / n)) for k in range(1, n)] + [b]
+
+
+def substeps(a: pin.SE3, b: pin.SE3, max_step_mm: float, max_step_deg: float) -> list[pin.SE3]:
+    """The geodesic from ``a`` to ``b`` split so no step exceeds ``max_step_mm`` / ``max_step_deg``
+    (excluding ``a``, ending exactly at ``b``)."""
+    d = pin.log6(a.actInv(b)).vector
+    n = max(1, int(np.ceil(max(np.linalg.norm(d[:3]) * MM_PER_M / max_step_mm,
+                               np.rad2deg(np.linalg.norm(d[3:])) / max_step_deg))))
+    return interpolate_se3(a, b, n)
+
+
+def tip_T_flange_m(setup: RobotSetup) -> pin.SE3:
+    """The inverse of the scope mount as an SE(3) (metres): ``target * tip_T_flange`` is the flange."""
+    return pin.SE3(setup.flange_T_tip_m[:3, :3].copy(), setup.flange_T_tip_m[:3, 3].copy()).inverse()
 
 
 def solve_trajectory(setup: RobotSetup, poses: list[ScopePose], q_start: np.ndarray | None = None,
@@ -278,15 +292,12 @@ def solve_trajectory(setup: RobotSetup, poses: list[ScopePose], q_start: np.ndar
                            f"{first.error_deg:.2f}°; move the robot base or the plan")
     qs, iters, e_mm, e_deg = [first.q], [first.iterations], [first.error_mm], [first.error_deg]
     for i in range(1, len(targets)):
-        prev, goal = targets[i - 1], targets[i]
-        d = pin.log6(prev.actInv(goal)).vector
-        n = max(1, int(np.ceil(max(np.linalg.norm(d[:3]) * MM_PER_M / options.max_substep_mm,
-                                   np.rad2deg(np.linalg.norm(d[3:])) / options.max_substep_deg))))
+        subs = substeps(targets[i - 1], targets[i], options.max_substep_mm, options.max_substep_deg)
         q, spent = qs[-1], 0
-        for k, sub in enumerate(interpolate_se3(prev, goal, n) if n > 1 else [goal]):
+        for k, sub in enumerate(subs):
             r = solve_ik(setup, sub, q, options, data)
             q, spent = r.q, spent + r.iterations
-            if not r.converged and k == n - 1:
+            if not r.converged and k == len(subs) - 1:
                 raise EndoNavError(
                     f"pose {i} is unreachable: residual {r.error_mm:.2f} mm, {r.error_deg:.2f}° "
                     f"(joint limits or reach); move the robot base or the plan")

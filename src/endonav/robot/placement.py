@@ -16,12 +16,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 
 from endonav.endoscope.scope import ScopePose
 from endonav.errors import EndoNavError
-from endonav.robot.ik import IKOptions, flange_reach_m, interpolate_se3, joint_margin, solve_ik, solve_ik_cold
-from endonav.robot.model import MM_PER_M, RobotSetup, world_pose_to_base_m
+from endonav.robot.ik import (IKOptions, flange_reach_m, joint_margin, solve_ik, solve_ik_cold, substeps,
+                              tip_T_flange_m)
+from endonav.robot.model import RobotSetup, world_pose_to_base_m
 
 #: Smallest joint-limit margin (fraction of each joint's range) a good placement keeps.
 DEFAULT_MIN_MARGIN = 0.05
@@ -110,7 +110,7 @@ def evaluate_base(setup: RobotSetup, poses: list[ScopePose], options: IKOptions 
     data = setup.model.createData()
     targets = [world_pose_to_base_m(setup, p) for p in poses]
     shoulder, reach = flange_reach_m(setup)
-    tip_T_flange = pin.SE3(setup.flange_T_tip_m[:3, :3].copy(), setup.flange_T_tip_m[:3, 3].copy()).inverse()
+    tip_T_flange = tip_T_flange_m(setup)
     reached, margin, q, prev = 0, 1.0, None, None
     for i, target in enumerate(targets):
         r = None
@@ -119,11 +119,8 @@ def evaluate_base(setup: RobotSetup, poses: list[ScopePose], options: IKOptions 
                 break
             continue  # out of reach: no need to try
         if q is not None:
-            d = pin.log6(prev.actInv(target)).vector
-            n = max(1, int(np.ceil(max(np.linalg.norm(d[:3]) * MM_PER_M / max_substep_mm,
-                                       np.rad2deg(np.linalg.norm(d[3:])) / max_substep_deg))))
             qq = q
-            for sub in interpolate_se3(prev, target, n):
+            for sub in substeps(prev, target, max_substep_mm, max_substep_deg):
                 r = solve_ik(setup, sub, qq, options, data)
                 qq = r.q
         if r is None or not r.converged:
