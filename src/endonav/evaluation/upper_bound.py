@@ -18,8 +18,26 @@ from endonav.evaluation.coverage import CoverageMap
 
 
 def feasible_poses(anatomy, side: str, scope, step_mm: float = 3.0, n_proposals: int = 12, margin_mm: float = 0.5,
-                   max_per_position: int = 6):
+                   max_per_position: int | None = 6, around_mm=None, radius_mm: float | None = None,
+                   max_positions: int | None = None, inside_nose_mm: float | None = None, up=None):
     """Feasible scope poses on a lattice of the reachable free space.
+
+    Parameters
+    ----------
+    step_mm : float
+        Lattice spacing: one tip position per ``step_mm`` cube of free-space nodes.
+    n_proposals : int
+        Nostril opening points tested per position.
+    max_per_position : int, optional
+        Keep at most this many shafts per position, evenly spread (None: all).
+    around_mm, radius_mm : optional
+        Only positions within ``radius_mm`` of the point ``around_mm``.
+    max_positions : int, optional
+        Evenly thin the positions to at most this many.
+    inside_nose_mm : float, optional
+        Only tips at least this far inside the nostril plane.
+    up : array_like, shape (3,), optional
+        The anatomy's up for the image-up roll convention.
 
     Returns
     -------
@@ -29,19 +47,29 @@ def feasible_poses(anatomy, side: str, scope, step_mm: float = 3.0, n_proposals:
     from endonav.viewpoint.orientations import poses_from_shafts, shaft_proposals_batch
 
     d_min = scope.radius_mm + margin_mm
-    fs = free_space(anatomy, side, d_min)
-    cell = np.floor(fs.nodes_mm / step_mm).astype(np.int64)
-    _, first = np.unique(cell, axis=0, return_index=True)
-    positions = fs.nodes_mm[np.sort(first)]
+    nodes = free_space(anatomy, side, d_min).nodes_mm
+    if around_mm is not None:
+        nodes = nodes[np.linalg.norm(nodes - np.asarray(around_mm), axis=1) <= radius_mm]
+    if inside_nose_mm is not None:
+        nostril = anatomy.nostrils[side]
+        nodes = nodes[(nodes - nostril.center_mm) @ nostril.normal < -inside_nose_mm]
+    if not len(nodes):
+        return []
+    _, first = np.unique(np.floor(nodes / step_mm).astype(np.int64), axis=0, return_index=True)
+    positions = nodes[np.sort(first)]
+    if max_positions is not None and len(positions) > max_positions:
+        positions = positions[np.linspace(0, len(positions) - 1, max_positions).round().astype(int)]
+    kw = {} if up is None else {"up": up}
     poses = []
     for props in shaft_proposals_batch(anatomy, side, positions, scope, d_min, n_proposals):
         if not len(props):
             continue
-        # Keep a spread of shaft directions: evenly thinned proposals.
-        keep = np.linspace(0, len(props) - 1, min(max_per_position, len(props))).round().astype(int)
-        sub = type(props)(props.p_tip_mm, props.shaft_axes[keep], props.crossing_mm[keep],
-                          props.clearance_mm[keep], props.source, props.n_tested)
-        poses += poses_from_shafts(sub, scope)
+        if max_per_position is not None and len(props) > max_per_position:
+            # Keep a spread of shaft directions: evenly thinned proposals.
+            keep = np.linspace(0, len(props) - 1, max_per_position).round().astype(int)
+            props = type(props)(props.p_tip_mm, props.shaft_axes[keep], props.crossing_mm[keep],
+                                props.clearance_mm[keep], props.source, props.n_tested)
+        poses += poses_from_shafts(props, scope, **kw)
     return poses
 
 

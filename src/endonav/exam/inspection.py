@@ -15,35 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 from endonav.endoscope.scope import ScopePose, world_T_cameras
+from endonav.evaluation.upper_bound import feasible_poses
 from endonav.evaluation.visibility import observe_samples, observed_batch
-
-
-def candidate_poses(anatomy, side: str, around_mm: np.ndarray, scope, radius_mm: float = 18.0,
-                    step_mm: float = 2.5, n_proposals: int = 12, max_positions: int = 150, margin_mm: float = 0.5,
-                    up=None) -> list[ScopePose]:
-    """Feasible poses at free-space lattice positions within ``radius_mm`` of a point."""
-    from endonav.planning.freespace import free_space
-    from endonav.viewpoint.orientations import poses_from_shafts, shaft_proposals_batch
-
-    d_min = scope.radius_mm + margin_mm
-    fs = free_space(anatomy, side, d_min)
-    near = fs.nodes_mm[np.linalg.norm(fs.nodes_mm - around_mm, axis=1) <= radius_mm]
-    # Only tips inside the nose: a view from the exterior slab shows nothing new.
-    nostril = anatomy.nostrils[side]
-    near = near[(near - nostril.center_mm) @ nostril.normal < -2.0]
-    if not len(near):
-        return []
-    cell = np.floor(near / step_mm).astype(np.int64)
-    _, first = np.unique(cell, axis=0, return_index=True)
-    pos = near[np.sort(first)]
-    if len(pos) > max_positions:
-        pos = pos[np.linspace(0, len(pos) - 1, max_positions).round().astype(int)]
-    poses = []
-    kw = {} if up is None else {"up": up}
-    for props in shaft_proposals_batch(anatomy, side, pos, scope, d_min, n_proposals):
-        if len(props):
-            poses += poses_from_shafts(props, scope, **kw)
-    return poses
 
 
 def extra_views(anatomy, side: str, target, first: ScopePose, scope, caster, intrinsics, n_extra: int = 2,
@@ -63,7 +36,10 @@ def extra_views(anatomy, side: str, target, first: ScopePose, scope, caster, int
         return []
     pts, nrm = target.points_mm, target.normals
     seen = observe_samples(caster, pts, nrm, first.world_T_camera, intrinsics).observed
-    cands = candidate_poses(anatomy, side, first.position_mm, scope, radius_mm, up=up)
+    # Only tips inside the nose: a view from the exterior slab shows nothing new.
+    cands = feasible_poses(anatomy, side, scope, step_mm=2.5, n_proposals=12, max_per_position=None,
+                           around_mm=first.position_mm, radius_mm=radius_mm, max_positions=150, inside_nose_mm=2.0,
+                           up=up)
     if not cands:
         return []
     vis, _ = observed_batch(caster, pts, nrm, world_T_cameras(cands), intrinsics)
