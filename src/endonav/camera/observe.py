@@ -18,17 +18,8 @@ import numpy as np
 
 from endonav.camera.rays import caster_for
 from endonav.endoscope.calibration import CameraIntrinsics
-from endonav.endoscope.scope import ScopePose
+from endonav.endoscope.scope import ScopePose, as_pose
 from endonav.errors import EndoNavError
-
-
-def _as_pose(pose) -> ScopePose:
-    if isinstance(pose, ScopePose):
-        return pose
-    T = np.asarray(pose, dtype=float)
-    if T.shape != (4, 4):
-        raise EndoNavError(f"pose must be a ScopePose or a 4×4 world_T_camera, got shape {T.shape}")
-    return ScopePose.from_axis(T[:3, 3], T[:3, 2], -T[:3, 1], 0.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -167,7 +158,7 @@ def observe(scene, poses, intrinsics: CameraIntrinsics | None = None, max_depth_
     """
     caster = caster_for(scene)
     K = intrinsics or CameraIntrinsics.default()
-    poses = tuple(_as_pose(p) for p in poses)
+    poses = tuple(as_pose(p) for p in poses)
     rays_cam = K.pixel_rays()
     rho_px = K.pixel_radius_norm
     cols: dict[str, list] = {k: [] for k in ("point", "structure", "face", "depth", "z", "rho", "cos", "pose")}

@@ -21,7 +21,7 @@ import numpy as np
 
 from endonav.camera.rays import RayCaster, caster_for
 from endonav.endoscope.calibration import CameraIntrinsics
-from endonav.endoscope.scope import ScopePose
+from endonav.endoscope.scope import ScopePose, as_pose
 from endonav.errors import EndoNavError
 
 
@@ -307,12 +307,7 @@ def render_view(scene, pose, intrinsics: CameraIntrinsics | None = None, *, shad
     """
     caster = caster_for(scene)
     K = intrinsics or CameraIntrinsics.default()
-    if not isinstance(pose, ScopePose):
-        T = np.asarray(pose, dtype=float)
-        if T.shape != (4, 4):
-            raise EndoNavError(f"pose must be a ScopePose or a 4×4 world_T_camera, got shape {T.shape}")
-        # A camera matrix: the tip frame equals the camera frame (0° scope).
-        pose = ScopePose.from_axis(T[:3, 3], T[:3, 2], -T[:3, 1], 0.0)
+    pose = as_pose(pose)
     T = pose.world_T_camera
     p_tip = T[:3, 3]
     d_world = K.pixel_rays() @ T[:3, :3].T  # (M, 3) unit

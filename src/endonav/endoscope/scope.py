@@ -217,6 +217,16 @@ class ScopePose:
             raise EndoNavError(f"pose lacks {exc.args[0]!r}; expected position_mm, shaft_axis, roll_up") from None
 
 
+def as_pose(pose) -> ScopePose:
+    """A :class:`ScopePose` as it is, or the 0° scope pose of a 4×4 ``world_T_camera`` (tip frame = camera frame)."""
+    if isinstance(pose, ScopePose):
+        return pose
+    T = np.asarray(pose, dtype=float)
+    if T.shape != (4, 4):
+        raise EndoNavError(f"pose must be a ScopePose or a 4×4 world_T_camera, got shape {T.shape}")
+    return ScopePose.from_matrix(T)
+
+
 def world_T_cameras(poses) -> np.ndarray:
     """Camera frames of many poses at once (as :attr:`ScopePose.world_T_camera`), shape (K, 4, 4)."""
     poses = list(poses)
