@@ -215,10 +215,15 @@ class Anatomy:
         ijk = np.atleast_2d(np.asarray(ijk, dtype=float))
         return ijk @ self.affine[:3, :3].T + self.affine[:3, 3]
 
+    @cached_property
+    def _world_to_voxel_T(self) -> np.ndarray:
+        """Transposed inverse of the affine's linear part, contiguous, shape (3, 3) (inverted once)."""
+        return np.ascontiguousarray(np.linalg.inv(self.affine[:3, :3]).T)
+
     def world_to_voxel(self, p_mm: np.ndarray) -> np.ndarray:
         """World mm (N, 3) to continuous voxel indices (N, 3)."""
         p = np.atleast_2d(np.asarray(p_mm, dtype=float))
-        return (p - self.affine[:3, 3]) @ np.linalg.inv(self.affine[:3, :3]).T
+        return (p - self.affine[:3, 3]) @ self._world_to_voxel_T
 
     def label_at(self, p_mm: np.ndarray) -> np.ndarray:
         """Label id at world points (nearest voxel; 0 outside the volume), shape (N,)."""
