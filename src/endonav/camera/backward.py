@@ -188,8 +188,7 @@ def backward_view(scene, p_tip_mm, nostril, fov_deg: float = 150.0, resolution: 
     p = np.asarray(p_tip_mm, dtype=float).reshape(3)
     T = backward_camera_frame(p, nostril.center_mm)
     valid, rays_cam = fisheye_rays(float(fov_deg), int(resolution))
-    d = rays_cam @ T[:3, :3].T
-    fh = caster.first_hits(p, d)
+    _, d, fh = caster.camera_hits(T, rays_cam)
     m = len(d)
     depth = np.full(m, np.inf)
     depth[fh.ray] = fh.distance_mm

@@ -163,10 +163,7 @@ def observe(scene, poses, intrinsics: CameraIntrinsics | None = None, max_depth_
     rho_px = K.pixel_radius_norm
     cols: dict[str, list] = {k: [] for k in ("point", "structure", "face", "depth", "z", "rho", "cos", "pose")}
     for i, pose in enumerate(poses):
-        T = pose.world_T_camera
-        p = T[:3, 3]
-        d = rays_cam @ T[:3, :3].T
-        fh = caster.first_hits(p, d)
+        p, d, fh = caster.camera_hits(pose.world_T_camera, rays_cam)
         cos = -np.einsum("ij,ij->i", caster.face_normals[fh.face], d[fh.ray])
         keep = np.ones(len(fh.ray), dtype=bool)
         if front_only:

@@ -247,6 +247,31 @@ class RayCaster:
             uv = bc[:, 1:].astype(np.float32)
         return FirstHits(ray, face, t, uv)
 
+    def camera_hits(self, world_T_camera: np.ndarray, rays_cam: np.ndarray,
+                    barycentric: bool = False) -> tuple[np.ndarray, np.ndarray, FirstHits]:
+        """First hits of a camera's unit pixel rays, cast from its centre.
+
+        Parameters
+        ----------
+        world_T_camera : ndarray, shape (4, 4)
+        rays_cam : ndarray, shape (M, 3)
+            UNIT directions in the camera frame.
+        barycentric : bool
+            As in :meth:`first_hits`.
+
+        Returns
+        -------
+        origin_mm : ndarray, shape (3,)
+            The camera centre.
+        directions : ndarray, shape (M, 3)
+            The rays in the world.
+        hits : FirstHits
+        """
+        T = np.asarray(world_T_camera)
+        origin = T[:3, 3]
+        d = rays_cam @ T[:3, :3].T
+        return origin, d, self.first_hits(origin, d, barycentric=barycentric)
+
     def cast(self, origins_mm: np.ndarray, directions: np.ndarray) -> RayHits:
         """First hit of each ray.
 

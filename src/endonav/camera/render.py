@@ -308,10 +308,7 @@ def render_view(scene, pose, intrinsics: CameraIntrinsics | None = None, *, shad
     caster = caster_for(scene)
     K = intrinsics or CameraIntrinsics.default()
     pose = as_pose(pose)
-    T = pose.world_T_camera
-    p_tip = T[:3, 3]
-    d_world = K.pixel_rays() @ T[:3, :3].T  # (M, 3) unit
-    fh = caster.first_hits(p_tip, d_world, barycentric=shade_image)
+    p_tip, d_world, fh = caster.camera_hits(pose.world_T_camera, K.pixel_rays(), barycentric=shade_image)
 
     H, W = K.height, K.width
     every = len(fh.ray) == len(d_world)  # inside the head, usually every aperture ray hits
