@@ -23,6 +23,7 @@ from functools import lru_cache
 import numpy as np
 
 from endonav.camera.rays import caster_for
+from endonav.endoscope.scope import _frame
 from endonav.errors import EndoNavError
 
 
@@ -63,10 +64,7 @@ def backward_camera_frame(p_tip_mm: np.ndarray, nostril_center_mm: np.ndarray) -
     if abs(down @ z) > 0.95:
         down = np.array([0.0, -1.0, 0.0])
     y = down - (down @ z) * z
-    y /= np.linalg.norm(y)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = np.cross(y, z), y, z, p
-    return T
+    return _frame(y / np.linalg.norm(y), z, p)
 
 
 @dataclass(frozen=True, eq=False)
