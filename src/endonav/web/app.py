@@ -38,9 +38,6 @@ from endonav.web.session import JobContext, JobRunner, JobStatus
 
 OPTICS = {"0°": 0.0, "30°": 30.0}
 
-#: Fraction of the target a chosen view must see (the examination's value, see ``ExamConfig``).
-MIN_VISIBLE_FRACTION = 0.15
-
 
 # ------------------------------------------------------------------ page text
 def _vec(v, digits: int = 1) -> str:
@@ -154,6 +151,7 @@ class ViewerApp:
     def __init__(self, anatomy, head: str = "demo", host: str = "127.0.0.1", port: int = 8080,
                  playback_speed: float = 1.0, stream_hz: float = 12.0, protocol=None, verbose: bool = False):
         from endonav.exam.protocol import load_protocol
+        from endonav.exam.run import ExamConfig
         import viser
 
         from endonav.scene.graph import build_scene_graph
@@ -163,6 +161,8 @@ class ViewerApp:
         self.anatomy = anatomy
         self.head = head
         self.protocol = protocol or load_protocol()
+        #: the examination's settings (visible fraction, coverage sample spacing, frame rate), shared with it
+        self.exam_config = ExamConfig()
         self.playback_speed = float(playback_speed)
         self.stream_hz = float(stream_hz)
         self.sides = [s for s in ("left", "right") if s in anatomy.nostrils]
@@ -242,7 +242,7 @@ class ViewerApp:
         if optics_deg not in self._exams:
             out = Path(tempfile.mkdtemp(prefix="endonav-web-exam-"))
             self._exams[optics_deg] = Examination(self.anatomy, self.head, out, tuple(self.sides), self.protocol,
-                                                  scope=Endoscope(optics_deg=optics_deg))
+                                                  scope=Endoscope(optics_deg=optics_deg), config=self.exam_config)
         return self._exams[optics_deg]
 
     def coverage(self, side: str):
@@ -253,7 +253,8 @@ class ViewerApp:
             from endonav.exam.run import side_keys
 
             keys = [k for k in side_keys(side) if k in self.anatomy.wall.keys]
-            self._coverage[side] = CoverageMap(wall_samples(self.anatomy.wall, keys, 1.0, seed=0))
+            self._coverage[side] = CoverageMap(wall_samples(self.anatomy.wall, keys, self.exam_config.sample_spacing_mm,
+                                                            seed=0))
         return self._coverage[side]
 
     # ----------------------------------------------------------- drawing
@@ -277,7 +278,9 @@ class ViewerApp:
         self.path_handle = None
         self.coverage_handle = None
 
-    def _draw_path(self, poses: list[ScopePose]) -> None:
+    def _show_plan(self, poses: list[ScopePose], length_mm: float, safety) -> None:
+        """Show a planned move: its summary text, the tip path and the goal scope."""
+        self.gui_path.content = path_markdown(len(poses), length_mm, safety)
         p_tip_mm = np.array([p.position_mm for p in poses])
         if len(p_tip_mm) < 2:
             p_tip_mm = np.vstack([p_tip_mm, p_tip_mm])
@@ -287,11 +290,14 @@ class ViewerApp:
         self.goal_drawing.move(poses[-1])
         self.goal_drawing.visible = True
 
-    def _clear_path(self) -> None:
+    def _forget_plan(self) -> None:
+        """Drop the planned move (state, drawn path and goal, viewpoint and path text) before a new one."""
+        self.state.planned = []
         if self.path_handle is not None:
             self.path_handle.remove()
             self.path_handle = None
         self.goal_drawing.visible = False
+        self.gui_viewpoint.content = self.gui_path.content = ""
 
     def _show_pose(self, pose: ScopePose, t_s: float | None = None) -> None:
         """Move the scope drawing, render its endoscope view and update the pose text."""
@@ -411,10 +417,9 @@ class ViewerApp:
 
         st, scope = self.state, self.scope
         # like the examination, go for the best view there is rather than refuse a poor one
-        config = ViewpointConfig(min_visible_fraction=MIN_VISIBLE_FRACTION)
-        st.planned, st.command = [], text
-        self._clear_path()
-        self.gui_viewpoint.content = self.gui_path.content = ""
+        config = ViewpointConfig(min_visible_fraction=self.exam_config.min_visible_fraction)
+        self._forget_plan()
+        st.command = text
         ctx.progress("interpreting", 0.05)
         try:
             objectives = interpret(text, self.scene_graph, side=st.side)
@@ -436,8 +441,7 @@ class ViewerApp:
             safety = plan.safety
             current = vp.pose
         st.planned = poses
-        self.gui_path.content = path_markdown(len(poses), length_mm, safety)
-        self._draw_path(poses)
+        self._show_plan(poses, length_mm, safety)
         ctx.progress(f"planned {len(poses)} poses; press Execute", 1.0)
 
     def _execute_job(self, ctx: JobContext) -> None:
@@ -465,7 +469,7 @@ class ViewerApp:
         result = run_pass(setup, self.anatomy, poses, st.side, name=name, endoscope=self.scope, q_start=st.q)
         self._stream(ctx, result.log)
         ctx.progress("updating coverage", 0.97)
-        frames = camera_frames(result.log, 2.0)
+        frames = camera_frames(result.log, self.exam_config.frame_fps)
         self.coverage(st.side).add_views(caster_for(self.anatomy), frames, CameraIntrinsics.default())
         self._draw_coverage()
         self.goal_drawing.visible = False  # the scope is there now; the path stays until the next plan
@@ -493,15 +497,14 @@ class ViewerApp:
         if pass_name not in passes:
             raise EndoNavError(f"unknown protocol pass {pass_name!r}; expected one of {', '.join(passes)}")
         exam_pass = passes[pass_name]
-        st.planned, st.command = [], pass_name
-        self._clear_path()
+        self._forget_plan()
+        st.command = pass_name
         ctx.progress(f"planning pass {pass_name!r} ({len(exam_pass.commands)} commands)", 0.05)
         objectives, viewpoints, plan, _ = self._exam(st.optics_deg).plan_pass(st.side, exam_pass)
         self.gui_result.content = f"**Protocol pass** {pass_name!r}\n\n" + objective_markdown(objectives)
         self.gui_viewpoint.content = viewpoint_markdown(viewpoints)
         poses = list(plan.trajectory.poses)
-        self.gui_path.content = path_markdown(len(poses), plan.path_length_mm, plan.safety)
-        self._draw_path(poses)
+        self._show_plan(poses, plan.path_length_mm, plan.safety)
         # a pass enters from outside the nostril: start the robot cold there
         st.q = None
         result = self._run(ctx, poses, pass_name)
@@ -518,9 +521,8 @@ class ViewerApp:
             return
         ctx.progress(f"withdrawing to the {side} nostril with the {optics:.0f}° scope", 0.3)
         st.side, st.optics_deg = side, optics
-        st.pose, st.q, st.planned = self.home(side, optics), None, []
-        self._clear_path()
-        self.gui_viewpoint.content = self.gui_path.content = ""
+        st.pose, st.q = self.home(side, optics), None
+        self._forget_plan()
         self._robot(optics)
         self._show_pose(st.pose)
         self._draw_coverage()
