@@ -95,7 +95,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
-from endonav.anatomy.meshing import mask_surface
+from endonav.anatomy.meshing import label_meshes
 from endonav.anatomy.model import Anatomy, LabelEntry, Nostril
 from endonav.errors import EndoNavError
 
@@ -732,21 +732,7 @@ def generate_phantom(seed: int = 0, params: PhantomParams | None = None, voxel_m
     missing = [e.key for e in LABEL_TABLE if boxes[e.id - 1] is None]
     if missing:  # a construction bug, never a user mistake
         raise RuntimeError(f"phantom seed {seed} lacks {missing}")
-    meshes = _structure_meshes(labels, affine, boxes)
+    meshes = label_meshes(labels, affine, LABEL_TABLE, boxes=boxes)
     source = {"kind": "phantom", "seed": int(seed), "params": p.to_json(), "voxel_mm": float(voxel_mm)}
     return Anatomy(labels, affine, LABEL_TABLE, nostrils, meshes, source)
 
-
-def _structure_meshes(labels: np.ndarray, affine: np.ndarray, boxes) -> dict:
-    """Per-structure meshes as :func:`endonav.anatomy.meshing.label_meshes` makes them, on cropped blocks."""
-    out = {}
-    pad = 4
-    for e in LABEL_TABLE:
-        box = boxes[e.id - 1]
-        lo = [max(b.start - pad, 0) for b in box]
-        hi = [min(b.stop + pad, n) for b, n in zip(box, labels.shape)]
-        crop = labels[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] == e.id
-        shift = np.eye(4)
-        shift[:3, 3] = lo
-        out[e.key] = mask_surface(crop, affine @ shift, faces_air=(e.kind == "air"))
-    return out
