@@ -46,13 +46,12 @@ def register(app: typer.Typer) -> None:
         """Render the endoscope view from a tip position looking along the shaft."""
         from endonav.camera.render import render_view
         from endonav.endoscope.calibration import CameraIntrinsics
-        from endonav.endoscope.scope import Endoscope, ScopePose
+        from endonav.endoscope.scope import ScopePose
 
         p_tip = parse_point(tip, "--tip")
         p_look = parse_point(look, "--look")
         if scope not in (0.0, 30.0):
             raise EndoNavError(f"--scope {scope:g} is not available; expected 0 or 30")
-        Endoscope(optics_deg=scope)  # validates
         K = CameraIntrinsics.from_json(calibration) if calibration else CameraIntrinsics.default()
         if out.suffix.lower() != ".png":
             raise EndoNavError(f"--out {out} must end in .png")
