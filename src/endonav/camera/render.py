@@ -15,7 +15,6 @@ aperture pixels whose ray hits nothing, hold NaN (float) or −1 (ids).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -403,9 +402,3 @@ def _with_legend(img, view: EndoscopeView):
                   fill=(235, 235, 235), font=font)
     return panel
 
-
-def save_view_pngs(view: EndoscopeView, out: Path | str, labels: bool = False, depth: Path | str | None = None) -> None:
-    """Write the colour (optionally label-overlay) PNG and optionally the 16-bit depth PNG."""
-    view.save_png(out, labels=labels)
-    if depth is not None:
-        view.save_depth_png(depth)
