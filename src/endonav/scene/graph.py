@@ -252,13 +252,13 @@ class SceneGraph:
         return SceneGraph(cav, tuple(StructureNode.from_json(n) for n in d["structures"]))
 
 
-def _surface(anatomy, entry):
-    """Mesh of a label (the anatomy's, else meshed here at half resolution)."""
+def _surface(anatomy, entry, boxes):
+    """Mesh of a label with voxels (the anatomy's, else meshed here at half resolution on its box)."""
     mesh = anatomy.meshes.get(entry.key)
     if mesh is None or len(mesh.faces) == 0:
-        from endonav.anatomy.meshing import mask_surface
+        from endonav.anatomy.meshing import label_meshes
 
-        mesh = mask_surface(anatomy.labels == entry.id, anatomy.affine, faces_air=(entry.kind == "air"), step=2)
+        mesh = label_meshes(anatomy.labels, anatomy.affine, [entry], step=2, boxes=boxes)[entry.key]
     return mesh
 
 
@@ -317,6 +317,7 @@ def build_scene_graph(anatomy, *, lambda_max_mm: float = LAMBDA_MAX_MM, lumen_de
         by_name.setdefault(e.structure, []).append(e)
 
     nodes = []
+    surfaces = {}  # label id -> mesh: a shared structure has a node per side
     for side, frame in frames.items():
         cavity_ids, fossa_ids, fossa_lumen, airway_ids = views[side]
         for structure in STRUCTURES:
@@ -334,7 +335,10 @@ def build_scene_graph(anatomy, *, lambda_max_mm: float = LAMBDA_MAX_MM, lumen_de
                     (CavityRegion.of(anatomy, others(fossa_ids), lumen=fossa_lumen), lumen_depth_mm + lumen_reach_mm),
                 )
                 airway = (CavityRegion.of(anatomy, others(airway_ids), labels=labels_c), lambda_max_mm)
-                nodes.append(_node(anatomy, frame, e, moments[e.id].ellipsoid(affine), step, exposures, airway))
+                if e.id not in surfaces:
+                    surfaces[e.id] = _surface(anatomy, e, boxes)
+                nodes.append(_node(anatomy, frame, e, surfaces[e.id], moments[e.id].ellipsoid(affine), step,
+                                   exposures, airway))
     return SceneGraph(frames, tuple(nodes))
 
 
@@ -363,10 +367,9 @@ def _facing(samples: SurfaceSamples, step: float, exposures, airway) -> tuple[np
     return np.zeros(3), "centre"
 
 
-def _node(anatomy, frame: CavityFrame, entry, ell, step: float, exposures, airway) -> StructureNode:
-    """Descriptors and sentence of one label in one cavity frame."""
+def _node(anatomy, frame: CavityFrame, entry, mesh, ell, step: float, exposures, airway) -> StructureNode:
+    """Descriptors and sentence of one label (surface ``mesh``) in one cavity frame."""
     info = STRUCTURES[entry.structure]
-    mesh = _surface(anatomy, entry)
     if anatomy.label_at(frame.center_mm)[0] == entry.id:
         loc, q = location(frame, frame.center_mm[None])  # the centre lies inside the structure
     else:
