@@ -111,6 +111,14 @@ class IKTrajectory:
                 "max_joint_step_rad": self.max_joint_step()}
 
 
+class UnreachablePose(EndoNavError):
+    """A pose of a trajectory IK cannot reach; ``index`` is its position, ``reason`` the rest of the message."""
+
+    def __init__(self, index: int, reason: str):
+        super().__init__(f"pose {index} {reason}")
+        self.index, self.reason = index, reason
+
+
 def _limits(setup: RobotSetup, margin: float) -> tuple[np.ndarray, np.ndarray]:
     return setup.q_lower + margin, setup.q_upper - margin
 
@@ -277,7 +285,7 @@ def solve_trajectory(setup: RobotSetup, poses: list[ScopePose], q_start: np.ndar
 
     Raises
     ------
-    EndoNavError
+    UnreachablePose
         When a pose cannot be reached, naming its index and the residual.
     """
     if len(poses) == 0:
@@ -288,8 +296,8 @@ def solve_trajectory(setup: RobotSetup, poses: list[ScopePose], q_start: np.ndar
     if first is None or not first.converged:
         first = solve_ik_cold(setup, targets[0], options, data)
     if not first.converged:
-        raise EndoNavError(f"pose 0 is out of the robot's reach: residual {first.error_mm:.2f} mm, "
-                           f"{first.error_deg:.2f}°; move the robot base or the plan")
+        raise UnreachablePose(0, f"is out of the robot's reach: residual {first.error_mm:.2f} mm, "
+                                 f"{first.error_deg:.2f}°; move the robot base or the plan")
     qs, iters, e_mm, e_deg = [first.q], [first.iterations], [first.error_mm], [first.error_deg]
     for i in range(1, len(targets)):
         subs = substeps(targets[i - 1], targets[i], options.max_substep_mm, options.max_substep_deg)
@@ -298,9 +306,8 @@ def solve_trajectory(setup: RobotSetup, poses: list[ScopePose], q_start: np.ndar
             r = solve_ik(setup, sub, q, options, data)
             q, spent = r.q, spent + r.iterations
             if not r.converged and k == len(subs) - 1:
-                raise EndoNavError(
-                    f"pose {i} is unreachable: residual {r.error_mm:.2f} mm, {r.error_deg:.2f}° "
-                    f"(joint limits or reach); move the robot base or the plan")
+                raise UnreachablePose(i, f"is unreachable: residual {r.error_mm:.2f} mm, {r.error_deg:.2f}° "
+                                         f"(joint limits or reach); move the robot base or the plan")
         qs.append(q)
         iters.append(spent)
         e_mm.append(r.error_mm)

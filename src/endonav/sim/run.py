@@ -17,7 +17,6 @@ Output directory layout (``execute_plan(..., out_dir)``)::
 from __future__ import annotations
 
 import json
-import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,7 +26,7 @@ import pinocchio as pin
 
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
-from endonav.robot.ik import IKOptions, IKTrajectory, solve_trajectory
+from endonav.robot.ik import IKOptions, IKTrajectory, UnreachablePose, solve_trajectory
 from endonav.robot.model import RobotSetup, load_robot
 from endonav.robot.placement import BasePlacement, place_base
 from endonav.robot.timing import JointTrajectory, SpeedLimits, time_parameterize
@@ -157,12 +156,8 @@ def run_pass(setup: RobotSetup, anatomy, poses: list[ScopePose], side: str, *, n
     t0 = time.perf_counter()
     try:
         ik = solve_trajectory(setup, dense, q_start, ik_options)
-    except EndoNavError as exc:
-        m = re.match(r"pose (\d+) (.*)", str(exc))
-        if m:  # name the planned pose, not the dense one
-            raise EndoNavError(f"{name or side + ' pass'}: planned pose {src[int(m.group(1))]} "
-                               f"{m.group(2)}") from None
-        raise
+    except UnreachablePose as exc:  # name the planned pose, not the dense one
+        raise EndoNavError(f"{name or side + ' pass'}: planned pose {src[exc.index]} {exc.reason}") from None
     ik_time = time.perf_counter() - t0
     nostril = anatomy.nostrils[side] if side in anatomy.nostrils else None
     inside = None if nostril is None else (lambda p_mm: (p_mm - nostril.center_mm) @ nostril.normal < 0)
