@@ -15,15 +15,10 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from endonav.command.objective import Objective
-from endonav.command.validate import CommandRejected, SceneView
+from endonav.command.validate import CommandRejected, scene_view
 from endonav.errors import EndoNavError
 
 AGENTS = ("rules", "llm")
-
-
-def scene_view(scene=None) -> SceneView:
-    """The interpreter's view of a scene (None: the ontology atlas)."""
-    return SceneView.atlas_view() if scene is None else SceneView.from_scene(scene)
 
 
 def interpret(text: str, scene=None, side: str | None = None, agent: str = "rules", *,

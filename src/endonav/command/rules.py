@@ -57,7 +57,7 @@ from endonav.command.lexicon import (
 )
 from endonav.command.objective import Objective, Region
 from endonav.command.region import predict_region
-from endonav.command.validate import CommandRejected, SceneView, check_target, reject
+from endonav.command.validate import CommandRejected, SceneView, check_target, reject, scene_view
 from endonav.scene.buckets import DIRECTIONS
 
 _TISSUE = frozenset(n for n, info in STRUCTURES.items() if info.kind == "tissue")
@@ -356,7 +356,7 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
     CommandRejected
         With a one-line reason and what endonav can do.
     """
-    view = SceneView.atlas_view() if scene is None else SceneView.from_scene(scene)
+    view = scene_view(scene)
     if side is not None and side not in ("left", "right"):
         raise CommandRejected("no_side", f"unknown side {side!r}; expected 'left' or 'right'")
     if not text or not text.strip():

@@ -134,6 +134,11 @@ class SceneView:
         return f"I can inspect: {self.available_text()}; {MOTIONS_HELP}"
 
 
+def scene_view(scene=None) -> SceneView:
+    """The interpreter's view of a scene (None: the ontology atlas)."""
+    return SceneView.atlas_view() if scene is None else SceneView.from_scene(scene)
+
+
 @lru_cache(maxsize=1)
 def _atlas_view() -> SceneView:
     from endonav.command.region import TYPICAL_LOCATIONS
