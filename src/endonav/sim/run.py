@@ -149,9 +149,13 @@ def run_pass(setup: RobotSetup, anatomy, poses: list[ScopePose], side: str, *, n
     Raises
     ------
     EndoNavError
-        When IK cannot reach a pose (names the planned pose index and residual).
+        When the anatomy has no ``side`` nostril, or IK cannot reach a pose (names the planned pose
+        index and residual).
     """
     scope = endoscope or setup.endoscope
+    # built first: it checks the side has a nostril before any IK is spent on the pass
+    monitor = SafetyMonitor(anatomy, side, scope, setup.q_lower, setup.q_upper, setup.velocity_limit,
+                            setup.joint_names, safety)
     dense, src = densify(list(poses))
     t0 = time.perf_counter()
     try:
@@ -159,11 +163,9 @@ def run_pass(setup: RobotSetup, anatomy, poses: list[ScopePose], side: str, *, n
     except UnreachablePose as exc:  # name the planned pose, not the dense one
         raise EndoNavError(f"{name or side + ' pass'}: planned pose {src[exc.index]} {exc.reason}") from None
     ik_time = time.perf_counter() - t0
-    nostril = anatomy.nostrils[side] if side in anatomy.nostrils else None
-    inside = None if nostril is None else (lambda p_mm: (p_mm - nostril.center_mm) @ nostril.normal < 0)
-    traj = time_parameterize(setup, ik.q, limits, rate_hz, inside=inside)
-    monitor = SafetyMonitor(anatomy, side, scope, setup.q_lower, setup.q_upper, setup.velocity_limit,
-                            setup.joint_names, safety)
+    nostril = monitor.nostril
+    traj = time_parameterize(setup, ik.q, limits, rate_hz,
+                             inside=lambda p_mm: (p_mm - nostril.center_mm) @ nostril.normal < 0)
     log = execute(setup, traj, monitor, rate_hz=rate_hz, name=name, side=side, optics_deg=scope.optics_deg)
     obs = None
     if observe_fps:
