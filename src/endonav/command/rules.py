@@ -96,9 +96,9 @@ def tokenize(text: str) -> list[Token]:
     raw_text = re.sub(r"(?<!\d)[.;:!?]|[.;:!?](?!\d)", " ; ", raw_text)
     tokens = []
     for raw in raw_text.split():
-        norm = normalize(raw).replace(";", " ; ").replace(",", " , ")
-        for part in norm.split():
-            part_raw = raw if len(norm.split()) == 1 else part
+        parts = normalize(raw).replace(";", " ; ").replace(",", " , ").split()
+        for part in parts:
+            part_raw = raw if len(parts) == 1 else part
             if part in _BREAKS:
                 tokens.append(Token(raw=part, norm=part, word=part))
             else:
