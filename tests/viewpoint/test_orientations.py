@@ -69,6 +69,26 @@ def test_tip_outside_the_nostril_lies_on_the_axis(head):
     assert np.allclose(props.shaft_axes[0], -nos.normal)
 
 
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_tips_outside_the_nostril_keep_clearance_to_the_opening(head, side):
+    """An exterior-slab tip's proposal is certified on the segment from the tip to its crossing."""
+    nos = head.nostrils[side]
+    nodes = free_space(head, side, D_MIN).nodes_mm
+    out = nodes[(nodes - nos.center_mm) @ nos.normal >= 0]
+    out = out[np.random.default_rng(2).choice(len(out), min(400, len(out)), replace=False)]
+    props = shaft_proposals_batch(head, side, out, SCOPE, D_MIN)
+    kept = 0
+    for p, pr in zip(out, props):
+        assert pr.source in ("outside", "none")
+        for q, c in zip(pr.crossing_mm, pr.clearance_mm):
+            kept += 1
+            s = np.linspace(0, 1, int(np.linalg.norm(p - q) / 0.05) + 2)
+            dense = head.sdf_at(p + s[:, None] * (q - p)).min()
+            assert dense >= D_MIN - 1e-3
+            assert c <= head.sdf_at(p[None])[0] + 1e-6  # the minimum over the segment, not the tip alone
+    assert kept > 0
+
+
 def test_batch_equals_single(head, tips):
     p = tips["left"][:5]
     batch = shaft_proposals_batch(head, "left", p, SCOPE, D_MIN)

@@ -23,7 +23,9 @@ directions. This module computes the geometric equivalent directly:
    most √3 mm per mm).
 
 A tip outside the nostril plane (entry and exit, in the exterior slab) has
-one proposal: the shaft along the inward nostril axis.
+one proposal: the shaft along the inward nostril axis, kept when its
+crossing lies in the shrunk opening and the segment from the tip to that
+crossing keeps ``d_min`` (the same certified test).
 
 :func:`camera_shaft_proposals` takes the paper's route literally with the
 backward fisheye depth camera of :mod:`endonav.camera.backward` (one image
@@ -249,20 +251,20 @@ def shaft_proposals_batch(anatomy, side: str, p_tips_mm: np.ndarray, scope: Endo
     def _none(i, n_tested=0):
         return ShaftProposals(P[i].copy(), empty3, empty3, np.zeros(0), "none", n_tested)
 
-    # Tips outside the opening plane: the shaft lies along the nostril axis.
-    inside_idx = []
-    for i, p in enumerate(P):
-        if phi_tip[i] < clearance_mm:
-            results[i] = _none(i)
-        elif heights[i] >= -1e-6:
-            q = p - heights[i] * nostril.normal
-            if nostril.contains(q, scope.radius_mm)[0]:
-                results[i] = ShaftProposals(p.copy(), inward[None].copy(), q[None], np.array([phi_tip[i]]),
-                                            "outside", 1)
-            else:
-                results[i] = _none(i, 1)
-        else:
-            inside_idx.append(i)
+    # Tips outside the opening plane: the shaft lies along the nostril axis,
+    # certified like the inside ones on the segment from the tip to its crossing.
+    clear = phi_tip >= clearance_mm
+    outside = np.flatnonzero(clear & (heights >= -1e-6))
+    for i in np.flatnonzero(~clear):
+        results[i] = _none(i)
+    if len(outside):
+        Q = P[outside] - heights[outside, None] * nostril.normal
+        passes = nostril.contains(Q, scope.radius_mm)
+        mins, ok = certified_min_sdf(anatomy, P[outside], Q, clearance_mm)
+        for i, q, m, good in zip(outside, Q, mins, passes & ok):
+            results[i] = (ShaftProposals(P[i].copy(), inward[None].copy(), q[None], np.array([m]), "outside", 1)
+                          if good else _none(i, 1))
+    inside_idx = np.flatnonzero(clear & (heights < -1e-6)).tolist()
     if not inside_idx:
         return results  # type: ignore[return-value]
 
