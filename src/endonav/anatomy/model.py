@@ -60,6 +60,14 @@ class LabelEntry:
         return entry
 
 
+def plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors spanning the plane of a unit ``normal``, shape (3,) each (right-handed with it)."""
+    a = np.array([0.0, 0.0, 1.0]) if abs(normal[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    u = np.cross(normal, a)
+    u /= np.linalg.norm(u)
+    return u, np.cross(normal, u)
+
+
 @dataclass(frozen=True)
 class Nostril:
     """A nostril opening: where the rigid shaft must pass.
@@ -104,10 +112,7 @@ class Nostril:
 
     def plane_basis(self) -> tuple[np.ndarray, np.ndarray]:
         """Two unit vectors spanning the opening plane, shape (3,) each."""
-        a = np.array([0.0, 0.0, 1.0]) if abs(self.normal[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        u = np.cross(self.normal, a)
-        u /= np.linalg.norm(u)
-        return u, np.cross(self.normal, u)
+        return plane_basis(self.normal)
 
     def contains(self, points_mm: np.ndarray, margin_mm: float = 0.0) -> np.ndarray:
         """Whether points in the opening plane lie inside the outline by at least ``margin_mm``.

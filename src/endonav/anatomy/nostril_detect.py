@@ -18,18 +18,11 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import ConvexHull, QhullError
 
-from endonav.anatomy.model import LabelEntry, Nostril
+from endonav.anatomy.model import LabelEntry, Nostril, plane_basis
 from endonav.anatomy.ontology import SIDES, Side
 from endonav.errors import EndoNavError
 
 ANTERIOR = np.array([0.0, 1.0, 0.0])  # RAS +y
-
-
-def _plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    a = np.array([0.0, 0.0, 1.0]) if abs(normal[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    u = np.cross(normal, a)
-    u /= np.linalg.norm(u)
-    return u, np.cross(normal, u)
 
 
 def _hull_polygon(q: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
@@ -77,7 +70,7 @@ def opening_from_points(side: Side, points_mm: np.ndarray, outward_hint: np.ndar
     normal = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
     if normal @ np.asarray(outward_hint, dtype=float) < 0:
         normal = -normal
-    u, v = _plane_basis(normal)
+    u, v = plane_basis(normal)
     q = np.stack([(p - mean) @ u, (p - mean) @ v], axis=1)
     poly, _, c2 = _hull_polygon(q)
     if len(poly) < 3:
@@ -190,7 +183,7 @@ def detect_nostril(labels: np.ndarray, affine: np.ndarray, label_table, side: Si
     pts = world[sel_idx]
     corners = (pts[:, None, :] + _voxel_corner_offsets(affine)[None]).reshape(-1, 3)
     corners[:, 1] = y_cut  # flatten onto the section plane
-    u, v = _plane_basis(ANTERIOR)
+    u, v = plane_basis(ANTERIOR)
     q = np.stack([corners @ u, corners @ v], axis=1)
     _, area, _ = _hull_polygon(q)
     if area < min_area_mm2:
