@@ -464,6 +464,7 @@ def phrase_table() -> dict[str, Lexeme]:
     add(ABSENT_NASAL, lambda p: Lexeme("absent", p))
     add(AMBIGUOUS, lambda p: Lexeme("ambiguous", AMBIGUOUS[p]))
     # Structures: ontology display names and synonyms, then the extra clinical vocabulary.
+    cavity_parts = {_key(q) for q in NASAL_CAVITY_PARTS}
     for name, info in STRUCTURES.items():
         if name == "exterior":
             continue
@@ -472,7 +473,7 @@ def phrase_table() -> dict[str, Lexeme]:
             k = _key(p)
             if name == "nostril":
                 table[k] = Lexeme("side_noun", "nostril")
-            elif name == "nasal_cavity" and k in {_key(q) for q in NASAL_CAVITY_PARTS}:
+            elif name == "nasal_cavity" and k in cavity_parts:
                 continue
             else:
                 table[k] = Lexeme("structure", name, context=k in CONTEXT_ABBREVIATIONS)
