@@ -22,6 +22,7 @@ from endonav.errors import EndoNavError
 from endonav.robot.ik import (IKOptions, flange_reach_m, joint_margin, solve_ik, solve_ik_cold, substeps,
                               tip_T_flange_m)
 from endonav.robot.model import RobotSetup, world_pose_to_base_m
+from endonav.viewpoint.orientations import rotate_about
 
 #: Smallest joint-limit margin (fraction of each joint's range) a good placement keeps.
 DEFAULT_MIN_MARGIN = 0.05
@@ -61,9 +62,7 @@ class BasePlacement:
 
 
 def _rotate(v, axis, angle_deg):
-    a = np.deg2rad(angle_deg)
-    axis = axis / np.linalg.norm(axis)
-    return v * np.cos(a) + np.cross(axis, v) * np.sin(a) + axis * (axis @ v) * (1 - np.cos(a))
+    return rotate_about(v, axis / np.linalg.norm(axis), np.deg2rad(angle_deg))
 
 
 def representative_poses(anatomy, side: str, optics_deg: float = 0.0) -> list[ScopePose]:

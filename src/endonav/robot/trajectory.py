@@ -22,6 +22,7 @@ from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 from endonav.jsonfile import read_json
 from endonav.planning.trajectory import PoseTrajectory
+from endonav.viewpoint.orientations import rotate_about
 
 
 def load_plan(source, name: str = "") -> list[tuple[str, PoseTrajectory]]:
@@ -135,12 +136,6 @@ def clear_insertion_line(anatomy, side: str, endoscope: Endoscope = Endoscope(),
     return dirs[best], float(depth[best])
 
 
-def _rotate(v: np.ndarray, axis: np.ndarray, angle_rad: float) -> np.ndarray:
-    """Rodrigues rotation of ``v`` about unit ``axis``."""
-    return (v * np.cos(angle_rad) + np.cross(axis, v) * np.sin(angle_rad)
-            + axis * (axis @ v) * (1 - np.cos(angle_rad)))
-
-
 def insertion_trajectory(anatomy, side: str, endoscope: Endoscope = Endoscope(), *, margin_mm: float = 0.5,
                          outside_mm: float = 10.0, depth_mm: float | None = None, step_mm: float = 1.0,
                          roll_deg: float = 30.0, roll_step_deg: float = 2.0) -> PoseTrajectory:
@@ -182,7 +177,7 @@ def insertion_trajectory(anatomy, side: str, endoscope: Endoscope = Endoscope(),
                                  np.arange(-roll_deg + roll_step_deg, 1e-9, roll_step_deg)])
         for a in angles:
             poses.append(ScopePose(tip.position_mm.copy(), tip.shaft_axis.copy(),
-                                   _rotate(tip.roll_up, tip.shaft_axis, np.deg2rad(a)), endoscope.optics_deg))
+                                   rotate_about(tip.roll_up, tip.shaft_axis, np.deg2rad(a)), endoscope.optics_deg))
             labels.append("roll")
     n_before = len(poses)
     poses += [ScopePose.from_axis(center + s * direction, direction, up, endoscope.optics_deg) for s in s_in[::-1][1:]]
