@@ -23,12 +23,12 @@ from __future__ import annotations
 
 import json
 import re
-import unicodedata
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 
 from endonav.anatomy.ontology import STRUCTURES
+from endonav.command.lexicon import fold
 
 # Verbs that ask for a view of a named structure (paper: "inspect the Eustachian tube").
 INSPECT_VERBS: tuple[str, ...] = (
@@ -98,8 +98,7 @@ _MAX_ABBREVIATION_LEN = 3
 
 def normalize_phrase(text: str) -> str:
     """Lower case, hyphens and punctuation to spaces, single spaces (how transcripts are compared)."""
-    text = unicodedata.normalize("NFKD", text).encode("ascii", "ignore").decode()  # Rosenmüller → Rosenmuller
-    text = text.lower().replace("-", " ")
+    text = fold(text).encode("ascii", "ignore").decode().replace("-", " ")  # Rosenmüller → rosenmuller
     text = re.sub(r"[^a-z' ]+", " ", text)
     return " ".join(text.split())
 
