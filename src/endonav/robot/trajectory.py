@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from endonav.anatomy.model import plane_basis
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 from endonav.jsonfile import read_json
@@ -97,10 +98,7 @@ def load_plan(source, name: str = "") -> list[tuple[str, PoseTrajectory]]:
 def _cone_directions(axis: np.ndarray, half_angle_deg: float, n_rings: int = 14, n_per_ring: int = 36):
     """Unit directions within a cone around ``axis``, shape (M, 3)."""
     axis = axis / np.linalg.norm(axis)
-    a = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    u = np.cross(axis, a)
-    u /= np.linalg.norm(u)
-    v = np.cross(axis, u)
+    u, v = plane_basis(axis)
     dirs = [axis]
     for theta in np.deg2rad(np.linspace(half_angle_deg / n_rings, half_angle_deg, n_rings)):
         for phi in np.linspace(0, 2 * np.pi, n_per_ring, endpoint=False):
