@@ -16,6 +16,14 @@ INTERPRET_HELP = (
 )
 
 
+def check_side_option(side: str | None) -> None:
+    """Refuse a ``--side`` other than left/right (before any head is loaded)."""
+    from endonav.errors import EndoNavError
+
+    if side is not None and side not in ("left", "right"):
+        raise EndoNavError(f"--side must be 'left' or 'right', got {side!r}")
+
+
 def _load_scene(head: str | None, labelmap: str | None):
     """The scene graph of a head, or None (ontology atlas) without --head."""
     if head is None:
@@ -57,8 +65,7 @@ def register(app: typer.Typer) -> None:
         if schema:
             print(json.dumps(objective_json_schema(), indent=2))
             return
-        if side is not None and side not in ("left", "right"):
-            raise EndoNavError(f"--side must be 'left' or 'right', got {side!r}")
+        check_side_option(side)
         if agent not in AGENTS:
             raise EndoNavError(f"--agent must be 'rules' or 'llm', got {agent!r}")
         if text is None:

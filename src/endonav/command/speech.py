@@ -390,13 +390,13 @@ def register_speech(app) -> None:
         side: str = typer.Option(None, "--side", help="session side for --interpret when the command names none"),
         head: str = typer.Option(None, "--head", help="head for --interpret (default: the ontology atlas)"),
     ) -> None:
-        if side is not None and side not in ("left", "right"):
-            raise EndoNavError(f"--side must be 'left' or 'right', got {side!r}")
+        from endonav.command.commands import _load_scene, check_side_option
+
+        check_side_option(side)
         result = transcribe_wav(wav)
         out: dict = {"transcript": result.to_json()}
         objectives = None
         if result.recognized and interpret:
-            from endonav.command.commands import _load_scene
             from endonav.command.interpret import interpret as run
             from endonav.command.interpret import scene_view
 
