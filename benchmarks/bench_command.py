@@ -14,18 +14,16 @@ import sys
 import time
 from pathlib import Path
 
-import yaml
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # for tests.command.corpus_check
 
 t0 = time.perf_counter()
 from endonav.command.interpret import interpret, scene_view  # noqa: E402
 from endonav.errors import EndoNavError  # noqa: E402
 
-CORPUS = yaml.safe_load((Path(__file__).parents[1] / "tests/command/corpus.yaml").read_text())
 
-
-def run(scene, label: str) -> None:
+def run(corpus: list[dict], scene, label: str) -> None:
     times, cpu = [], []
-    for entry in CORPUS:
+    for entry in corpus:
         t, c = time.perf_counter(), time.process_time()
         try:
             interpret(entry["text"], scene, entry.get("side"))
@@ -43,15 +41,18 @@ def main() -> None:
     interpret("inspekt the left midle turbinate", None, "left")  # start-up: phrase table, spelling index
     startup = (time.perf_counter() - t0) * 1e3
     print(f"start-up (import + first command): {startup:.0f} ms")
+    from tests.command.corpus_check import load_corpus  # after the timing: reading YAML is not start-up
+
+    corpus = load_corpus()
     print("| scene                              | commands | mean ms  | median ms| p95 ms   | max ms   | max CPU ms |")
     print("|------------------------------------|----------|----------|----------|----------|----------|------------|")
-    run(None, "ontology atlas (no --head)")
+    run(corpus, None, "ontology atlas (no --head)")
     if "--no-phantom" not in sys.argv:
         from endonav.anatomy.phantom import generate_phantom
         from endonav.scene.graph import build_scene_graph
 
         view = scene_view(build_scene_graph(generate_phantom(0)))
-        run(view, "demo phantom scene graph")
+        run(corpus, view, "demo phantom scene graph")
 
 
 if __name__ == "__main__":
