@@ -94,16 +94,7 @@ class ShaftProposals:
 
 
 # ----------------------------------------------------------------- caches
-_RAYS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 _SAMPLES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
-def _wall_caster(anatomy):
-    if anatomy not in _RAYS:
-        from endonav.camera.rays import RayCaster
-
-        _RAYS[anatomy] = RayCaster({"wall": anatomy.wall.mesh})
-    return _RAYS[anatomy]
 
 
 def opening_samples(anatomy, side: str, margin_mm: float, n_max: int = 64,
@@ -213,16 +204,6 @@ def certified_min_sdf(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm:
     return out, ok
 
 
-def _crossings(nostril, p_tip: np.ndarray, axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distance back along each shaft to the nostril plane, and the crossing points."""
-    h = (p_tip - nostril.center_mm) @ nostril.normal  # < 0: tip inside
-    an = axes @ nostril.normal
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(an < -1e-9, h / an, np.inf)
-    q = p_tip[None] - np.where(np.isfinite(s), s, 0.0)[:, None] * axes
-    return s, q
-
-
 def shaft_proposals_batch(anatomy, side: str, p_tips_mm: np.ndarray, scope: Endoscope, clearance_mm: float,
                           n_max: int = 64, max_tilt_deg: float = 80.0) -> list[ShaftProposals]:
     """:func:`shaft_proposals` for many tip positions with one ray cast and one SDF batch.
@@ -283,7 +264,9 @@ def shaft_proposals_batch(anatomy, side: str, p_tips_mm: np.ndarray, scope: Endo
         keep = (axes_f @ inward) >= cos_tilt
         visible = keep.copy()
         if cast and keep.any():
-            hits = _wall_caster(anatomy).cast(T[tip_i[keep]], -axes_f[keep])
+            from endonav.camera.rays import caster_for  # lazily: trimesh/Embree
+
+            hits = caster_for(anatomy).cast(T[tip_i[keep]], -axes_f[keep])
             vis = hits.distance_mm >= dist_f[keep] - 1e-3
             visible[np.flatnonzero(keep)] = vis
         cand = np.flatnonzero(visible)
