@@ -174,7 +174,8 @@ class Anatomy:
     source: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self.labels = np.asarray(self.labels)
+        # C order once here: NIfTI readers give F order, and ravel, edt and flat region lookups want C
+        self.labels = np.ascontiguousarray(self.labels)
         self.affine = np.asarray(self.affine, dtype=float).reshape(4, 4)
         self.label_table = tuple(self.label_table)
 

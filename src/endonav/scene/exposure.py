@@ -82,19 +82,18 @@ class CavityRegion:
             raise ValueError("CavityRegion needs C-contiguous label and lumen arrays")
 
     @staticmethod
-    def of(anatomy, ids, *, lumen: "Lumen | None" = None, labels: np.ndarray | None = None) -> "CavityRegion":
+    def of(anatomy, ids, *, lumen: "Lumen | None" = None) -> "CavityRegion":
         """Region of some label ids of an anatomy (within a lumen crop when given).
 
-        ``labels`` is a C-contiguous copy of ``anatomy.labels`` to share between
-        regions (made here when not given and no lumen is used).
+        Without a lumen the region looks up ``anatomy.labels`` itself (C-contiguous,
+        see :class:`endonav.anatomy.model.Anatomy`), so regions share it.
         """
         top = max([e.id for e in anatomy.label_table] + [0])
         lut = np.zeros(top + 1, dtype=bool)
         lut[[i for i in ids if 0 < i <= top]] = True
         inv = np.linalg.inv(anatomy.affine)
         if lumen is None:
-            full = np.ascontiguousarray(anatomy.labels) if labels is None else labels
-            return CavityRegion(full, np.zeros(3, int), inv, lut)
+            return CavityRegion(np.ascontiguousarray(anatomy.labels), np.zeros(3, int), inv, lut)
         return CavityRegion(lumen.labels, lumen.lo, inv, lut, lumen.mask)
 
     @property

@@ -302,7 +302,6 @@ def build_scene_graph(anatomy, *, lambda_max_mm: float = LAMBDA_MAX_MM, lumen_de
     frames = cavity_frames(anatomy, moments)
     boxes = ndimage.find_objects(labels)
     step = 0.5 * float(anatomy.spacing_mm.min())  # half a voxel
-    labels_c = np.ascontiguousarray(labels)  # shared by every region lookup
     views = {}
     for side in frames:
         cavity_ids = anatomy.ids(structures=("nasal_cavity",), side=side)
@@ -331,10 +330,10 @@ def build_scene_graph(anatomy, *, lambda_max_mm: float = LAMBDA_MAX_MM, lumen_de
                     continue  # listed in the table but no voxels
                 others = lambda ids: [i for i in ids if i != e.id]  # noqa: E731 - a structure never sees itself
                 exposures = (
-                    (CavityRegion.of(anatomy, others(cavity_ids), labels=labels_c), lambda_max_mm),
+                    (CavityRegion.of(anatomy, others(cavity_ids)), lambda_max_mm),
                     (CavityRegion.of(anatomy, others(fossa_ids), lumen=fossa_lumen), lumen_depth_mm + lumen_reach_mm),
                 )
-                airway = (CavityRegion.of(anatomy, others(airway_ids), labels=labels_c), lambda_max_mm)
+                airway = (CavityRegion.of(anatomy, others(airway_ids)), lambda_max_mm)
                 if e.id not in surfaces:
                     surfaces[e.id] = _surface(anatomy, e, boxes)
                 nodes.append(_node(anatomy, frame, e, surfaces[e.id], moments[e.id].ellipsoid(affine), step,
