@@ -222,15 +222,20 @@ def load_robot(urdf: str | Path | None = None, flange_frame: str | None = None, 
 
 
 # ------------------------------------------------------------- the mm/m boundary
+def orthonormal(R: np.ndarray) -> np.ndarray:
+    """The rotation nearest to a 3x3 matrix (SVD projection), shape (3, 3)."""
+    U, _, Vt = np.linalg.svd(R)
+    return U @ Vt
+
+
 def world_pose_to_base_m(setup: RobotSetup, pose: ScopePose) -> pin.SE3:
     """A scope pose in world mm as the tip target in the robot base frame (metres)."""
     world_T_tip_mm = pose.world_T_tip
     W = setup.world_T_base_mm
     R = W[:3, :3].T @ world_T_tip_mm[:3, :3]
     p_tip_base_mm = W[:3, :3].T @ (world_T_tip_mm[:3, 3] - W[:3, 3])
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-12:  # re-orthonormalize (a hand-made roll_up may be slightly off)
-        U, _, Vt = np.linalg.svd(R)
-        R = U @ Vt
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-12:  # a hand-made roll_up may be slightly off
+        R = orthonormal(R)
     return pin.SE3(R, p_tip_base_mm / MM_PER_M)
 
 

@@ -27,7 +27,7 @@ import pinocchio as pin
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 from endonav.robot.ik import IKOptions, IKTrajectory, UnreachablePose, solve_trajectory
-from endonav.robot.model import RobotSetup, load_robot
+from endonav.robot.model import RobotSetup, load_robot, orthonormal
 from endonav.robot.placement import BasePlacement, place_base
 from endonav.robot.timing import JointTrajectory, SpeedLimits, time_parameterize
 from endonav.robot.trajectory import load_plan
@@ -56,7 +56,7 @@ def densify(poses: list[ScopePose], max_step_mm: float = DENSIFY_MM,
     for i in range(1, len(poses)):
         a, b = poses[i - 1], poses[i]
         Ra, Rb = a.world_T_tip[:3, :3], b.world_T_tip[:3, :3]
-        w = pin.log3(_orthonormal(Ra.T @ Rb))
+        w = pin.log3(orthonormal(Ra.T @ Rb))
         n = int(np.ceil(max(np.linalg.norm(b.position_mm - a.position_mm) / max_step_mm,
                             np.rad2deg(np.linalg.norm(w)) / max_step_deg, 1.0)))
         for k in range(1, n):
@@ -69,11 +69,6 @@ def densify(poses: list[ScopePose], max_step_mm: float = DENSIFY_MM,
         out.append(b)
         src.append(i)
     return out, np.array(src)
-
-
-def _orthonormal(R: np.ndarray) -> np.ndarray:
-    U, _, Vt = np.linalg.svd(R)
-    return U @ Vt
 
 
 @dataclass(frozen=True, eq=False)
