@@ -162,7 +162,7 @@ def parse_reply(content: str | None, text: str, scene: SceneView) -> list[Object
         try:
             validate_objective(o, scene)
         except CommandRejected as exc:
-            raise ValueError(str(exc).split(". I can inspect")[0]) from None
+            raise ValueError(exc.reason) from None
     return list(reply.objectives)
 
 

@@ -33,12 +33,14 @@ class CommandRejected(EndoNavError):
 
     Categories: ``empty``, ``meaningless``, ``outside_anatomy``, ``not_in_head``,
     ``not_a_target`` (the nostril), ``action``, ``distance``, ``override``, ``ambiguous``,
-    ``no_side``, ``refused`` (the LLM agent declined).
+    ``no_side``, ``refused`` (the LLM agent declined). ``reason`` is the message without the
+    list of what endonav can do (:func:`reject` appends it).
     """
 
-    def __init__(self, category: str, message: str):
+    def __init__(self, category: str, message: str, reason: str | None = None):
         super().__init__(message)
         self.category = category
+        self.reason = message if reason is None else reason
 
 
 @dataclass(frozen=True)
@@ -171,7 +173,7 @@ def _centre_location(node: Mapping, cavity: Mapping | None) -> dict[str, float]:
 def reject(category: str, reason: str, scene: SceneView) -> CommandRejected:
     """A :class:`CommandRejected` whose message is ``<reason>; I can inspect: ...``."""
     end = "" if reason.endswith(("?", ".")) else "."
-    return CommandRejected(category, f"{reason}{end} {scene.capabilities()}")
+    return CommandRejected(category, f"{reason}{end} {scene.capabilities()}", reason)
 
 
 def check_target(structure: str, side: str | None, scene: SceneView) -> None:
