@@ -240,14 +240,21 @@ def _screen(items: list[Match | Token], scene: SceneView) -> None:
         raise reject("not_in_head", f"there is no {absent[0].lexeme.value} in {where}", scene)
 
 
+def _screened_items(text: str, scene: SceneView) -> list[Match | Token]:
+    """Steps 1–4 of the module docstring: the recognized phrases of a command that passed the screen."""
+    if not text or not text.strip():
+        raise reject("empty", "empty command", scene)
+    items = _resolve_context(match_phrases(tokenize(text)))
+    _screen(items, scene)
+    return items
+
+
 def screen(text: str, scene: SceneView) -> None:
     """The safety screen alone (empty text, overrides, distances, actions, anatomy outside the nose).
 
     Used before the LLM agent so no model is asked to do what endonav refuses.
     """
-    if not text or not text.strip():
-        raise reject("empty", "empty command", scene)
-    _screen(_resolve_context(match_phrases(tokenize(text))), scene)
+    _screened_items(text, scene)
 
 
 def _split_clauses(items: list[Match | Token]) -> list[list[Match | Token]]:
@@ -359,11 +366,7 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
     view = scene_view(scene)
     if side is not None and side not in ("left", "right"):
         raise CommandRejected("no_side", f"unknown side {side!r}; expected 'left' or 'right'")
-    if not text or not text.strip():
-        raise reject("empty", "empty command", view)
-    items = _resolve_context(match_phrases(tokenize(text)))
-    _screen(items, view)
-    clauses = _split_clauses(items)
+    clauses = _split_clauses(_screened_items(text, view))
     objectives: list[Objective] = []
     carried = side
     unknown_words: list[str] = []
