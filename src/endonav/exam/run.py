@@ -86,6 +86,12 @@ def side_keys(side: str, structures=REPORTED) -> list[str]:
     return [structure_key(s, side) for s in structures]
 
 
+def side_samples(anatomy, side: str, spacing_mm: float = 1.0):
+    """The surface samples coverage is counted on for one side (seeded, so every run gets the same)."""
+    keys = [k for k in side_keys(side) if k in anatomy.wall.keys]
+    return wall_samples(anatomy.wall, keys, spacing_mm, seed=0)
+
+
 def _atomic_write_json(path: Path, data: dict) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(data, indent=1))
@@ -130,11 +136,13 @@ class Examination:
     config : ExamConfig, optional
     progress : callable(str), optional
         Receives one line per step.
+    scene : SceneGraph, optional
+        The head's scene graph when the caller already has it (built otherwise).
     """
 
     def __init__(self, anatomy, head: str, out_dir: Path, sides=("left", "right"), protocol: Protocol | None = None,
                  scope: Endoscope | None = None, config: ExamConfig | None = None,
-                 progress: Callable[[str], None] | None = None):
+                 progress: Callable[[str], None] | None = None, scene=None):
         from endonav.scene.graph import build_scene_graph
 
         self.anatomy = anatomy
@@ -151,7 +159,7 @@ class Examination:
         self.config = config or ExamConfig()
         self.say = progress or (lambda msg: None)
         self.intrinsics = CameraIntrinsics.default()
-        self.scene = build_scene_graph(anatomy)
+        self.scene = scene if scene is not None else build_scene_graph(anatomy)
         self.caster = caster_for(anatomy)
         self._setup = None
         self.out.mkdir(parents=True, exist_ok=True)
@@ -179,8 +187,7 @@ class Examination:
         return self._fresh_state()
 
     def samples(self, side: str):
-        keys = [k for k in side_keys(side) if k in self.anatomy.wall.keys]
-        return wall_samples(self.anatomy.wall, keys, self.config.sample_spacing_mm, seed=0)
+        return side_samples(self.anatomy, side, self.config.sample_spacing_mm)
 
     def robot(self):
         if self._setup is None:

@@ -242,19 +242,17 @@ class ViewerApp:
         if optics_deg not in self._exams:
             out = Path(tempfile.mkdtemp(prefix="endonav-web-exam-"))
             self._exams[optics_deg] = Examination(self.anatomy, self.head, out, tuple(self.sides), self.protocol,
-                                                  scope=Endoscope(optics_deg=optics_deg), config=self.exam_config)
+                                                  scope=Endoscope(optics_deg=optics_deg), config=self.exam_config,
+                                                  scene=self.scene_graph)
         return self._exams[optics_deg]
 
     def coverage(self, side: str):
         """The coverage map accumulated on one side (created on first use)."""
         if side not in self._coverage:
             from endonav.evaluation.coverage import CoverageMap
-            from endonav.evaluation.samples import wall_samples
-            from endonav.exam.run import side_keys
+            from endonav.exam.run import side_samples
 
-            keys = [k for k in side_keys(side) if k in self.anatomy.wall.keys]
-            self._coverage[side] = CoverageMap(wall_samples(self.anatomy.wall, keys, self.exam_config.sample_spacing_mm,
-                                                            seed=0))
+            self._coverage[side] = CoverageMap(side_samples(self.anatomy, side, self.exam_config.sample_spacing_mm))
         return self._coverage[side]
 
     # ----------------------------------------------------------- drawing
