@@ -37,8 +37,11 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from endonav.anatomy.ontology import STRUCTURES
 from endonav.scene.buckets import AXES, DIRECTIONS, MAGNITUDE_ORDER
 
+# Structures that are never inspection targets even when a head has them.
+NEVER_TARGETS = frozenset({"exterior", "nostril"})
+
 # Literal types built from the shared tables, so the schema lists every legal value.
-StructureName = Literal[tuple(n for n in STRUCTURES if n not in ("exterior", "nostril"))]  # type: ignore[valid-type]
+StructureName = Literal[tuple(n for n in STRUCTURES if n not in NEVER_TARGETS)]  # type: ignore[valid-type]
 DirectionName = Literal[tuple(DIRECTIONS)]  # type: ignore[valid-type]
 MagnitudeName = Literal[tuple(MAGNITUDE_ORDER)]  # type: ignore[valid-type]
 

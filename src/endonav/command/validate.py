@@ -16,16 +16,13 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 from endonav.anatomy.ontology import SIDES, STRUCTURES
-from endonav.command.objective import Objective
+from endonav.command.objective import NEVER_TARGETS, Objective
 from endonav.errors import EndoNavError
 from endonav.scene.buckets import AXES, phrase
 
 # What a surgeon can ask for besides structures (listed in every rejection).
 MOTIONS_HELP = ("or move the view: look up/down, toward the septum/lateral wall, advance/go deeper, "
                 "withdraw/pull back, with 'slightly', 'moderately' or 'considerably'")
-
-# Structures that are never inspection targets even when a head has them.
-NEVER_TARGETS = frozenset({"exterior", "nostril"})
 
 
 class CommandRejected(EndoNavError):
