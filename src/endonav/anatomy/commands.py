@@ -64,7 +64,7 @@ def structure_rows(anatomy) -> list[dict]:
 
     counts = np.bincount(anatomy.labels.ravel().clip(0))
     voxel_mm3 = float(abs(np.linalg.det(anatomy.affine[:3, :3])))
-    boxes = ndimage.find_objects(anatomy.labels.clip(0).astype(np.int32))
+    boxes = ndimage.find_objects(anatomy.labels)  # ids <= 0 have no box
     rows = []
     for e in anatomy.label_table:
         n = int(counts[e.id]) if e.id < len(counts) else 0

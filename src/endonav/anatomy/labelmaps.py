@@ -207,7 +207,7 @@ def nasalseg_by_geometry(labels: np.ndarray, affine: np.ndarray) -> tuple[tuple[
     ids = sorted(cents)
     x0 = float(np.mean([cents[i][0] for i in ids]))
     # x-range (world) of each label, from its voxel bounding box
-    boxes = ndimage.find_objects(np.where(np.isin(labels, ids), labels, 0).astype(np.int32), max_label=5)
+    boxes = ndimage.find_objects(labels, max_label=5)  # only the boxes of ids are read
     xr = {}
     for i in ids:
         sl = boxes[i - 1]
