@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from endonav.anatomy.meshing import mask_surface
+from endonav.anatomy.meshing import label_meshes, mask_surface
 from endonav.anatomy.model import LabelEntry, Nostril
 from endonav.anatomy.ontology import STRUCTURES, SIDES, parse_structure_key, structure_info, structure_key
 from endonav.errors import EndoNavError
@@ -116,6 +116,16 @@ def test_mask_surface_of_a_ball():
     assert flipped.volume < 0
     with pytest.raises(EndoNavError, match="empty label"):
         mask_surface(np.zeros((5, 5, 5), bool), affine, faces_air=False)
+
+
+def test_label_meshes_on_boxes_equal_full_volume_masks(head):
+    """Each label meshed on its find_objects box is the mesh of its whole-volume mask, to the bit."""
+    meshes = label_meshes(head.labels, head.affine, head.label_table, step=2)
+    assert set(meshes) == set(head.keys())
+    for e in head.label_table:
+        full = mask_surface(head.labels == e.id, head.affine, faces_air=(e.kind == "air"), step=2)
+        assert np.array_equal(meshes[e.key].vertices, full.vertices), e.key
+        assert np.array_equal(meshes[e.key].faces, full.faces), e.key
 
 
 # ------------------------------------------------------------------ mirrored / transformed
