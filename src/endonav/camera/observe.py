@@ -161,7 +161,11 @@ def observe(scene, poses, intrinsics: CameraIntrinsics | None = None, max_depth_
     poses = tuple(as_pose(p) for p in poses)
     rays_cam = K.pixel_rays()
     rho_px = K.pixel_radius_norm
-    cols: dict[str, list] = {k: [] for k in ("point", "structure", "face", "depth", "z", "rho", "cos", "pose")}
+    # Each column starts with an empty array of its dtype, so an empty pose list concatenates too.
+    cols: dict[str, list] = {
+        "point": [np.zeros((0, 3), np.float32)], "structure": [np.zeros(0, np.int16)], "face": [np.zeros(0, np.int32)],
+        "depth": [np.zeros(0, np.float32)], "z": [np.zeros(0, np.float32)], "rho": [np.zeros(0, np.float32)],
+        "cos": [np.zeros(0, np.float32)], "pose": [np.zeros(0, np.int32)]}
     for i, pose in enumerate(poses):
         p, d, fh = caster.camera_hits(pose.world_T_camera, rays_cam)
         cos = -np.einsum("ij,ij->i", caster.face_normals[fh.face], d[fh.ray])
@@ -179,9 +183,6 @@ def observe(scene, poses, intrinsics: CameraIntrinsics | None = None, max_depth_
         cols["rho"].append(rho_px[ray].astype(np.float32))
         cols["cos"].append(np.abs(cos[keep]).astype(np.float32))
         cols["pose"].append(np.full(len(ray), i, dtype=np.int32))
-    empty = {"point": np.zeros((0, 3), np.float32), "structure": np.zeros(0, np.int16), "face": np.zeros(0, np.int32),
-             "depth": np.zeros(0, np.float32), "z": np.zeros(0, np.float32), "rho": np.zeros(0, np.float32),
-             "cos": np.zeros(0, np.float32), "pose": np.zeros(0, np.int32)}
-    a = {k: (np.concatenate(v) if v else empty[k]) for k, v in cols.items()}
+    a = {k: np.concatenate(v) for k, v in cols.items()}
     return Observations(tuple(caster.keys), a["point"], a["structure"], a["face"], a["depth"], a["z"], a["rho"],
                         a["cos"], a["pose"], poses, K)
