@@ -176,8 +176,7 @@ def _transport_rolls(axes: np.ndarray, roll0: np.ndarray, roll_goal: np.ndarray,
 
 
 def _frame(pose: ScopePose) -> np.ndarray:
-    z, y = pose.shaft_axis, -pose.roll_up
-    return np.stack([np.cross(y, z), y, z], axis=1)
+    return pose.world_T_tip[:3, :3]
 
 
 def _rotation_deg(a: ScopePose, b: ScopePose) -> float:

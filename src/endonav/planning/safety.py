@@ -124,21 +124,11 @@ def _slerp_rows(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
-def _frame(pose) -> np.ndarray:
-    z = np.asarray(pose.shaft_axis, dtype=float)
-    y = -np.asarray(pose.roll_up, dtype=float)
-    return np.stack([np.cross(y, z), y, z], axis=1)
-
-
 def _rim_signed_distance(nostril, pts: np.ndarray) -> np.ndarray:
     """Signed distance of plane points to the outline polygon: + inside, − outside, shape (N,)."""
     from matplotlib.path import Path
 
-    n = np.asarray(nostril.normal, dtype=float)
-    ref = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    e1 = np.cross(n, ref)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
+    e1, e2 = nostril.plane_basis()
     c = np.asarray(nostril.center_mm, dtype=float)
     rim = np.asarray(nostril.outline_mm, dtype=float) - c
     poly = np.stack([rim @ e1, rim @ e2], axis=1)
@@ -199,7 +189,7 @@ def check_trajectory(anatomy, side: str, poses, scope, clearance_mm: float, *,
         tips.append(P[i] + t[:, None] * (P[i + 1] - P[i]))
         axes.append(_slerp_rows(A[i], A[i + 1], t))
         seg_of.append(np.full(m, i))
-        R = _frame(poses[i]).T @ _frame(poses[i + 1])
+        R = poses[i].world_T_tip[:3, :3].T @ poses[i + 1].world_T_tip[:3, :3]
         steps.append(math.degrees(math.acos(float(np.clip((np.trace(R) - 1) / 2, -1, 1)))))
     T = np.concatenate(tips)
     X = np.concatenate(axes)
@@ -207,11 +197,7 @@ def check_trajectory(anatomy, side: str, poses, scope, clearance_mm: float, *,
 
     phi_tip = _sdf(anatomy, T)
     side_air = [e.id for e in anatomy.label_table if e.kind == "air" and e.side in (side, None)]
-    ijk = np.rint((np.linalg.inv(anatomy.affine[:3, :3]) @ (T - anatomy.affine[:3, 3]).T).T).astype(int)
-    inb = np.all((ijk >= 0) & (ijk < np.array(anatomy.labels.shape)), axis=1)
-    lab = np.zeros(len(T), dtype=anatomy.labels.dtype)
-    lab[inb] = anatomy.labels[tuple(ijk[inb].T)]
-    in_airway = bool(np.isin(lab, side_air).all())
+    in_airway = bool(np.isin(anatomy.label_at(T), side_air).all())
 
     # Shaft from the tip back to the nostril plane, for tips inside the plane.
     h = (T - c) @ n_out
