@@ -36,7 +36,6 @@ Built-in maps
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +43,7 @@ import numpy as np
 from endonav.anatomy.model import LabelEntry
 from endonav.anatomy.ontology import parse_structure_key, structure_info
 from endonav.errors import EndoNavError
+from endonav.jsonfile import read_json
 
 NASALSEG: tuple[LabelEntry, ...] = (
     LabelEntry(1, "maxillary_sinus", "right", "air"),
@@ -155,11 +155,7 @@ def load_labelmap(spec: str | Path) -> tuple[str, tuple[LabelEntry, ...]]:
         raise EndoNavError(
             f"label map {s!r} not found; expected a JSON file or one of: {', '.join(sorted(BUILTIN_MAPS))}"
         )
-    try:
-        obj = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise EndoNavError(f"label map {path} is not valid JSON ({exc})") from None
-    return str(path), parse_labelmap(obj, where=f"label map {path}")
+    return str(path), parse_labelmap(read_json(path, "label map"), where=f"label map {path}")
 
 
 def centroids_mm(labels: np.ndarray, affine: np.ndarray, ids) -> dict[int, np.ndarray]:
