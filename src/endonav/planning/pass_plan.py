@@ -16,11 +16,12 @@ import numpy as np
 
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
+from endonav.planning.freespace import segment_clearance
 from endonav.planning.planner import Plan, PlannerConfig, plan_to_pose
 from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
 from endonav.planning.smoothing import resample
 from endonav.planning.trajectory import PoseTrajectory
-from endonav.viewpoint.orientations import ROOF_UP, roll_for, sdf_at
+from endonav.viewpoint.orientations import ROOF_UP, roll_for
 
 
 @dataclass(frozen=True)
@@ -60,15 +61,11 @@ def entry_axis(anatomy, side: str, scope: Endoscope, clearance_mm: float, outsid
     c, n = np.asarray(nos.center_mm, dtype=float), np.asarray(nos.normal, dtype=float)
     step = 0.25 * float(anatomy.spacing_mm.min())
 
-    def clear(a, b):
-        k = max(2, int(np.ceil(np.linalg.norm(b - a) / step)))
-        t = np.linspace(0, 1, k + 1)
-        return float(sdf_at(anatomy, a + t[:, None] * (b - a)).min()) >= clearance_mm
-
     def longest(direction, dist):
         d = dist
         while d >= 0.5:
-            if clear(c, c + direction * d):
+            # Every ¼ voxel, and at least the midpoint.
+            if segment_clearance(anatomy, c[None], (c + direction * d)[None], min(step, 0.5 * d))[0] >= clearance_mm:
                 return d
             d -= 0.5
         raise EndoNavError(

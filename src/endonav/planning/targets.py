@@ -71,7 +71,12 @@ def look_at_goal(anatomy, side: str, p_tip_mm, look_at_mm, scope: Endoscope, cle
         raise EndoNavError(
             f"no straight shaft through the {side} nostril reaches ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm "
             f"with clearance {clearance_mm:.2f} mm")
-    d = np.asarray(look_at_mm, dtype=float).reshape(3) - p
+    return _most_facing(poses, p, look_at_mm)
+
+
+def _most_facing(poses: list[ScopePose], p_tip_mm: np.ndarray, look_at_mm) -> ScopePose:
+    """The pose whose optical forward points most directly from the tip at ``look_at_mm``."""
+    d = np.asarray(look_at_mm, dtype=float).reshape(3) - p_tip_mm
     d = d / max(np.linalg.norm(d), 1e-9)
     return poses[int(np.argmax([q.forward @ d for q in poses]))]
 
@@ -88,7 +93,7 @@ def standin_goal(anatomy, side: str, key: str, scope: Endoscope, clearance_mm: f
     from scipy.spatial import cKDTree
 
     from endonav.planning.freespace import free_space
-    from endonav.viewpoint.orientations import shaft_proposals_batch
+    from endonav.viewpoint.orientations import poses_from_shafts, shaft_proposals_batch
 
     c = wall_centroid(anatomy, side, key)
     try:
@@ -108,7 +113,7 @@ def standin_goal(anatomy, side: str, key: str, scope: Endoscope, clearance_mm: f
         cands = np.concatenate([np.array(first).reshape(-1, 3), fs.nodes_mm[roomy[idx]]])
         props = shaft_proposals_batch(anatomy, side, cands, scope, clearance_mm, n_max)
         for q, pr in zip(cands, props):
-            if len(pr):
-                return look_at_goal(anatomy, side, q, c, scope, clearance_mm, n_max)
+            if len(pr):  # the proposals at q are known: pose them instead of asking again
+                return _most_facing(poses_from_shafts(pr, scope, None, ROOF_UP), q, c)
         first = []
     raise EndoNavError(f"no reachable viewpoint in front of {key} on the {side} side")
