@@ -83,6 +83,14 @@ def write_ply(path: str | Path, vertices: np.ndarray, faces: np.ndarray) -> None
         fh.write(packed.tobytes())
 
 
+def _read_ply(path: Path):
+    """A saved mesh as written (no processing), or a one-line error for a damaged file."""
+    try:
+        return trimesh.load(str(path), file_type="ply", process=False, force="mesh")
+    except Exception as exc:  # trimesh raises assorted errors on bad PLY files
+        raise EndoNavError(f"cannot read mesh {path}: file is truncated or corrupt ({exc})") from None
+
+
 def save_head(anatomy: Anatomy, out_dir: str | Path) -> Path:
     """Write an anatomy as a saved head directory.
 
@@ -205,20 +213,14 @@ def load_head(head_dir: str | Path) -> Anatomy:
         if not mpath.is_file():
             need.append(e)
             continue
-        try:
-            m = trimesh.load(str(mpath), file_type="ply", process=False, force="mesh")
-        except Exception as exc:  # trimesh raises assorted errors on bad PLY files
-            raise EndoNavError(f"cannot read mesh {mpath}: file is truncated or corrupt ({exc})") from None
+        m = _read_ply(mpath)
         if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
             raise EndoNavError(f"mesh {mpath} is empty")
         meshes[e.key] = m
     # meshes saved for keys outside the label table (derived surfaces) come back too
     extra = sorted(p for p in (d / MESH_DIR).glob("*.ply") if p.stem not in meshes) if (d / MESH_DIR).is_dir() else []
     for mpath in extra:
-        try:
-            meshes[mpath.stem] = trimesh.load(str(mpath), file_type="ply", process=False, force="mesh")
-        except Exception as exc:  # trimesh raises assorted errors on bad PLY files
-            raise EndoNavError(f"cannot read mesh {mpath}: file is truncated or corrupt ({exc})") from None
+        meshes[mpath.stem] = _read_ply(mpath)
     if need:
         from endonav.anatomy.meshing import label_meshes
 
