@@ -25,7 +25,6 @@ from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
 from endonav.errors import EndoNavError
-from endonav.viewpoint.orientations import sdf_at
 
 
 @dataclass(frozen=True)
@@ -129,7 +128,7 @@ def segment_clearance(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, step_mm: floa
     start = np.concatenate([[0], np.cumsum(n + 1)[:-1]])
     t = (np.arange(len(seg)) - np.repeat(start, n + 1)) / np.repeat(n, n + 1)
     pts = a[seg] + t[:, None] * (b - a)[seg]
-    phi = sdf_at(anatomy, pts)
+    phi = anatomy.sdf_at(pts)
     return np.minimum.reduceat(phi, start)  # segments are contiguous runs of samples
 
 
@@ -201,7 +200,7 @@ def build_free_space(anatomy, side: str, clearance_mm: float, grid_step_mm: floa
             n = max(2, math.ceil(length / step_mm))
             t = np.arange(1, n) / n
             pts = nodes_mm[u[unsure]][:, None, :] + t[None, :, None] * d_mm[None, None, :]
-            ok[unsure] = sdf_at(anatomy, pts.reshape(-1, 3)).reshape(len(unsure), -1).min(axis=1) >= clearance_mm
+            ok[unsure] = anatomy.sdf_at(pts.reshape(-1, 3)).reshape(len(unsure), -1).min(axis=1) >= clearance_mm
         rows.append(u[ok])
         cols.append(v[ok])
         wts.append(np.full(int(ok.sum()), length))
@@ -263,7 +262,7 @@ def project_to_graph(anatomy, fs: FreeSpace, p_mm: np.ndarray, what: str = "poin
         When the point itself lacks clearance, or no node is reachable from it.
     """
     p = np.asarray(p_mm, dtype=float).reshape(3)
-    phi = float(sdf_at(anatomy, p[None])[0])
+    phi = float(anatomy.sdf_at(p[None])[0])
     if phi < fs.clearance_mm - 1e-6:
         raise EndoNavError(
             f"{what} ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm has clearance {phi:.2f} mm; "

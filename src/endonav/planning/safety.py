@@ -2,7 +2,8 @@
 
 This module deliberately shares no code with the planner (it imports neither
 the free-space graph, the smoother, the orientation proposals nor the
-trajectory type): it re-derives every margin from the anatomy alone, so a
+trajectory type): it re-derives every margin from the anatomy alone
+(``Anatomy.sdf_at``, ``Anatomy.label_at``, the nostril outline), so a
 planner bug cannot hide itself.
 
 Between consecutive poses the tip is interpolated linearly and the shaft
@@ -26,7 +27,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from endonav.errors import EndoNavError
 
@@ -101,12 +101,6 @@ class UnsafePlanError(EndoNavError):
     def __init__(self, report: SafetyReport, what: str = "plan"):
         self.report = report
         super().__init__(f"{what} failed the safety check ({'; '.join(report.failures)}); nothing was returned")
-
-
-def _sdf(anatomy, pts: np.ndarray) -> np.ndarray:
-    inv = np.linalg.inv(np.asarray(anatomy.affine, dtype=float))
-    ijk = inv[:3, :3] @ np.asarray(pts, dtype=float).reshape(-1, 3).T + inv[:3, 3:4]
-    return ndimage.map_coordinates(np.asarray(anatomy.sdf), ijk, order=1, mode="constant", cval=-10.0)
 
 
 def _slerp_rows(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -195,7 +189,7 @@ def check_trajectory(anatomy, side: str, poses, scope, clearance_mm: float, *,
     X = np.concatenate(axes)
     seg = np.concatenate(seg_of)
 
-    phi_tip = _sdf(anatomy, T)
+    phi_tip = anatomy.sdf_at(T)
     side_air = [e.id for e in anatomy.label_table if e.kind == "air" and e.side in (side, None)]
     in_airway = bool(np.isin(anatomy.label_at(T), side_air).all())
 
@@ -213,7 +207,7 @@ def check_trajectory(anatomy, side: str, poses, scope, clearance_mm: float, *,
         first = np.concatenate([[0], np.cumsum(k + 1)[:-1]])
         frac = (np.arange(len(owner)) - first[owner]) / np.maximum(k[owner], 1)
         pts = T[owner] - (frac * s_cross[owner])[:, None] * X[owner]
-        per_tip = np.minimum.reduceat(_sdf(anatomy, pts), first)  # one contiguous run per tip sample
+        per_tip = np.minimum.reduceat(anatomy.sdf_at(pts), first)  # one contiguous run per tip sample
         sh_min[exits] = per_tip[exits]
     sh_min = np.where(exits, sh_min, np.where(never_exits, -np.inf, np.inf))
     crossing = T - s_cross[:, None] * X

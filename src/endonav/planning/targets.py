@@ -14,7 +14,7 @@ import numpy as np
 
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
-from endonav.viewpoint.orientations import ROOF_UP, orientation_proposals, sdf_at
+from endonav.viewpoint.orientations import ROOF_UP, orientation_proposals
 
 
 def wall_centroid(anatomy, side: str, key: str) -> np.ndarray:
@@ -47,7 +47,7 @@ def pull_to_clearance(anatomy, p_mm: np.ndarray, clearance_mm: float, step_mm: f
     """
     p = np.asarray(p_mm, dtype=float).reshape(3).copy()
     for _ in range(int(max_mm / step_mm)):
-        if float(sdf_at(anatomy, p[None])[0]) >= clearance_mm:
+        if float(anatomy.sdf_at(p[None])[0]) >= clearance_mm:
             return p
         g = anatomy.sdf_gradient_at(p[None])[0]
         if not np.any(g):
@@ -101,12 +101,12 @@ def standin_goal(anatomy, side: str, key: str, scope: Endoscope, clearance_mm: f
     except EndoNavError:
         p = c
     fs = free_space(anatomy, side, clearance_mm, grid_step_mm)
-    phi = sdf_at(anatomy, fs.nodes_mm)
+    phi = anatomy.sdf_at(fs.nodes_mm)
     roomy = np.flatnonzero(phi >= clearance_mm + extra_mm)
     if len(roomy) == 0:
         raise EndoNavError(f"no point with clearance {clearance_mm + extra_mm:.2f} mm on the {side} side")
     tree = cKDTree(fs.nodes_mm[roomy])
-    first = [p] if float(sdf_at(anatomy, p[None])[0]) >= clearance_mm + extra_mm else []
+    first = [p] if float(anatomy.sdf_at(p[None])[0]) >= clearance_mm + extra_mm else []
     for k0 in (0, 64, 256):
         _, idx = tree.query(p, k=min(len(roomy), max(64, 4 * k0)))
         idx = np.atleast_1d(idx)[k0:]

@@ -143,20 +143,6 @@ def opening_samples(anatomy, side: str, margin_mm: float, n_max: int = 64,
     return pts
 
 
-def sdf_at(anatomy, p_mm: np.ndarray) -> np.ndarray:
-    """Trilinear SDF at world points (N, 3) → (N,), as ``Anatomy.sdf_at`` but laid out for speed.
-
-    The voxel coordinates are built as a contiguous (3, N) array, which is
-    what ``map_coordinates`` wants; ``−10`` mm outside the volume.
-    """
-    from scipy import ndimage
-
-    p = np.asarray(p_mm, dtype=float).reshape(-1, 3)
-    inv = np.linalg.inv(anatomy.affine)
-    ijk = inv[:3, :3] @ p.T + inv[:3, 3:4]
-    return ndimage.map_coordinates(anatomy.sdf, ijk, order=1, mode="constant", cval=-10.0)
-
-
 def certified_min_sdf(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm: float,
                        coarse_mm: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Minimum sampled SDF on segments ``a → b`` and whether ``φ ≥ clearance`` holds all along.
@@ -182,7 +168,7 @@ def certified_min_sdf(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm:
     k = np.arange(len(seg)) - first[seg]
     t = k / n[seg]
     pts = a[seg] + t[:, None] * (b - a)[seg]
-    phi = sdf_at(anatomy, pts)
+    phi = anatomy.sdf_at(pts)
     out = np.minimum.reduceat(phi, first)  # each segment's samples are one contiguous run
     ok = out >= clearance_mm
     # Intervals (sample s, s+1 of the same segment) the bound cannot certify.
@@ -196,7 +182,7 @@ def certified_min_sdf(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm:
         tt = np.arange(1, q) / q
         p0, p1 = pts[unsure], pts[unsure + 1]
         fpts = p0[:, None, :] + tt[None, :, None] * (p1 - p0)[:, None, :]
-        fphi = sdf_at(anatomy, fpts.reshape(-1, 3)).reshape(len(unsure), -1).min(axis=1)
+        fphi = anatomy.sdf_at(fpts.reshape(-1, 3)).reshape(len(unsure), -1).min(axis=1)
         # ``unsure`` is sorted, so each segment's refined intervals are contiguous too.
         owners, starts = np.unique(seg[unsure], return_index=True)
         out[owners] = np.minimum(out[owners], np.minimum.reduceat(fphi, starts))
@@ -225,7 +211,7 @@ def shaft_proposals_batch(anatomy, side: str, p_tips_mm: np.ndarray, scope: Endo
     P = np.atleast_2d(np.asarray(p_tips_mm, dtype=float))
     inward = -nostril.normal
     heights = (P - nostril.center_mm) @ nostril.normal
-    phi_tip = sdf_at(anatomy, P)
+    phi_tip = anatomy.sdf_at(P)
     results: list[ShaftProposals | None] = [None] * len(P)
     empty3 = np.zeros((0, 3))
 
@@ -314,7 +300,7 @@ def camera_shaft_proposals(anatomy, side: str, p_tip_mm, scope: Endoscope, clear
 
     p = np.asarray(p_tip_mm, dtype=float).reshape(3)
     nostril = anatomy.nostrils[side]
-    if float(sdf_at(anatomy, p[None])[0]) < clearance_mm or (p - nostril.center_mm) @ nostril.normal >= 0:
+    if float(anatomy.sdf_at(p[None])[0]) < clearance_mm or (p - nostril.center_mm) @ nostril.normal >= 0:
         return shaft_proposals(anatomy, side, p, scope, clearance_mm, n_max)
     view = backward_view(anatomy, p, nostril, fov_deg=fov_deg, resolution=resolution, margin_mm=scope.radius_mm)
     axes, q = view.shaft_axes(), view.crossings_mm()
