@@ -160,8 +160,8 @@ class CameraIntrinsics:
         zs = np.where(front, z, 1.0)
         u = self.fx * p[:, 0] / zs + self.cx
         v = self.fy * p[:, 1] / zs + self.cy
-        # A hair of tolerance: a pixel centre on the rim must survive the round trip through 3-D.
-        inside = (front & (np.hypot(u - self.cx, v - self.cy) <= self.aperture_radius_px + 1e-6)
+        # A hair of tolerance (1e-4 px): a rim pixel must survive the round trip through float32 3-D points.
+        inside = (front & (np.hypot(u - self.cx, v - self.cy) <= self.aperture_radius_px + 1e-4)
                   & (u >= -0.5) & (u < self.width - 0.5) & (v >= -0.5) & (v < self.height - 0.5))
         return np.stack([u, v], axis=1), inside
 
