@@ -1,12 +1,13 @@
 """The page in a real browser: Debian's headless chromium driven by Playwright.
 
-Artifacts (screenshots) go to ``tests/artifacts/web/``; one is kept as
-``docs/web_viewer.png``.
+Artifacts (screenshots) go to ``tests/artifacts/web/``; with ``ENDONAV_UPDATE_DOCS=1`` the one after
+execution is also copied to ``docs/web_viewer.png`` (tests do not touch tracked files otherwise).
 """
 
 from __future__ import annotations
 
 import io
+import os
 import re
 import shutil
 import time
@@ -132,7 +133,8 @@ def test_command_plan_execute_and_rejection(browser, viewer):
     assert "execute: done" in other_tab.get_by_text(re.compile(r"execute: done")).inner_text()
     other_tab.close()
     executed = shot(page, "2_executed")
-    shutil.copy(executed, ROOT / "docs" / "web_viewer.png")
+    if os.environ.get("ENDONAV_UPDATE_DOCS") == "1":
+        shutil.copy(executed, ROOT / "docs" / "web_viewer.png")
 
     # a command the interpreter rejects shows its message
     command_input(page).fill("inspect the left kidney")
