@@ -7,16 +7,10 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from tests.transforms import rigid
 from endonav.errors import EndoNavError
 from endonav.evaluation.registration import fit_fiducials
 from endonav.evaluation.tracked import import_tracked, read_marker_poses, write_marker_poses
-
-
-def rigid(rotvec_deg, t):
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(np.deg2rad(rotvec_deg)).as_matrix()
-    T[:3, 3] = t
-    return T
 
 
 @pytest.fixture(scope="module")

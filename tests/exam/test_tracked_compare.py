@@ -12,21 +12,14 @@ import json
 import numpy as np
 import pytest
 import trimesh
-from scipy.spatial.transform import Rotation
 
+from tests.transforms import rigid
 from endonav.cli.main import main
 from endonav.evaluation.commands import compare_exams
 from endonav.evaluation.tracked import write_marker_poses
 from endonav.exam.protocol import load_protocol
 from endonav.exam.run import Examination
 from endonav.exam.tracked_exam import write_tracked_exam
-
-
-def rigid(rotvec_deg, t):
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(np.deg2rad(rotvec_deg)).as_matrix()
-    T[:3, 3] = t
-    return T
 
 
 @pytest.fixture(scope="module")
