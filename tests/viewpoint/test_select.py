@@ -175,6 +175,17 @@ def test_unseeable_target_is_a_clear_error_not_a_pose():
         target_viewpoint(anatomy, scene, obj, SCOPE, None, ViewpointConfig(min_visible_fraction=0.99), K)
 
 
+@pytest.mark.parametrize("field,value", [("margin_mm", -0.1), ("margin_mm", float("nan")), ("position_step_mm", 0.0),
+                                         ("fallback_step_mm", float("inf")), ("refine_radius_mm", -1.0),
+                                         ("n_proposals", 0), ("max_positions", 2.5), ("min_visible_fraction", 0.0),
+                                         ("min_visible_fraction", 1.2), ("grow_steps_mm", ()),
+                                         ("grow_steps_mm", (0.0, -4.0))])
+def test_bad_viewpoint_settings_are_clear_errors(field, value):
+    with pytest.raises(EndoNavError, match=f"viewpoint {field}"):
+        ViewpointConfig(**{field: value})
+    ViewpointConfig(**{field: getattr(CONFIG, field)})  # the default is accepted
+
+
 def test_clearance_larger_than_the_airway_is_a_clear_error():
     anatomy, scene, _ = _head(0)
     (obj,) = interpret("inspect the choana", scene, side="left")

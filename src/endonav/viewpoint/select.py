@@ -117,6 +117,24 @@ class ViewpointConfig:
     min_visible_fraction: float = 0.3
     grow_steps_mm: tuple = (0.0, 4.0, 10.0)
 
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.margin_mm) and self.margin_mm >= 0):
+            raise EndoNavError(f"viewpoint margin_mm {self.margin_mm} must be a non-negative number of mm")
+        for name in ("position_step_mm", "fallback_step_mm"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise EndoNavError(f"viewpoint {name} {v} must be a positive number of mm")
+        if self.refine_radius_mm < 0:
+            raise EndoNavError(f"viewpoint refine_radius_mm {self.refine_radius_mm} must be >= 0 (0: no refinement)")
+        for name in ("max_positions", "n_proposals", "n_visibility", "n_visibility_fallback"):
+            v = getattr(self, name)
+            if int(v) != v or v < 1:
+                raise EndoNavError(f"viewpoint {name} {v} must be a whole number >= 1")
+        if not (0 < self.min_visible_fraction <= 1):
+            raise EndoNavError(f"viewpoint min_visible_fraction {self.min_visible_fraction} must be in (0, 1]")
+        if not self.grow_steps_mm or any(not (g >= 0) for g in self.grow_steps_mm):
+            raise EndoNavError(f"viewpoint grow_steps_mm {self.grow_steps_mm} must be non-negative mm, at least one")
+
     def clearance_mm(self, scope: Endoscope) -> float:
         return scope.radius_mm + self.margin_mm
 
