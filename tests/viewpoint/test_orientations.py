@@ -115,8 +115,8 @@ def test_roll_image_up_and_continuity(head, tips):
 
 def test_angled_scope_enumerates_rolls(head, tips):
     sc30 = Endoscope(optics_deg=30.0)
-    p = tips["left"][0]
-    shafts = shaft_proposals(head, "left", p, sc30, D_MIN)
+    # The first spread tip that has a shaft through the nostril (some deep ones have none).
+    p, shafts = next((t, s) for t in tips["left"] if len(s := shaft_proposals(head, "left", t, sc30, D_MIN)))
     poses = orientation_proposals(head, "left", p, sc30, D_MIN)
     assert len(poses) == 6 * len(shafts)
     f = np.array([q.forward for q in poses[:6]])

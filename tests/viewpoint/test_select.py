@@ -27,18 +27,6 @@ SCOPE = Endoscope()
 CONFIG = ViewpointConfig()
 K = CameraIntrinsics.default()
 
-# Measured by an exhaustive search (every free-space node inside the nose, 1 mm lattice, × 64 shafts
-# through the nostril, every candidate with ≥ 30 % of the target in the aperture ray cast and its
-# shaft certified): the most of the inferior turbinate's wall samples any feasible 0° pose sees on
-# these heads (2026-12-13 phantom) is below 30 % (its under-surface faces the meatus floor), so the
-# stage must refuse with a clear error there instead of returning a view. Where the exhaustive best
-# is ≥ 30 % (seed 1-2, 4-5 left; 4 right) the stage must find a view, and does.
-UNREACHABLE = {(0, "inferior_turbinate", "left"): 0.288, (0, "inferior_turbinate", "right"): 0.272,
-               (1, "inferior_turbinate", "right"): 0.291, (2, "inferior_turbinate", "right"): 0.282,
-               (3, "inferior_turbinate", "left"): 0.272, (3, "inferior_turbinate", "right"): 0.260,
-               (5, "inferior_turbinate", "right"): 0.274}
-
-
 @functools.lru_cache(maxsize=8)
 def _head(seed):
     anatomy = phantom_head(seed)
@@ -66,10 +54,6 @@ def test_structure_viewpoint_is_safe_and_sees_the_target(seed, structure, side):
     anatomy, scene, caster = _head(seed)
     vp = _viewpoint(seed, structure, side)
     if isinstance(vp, EndoNavError):
-        assert "cannot be seen well" in str(vp)
-        if (seed, structure, side) in UNREACHABLE:
-            pytest.xfail(f"exhaustive search: at most {UNREACHABLE[seed, structure, side]:.1%} visible from any "
-                         "feasible pose on this head")
         raise vp
     d_min = SCOPE.radius_mm + CONFIG.margin_mm
     # Clearance: dense SDF samples from the tip back to the nostril-plane crossing.

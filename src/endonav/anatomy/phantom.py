@@ -25,15 +25,19 @@ Per side: vestibule (the nostril label) → nasal valve → a tall narrow cavity
 wide at the floor, narrowing above the middle turbinate to the olfactory
 cleft under the roof, with the septum (thin, optionally deviated in a smooth
 bow to one side) as medial wall. On the lateral wall hang the inferior
-turbinate (a scroll: bulbous medially, its lower edge curled laterally over
-the inferior meatus, blunt head, tapering tail) and the middle turbinate (a
-vertical lamina from the skull base with a rounded lower edge curling
-laterally, heights decreasing posteriorly), with the middle meatus as the
+turbinate (a scroll attached along its upper edge and leaning 30° so its
+free medial part hangs lower: bulbous medially, its lower edge curled
+laterally over the inferior meatus, blunt head, tapering tail) and the middle
+turbinate (a vertical lamina from the skull base with a rounded lower edge
+curling laterally, heights decreasing posteriorly, its posterior half joined
+to the lateral wall by the basal lamella), with the middle meatus as the
 slot lateral to and under it (its label includes the 5 mm entrance in front of
-the turbinate head). Posteriorly each cavity opens through its
+the turbinate head; behind the basal lamella only its lower 3.5 mm stay
+open). Posteriorly each cavity opens through its
 choana into the shared nasopharynx (a rounded box), whose lateral walls carry
-the Eustachian tube orifice (a pit) in a raised torus tubarius, with the
-fossa of Rosenmüller behind it. The straight floor passage from each nostril
+the Eustachian tube orifice (a pit) in a raised torus tubarius (a ridge,
+steep in front of the orifice, sloping back), with the fossa of Rosenmüller
+behind it. The straight floor passage from each nostril
 centre to the centroid of its choana is kept clear within 3.6 mm of the line
 (a 4 mm 0° scope passes there in real noses): where a hypertrophic inferior
 turbinate would reach into it, its underside is grooved, and a low septal bow
@@ -136,6 +140,16 @@ FLOOR_PASSAGE_RADIUS_MM = 3.6
 IT_WIDTHS_MM = (12.4, 13.4, 11.9)
 MT_HEIGHTS_MM = (13.1, 9.7, 6.1)
 MM_GAPS_MM = (2.3, 3.0, 4.4)
+
+#: Lean of the inferior turbinate's cross-section (its free medial part lower than the attachment), degrees.
+IT_TILT_DEG = 30.0
+#: Vertical semi-axis of the leaning cross-section / half the turbinate height (keeps its height about
+#: ``it_height_mm``: 2–5 % less).
+IT_MINOR_SCALE = 0.85
+#: Height of the middle meatus left under the posterior middle turbinate, behind its basal lamella (mm).
+MT_FREE_EDGE_MM = 3.5
+#: Posterior semi-axis of the torus tubarius (its anterior one is 4.5 mm), mm.
+TORUS_BACK_MM = 8.0
 
 # (low, high) of every drawn parameter; per-side ones are drawn once per side.
 PARAM_RANGES: dict[str, tuple[float, float]] = {
@@ -456,7 +470,7 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
     mt_h = np.interp(t_mt, [1 / 6, 0.5, 5 / 6], [hh * p.mt_height_scale for hh in MT_HEIGHTS_MM])
     # The labelled turbinate reaches ~1 mm into its skull-base attachment: heights are its full extent.
     z_mt_top = ndimage.gaussian_filter1d(p.mt_bottom_mm + mt_h - 0.8, 1.0 / v, mode="nearest")
-    z_tr = it_top + 1.5
+    z_tr = it_top - 1.5  # the lateral wall meets the inferior turbinate's upper edge (its attachment)
 
     # Work on the block that can hold this cavity (much smaller than the volume).
     ysl = _block((-4.0, g.d_choana + 1.0), g.d)
@@ -475,6 +489,12 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
     # The middle turbinate's lamina curls laterally towards its free edge, and the middle meatus with it.
     curl3 = _mt_curl(Z, z_top3, p.mt_bottom_mm)
     W_mtc = W_mt3 + curl3
+    # Posteriorly the turbinate's basal lamella joins the lateral wall: from 35 % to 70 % of its length
+    # the attachment comes down, and behind that the meatus keeps only its lower 3.5 mm.
+    u_att = np.clip((t_mt - 0.35) / 0.35, 0.0, 1.0)[None, :, None].astype(np.float32)
+    z_att = z_top3 + u_att * ((p.mt_bottom_mm + MT_FREE_EDGE_MM) - z_top3)
+    W_att = ell_m3 + curl3 + p.mt_thickness_mm - 0.3  # just inside the turbinate: no slit is left
+    W_mtc = W_mtc + (W_att - W_mtc) * _sigmoid((Z - z_att) / 0.7) * (u_att > 0)
     ell_lat = W_lo3 + (W_mtc - W_lo3) * _sigmoid((Z - z_tr) / 1.5) + (ell_m3 - W_mtc) * _sigmoid((Z - z_top3) / 0.7)
     # The lower lateral wall bulges (maxillary wall) above a well-rounded inferior meatus floor.
     ell_lat = ell_lat + 1.2 * np.exp(-0.5 * ((Z - 9.0) / 5.0) ** 2)
@@ -536,16 +556,22 @@ def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
     b_eff = np.maximum(0.5 * p.it_height_mm * (1.06 - 0.3 * np.clip(t_it, 0, 1)) * np.sqrt(env), 1e-3)
     ib = _block((g.d_it0 - 1.0, d_it1 + 1.0), d)
     zc = p.it_center_height_mm
-    kb = _block((zc - 0.5 * p.it_height_mm - 2.0, zc + 0.5 * p.it_height_mm + 2.0), zv)
+    kb = _block((zc - 0.5 * p.it_height_mm - 2.0, zc + 0.5 * p.it_height_mm + 4.0), zv)  # room for the lean
     Wb = W_lo[ib][None, :, None]
     wb = w_eff[ib][None, :, None]
     bb = b_eff[ib][None, :, None]
     El = ell
     Zk = Z[:, :, kb]
     a_body = 0.5 * wb + 1.5
-    body = _ellipse_f(El - (Wb - 0.5 * wb + 1.5), Zk - zc, a_body, bb)
+    # The scroll leans on its lateral attachment: the free medial part hangs lower, so its upper
+    # surface slopes down medially instead of a flat shelf under the middle turbinate. The lean is
+    # shared: the medial edge drops by half of what a turn about the centre would give, the rest
+    # raises the cross-section (the inferior meatus under it keeps its height).
+    ct, st = np.float32(math.cos(math.radians(IT_TILT_DEG))), np.float32(math.sin(math.radians(IT_TILT_DEG)))
+    lat, up = El - (Wb - 0.5 * wb + 1.5), Zk - (zc + 0.5 * a_body * st)
+    body = _ellipse_f(ct * lat + st * up, ct * up - st * lat, a_body, IT_MINOR_SCALE * bb)
     # The inferior meatus pocket under the lateral half: the lower edge curls laterally over it.
-    pocket = _ellipse_f(El - (Wb + 0.5), Zk - (zc - 0.55 * bb), 0.5 * wb, 0.55 * bb)
+    pocket = _ellipse_f(El - (Wb + 0.5), Zk - (zc - 0.55 * bb), 0.35 * wb, 0.4 * bb)
     it_f = np.maximum(body, -pocket)
     live = env[ib][None, :, None] > 0
     it_block = (it_f < 0) & live
@@ -612,15 +638,18 @@ def _nasopharynx(g: _Design):
     z_et = -1.5 + 0.6 * p.np_height_mm
     rem = 1.0 - ((d_et - d_c) / b) ** 4 - (abs(z_et - z_c) / c) ** 3
     ell_w = a * max(rem, 0.05) ** 0.25  # lateral wall at the orifice
+    d_fossa = min(d_et + TORUS_BACK_MM + 3.0, g.d_post - 3.0)  # the fossa of Rosenmüller, behind the torus
     shape = (len(g.x), len(g.y), len(g.z))
     for side in ("left", "right"):
         s = _SIDE_SIGN[side]
         L = s * X
-        torus = ((L - (ell_w + 1.0)) / 4.5) ** 2 + ((D - d_et) / 4.5) ** 2 + ((Z - z_et) / (5.5 * scale)) ** 2 < 1.0
+        # The torus is a ridge: steep in front of the orifice, sloping gently back into the fossa.
+        r_d = np.where(D > d_et, TORUS_BACK_MM, 4.5)
+        torus = ((L - (ell_w + 1.0)) / 4.5) ** 2 + ((D - d_et) / r_d) ** 2 + ((Z - z_et) / (5.5 * scale)) ** 2 < 1.0
         pit_r = ((L - (ell_w - 1.8)) / 3.3) ** 2 + ((D - (d_et - 1.2)) / 2.0) ** 2 + ((Z - (z_et - 1.0)) / 2.6) ** 2
         pit = pit_r < 1.0
         ring = (pit_r < 2.2) & ~pit
-        fossa = ((L - (ell_w + 0.3)) / 2.0) ** 2 + ((D - (d_et + 5.8)) / 2.0) ** 2 + ((Z - (z_et + 1.5)) / 3.5) ** 2 < 1.0
+        fossa = ((L - (ell_w + 0.3)) / 2.0) ** 2 + ((D - d_fossa) / 2.0) ** 2 + ((Z - (z_et + 1.5)) / 3.5) ** 2 < 1.0
         air = (air & ~torus) | pit | (fossa & (D < g.d_post - 1.0))
         full = np.zeros(shape, dtype=bool)
         full[:, ysl, zsl] = (torus | ring) & ~pit

@@ -447,15 +447,29 @@ def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: E
             break
         except NoOrientationSequence as exc:
             i = max(1, min(exc.waypoint, len(wps) - 1))
-            mid = 0.5 * (wps[i - 1] + wps[i])
-            wps = np.concatenate([wps[:i], mid[None], wps[i:]])
-            inner = list(props[:i - 1]) + [None] + list(props[i - 1:])
-            for j in range(max(1, i - 1), min(len(wps) - 1, i + 2)):  # interior neighbours, denser
+            # A waypoint between the two, at the first of these fractions where a shaft reaches it
+            # (the middle of two reachable waypoints need not be reachable itself).
+            inserted = False
+            for f in (0.5, 0.3, 0.7):
+                mid = wps[i - 1] + f * (wps[i] - wps[i - 1])
+                key = tuple(np.round(mid, 6))
+                if key not in dense:
+                    dense[key] = shaft_proposals_batch(anatomy, side, mid[None], scope, d_min,
+                                                       4 * cfg.n_proposals)[0]
+                if len(dense[key]):
+                    wps = np.concatenate([wps[:i], mid[None], wps[i:]])
+                    props = list(props[:i - 1]) + [dense[key]] + list(props[i - 1:])
+                    inserted = True
+                    break
+            inner = list(props)
+            lo, hi = (i - 1, i + 2) if inserted else (i - 1, i + 1)
+            for j in range(max(1, lo), min(len(wps) - 1, hi)):  # interior neighbours, denser
                 key = tuple(np.round(wps[j], 6))
                 if key not in dense:
                     dense[key] = shaft_proposals_batch(anatomy, side, wps[j][None], scope, d_min,
                                                        4 * cfg.n_proposals)[0]
-                inner[j - 1] = dense[key]
+                if len(dense[key]):
+                    inner[j - 1] = dense[key]
             props = inner
             cand_axes, cand_rolls, candidates = candidate_sets(props)
     else:
