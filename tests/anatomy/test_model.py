@@ -165,3 +165,14 @@ def test_airway_wall_labels_every_face(head):
     assert 2 * 70 * 25 < w.area_mm2("septum") < 2 * 70 * 40
     assert w.area_mm2("inferior_turbinate_left") > 100
     assert w.submesh("septum").area == pytest.approx(w.area_mm2("septum"))
+
+
+def test_fingerprint_follows_the_labels_and_the_affine():
+    a, b = S.two_cavity_anatomy(1.0), S.two_cavity_anatomy(1.0)
+    assert a.fingerprint == b.fingerprint and len(a.fingerprint) == 16
+    c = S.two_cavity_anatomy(1.0)
+    c.labels[tuple(np.array(c.labels.shape) // 2)] += 1  # one voxel relabelled
+    assert c.fingerprint != a.fingerprint
+    d = S.two_cavity_anatomy(1.0)
+    d.affine[0, 3] += 0.5  # the same voxels, moved
+    assert d.fingerprint != a.fingerprint

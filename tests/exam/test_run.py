@@ -58,6 +58,17 @@ def test_resume_refuses_another_head(tmp_path, demo_head):
         Examination(demo_head, "demo", out, ("left",), load_protocol(proto), config=FAST).run(resume=True)
 
 
+def test_resume_refuses_a_changed_anatomy(tmp_path, demo_head):
+    proto = write_protocol(tmp_path / "p.yaml", [("one", ["inspect the choana"])])
+    out = tmp_path / "exam"
+    out.mkdir()
+    state = Examination(demo_head, "demo", out, ("left",), load_protocol(proto), config=FAST)._fresh_state()
+    assert state["anatomy"] == demo_head.fingerprint
+    (out / "exam.json").write_text(json.dumps({**state, "anatomy": "0123456789abcdef"}))
+    with pytest.raises(EndoNavError, match="different anatomy"):
+        Examination(demo_head, "demo", out, ("left",), load_protocol(proto), config=FAST).run(resume=True)
+
+
 def test_builtin_protocol_is_three_passes():
     p = load_protocol()
     assert len(p.passes) == 3

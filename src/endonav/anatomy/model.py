@@ -185,6 +185,16 @@ class Anatomy:
         """Voxel size along i, j, k in mm, shape (3,)."""
         return np.linalg.norm(self.affine[:3, :3], axis=0)
 
+    @cached_property
+    def fingerprint(self) -> str:
+        """Short hash of the label volume, affine and label table: the same anatomy gives the same string."""
+        import hashlib
+
+        h = hashlib.sha256(np.ascontiguousarray(self.labels).tobytes())
+        h.update(np.asarray(self.affine, dtype=np.float64).tobytes())
+        h.update(repr([(e.id, e.key) for e in self.label_table]).encode())
+        return h.hexdigest()[:16]
+
     def entry(self, structure: str, side: str | None = None) -> LabelEntry:
         """Label entry of a structure on a side (side ignored for shared structures)."""
         key = structure_key(structure, None if not structure_info(structure).sided else side)

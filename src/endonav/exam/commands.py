@@ -132,5 +132,14 @@ def register(app: typer.Typer) -> None:
         save_head(anatomy, out / "head")
         render_anatomy(anatomy, out / "head" / "anatomy.png")
         print(f"demo head: {out / 'head'} (picture {out / 'head' / 'anatomy.png'})")
+        earlier = out / "exam" / "exam.json"
+        if resume and earlier.is_file():
+            try:
+                examined = json.loads(earlier.read_text()).get("anatomy")
+            except ValueError:
+                examined = None
+            if examined != anatomy.fingerprint:  # an older phantom's run: its passes say nothing of this head
+                print(f"the earlier run in {earlier.parent} examined another version of the demo head; starting over")
+                resume = False
         state = run_exam_cli("demo", out / "exam", "left,right", None, 0, resume)
         _print_summary(state, out / "exam")

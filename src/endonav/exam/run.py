@@ -166,7 +166,7 @@ class Examination:
 
     # ----------------------------------------------------------- state
     def _fresh_state(self) -> dict:
-        return {"head": self.head, "protocol": self.protocol.to_json(),
+        return {"head": self.head, "anatomy": self.anatomy.fingerprint, "protocol": self.protocol.to_json(),
                 "scope": {"diameter_mm": self.scope.diameter_mm, "optics_deg": self.scope.optics_deg},
                 "config": self.config.__dict__, "sides": {}, "complete": False}
 
@@ -180,6 +180,9 @@ class Examination:
             if state.get("head") != self.head:
                 raise EndoNavError(f"{path} is an examination of head {state.get('head')!r}, not {self.head!r}; "
                                    "expected the same --head to resume")
+            if state.get("anatomy", self.anatomy.fingerprint) != self.anatomy.fingerprint:
+                raise EndoNavError(f"{path} was run on a different anatomy than head {self.head!r} is now (its "
+                                   "segmentation or the phantom changed); remove it to start over")
             if [p["name"] for p in state.get("protocol", {}).get("passes", [])] != \
                     [p.name for p in self.protocol.passes]:
                 raise EndoNavError(f"{path} was run with another protocol; expected the same --protocol to resume")
