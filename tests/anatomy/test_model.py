@@ -71,6 +71,17 @@ def test_voxel_world_inverse(p):
     assert np.allclose(_HEAD.voxel_to_world(_HEAD.world_to_voxel(np.array(p))), p)
 
 
+@settings(max_examples=20, deadline=None)
+@given(st.floats(-3.0, 3.0), st.floats(-1.5, 1.5), st.floats(0.3, 2.0))
+def test_voxel_world_inverse_for_an_oblique_affine(yaw, pitch, scale):
+    from scipy.spatial.transform import Rotation
+
+    oblique = S.two_cavity_anatomy(1.0)
+    oblique.affine[:3, :3] = Rotation.from_euler("zy", [yaw, pitch]).as_matrix() * np.array([scale, 1.0, 0.7])
+    ijk = np.array([[0.0, 0.0, 0.0], [3.5, -2.0, 7.25], [10.0, 20.0, 30.0]])
+    assert np.allclose(oblique.world_to_voxel(oblique.voxel_to_world(ijk)), ijk)
+
+
 def test_label_at_and_masks(head):
     left = [-S.CAVITY_X, 50.0, S.CAVITY_Z + 5]
     right = [S.CAVITY_X, 50.0, S.CAVITY_Z + 5]

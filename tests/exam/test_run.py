@@ -85,3 +85,21 @@ def test_bad_protocol_files(tmp_path, text, match):
     (tmp_path / "p.yaml").write_text(text)
     with pytest.raises(EndoNavError, match=match):
         load_protocol(tmp_path / "p.yaml")
+
+
+def test_camera_frames_include_the_step_nearest_each_viewpoint():
+    from endonav.endoscope.scope import ScopePose
+    from endonav.exam.run import camera_frames
+    from endonav.sim.execute import ExecutionLog
+
+    n = 101  # one second at 100 Hz, the tip sliding 1 mm per step along the shaft (−y)
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, :3, :3] = ScopePose.from_axis([0, 0, 0], [0, -1, 0]).world_T_tip[:3, :3]
+    T[:, 1, 3] = -np.arange(n, dtype=float)
+    log = ExecutionLog("p", "left", np.arange(n) / 100.0, np.zeros((n, 7)), np.zeros((n, 7)), T, 0.0, 100.0, 1.0)
+    regular = camera_frames(log, fps=2.0)
+    assert len(regular) == 3  # steps 0, 50, 100
+    stop = ScopePose.from_matrix(T[23])
+    frames = camera_frames(log, fps=2.0, stops=[stop])
+    assert len(frames) == 4
+    assert any(np.allclose(f, stop.world_T_camera) for f in frames)

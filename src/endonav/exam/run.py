@@ -67,8 +67,9 @@ class ExamConfig:
         the viewpoint stage's default, since an examination goes on with the
         best view there is rather than stopping.
     extra_views : int
-        Next-best views added after each structure viewpoint (0: the
-        paper's single viewpoint per objective).
+        Most next-best views added after each structure viewpoint, each
+        while it still shows 4 % more of the structure (0: the paper's single
+        viewpoint per objective).
     """
 
     sample_spacing_mm: float = 1.0
@@ -78,7 +79,7 @@ class ExamConfig:
     upper_bound_proposals: int = 12
     save_frames: int = 6
     min_visible_fraction: float = 0.15
-    extra_views: int = 2
+    extra_views: int = 4
 
 
 def side_keys(side: str, structures=REPORTED) -> list[str]:
@@ -111,13 +112,32 @@ def _record_coverage(entry: dict, coverage: CoverageMap) -> None:
     entry["soft_coverage"] = _by_structure(coverage.soft_coverage())
 
 
-def camera_frames(log, fps: float) -> np.ndarray:
-    """``world_T_camera`` of the executed run at ``fps``, shape (F, 4, 4)."""
+def camera_frames(log, fps: float, stops=()) -> np.ndarray:
+    """``world_T_camera`` of the executed run at ``fps``, and at each stop, shape (F, 4, 4).
+
+    Parameters
+    ----------
+    log : ExecutionLog
+    fps : float
+        Frames per second of executed time.
+    stops : sequence of ScopePose
+        Planned viewpoints: the executed step nearest each (tip position, and
+        shaft angle at 0.2 mm per degree) is a frame too, as a surgeon pauses
+        at each objective; the regular frames may straddle it.
+    """
     from endonav.endoscope.scope import ScopePose
     from endonav.sim.render import frame_steps
 
     steps = frame_steps(log, fps)
-    return np.stack([ScopePose.from_matrix(log.world_T_tip_mm[k], log.optics_deg).world_T_camera for k in steps])
+    T = np.asarray(log.world_T_tip_mm)
+    if len(stops):
+        p_mm, z = T[:, :3, 3], T[:, :3, 2]
+        near = []
+        for vp in stops:
+            angle_deg = np.degrees(np.arccos(np.clip(z @ vp.shaft_axis, -1.0, 1.0)))
+            near.append(int(np.argmin(np.linalg.norm(p_mm - vp.position_mm, axis=1) + 0.2 * angle_deg)))
+        steps = np.unique(np.concatenate([steps, near]))
+    return np.stack([ScopePose.from_matrix(T[k], log.optics_deg).world_T_camera for k in steps])
 
 
 class Examination:
@@ -203,6 +223,25 @@ class Examination:
             self.say(f"robot base: {self.placement.description}")
         return self._setup
 
+    def prepare(self, side: str) -> float:
+        """Once-per-head work for one side, before its passes; returns the seconds it took.
+
+        The SDF, the free-space graph, the shafts of the whole-airway lattice
+        and the ray caster are built once per head and side (and cached on the
+        anatomy), like the scene graph: they are reported as ``preparation_s``
+        of the side, not as planning time of whichever pass happens to come first.
+        """
+        t0 = time.perf_counter()
+        import endonav.command.interpret  # noqa: F401  (module loading is not planning either)
+        import endonav.planning.pass_plan  # noqa: F401
+        from endonav.viewpoint.select import ViewpointConfig, home_pose, prepare_viewpoints
+
+        self.say(f"{side}: preparing free space and nostril shafts")
+        config = ViewpointConfig(min_visible_fraction=self.config.min_visible_fraction)
+        prepare_viewpoints(self.anatomy, side, self.scope, config)
+        home_pose(self.anatomy, side, self.scope, config)
+        return time.perf_counter() - t0
+
     # ----------------------------------------------------------- one pass
     def plan_pass(self, side: str, exam_pass):
         """Interpret, choose viewpoints and plan one pass; returns (objectives, viewpoints, plan, seconds)."""
@@ -264,7 +303,8 @@ class Examination:
         (d / "joint_trajectory.json").write_text(json.dumps(result.trajectory.to_json()))
         if not result.completed:
             raise EndoNavError(f"{side} pass {k} stopped by the safety monitor: {result.log.stop.message()}")
-        frames = camera_frames(result.log, self.config.frame_fps)
+        stops = [plan.trajectory[i] for i in plan.viewpoint_indices()]
+        frames = camera_frames(result.log, self.config.frame_fps, stops)
         coverage.add_views(self.caster, frames, self.intrinsics)
         np.save(d / "camera_poses.npy", frames)
         self._save_frame_strip(d, frames)
@@ -311,6 +351,8 @@ class Examination:
             else:
                 entry["passes"], done, coverage = [], 0, CoverageMap(samples)
             q = None
+            if done < len(self.protocol.passes):
+                entry["preparation_s"] = round(self.prepare(side), 3)
             for k, exam_pass in enumerate(self.protocol.passes, start=1):
                 if k <= done:
                     self.say(f"{side} pass {k} ({exam_pass.name}): already done, skipped")
