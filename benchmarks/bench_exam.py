@@ -80,9 +80,11 @@ def main(argv=None) -> int:
                 PAPER_MEAN[name]]
         cov_rows.append(row)
     time_header = ["Head", "Side", "Pass", "Planning (s)", "Execution (s)", "Path (mm)", "Safe"]
-    time_rows, planning = [], []
+    time_rows, planning, preparation = [], [], []
     for h in heads:
         for s, d in results[h]["sides"].items():
+            if "preparation_s" in d:
+                preparation.append(d["preparation_s"])
             for p in d["passes"]:
                 planning.append(p["planning_s"])
                 time_rows.append([h, s, p["name"], f"{p['planning_s']:.2f}", f"{p['execution_s']:.1f}",
@@ -98,7 +100,7 @@ def main(argv=None) -> int:
             f"`python benchmarks/bench_exam.py --heads {args.heads}`.", "",
             "Coverage is the percentage of each structure's airway-facing surface samples (1 mm spacing) that the "
             "virtual endoscope observed, unoccluded and inside the aperture, along the executed trajectories "
-            "(2 frames per second of simulated time). Cells read `coverage / visibility upper bound` (the union of "
+            "(2 frames per second of simulated time, and the frame at each viewpoint). Cells read `coverage / visibility upper bound` (the union of "
             "every feasible pose on a 3 mm lattice of the reachable free space with its nostril-pivot "
             "orientations, and the examination's own poses). The paper's column is its Table II mean over three "
             "CT specimens (its coverage is against surgeon-registered surfaces, ours against phantom surfaces, so "
@@ -108,7 +110,11 @@ def main(argv=None) -> int:
             "## Planning and execution per pass", "", markdown_table(time_header, time_rows), "",
             f"Mean planning time per pass (interpretation + viewpoints + path + orientations + safety check): "
             f"**{np.mean(planning):.2f} s** (paper: {PAPER_PLANNING_S}). Execution time is the time-parameterized "
-            "robot trajectory at 5 mm/s tip speed.", "",
+            "robot trajectory at 5 mm/s tip speed. Once per head and side, before its first pass, the free-space "
+            "graph, the nostril shafts of the whole-airway lattice and the SDF are built (like the scene graph, "
+            "they serve every later command): "
+            + (f"{np.mean(preparation):.2f} s on average ({min(preparation):.2f}–{max(preparation):.2f} s), "
+               "reported apart." if preparation else "not recorded in these runs."), "",
         ]
         Path(args.write).write_text("\n".join(text))
         Path(args.out, "results.json").write_text(json.dumps(results, indent=1))

@@ -39,3 +39,5 @@ def test_short_exam_writes_results_and_report(tmp_path, capsys, demo_head):
     md = (out / "report.md").read_text()
     assert "| middle turbinate |" in md  # the coverage table lists the paper's structures
     assert "| right | choana | " in md  # the pass's timing row
+    prep = state["sides"]["right"]["preparation_s"]
+    assert prep > 0 and f"| right | (preparation) | {prep:.2f} |" in md  # once-per-side work, reported apart

@@ -51,6 +51,8 @@ def timing_rows(exam: dict) -> tuple[list[str], list[list[str]]]:
               "Min shaft clearance (mm)"]
     rows = []
     for s, d in exam.get("sides", {}).items():
+        if "preparation_s" in d:  # once per side: free space and nostril shafts (not any one pass's planning)
+            rows.append([s, "(preparation)", _fmt(d["preparation_s"], 2), "–", "–", "–", "–", "–"])
         for p in d.get("passes", []):
             safety = p.get("safety", {})
             rows.append([s, p["name"], _fmt(p.get("planning_s"), 2), _fmt(p.get("execution_s"), 1),
