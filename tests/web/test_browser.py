@@ -10,6 +10,7 @@ import io
 import os
 import re
 import shutil
+import statistics
 import time
 from pathlib import Path
 from urllib.parse import urlparse
@@ -176,40 +177,102 @@ def reload_over_the_wire(url: str) -> tuple[float, list[str]]:
     return time.perf_counter() - t0, types
 
 
+#: Installed before every navigation of a page: counts the triangles each animation frame draws (so a
+#: test can tell when the 3-D wall is on screen) and when that first reached ``window.__wallTriangles``.
+DRAW_PROBE = """
+(() => {
+  let triangles = 0;
+  for (const C of [WebGL2RenderingContext, WebGLRenderingContext]) {
+    const P = C.prototype, drawElements = P.drawElements, drawInstanced = P.drawElementsInstanced;
+    P.drawElements = function (mode, count, ...rest) { triangles += count / 3; return drawElements.call(this, mode, count, ...rest); };
+    P.drawElementsInstanced = function (mode, count, type, offset, instances) {
+      triangles += (count / 3) * instances; return drawInstanced.call(this, mode, count, type, offset, instances); };
+  }
+  const probe = window.__endonavProbe = {wallAt: null, guiAt: null};
+  const frame = () => {
+    if (probe.wallAt === null && triangles >= (window.__wallTriangles || Infinity)) probe.wallAt = performance.now();
+    triangles = 0;
+    requestAnimationFrame(frame);
+  };
+  requestAnimationFrame(frame);
+})();
+"""
+
+#: True once the page is back: the GUI (endoscope image loaded, pose text) and a frame that drew the whole
+#: visible wall. Checked every animation frame (``polling="raf"``), so it adds at most a frame to the time.
+PAGE_IS_BACK = """() => {
+  const probe = window.__endonavProbe, text = document.body ? document.body.textContent : "";
+  const img = document.querySelector("img[src^='blob:']");
+  const gui = text.includes("Endoscope view") && /Scope pose \\(frame/.test(text) && img !== null && img.naturalWidth > 0;
+  if (gui && probe.guiAt === null) probe.guiAt = performance.now();
+  return gui && probe.wallAt !== null;
+}"""
+
+
+def timed_reload(page) -> dict:
+    """Reload the page and wait until its GUI and its 3-D wall are back; wall-clock and in-page times (s).
+
+    The page is first left open for a second, as a person would look at it before reloading
+    (a reload right on top of the last one would also time the end of that one).
+    """
+    page.wait_for_timeout(1_000)
+    t0 = time.perf_counter()
+    page.reload()
+    page.wait_for_function(PAGE_IS_BACK, polling="raf", timeout=30_000)
+    total = time.perf_counter() - t0
+    probe = page.evaluate("window.__endonavProbe")
+    # the same page as Playwright's own locators see it (not timed: they poll at up to 500 ms intervals)
+    page.get_by_text("Endoscope view").wait_for(timeout=10_000)
+    page.get_by_text(re.compile(r"^Scope pose \(frame")).wait_for(timeout=10_000)
+    return {"total_s": total, "gui_s": probe["guiAt"] / 1e3, "wall_s": probe["wallAt"] / 1e3}
+
+
 def test_server_stays_responsive_while_a_pass_executes(browser, viewer):
-    page = open_page(browser, viewer)
-    viewer.playback_speed = 1.0  # a longer execution to reload during
+    # the visible wall's triangle count: a frame drawing at least that many has the anatomy on screen
+    wall_triangles = sum(len(h.faces) for h in viewer.wall_handles.values() if h.visible)
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page.add_init_script(f"window.__wallTriangles = {wall_triangles};")
+    page.add_init_script(DRAW_PROBE)
+    page.goto(viewer.url)
+    page.wait_for_function(PAGE_IS_BACK, polling="raf", timeout=30_000)
+    viewer.playback_speed = 1.0  # the pass's motion (about a minute) streams in real time
     try:
-        viewer.submit_command("inspect the left nasopharynx").wait(60)
-        assert viewer.runner.status.error is None, viewer.runner.status.error
-        viewer.execute()
-        t_end = time.monotonic() + 30
-        while not viewer.runner.status.message.startswith("executing") and time.monotonic() < t_end:
+        idle = [timed_reload(page) for _ in range(3)]
+        # a protocol pass starts from the nostril whatever the earlier tests left, so it is always long
+        done = viewer.run_protocol_pass(viewer.protocol.passes[0].name)
+        assert done is not None, viewer.runner.status
+        t_end = time.monotonic() + 90
+        while not viewer.runner.status.message.startswith("executing") and not done.is_set() \
+                and time.monotonic() < t_end:
             time.sleep(0.05)
         assert viewer.runner.status.message.startswith("executing"), viewer.runner.status
 
         # the server side of a reload: page + full scene replay
         wire_s, types = reload_over_the_wire(viewer.url)
         assert types.count("MeshMessage") >= len(viewer.wall_handles)  # the whole anatomy came again
-        # and a real browser reload of the open page
-        t0 = time.perf_counter()
-        page.reload()
-        page.get_by_text("Endoscope view").wait_for(timeout=30_000)
-        page.get_by_text(re.compile(r"^Scope pose \(frame")).wait_for(timeout=30_000)
-        browser_s = time.perf_counter() - t0
-        still_running = viewer.runner.status.running == "execute"
-        viewer.playback_speed = 10.0  # measured: play the rest back quickly
+        # and real browser reloads of the open page, three for a median
+        busy = [timed_reload(page) for _ in range(3)]
+        still_running = viewer.runner.status.message.startswith("executing")
+        viewer.playback_speed = 50.0  # measured: play the rest back quickly
         shot(page, "4_reload_during_execution")
-        ARTIFACTS.joinpath("reload_during_execution.txt").write_text(
-            f"server (HTTP page + websocket replay): {wire_s:.3f} s\n"
-            f"headless chromium reload (software WebGL): {browser_s:.2f} s\n"
-            f"execution still running after the browser reload: {still_running}\n")
-        print(f"reload during execution: server {wire_s:.3f} s, browser {browser_s:.2f} s, running {still_running}")
+
+        def line(name, runs):
+            each = ", ".join(f"{r['total_s']:.2f} (GUI {r['gui_s']:.2f}, wall {r['wall_s']:.2f})" for r in runs)
+            return f"{name}: median {statistics.median(r['total_s'] for r in runs):.2f} s; {each}\n"
+        report = (f"server (HTTP page + websocket replay) during execution: {wire_s:.3f} s\n"
+                  "headless chromium reload until the GUI and the whole wall are back "
+                  "(wall clock; GUI / wall in-page, from navigation start):\n"
+                  + line("  idle", idle) + line("  during execution", busy)
+                  + f"execution still running after the reloads: {still_running}\n")
+        ARTIFACTS.joinpath("reload_during_execution.txt").write_text(report)
+        print(report)
+        assert still_running, "the execution ended before the reloads did: they were not measured during it"
         assert wire_s < 2.0, f"the server took {wire_s:.2f} s to serve a reload during execution"
-        # headless chromium renders WebGL in software; on a loaded 2-core machine its own start-up
-        # of the 3-D view takes seconds whatever the server does, so only a hang fails here
-        assert browser_s < 20.0, f"browser reload took {browser_s:.1f} s during execution"
+        busy_s = statistics.median(r["total_s"] for r in busy)
+        assert busy_s < 2.0, (f"a browser reload during execution took {busy_s:.2f} s (median of 3 reloads, until "
+                              f"the GUI and the 3-D wall were back); expected under 2 s")
         assert viewer.runner.wait_idle(60)
+        assert viewer.runner.status.error is None, viewer.runner.status.error
     finally:
         viewer.playback_speed = 2.0
         page.close()

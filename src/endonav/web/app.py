@@ -268,7 +268,13 @@ class ViewerApp:
         cam.look_at = center
         cam.position = center + np.array([-125.0, 40.0, 40.0])
         cam.up = (0.0, 0.0, 1.0)
-        scene.add_light_ambient("/light/ambient", intensity=0.6)
+        # No image-based lighting and no shadow maps. Without an environment map of its own, viser's client
+        # loads a default one and prefilters it (PMREM) on every page load: in software WebGL (headless
+        # chromium, machines without a GPU) that one frame takes 3-5 s and blocks the page. Shadow
+        # cascades would redraw the scene per light every frame. A brighter ambient light makes up for both.
+        scene.configure_environment_map(None)
+        scene.configure_default_lights(True, cast_shadow=False)
+        scene.add_light_ambient("/light/ambient", intensity=1.5)
         self.scope_drawing = scene3d.add_scope(scene, "/scope", self.state.pose, scene3d.SCOPE_RGB,
                                                self.scope.diameter_mm)
         self.goal_drawing = scene3d.add_scope(scene, "/plan/goal", self.state.pose, scene3d.GOAL_RGB, 2.0)
