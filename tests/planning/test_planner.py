@@ -71,6 +71,17 @@ def test_unreachable_goal_is_a_clear_error(tube, scope0):
         plan_to_pose(tube, "left", ent.inside, right, scope0)
 
 
+def test_an_unreachable_optional_view_is_left_out_and_a_required_one_is_an_error(tube, scope0, goal):
+    right = look_at_goal(tube, "right", [6.0, -20.0, 3.0], [14.0, -20.0, 2.0], scope0, D_MIN)  # other cavity
+    pp = plan_pass(tube, "left", [goal, right], scope0, names=["a", "extra"], optional=[1])
+    assert pp.names == ("a",) and [n for n, _ in pp.skipped] == ["extra"]
+    assert "not reachable from the left nostril" in pp.skipped[0][1]
+    assert [s[0] for s in pp.trajectory.segments()] == ["entry", "to:a", "to:nostril", "exit"]
+    assert pp.safety.ok and pp.to_json()["skipped"][0]["name"] == "extra"
+    with pytest.raises(EndoNavError, match="cannot reach extra"):
+        plan_pass(tube, "left", [goal, right], scope0, names=["a", "extra"])
+
+
 def test_a_plan_failing_the_safety_check_is_never_returned(tube, scope0, goal, monkeypatch):
     # Fault injection: a proposer bug that tilts every shaft by 25° (and a planner that does not notice)
     # must be caught by the independent check.

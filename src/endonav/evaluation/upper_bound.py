@@ -11,10 +11,43 @@ examination missed it" from "no rigid scope through this nostril can see it".
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from endonav.camera.rays import caster_for
 from endonav.evaluation.coverage import CoverageMap
+
+_LATTICES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+"""Per anatomy: {(side, clearance, step, proposals, inside): (positions (M, 3), shafts per position)}."""
+
+
+def _shaft_lattice(anatomy, side: str, scope, step_mm: float, n_proposals: int, d_min: float,
+                   inside_nose_mm: float | None):
+    """Lattice tip positions of the reachable free space and their shaft proposals (cached per anatomy).
+
+    The shafts through the nostril at a tip do not depend on the caller, so
+    the lattice is built once per head, side and setting and then filtered.
+    """
+    from endonav.planning.freespace import free_space
+    from endonav.viewpoint.orientations import shaft_proposals_batch
+
+    key = (side, scope.radius_mm, scope.working_length_mm, round(d_min, 6), float(step_mm), int(n_proposals),
+           inside_nose_mm)
+    per = _LATTICES.setdefault(anatomy, {})
+    if key not in per:
+        nodes = free_space(anatomy, side, d_min).nodes_mm
+        if inside_nose_mm is not None:
+            nostril = anatomy.nostrils[side]
+            nodes = nodes[(nodes - nostril.center_mm) @ nostril.normal < -inside_nose_mm]
+        if len(nodes):
+            _, first = np.unique(np.floor(nodes / step_mm).astype(np.int64), axis=0, return_index=True)
+            positions = nodes[np.sort(first)]
+            props = shaft_proposals_batch(anatomy, side, positions, scope, d_min, n_proposals)
+        else:
+            positions, props = np.zeros((0, 3)), []
+        per[key] = (positions, props)
+    return per[key]
 
 
 def feasible_poses(anatomy, side: str, scope, step_mm: float = 3.0, n_proposals: int = 12, margin_mm: float = 0.5,
@@ -43,25 +76,19 @@ def feasible_poses(anatomy, side: str, scope, step_mm: float = 3.0, n_proposals:
     -------
     list of ScopePose
     """
-    from endonav.planning.freespace import free_space
-    from endonav.viewpoint.orientations import poses_from_shafts, shaft_proposals_batch
+    from endonav.viewpoint.orientations import poses_from_shafts
 
     d_min = scope.radius_mm + margin_mm
-    nodes = free_space(anatomy, side, d_min).nodes_mm
+    positions, shafts = _shaft_lattice(anatomy, side, scope, step_mm, n_proposals, d_min, inside_nose_mm)
+    pick = np.arange(len(positions))
     if around_mm is not None:
-        nodes = nodes[np.linalg.norm(nodes - np.asarray(around_mm), axis=1) <= radius_mm]
-    if inside_nose_mm is not None:
-        nostril = anatomy.nostrils[side]
-        nodes = nodes[(nodes - nostril.center_mm) @ nostril.normal < -inside_nose_mm]
-    if not len(nodes):
-        return []
-    _, first = np.unique(np.floor(nodes / step_mm).astype(np.int64), axis=0, return_index=True)
-    positions = nodes[np.sort(first)]
-    if max_positions is not None and len(positions) > max_positions:
-        positions = positions[np.linspace(0, len(positions) - 1, max_positions).round().astype(int)]
+        pick = pick[np.linalg.norm(positions - np.asarray(around_mm), axis=1) <= radius_mm]
+    if max_positions is not None and len(pick) > max_positions:
+        pick = pick[np.linspace(0, len(pick) - 1, max_positions).round().astype(int)]
     kw = {} if up is None else {"up": up}
     poses = []
-    for props in shaft_proposals_batch(anatomy, side, positions, scope, d_min, n_proposals):
+    for i in pick:
+        props = shafts[i]
         if not len(props):
             continue
         if max_per_position is not None and len(props) > max_per_position:

@@ -8,6 +8,10 @@ each the one that newly shows the most of the target's surface samples
 (occlusion-aware ray casts), until the gain drops below ``min_gain``. The
 extra poses are ordered as a short tour from the viewpoint. Every pose comes
 from the nostril-pivot proposals, so it is as feasible as the viewpoint.
+Candidates are the tips of a 2 mm lattice of the reachable free space within
+``radius_mm`` of the viewpoint with all their shafts; that lattice is built
+once per head and side (:func:`~endonav.evaluation.upper_bound.feasible_poses`
+caches it), so choosing views costs one batched ray cast per structure.
 """
 
 from __future__ import annotations
@@ -19,8 +23,15 @@ from endonav.evaluation.upper_bound import feasible_poses
 from endonav.evaluation.visibility import observe_samples, observed_batch
 
 
+SELECTION_SAMPLES = 150
+"""Target samples the greedy choice is scored on."""
+
+CANDIDATE_STEP_MM = 2.0
+"""Spacing of the tip lattice the extra views are chosen from (built once per head and side)."""
+
+
 def extra_views(anatomy, side: str, target, first: ScopePose, scope, caster, intrinsics, n_extra: int = 2,
-                min_gain: float = 0.04, radius_mm: float = 18.0, up=None) -> list[ScopePose]:
+                min_gain: float = 0.02, radius_mm: float = 22.0, up=None) -> list[ScopePose]:
     """Up to ``n_extra`` poses that add the most unseen target surface to the view from ``first``.
 
     Parameters
@@ -34,12 +45,13 @@ def extra_views(anatomy, side: str, target, first: ScopePose, scope, caster, int
     """
     if n_extra <= 0:
         return []
-    pts, nrm = target.points_mm, target.normals
+    # Every k-th sample: enough to rank views, and the cast over thousands of candidates stays short.
+    sub = target.thinned(SELECTION_SAMPLES)
+    pts, nrm = sub.points_mm, sub.normals
     seen = observe_samples(caster, pts, nrm, first.world_T_camera, intrinsics).observed
     # Only tips inside the nose: a view from the exterior slab shows nothing new.
-    cands = feasible_poses(anatomy, side, scope, step_mm=2.5, n_proposals=12, max_per_position=None,
-                           around_mm=first.position_mm, radius_mm=radius_mm, max_positions=150, inside_nose_mm=2.0,
-                           up=up)
+    cands = feasible_poses(anatomy, side, scope, step_mm=CANDIDATE_STEP_MM, n_proposals=12, max_per_position=None,
+                           around_mm=first.position_mm, radius_mm=radius_mm, inside_nose_mm=2.0, up=up)
     if not cands:
         return []
     vis, _ = observed_batch(caster, pts, nrm, world_T_cameras(cands), intrinsics)

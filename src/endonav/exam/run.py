@@ -68,7 +68,7 @@ class ExamConfig:
         best view there is rather than stopping.
     extra_views : int
         Most next-best views added after each structure viewpoint, each
-        while it still shows 4 % more of the structure (0: the paper's single
+        while it still shows 2 % more of the structure (0: the paper's single
         viewpoint per objective).
     """
 
@@ -79,7 +79,7 @@ class ExamConfig:
     upper_bound_proposals: int = 12
     save_frames: int = 6
     min_visible_fraction: float = 0.15
-    extra_views: int = 4
+    extra_views: int = 6
 
 
 def side_keys(side: str, structures=REPORTED) -> list[str]:
@@ -227,7 +227,8 @@ class Examination:
         """Once-per-head work for one side, before its passes; returns the seconds it took.
 
         The SDF, the free-space graph, the shafts of the whole-airway lattice
-        and the ray caster are built once per head and side (and cached on the
+        (and of the finer lattice next-best views are chosen from) and the
+        ray caster are built once per head and side (and cached on the
         anatomy), like the scene graph: they are reported as ``preparation_s``
         of the side, not as planning time of whichever pass happens to come first.
         """
@@ -240,6 +241,12 @@ class Examination:
         config = ViewpointConfig(min_visible_fraction=self.config.min_visible_fraction)
         prepare_viewpoints(self.anatomy, side, self.scope, config)
         home_pose(self.anatomy, side, self.scope, config)
+        if self.config.extra_views > 0:  # the tip lattice (with its shafts) next-best views are chosen from
+            from endonav.evaluation.upper_bound import feasible_poses
+            from endonav.exam.inspection import CANDIDATE_STEP_MM
+
+            feasible_poses(self.anatomy, side, self.scope, step_mm=CANDIDATE_STEP_MM, n_proposals=12,
+                           inside_nose_mm=2.0, max_positions=1)
         return time.perf_counter() - t0
 
     # ----------------------------------------------------------- one pass
@@ -250,7 +257,7 @@ class Examination:
         from endonav.viewpoint.select import home_pose, target_viewpoint, ViewpointConfig
 
         t0 = time.perf_counter()
-        objectives, viewpoints, poses, pose_names = [], [], [], []
+        objectives, viewpoints, poses, pose_names, extra_idx = [], [], [], [], []
         vp_config = ViewpointConfig(min_visible_fraction=self.config.min_visible_fraction)
         current = home_pose(self.anatomy, side, self.scope, vp_config)
         for cmd in exam_pass.commands:
@@ -263,12 +270,14 @@ class Examination:
                     viewpoints.append(vp)
                     name = cmd if len(objs) == 1 else f"{cmd} [{obj.describe()}]"
                     extras = self.extra_views(side, obj, vp.pose)
+                    extra_idx += range(len(poses) + 1, len(poses) + 1 + len(extras))
                     poses += [vp.pose, *extras]
                     pose_names += [name] + [f"{name} (view {j})" for j in range(2, len(extras) + 2)]
                     current = poses[-1]  # the next command starts where this inspection ended
             except EndoNavError as exc:
                 raise EndoNavError(f"pass {exam_pass.name!r} ({side}): command {cmd!r}: {exc}") from None
-        plan = plan_pass(self.anatomy, side, poses, self.scope, names=pose_names)
+        # An extra view no leg can reach is left out (it only adds coverage); a viewpoint never is.
+        plan = plan_pass(self.anatomy, side, poses, self.scope, names=pose_names, optional=extra_idx)
         return objectives, viewpoints, plan, time.perf_counter() - t0
 
     def extra_views(self, side: str, objective, first):
@@ -322,6 +331,7 @@ class Examination:
                        "required_clearance_mm": s.required_clearance_mm},
             "viewpoints": [{"objective": o.describe(), "visible_fraction": v.visible_fraction, "score": v.score}
                            for o, v in zip(objectives, viewpoints)],
+            "skipped_views": [name for name, _ in plan.skipped],
         }
         return record, result.log.q[-1]
 

@@ -104,6 +104,8 @@ class PassPlan:
     safety : SafetyReport
         Of the whole joined trajectory.
     timings_s : dict
+    skipped : tuple of (str, str)
+        Optional viewpoints left out, with why (no leg could reach them).
     """
 
     side: str
@@ -113,6 +115,7 @@ class PassPlan:
     entry: EntryAxis
     safety: SafetyReport
     timings_s: dict
+    skipped: tuple = ()
 
     @property
     def path_length_mm(self) -> float:
@@ -130,6 +133,7 @@ class PassPlan:
         d = {
             "side": self.side,
             "objectives": list(self.names),
+            "skipped": [{"name": n, "reason": r} for n, r in self.skipped],
             "path_length_mm": self.path_length_mm,
             "n_poses": len(self.trajectory),
             "viewpoint_indices": self.viewpoint_indices(),
@@ -145,7 +149,7 @@ class PassPlan:
 
 def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope | None = None,
               config: PlannerConfig | None = None, names: list[str] | None = None,
-              withdraw: bool = True) -> PassPlan:
+              withdraw: bool = True, optional=()) -> PassPlan:
     """Plan entry → each viewpoint in order → exit as one checked trajectory.
 
     Parameters
@@ -157,6 +161,9 @@ def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope 
     withdraw : bool
         Return to the nostril and exit (``False``: end at the last viewpoint,
         as for a single command).
+    optional : iterable of int
+        Indices of viewpoints that may be left out when no leg reaches them
+        (an examination's extra views); the plan lists them in ``skipped``.
 
     Raises
     ------
@@ -180,13 +187,20 @@ def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope 
     legs = []
     current = ent.inside
     stops = list(zip(names, viewpoints)) + ([("nostril", ent.inside)] if withdraw else [])
-    for name, vp in stops:
+    optional = set(optional)
+    skipped, kept = [], []
+    for i_stop, (name, vp) in enumerate(stops):
         try:
             leg = plan_to_pose(anatomy, side, current, vp, scope, cfg, label=f"to:{name}", check=False)
         except UnsafePlanError:
             raise
         except EndoNavError as exc:  # say which objective failed
+            if i_stop in optional:
+                skipped.append((name, str(exc)))
+                continue
             raise EndoNavError(f"cannot reach {name}: {exc}") from None
+        if i_stop < len(names):
+            kept.append(name)
         legs.append(leg)
         for k, v in leg.timings_s.items():
             times[k] = times.get(k, 0.0) + v
@@ -201,4 +215,4 @@ def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope 
     times["total"] = time.perf_counter() - t_all
     if not report.ok:
         raise UnsafePlanError(report, "pass plan")
-    return PassPlan(side, tuple(names), traj, tuple(legs), ent, report, times)
+    return PassPlan(side, tuple(kept), traj, tuple(legs), ent, report, times, tuple(skipped))
