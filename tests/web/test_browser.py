@@ -217,7 +217,7 @@ def timed_reload(page) -> dict:
     """
     page.wait_for_timeout(1_000)
     t0 = time.perf_counter()
-    page.reload()
+    page.reload(wait_until="commit")  # then wait for the page itself, not for its load event first
     page.wait_for_function(PAGE_IS_BACK, polling="raf", timeout=30_000)
     total = time.perf_counter() - t0
     probe = page.evaluate("window.__endonavProbe")
