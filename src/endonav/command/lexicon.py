@@ -559,6 +559,15 @@ def _delete_index() -> dict[str, tuple[str, ...]]:
     return {k: tuple(v) for k, v in index.items()}
 
 
+def load_tables() -> None:
+    """Build the phrase tables and the misspelling index now (cached; else the first command pays)."""
+    phrase_table()
+    vocabulary()
+    max_phrase_tokens()
+    glued_table()
+    _delete_index()
+
+
 def _max_distance(n: int) -> int:
     return 1 if n < 7 else 2
 

@@ -86,17 +86,20 @@ def feasible_poses(anatomy, side: str, scope, step_mm: float = 3.0, n_proposals:
     if max_positions is not None and len(pick) > max_positions:
         pick = pick[np.linspace(0, len(pick) - 1, max_positions).round().astype(int)]
     kw = {} if up is None else {"up": up}
+    # The poses of a lattice tip depend only on its shafts, the optics and the roll convention: made once.
+    made = _LATTICES[anatomy].setdefault(("poses", id(shafts), scope.optics_deg, max_per_position,
+                                          None if up is None else tuple(np.round(up, 9))), {})
     poses = []
     for i in pick:
-        props = shafts[i]
-        if not len(props):
-            continue
-        if max_per_position is not None and len(props) > max_per_position:
-            # Keep a spread of shaft directions: evenly thinned proposals.
-            keep = np.linspace(0, len(props) - 1, max_per_position).round().astype(int)
-            props = type(props)(props.p_tip_mm, props.shaft_axes[keep], props.crossing_mm[keep],
-                                props.clearance_mm[keep], props.source, props.n_tested)
-        poses += poses_from_shafts(props, scope, **kw)
+        if i not in made:
+            props = shafts[i]
+            if max_per_position is not None and len(props) > max_per_position:
+                # Keep a spread of shaft directions: evenly thinned proposals.
+                keep = np.linspace(0, len(props) - 1, max_per_position).round().astype(int)
+                props = type(props)(props.p_tip_mm, props.shaft_axes[keep], props.crossing_mm[keep],
+                                    props.clearance_mm[keep], props.source, props.n_tested)
+            made[i] = poses_from_shafts(props, scope, **kw) if len(props) else []
+        poses += made[i]
     return poses
 
 
