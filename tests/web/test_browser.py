@@ -177,8 +177,9 @@ def reload_over_the_wire(url: str) -> tuple[float, list[str]]:
     return time.perf_counter() - t0, types
 
 
-#: Installed before every navigation of a page: counts the triangles each animation frame draws (so a
-#: test can tell when the 3-D wall is on screen) and when that first reached ``window.__wallTriangles``.
+#: Installed before every navigation of a page: counts the triangles each animation frame draws, notes
+#: when a frame first drew at least ``window.__wallTriangles`` (the visible wall: the 3-D anatomy is on
+#: screen) and, from then on, the longest time between two animation frames (a frozen page shows there).
 DRAW_PROBE = """
 (() => {
   let triangles = 0;
@@ -188,9 +189,12 @@ DRAW_PROBE = """
     P.drawElementsInstanced = function (mode, count, type, offset, instances) {
       triangles += (count / 3) * instances; return drawInstanced.call(this, mode, count, type, offset, instances); };
   }
-  const probe = window.__endonavProbe = {wallAt: null, guiAt: null};
+  const probe = window.__endonavProbe = {wallAt: null, guiAt: null, lastFrame: null, maxGap: 0};
   const frame = () => {
-    if (probe.wallAt === null && triangles >= (window.__wallTriangles || Infinity)) probe.wallAt = performance.now();
+    const now = performance.now();
+    if (probe.wallAt === null && triangles >= (window.__wallTriangles || Infinity)) probe.wallAt = now;
+    if (probe.wallAt !== null && probe.lastFrame !== null) probe.maxGap = Math.max(probe.maxGap, now - probe.lastFrame);
+    probe.lastFrame = now;
     triangles = 0;
     requestAnimationFrame(frame);
   };
@@ -208,23 +212,33 @@ PAGE_IS_BACK = """() => {
   return gui && probe.wallAt !== null;
 }"""
 
+#: The longest wait for an animation frame since the wall was drawn, the one still going on included.
+LONGEST_FREEZE = "() => { const p = window.__endonavProbe; return Math.max(p.maxGap, performance.now() - p.lastFrame); }"
 
-def timed_reload(page) -> dict:
-    """Reload the page and wait until its GUI and its 3-D wall are back; wall-clock and in-page times (s).
 
-    The page is first left open for a second, as a person would look at it before reloading
-    (a reload right on top of the last one would also time the end of that one).
+def wait_back(page) -> None:
+    page.wait_for_function(PAGE_IS_BACK, polling="raf", timeout=30_000)
+
+
+def timed_reload(page, watch_s: float = 1.5) -> dict:
+    """Reload the page, time it until its GUI and 3-D wall are back, then watch it for ``watch_s``.
+
+    Returns the wall-clock reload time, when the GUI and the wall came (in-page, from navigation
+    start) and the longest the page then went without an animation frame (a page that shows up and
+    then freezes is not back). Watching also leaves the page open a while before the next reload.
     """
-    page.wait_for_timeout(1_000)
     t0 = time.perf_counter()
     page.reload(wait_until="commit")  # then wait for the page itself, not for its load event first
-    page.wait_for_function(PAGE_IS_BACK, polling="raf", timeout=30_000)
+    wait_back(page)
     total = time.perf_counter() - t0
-    probe = page.evaluate("window.__endonavProbe")
     # the same page as Playwright's own locators see it (not timed: they poll at up to 500 ms intervals)
     page.get_by_text("Endoscope view").wait_for(timeout=10_000)
     page.get_by_text(re.compile(r"^Scope pose \(frame")).wait_for(timeout=10_000)
-    return {"total_s": total, "gui_s": probe["guiAt"] / 1e3, "wall_s": probe["wallAt"] / 1e3}
+    page.wait_for_timeout(watch_s * 1_000)
+    freeze_ms = page.evaluate(LONGEST_FREEZE)  # answers only once the page's main thread is free again
+    probe = page.evaluate("window.__endonavProbe")
+    return {"total_s": total, "gui_s": probe["guiAt"] / 1e3, "wall_s": probe["wallAt"] / 1e3,
+            "freeze_s": freeze_ms / 1e3}
 
 
 def test_server_stays_responsive_while_a_pass_executes(browser, viewer):
@@ -234,7 +248,8 @@ def test_server_stays_responsive_while_a_pass_executes(browser, viewer):
     page.add_init_script(f"window.__wallTriangles = {wall_triangles};")
     page.add_init_script(DRAW_PROBE)
     page.goto(viewer.url)
-    page.wait_for_function(PAGE_IS_BACK, polling="raf", timeout=30_000)
+    wait_back(page)
+    page.wait_for_timeout(1_500)
     viewer.playback_speed = 1.0  # the pass's motion (about a minute) streams in real time
     try:
         idle = [timed_reload(page) for _ in range(3)]
@@ -257,7 +272,8 @@ def test_server_stays_responsive_while_a_pass_executes(browser, viewer):
         shot(page, "4_reload_during_execution")
 
         def line(name, runs):
-            each = ", ".join(f"{r['total_s']:.2f} (GUI {r['gui_s']:.2f}, wall {r['wall_s']:.2f})" for r in runs)
+            each = ", ".join(f"{r['total_s']:.2f} (GUI {r['gui_s']:.2f}, wall {r['wall_s']:.2f}, "
+                             f"then longest frame gap {r['freeze_s']:.2f})" for r in runs)
             return f"{name}: median {statistics.median(r['total_s'] for r in runs):.2f} s; {each}\n"
         report = (f"server (HTTP page + websocket replay) during execution: {wire_s:.3f} s\n"
                   "headless chromium reload until the GUI and the whole wall are back "
@@ -271,6 +287,8 @@ def test_server_stays_responsive_while_a_pass_executes(browser, viewer):
         busy_s = statistics.median(r["total_s"] for r in busy)
         assert busy_s < 2.0, (f"a browser reload during execution took {busy_s:.2f} s (median of 3 reloads, until "
                               f"the GUI and the 3-D wall were back); expected under 2 s")
+        freeze_s = max(r["freeze_s"] for r in idle + busy)
+        assert freeze_s < 1.0, f"a reloaded page froze for {freeze_s:.1f} s after it came back (expected under 1 s)"
         assert viewer.runner.wait_idle(60)
         assert viewer.runner.status.error is None, viewer.runner.status.error
     finally:
