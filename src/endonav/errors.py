@@ -9,3 +9,7 @@ traceback.
 
 class EndoNavError(ValueError):
     """A clear, one-line problem with user input: say what is wrong and what was expected."""
+
+
+class NotVisibleError(EndoNavError):
+    """No feasible endoscope pose sees enough of the requested target (a property of the anatomy)."""

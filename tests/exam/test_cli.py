@@ -34,6 +34,7 @@ def test_short_exam_writes_results_and_report(tmp_path, capsys, demo_head):
     p = state["sides"]["right"]["passes"][0]
     assert p["safety"]["ok"] and p["safety"]["min_shaft_clearance_mm"] >= p["safety"]["required_clearance_mm"] - 0.01
     assert state["sides"]["right"]["coverage"]["choana"] > 50
+    assert p["viewpoints"][0]["visible_fraction"] >= 0.3  # the viewpoint stage's own threshold, where it can be met
     html = (out / "report.html").read_text()
     assert "Coverage by structure" in html and "data:image/png;base64," in html
     md = (out / "report.md").read_text()

@@ -13,7 +13,7 @@ from endonav.anatomy.ontology import structure_key
 from endonav.command.interpret import interpret
 from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.scope import Endoscope
-from endonav.errors import EndoNavError
+from endonav.errors import EndoNavError, NotVisibleError
 from endonav.scene.graph import build_scene_graph
 from endonav.viewpoint.scoring import target_surface
 from endonav.viewpoint.select import (MOVE_MM, ViewpointConfig, candidates_at, pose_at, prepare_viewpoints,
@@ -155,7 +155,7 @@ def test_thirty_degree_scope_looks_up_with_roll():
 def test_unseeable_target_is_a_clear_error_not_a_pose():
     anatomy, scene, _ = _head(0)
     (obj,) = interpret("inspect the middle turbinate", scene, side="left")
-    with pytest.raises(EndoNavError, match="cannot be seen well from any feasible pose"):
+    with pytest.raises(NotVisibleError, match="cannot be seen well from any feasible pose"):
         target_viewpoint(anatomy, scene, obj, SCOPE, None, ViewpointConfig(min_visible_fraction=0.99), K)
 
 

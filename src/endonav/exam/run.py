@@ -34,7 +34,7 @@ from endonav.anatomy.ontology import STRUCTURES, structure_key
 from endonav.camera.rays import caster_for
 from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.scope import Endoscope
-from endonav.errors import EndoNavError
+from endonav.errors import EndoNavError, NotVisibleError
 from endonav.evaluation.coverage import CoverageMap
 from endonav.evaluation.report import EVALUATED
 from endonav.evaluation.samples import wall_samples
@@ -62,10 +62,13 @@ class ExamConfig:
         Nostril opening points tested per upper-bound position.
     save_frames : int
         Endoscope frames per pass saved as PNG for the report strip.
+    preferred_visible_fraction : float
+        A viewpoint should see at least this fraction of its target (the
+        viewpoint stage's own threshold).
     min_visible_fraction : float
-        A viewpoint must see at least this fraction of its target; lower than
-        the viewpoint stage's default, since an examination goes on with the
-        best view there is rather than stopping.
+        Where no pose sees the preferred fraction, the viewpoint must see at
+        least this much: an examination goes on with the best view there is
+        rather than stopping.
     extra_views : int
         Most next-best views added after each structure viewpoint, each
         while it still shows 2 % more of the structure (0: the paper's single
@@ -78,6 +81,7 @@ class ExamConfig:
     upper_bound_step_mm: float = 3.0
     upper_bound_proposals: int = 12
     save_frames: int = 6
+    preferred_visible_fraction: float = 0.3
     min_visible_fraction: float = 0.15
     extra_views: int = 6
 
@@ -269,14 +273,19 @@ class Examination:
 
         t0 = time.perf_counter()
         objectives, viewpoints, poses, pose_names, extra_idx = [], [], [], [], []
-        vp_config = ViewpointConfig(min_visible_fraction=self.config.min_visible_fraction)
+        vp_config = ViewpointConfig(min_visible_fraction=self.config.preferred_visible_fraction)
+        lenient = ViewpointConfig(min_visible_fraction=self.config.min_visible_fraction)
         current = home_pose(self.anatomy, side, self.scope, vp_config)
         for cmd in exam_pass.commands:
             try:
                 objs = interpret(cmd, self.scene, side=side)
                 for obj in objs:
-                    vp = target_viewpoint(self.anatomy, self.scene, obj, self.scope, current, vp_config,
-                                          intrinsics=self.intrinsics)
+                    try:
+                        vp = target_viewpoint(self.anatomy, self.scene, obj, self.scope, current, vp_config,
+                                              intrinsics=self.intrinsics)
+                    except NotVisibleError:  # no pose sees the preferred share: the best view there is
+                        vp = target_viewpoint(self.anatomy, self.scene, obj, self.scope, current, lenient,
+                                              intrinsics=self.intrinsics)
                     objectives.append(obj)
                     viewpoints.append(vp)
                     name = cmd if len(objs) == 1 else f"{cmd} [{obj.describe()}]"

@@ -47,7 +47,7 @@ from endonav.anatomy.ontology import structure_key
 from endonav.camera.rays import caster_for
 from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.scope import Endoscope, ScopePose
-from endonav.errors import EndoNavError
+from endonav.errors import EndoNavError, NotVisibleError
 from endonav.planning.freespace import free_space
 from endonav.viewpoint.orientations import certified_min_sdf, roll_candidates, shaft_proposals_batch
 from endonav.viewpoint.region import SearchRegion, search_region
@@ -468,7 +468,7 @@ def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
                 notes.append("found by a dense search around the best views of the coarse search")
                 break
     if search.best is None:
-        raise EndoNavError(
+        raise NotVisibleError(
             f"the {node.structure.replace('_', ' ')} ({side}) cannot be seen well from any feasible pose: no "
             f"pose through the {side} nostril with {d_min:.2f} mm clearance sees "
             f"{100 * config.min_visible_fraction:.0f}% of it (best found: "
