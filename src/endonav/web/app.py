@@ -150,6 +150,7 @@ class ViewerApp:
 
     def __init__(self, anatomy, head: str = "demo", host: str = "127.0.0.1", port: int = 8080,
                  playback_speed: float = 1.0, stream_hz: float = 12.0, protocol=None, verbose: bool = False):
+        from endonav.endoscope.calibration import CameraIntrinsics
         from endonav.exam.protocol import load_protocol
         from endonav.exam.run import ExamConfig
         import viser
@@ -165,6 +166,8 @@ class ViewerApp:
         self.exam_config = ExamConfig()
         self.playback_speed = float(playback_speed)
         self.stream_hz = float(stream_hz)
+        #: the endoscope camera, one instance: its pixel rays are computed once, not for every streamed image
+        self.intrinsics = CameraIntrinsics.default()
         self.sides = [s for s in ("left", "right") if s in anatomy.nostrils]
         if not self.sides:
             raise EndoNavError("this head has no nostril to enter through; expected a head with nostrils")
@@ -308,7 +311,7 @@ class ViewerApp:
         from endonav.camera.render import render_view
 
         with self._view_lock:
-            image = render_view(self.anatomy, pose).color
+            image = render_view(self.anatomy, pose, self.intrinsics).color
             self.state.frame += 1
             self.scope_drawing.move(pose)
             self.gui_image.image = image
@@ -462,7 +465,6 @@ class ViewerApp:
     def _run(self, ctx: JobContext, poses: list[ScopePose], name: str):
         """Execute poses on the robot, stream the motion, accumulate coverage; returns the PassResult."""
         from endonav.camera.rays import caster_for
-        from endonav.endoscope.calibration import CameraIntrinsics
         from endonav.exam.run import camera_frames
         from endonav.sim.run import run_pass
 
@@ -474,7 +476,7 @@ class ViewerApp:
         self._stream(ctx, result.log)
         ctx.progress("updating coverage", 0.97)
         frames = camera_frames(result.log, self.exam_config.frame_fps)
-        self.coverage(st.side).add_views(caster_for(self.anatomy), frames, CameraIntrinsics.default())
+        self.coverage(st.side).add_views(caster_for(self.anatomy), frames, self.intrinsics)
         self._draw_coverage()
         self.goal_drawing.visible = False  # the scope is there now; the path stays until the next plan
         return result
