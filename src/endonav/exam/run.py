@@ -116,6 +116,28 @@ def _record_coverage(entry: dict, coverage: CoverageMap) -> None:
     entry["soft_coverage"] = _by_structure(coverage.soft_coverage())
 
 
+def examination_viewpoint(anatomy, scene, objective, scope, current, config: ExamConfig, intrinsics=None):
+    """The viewpoint an examination (or the web viewer) takes for an objective.
+
+    One that sees ``config.preferred_visible_fraction`` of the target (the
+    viewpoint stage's own threshold) where any feasible pose does; else the
+    best view there is, down to ``config.min_visible_fraction``.
+
+    Returns
+    -------
+    Viewpoint
+    """
+    from endonav.viewpoint.select import ViewpointConfig, target_viewpoint
+
+    for fraction in (config.preferred_visible_fraction, config.min_visible_fraction):
+        try:
+            return target_viewpoint(anatomy, scene, objective, scope, current,
+                                    ViewpointConfig(min_visible_fraction=fraction), intrinsics)
+        except NotVisibleError:
+            if fraction == config.min_visible_fraction:
+                raise
+
+
 def camera_frames(log, fps: float, stops=()) -> np.ndarray:
     """``world_T_camera`` of the executed run at ``fps``, and at each stop, shape (F, 4, 4).
 
@@ -269,23 +291,17 @@ class Examination:
         """Interpret, choose viewpoints and plan one pass; returns (objectives, viewpoints, plan, seconds)."""
         from endonav.command.interpret import interpret
         from endonav.planning.pass_plan import plan_pass
-        from endonav.viewpoint.select import home_pose, target_viewpoint, ViewpointConfig
+        from endonav.viewpoint.select import home_pose, ViewpointConfig
 
         t0 = time.perf_counter()
         objectives, viewpoints, poses, pose_names, extra_idx = [], [], [], [], []
-        vp_config = ViewpointConfig(min_visible_fraction=self.config.preferred_visible_fraction)
-        lenient = ViewpointConfig(min_visible_fraction=self.config.min_visible_fraction)
-        current = home_pose(self.anatomy, side, self.scope, vp_config)
+        current = home_pose(self.anatomy, side, self.scope, ViewpointConfig())
         for cmd in exam_pass.commands:
             try:
                 objs = interpret(cmd, self.scene, side=side)
                 for obj in objs:
-                    try:
-                        vp = target_viewpoint(self.anatomy, self.scene, obj, self.scope, current, vp_config,
-                                              intrinsics=self.intrinsics)
-                    except NotVisibleError:  # no pose sees the preferred share: the best view there is
-                        vp = target_viewpoint(self.anatomy, self.scene, obj, self.scope, current, lenient,
-                                              intrinsics=self.intrinsics)
+                    vp = examination_viewpoint(self.anatomy, self.scene, obj, self.scope, current, self.config,
+                                               self.intrinsics)
                     objectives.append(obj)
                     viewpoints.append(vp)
                     name = cmd if len(objs) == 1 else f"{cmd} [{obj.describe()}]"

@@ -420,11 +420,9 @@ class ViewerApp:
     def _plan_job(self, ctx: JobContext, text: str) -> None:
         from endonav.command.interpret import interpret
         from endonav.planning.planner import plan_to_pose
-        from endonav.viewpoint.select import ViewpointConfig, target_viewpoint
+        from endonav.exam.run import examination_viewpoint
 
         st, scope = self.state, self.scope
-        # like the examination, go for the best view there is rather than refuse a poor one
-        config = ViewpointConfig(min_visible_fraction=self.exam_config.min_visible_fraction)
         self._forget_plan()
         st.command = text
         ctx.progress("interpreting", 0.05)
@@ -438,7 +436,8 @@ class ViewerApp:
         length_mm, safety = 0.0, None
         for i, obj in enumerate(objectives):
             ctx.progress(f"choosing the viewpoint for '{obj.describe()}'", 0.1 + 0.8 * i / len(objectives))
-            vp = target_viewpoint(self.anatomy, self.scene_graph, obj, scope, current, config)
+            # like the examination: a view that meets the stage's threshold, else the best there is
+            vp = examination_viewpoint(self.anatomy, self.scene_graph, obj, scope, current, self.exam_config)
             viewpoints.append(vp)
             self.gui_viewpoint.content = viewpoint_markdown(viewpoints)
             ctx.progress(f"planning the path to viewpoint {i + 1}", 0.1 + 0.8 * (i + 0.6) / len(objectives))
