@@ -30,6 +30,15 @@ CANDIDATE_STEP_MM = 2.0
 """Spacing of the tip lattice the extra views are chosen from (built once per head and side)."""
 
 
+def candidate_poses(anatomy, side: str, scope, up=None, around_mm=None, radius_mm: float | None = None):
+    """Feasible poses of the candidate lattice (tips inside the nose, every shaft), cached per head and side.
+
+    Only tips at least 2 mm inside the nostril plane: a view from the exterior slab shows nothing new.
+    """
+    return feasible_poses(anatomy, side, scope, step_mm=CANDIDATE_STEP_MM, n_proposals=12, max_per_position=None,
+                          around_mm=around_mm, radius_mm=radius_mm, inside_nose_mm=2.0, up=up)
+
+
 def extra_views(anatomy, side: str, target, first: ScopePose, scope, caster, intrinsics, n_extra: int = 2,
                 min_gain: float = 0.02, radius_mm: float = 22.0, up=None) -> list[ScopePose]:
     """Up to ``n_extra`` poses that add the most unseen target surface to the view from ``first``.
@@ -49,9 +58,7 @@ def extra_views(anatomy, side: str, target, first: ScopePose, scope, caster, int
     sub = target.thinned(SELECTION_SAMPLES)
     pts, nrm = sub.points_mm, sub.normals
     seen = observe_samples(caster, pts, nrm, first.world_T_camera, intrinsics).observed
-    # Only tips inside the nose: a view from the exterior slab shows nothing new.
-    cands = feasible_poses(anatomy, side, scope, step_mm=CANDIDATE_STEP_MM, n_proposals=12, max_per_position=None,
-                           around_mm=first.position_mm, radius_mm=radius_mm, inside_nose_mm=2.0, up=up)
+    cands = candidate_poses(anatomy, side, scope, up, around_mm=first.position_mm, radius_mm=radius_mm)
     if not cands:
         return []
     vis, _ = observed_batch(caster, pts, nrm, world_T_cameras(cands), intrinsics)

@@ -261,29 +261,23 @@ class Examination:
         t0 = time.perf_counter()
         import endonav.command.interpret  # noqa: F401  (module loading is not planning either)
         import endonav.planning.pass_plan  # noqa: F401
+        from endonav.command.lexicon import load_tables
+        from endonav.exam.inspection import candidate_poses
+        from endonav.viewpoint.scoring import target_surface
         from endonav.viewpoint.select import ViewpointConfig, home_pose, prepare_viewpoints
 
         self.say(f"{side}: preparing free space and nostril shafts")
-        config = ViewpointConfig(min_visible_fraction=self.config.min_visible_fraction)
-        from endonav.anatomy.ontology import STRUCTURES
-        from endonav.command.lexicon import load_tables
-        from endonav.viewpoint.scoring import target_surface
-
         load_tables()
-        prepare_viewpoints(self.anatomy, side, self.scope, config)
-        home_pose(self.anatomy, side, self.scope, config)
+        prepare_viewpoints(self.anatomy, side, self.scope, ViewpointConfig())
+        home_pose(self.anatomy, side, self.scope, ViewpointConfig())
         for name, info in STRUCTURES.items():  # surface samples of every target (viewpoints, extra views)
             key = structure_key(name, side if info.sided else None)
             if info.target and key in self.anatomy.wall.keys:
                 facing = self.scene.structure(name, side).facing_vector
                 target_surface(self.anatomy, key, facing, side=side)
                 target_surface(self.anatomy, key, facing)
-        if self.config.extra_views > 0:  # the tip lattice (with its shafts) next-best views are chosen from
-            from endonav.evaluation.upper_bound import feasible_poses
-            from endonav.exam.inspection import CANDIDATE_STEP_MM
-
-            feasible_poses(self.anatomy, side, self.scope, step_mm=CANDIDATE_STEP_MM, n_proposals=12,
-                           max_per_position=None, inside_nose_mm=2.0, up=-self.scene.cavity(side).axis("RF"))
+        if self.config.extra_views > 0:  # the lattice next-best views are chosen from
+            candidate_poses(self.anatomy, side, self.scope, up=-self.scene.cavity(side).axis("RF"))
         return time.perf_counter() - t0
 
     # ----------------------------------------------------------- one pass
