@@ -19,12 +19,13 @@ from endonav.camera.rays import caster_for
 from endonav.evaluation.coverage import CoverageMap
 
 _LATTICES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-"""Per anatomy: {(side, clearance, step, proposals, inside): (positions (M, 3), shafts per position)}."""
+"""Per anatomy: {lattice key: (positions (M, 3), shafts per position)} and {("poses", lattice key, optics,
+thinning, up): {position index: poses}}."""
 
 
 def _shaft_lattice(anatomy, side: str, scope, step_mm: float, n_proposals: int, d_min: float,
                    inside_nose_mm: float | None):
-    """Lattice tip positions of the reachable free space and their shaft proposals (cached per anatomy).
+    """Cache key, lattice tip positions of the reachable free space and their shaft proposals (cached per anatomy).
 
     The shafts through the nostril at a tip do not depend on the caller, so
     the lattice is built once per head, side and setting and then filtered.
@@ -35,7 +36,7 @@ def _shaft_lattice(anatomy, side: str, scope, step_mm: float, n_proposals: int, 
     key = (side, scope.radius_mm, scope.working_length_mm, round(d_min, 6), float(step_mm), int(n_proposals),
            inside_nose_mm)
     per = _LATTICES.setdefault(anatomy, {})
-    if key not in per:
+    if key not in per:  # the key is also how the poses made from these shafts are found again
         nodes = free_space(anatomy, side, d_min).nodes_mm
         if inside_nose_mm is not None:
             nostril = anatomy.nostrils[side]
@@ -47,7 +48,7 @@ def _shaft_lattice(anatomy, side: str, scope, step_mm: float, n_proposals: int, 
         else:
             positions, props = np.zeros((0, 3)), []
         per[key] = (positions, props)
-    return per[key]
+    return key, *per[key]
 
 
 def feasible_poses(anatomy, side: str, scope, step_mm: float = 3.0, n_proposals: int = 12, margin_mm: float = 0.5,
@@ -79,7 +80,7 @@ def feasible_poses(anatomy, side: str, scope, step_mm: float = 3.0, n_proposals:
     from endonav.viewpoint.orientations import poses_from_shafts
 
     d_min = scope.radius_mm + margin_mm
-    positions, shafts = _shaft_lattice(anatomy, side, scope, step_mm, n_proposals, d_min, inside_nose_mm)
+    key, positions, shafts = _shaft_lattice(anatomy, side, scope, step_mm, n_proposals, d_min, inside_nose_mm)
     pick = np.arange(len(positions))
     if around_mm is not None:
         pick = pick[np.linalg.norm(positions - np.asarray(around_mm), axis=1) <= radius_mm]
@@ -87,7 +88,7 @@ def feasible_poses(anatomy, side: str, scope, step_mm: float = 3.0, n_proposals:
         pick = pick[np.linspace(0, len(pick) - 1, max_positions).round().astype(int)]
     kw = {} if up is None else {"up": up}
     # The poses of a lattice tip depend only on its shafts, the optics and the roll convention: made once.
-    made = _LATTICES[anatomy].setdefault(("poses", id(shafts), scope.optics_deg, max_per_position,
+    made = _LATTICES[anatomy].setdefault(("poses", key, scope.optics_deg, max_per_position,
                                           None if up is None else tuple(np.round(up, 9))), {})
     poses = []
     for i in pick:
