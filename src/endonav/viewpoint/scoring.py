@@ -62,6 +62,9 @@ def target_surface(anatomy, key: str, facing: np.ndarray, n_samples: int = 400, 
     """
     from endonav.errors import EndoNavError
 
+    shared = not key.endswith(("_left", "_right"))
+    if not shared:
+        side = None  # a sided structure's samples are the same whichever side asks: one cache entry
     cache_key = (key, int(n_samples), int(seed), side)
     per = _SURFACES.setdefault(anatomy, {})
     if cache_key in per:
@@ -75,7 +78,7 @@ def target_surface(anatomy, key: str, facing: np.ndarray, n_samples: int = 400, 
     spacing = max(float(np.sqrt(sub.area / n_samples)), 0.3)
     pts, f = sample_mesh_even(sub, spacing, seed=seed)
     nrm = np.asarray(sub.face_normals)[f]
-    if side is not None and not key.endswith(("_left", "_right")):
+    if side is not None and shared:
         off = np.rint(anatomy.world_to_voxel(pts + 1.0 * nrm)).astype(int)
         shape = np.array(anatomy.labels.shape)
         ok = np.all((off >= 0) & (off < shape), axis=1)
