@@ -64,3 +64,38 @@ def test_safety_check_shares_no_code_with_the_planner():
     imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     assert not {m for m in imported if m and (m.startswith("endonav.planning") or m.startswith("endonav.viewpoint"))}
+
+
+def _outer_shaft_min_sdf(anatomy, q, axis, length=20.0, step=0.05):
+    s = np.arange(step, length + 1e-9, step)
+    pts = q[None] - s[:, None] * axis[None]
+    lo, hi = anatomy.bounds_mm()
+    return float(anatomy.sdf_at(pts[np.all((pts >= lo) & (pts <= hi), axis=1)]).min())  # beyond: away from the head
+
+
+def test_outer_shaft_lying_on_the_face_is_flagged(tube, scope0):
+    """Tip just inside the nostril, shaft tilted 74°: it passes the opening, but outside it lies on the face."""
+    p = np.array([-8.0, 14.5, 0.0])
+    q = tube.nostrils["left"].center_mm + [-1.5, 0.0, 0.0]
+    pose = ScopePose.from_axis(p, p - q)
+    r = check_trajectory(tube, "left", [pose], scope0, D_MIN)
+    assert r.min_tip_clearance_mm >= D_MIN and r.min_shaft_clearance_mm >= D_MIN and r.max_nostril_excess_mm < 0
+    expected = _outer_shaft_min_sdf(tube, q, pose.shaft_axis)
+    assert expected < D_MIN - 0.5
+    assert r.min_face_clearance_mm == pytest.approx(expected, abs=0.05)
+    assert not r.ok and len(r.failures) == 1 and "from the face" in r.failures[0]
+    assert r.to_json()["min_face_clearance_mm"] == pytest.approx(expected, abs=0.05)
+    assert check_trajectory(tube, "left", [pose], scope0, D_MIN, face_check_mm=0.0).ok  # only the face fails
+
+
+def test_face_is_not_judged_without_exterior_labels(tube, scope0):
+    """Without an ``exterior`` label the outside reads as tissue: the check cannot judge it and says so (inf)."""
+    from endonav.anatomy.model import Anatomy
+
+    labels = tube.labels.copy()
+    ext_ids = [e.id for e in tube.label_table if e.structure == "exterior"]
+    labels[np.isin(labels, ext_ids)] = 0
+    table = tuple(e for e in tube.label_table if e.structure != "exterior")
+    bare = Anatomy(labels, tube.affine, table, tube.nostrils, {}, {})
+    r = check_trajectory(bare, "left", [_through_nostril(tube, [-8.0, 3.0, 0.5])], scope0, D_MIN)
+    assert r.min_face_clearance_mm == np.inf and r.to_json()["min_face_clearance_mm"] == 1e9

@@ -32,6 +32,13 @@ def tips(head):
     return out
 
 
+def _outer_min_sdf(head, q, axis, length_mm=20.0, step_mm=0.1):
+    """Dense SDF minimum along the first ``length_mm`` of shaft outside the nostril plane (inside the volume)."""
+    pts = q[None] - np.arange(step_mm, length_mm + 1e-9, step_mm)[:, None] * axis[None]
+    lo, hi = head.bounds_mm()
+    return float(head.sdf_at(pts[np.all((pts >= lo) & (pts <= hi), axis=1)]).min())
+
+
 @pytest.mark.parametrize("side", ["left", "right"])
 def test_every_proposal_passes_independent_checks(head, tips, side):
     nos = head.nostrils[side]
@@ -47,6 +54,7 @@ def test_every_proposal_passes_independent_checks(head, tips, side):
             assert nos.contains(q[None], SCOPE.radius_mm)[0]  # shaft inside the opening by its radius
             s = np.linspace(0, 1, int(np.linalg.norm(p - q) / 0.1) + 2)
             assert head.sdf_at(p + s[:, None] * (q - p)).min() >= D_MIN - 1e-3  # whole shaft inside keeps clearance
+            assert _outer_min_sdf(head, q, a) >= D_MIN - 1e-3  # and the shaft outside misses the face
         if len(props):
             hits = caster.cast(np.repeat(p[None], len(props), 0), -props.shaft_axes)
             assert (hits.distance_mm >= np.linalg.norm(props.crossing_mm - p, axis=1) - 0.05).all()
@@ -138,3 +146,29 @@ def test_backward_camera_route_agrees_with_the_geometric_one(head, tips):
             assert head.sdf_at(p + s[:, None] * (q - p)).min() >= D_MIN - 1e-3
         agree += (len(cam) > 0) == (len(geo) > 0)
     assert agree >= 7  # both routes find (or miss) a shaft at the same tips
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_shafts_whose_outer_part_lies_on_the_face_are_not_proposed(head, side):
+    """Just inside the nostril a steep shaft can pass the opening yet lie on the lip or nose tip outside."""
+    from endonav.viewpoint.orientations import opening_samples
+
+    nos = head.nostrils[side]
+    nodes = free_space(head, side, D_MIN).nodes_mm
+    depth = (nodes - nos.center_mm) @ -nos.normal
+    near = nodes[(depth > 1.0) & (depth < 6.0)]
+    near = near[np.random.default_rng(3).choice(len(near), min(60, len(near)), replace=False)]
+    q_all = opening_samples(head, side, SCOPE.radius_mm)
+    on_face = 0
+    for p, props in zip(near, shaft_proposals_batch(head, side, near, SCOPE, D_MIN)):
+        proposed = {tuple(np.round(q, 6)) for q in props.crossing_mm}
+        for q in q_all:
+            a = (p - q) / np.linalg.norm(p - q)
+            if a @ -nos.normal < np.cos(np.radians(80.0)):
+                continue
+            s = np.linspace(0, 1, int(np.linalg.norm(p - q) / 0.1) + 2)
+            inner_clear = head.sdf_at(p + s[:, None] * (q - p)).min() >= D_MIN + 0.05
+            if inner_clear and _outer_min_sdf(head, q, a) < D_MIN - 0.05:
+                on_face += 1
+                assert tuple(np.round(q, 6)) not in proposed
+    assert on_face > 0  # such shafts exist on this head: the check is doing work

@@ -39,8 +39,8 @@ from endonav.planning.orientation_dp import (NoOrientationSequence, OrientationC
 from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
 from endonav.planning.smoothing import polyline_length, resample, shortcut_indices
 from endonav.planning.trajectory import PoseTrajectory
-from endonav.viewpoint.orientations import (ROOF_UP, certified_min_sdf, roll_candidates, rotate_about,
-                                            shaft_proposals_batch)
+from endonav.viewpoint.orientations import (ROOF_UP, certified_min_sdf, face_clear, roll_candidates,
+                                            rotate_about, shaft_proposals_batch)
 
 
 @dataclass(frozen=True)
@@ -271,11 +271,12 @@ def _bad_transitions(anatomy, side: str, wps: np.ndarray, cand_axes: list, indic
     h = (T - nos.center_mm) @ nos.normal
     an = X @ nos.normal
     inside = (h < 0) & (an < -1e-9)
-    if not inside.any():
-        return []
-    Q = T[inside] - (h[inside] / an[inside])[:, None] * X[inside]
-    _, ok = certified_min_sdf(anatomy, T[inside], Q, d_min)
-    return sorted(set(owner[inside][~ok].tolist()))
+    # Where the shaft leaves the nose (the tip itself when it is outside); the outer shaft must miss the face.
+    Q = T - np.where(inside, h / np.where(inside, an, -1.0), 0.0)[:, None] * X
+    ok = face_clear(anatomy, side, Q, X, d_min)
+    if inside.any():
+        ok[inside] &= certified_min_sdf(anatomy, T[inside], Q[inside], d_min)[1]
+    return sorted(set(owner[~ok].tolist()))
 
 
 def _shaft_reachable_path(anatomy, fs, side: str, scope: Endoscope, cfg: "PlannerConfig", p0: np.ndarray,

@@ -16,6 +16,10 @@ every sample it measures
 * nostril excess: how far the shaft's surface reaches past the nostril
   opening's rim at the crossing, ``radius − (signed distance of the crossing
   inside the outline polygon)``; ≤ 0 means inside with the radius to spare;
+* face clearance: the SDF along the first ``face_check_mm`` of shaft outside
+  the nostril plane (from the crossing, or from a tip still outside), where
+  the anatomy labels the air in front of the face (``exterior``): the outer
+  shaft of a tilted scope must not lie on the nose tip or the lip;
 
 and between consecutive poses the orientation step (rotation angle between
 the tip frames, so roll counts too).
@@ -41,6 +45,8 @@ class SafetyReport:
     required_clearance_mm : float
         ``d_min`` the tip and the shaft must keep.
     min_tip_clearance_mm, min_shaft_clearance_mm : float
+    min_face_clearance_mm : float
+        Along the outer shaft (``inf`` when the anatomy labels no exterior air).
     max_nostril_excess_mm : float
         ≤ 0: the shaft passes inside the opening with its radius to spare.
     max_orientation_step_deg, allowed_orientation_step_deg : float
@@ -68,6 +74,7 @@ class SafetyReport:
     worst: dict
     failures: tuple[str, ...]
     tolerance_mm: float = 0.0
+    min_face_clearance_mm: float = math.inf
 
     def to_json(self) -> dict:
         def f(x):
@@ -78,6 +85,7 @@ class SafetyReport:
             "required_clearance_mm": f(self.required_clearance_mm),
             "min_tip_clearance_mm": f(self.min_tip_clearance_mm),
             "min_shaft_clearance_mm": f(self.min_shaft_clearance_mm),
+            "min_face_clearance_mm": f(self.min_face_clearance_mm),
             "max_nostril_excess_mm": f(self.max_nostril_excess_mm),
             "max_orientation_step_deg": f(self.max_orientation_step_deg),
             "allowed_orientation_step_deg": f(self.allowed_orientation_step_deg),
@@ -90,7 +98,8 @@ class SafetyReport:
         }
 
     def summary(self) -> str:
-        return (f"tip ≥ {self.min_tip_clearance_mm:.2f} mm, shaft ≥ {self.min_shaft_clearance_mm:.2f} mm "
+        face = f", face ≥ {self.min_face_clearance_mm:.2f} mm" if math.isfinite(self.min_face_clearance_mm) else ""
+        return (f"tip ≥ {self.min_tip_clearance_mm:.2f} mm, shaft ≥ {self.min_shaft_clearance_mm:.2f} mm{face} "
                 f"(need {self.required_clearance_mm:.2f}), nostril excess {self.max_nostril_excess_mm:+.2f} mm, "
                 f"largest orientation step {self.max_orientation_step_deg:.1f}°")
 
@@ -137,9 +146,34 @@ def _rim_signed_distance(nostril, pts: np.ndarray) -> np.ndarray:
     return np.where(inside, dist, -dist)
 
 
+def _face_clearance(anatomy, side: str, T: np.ndarray, X: np.ndarray, h: np.ndarray, s_cross: np.ndarray,
+                    exits: np.ndarray, length_mm: float, step_mm: float) -> np.ndarray:
+    """Smallest SDF on the outer shaft of each tip sample, shape (N,) (``inf`` where nothing is judged).
+
+    The outer shaft starts at the crossing (a tip inside) or at the tip (a tip
+    outside the plane) and runs ``length_mm`` back along ``−axis``; samples
+    beyond the volume are away from the head and skipped, and without an
+    ``exterior`` label the outside reads as tissue, so nothing is judged.
+    """
+    out = np.full(len(T), np.inf)
+    judged = exits | (h >= 0)
+    if length_mm <= 0 or not anatomy.has("exterior", side) or not judged.any():
+        return out
+    start = np.where(exits, s_cross, 0.0)[judged]
+    s = np.arange(step_mm, length_mm + 1e-9, step_mm)
+    pts = T[judged][:, None, :] - (start[:, None] + s[None, :])[..., None] * X[judged][:, None, :]
+    lo, hi = anatomy.bounds_mm()
+    in_vol = np.all((pts >= lo) & (pts <= hi), axis=2)
+    phi = np.full(in_vol.shape, np.inf)
+    phi[in_vol] = anatomy.sdf_at(pts[in_vol])
+    out[judged] = phi.min(axis=1)
+    return out
+
+
 def check_trajectory(anatomy, side: str, poses, scope, clearance_mm: float, *,
                      position_step_mm: float = 0.2, angle_step_deg: float = 0.5, shaft_step_mm: float = 0.25,
-                     max_orientation_step_deg: float = 15.0, tolerance_mm: float = 0.01) -> SafetyReport:
+                     max_orientation_step_deg: float = 15.0, tolerance_mm: float = 0.01,
+                     face_check_mm: float = 20.0) -> SafetyReport:
     """Check a pose trajectory against the anatomy; see the module docstring.
 
     Parameters
@@ -151,7 +185,8 @@ def check_trajectory(anatomy, side: str, poses, scope, clearance_mm: float, *,
     scope : Endoscope
         Its radius is the nostril margin.
     clearance_mm : float
-        ``d_min`` required at the tip and along the shaft.
+        ``d_min`` required at the tip and along the shaft (inside, and the
+        outer ``face_check_mm`` against the face).
     tolerance_mm : float
         Numerical tolerance on sampled clearances: a trilinear SDF sampled
         every ¼ voxel is only known to a few hundredths of a mm between
@@ -216,6 +251,8 @@ def check_trajectory(anatomy, side: str, poses, scope, clearance_mm: float, *,
         excess[exits] = scope.radius_mm - _rim_signed_distance(nostril, crossing[exits])
     excess[never_exits] = np.inf
 
+    face_min = _face_clearance(anatomy, side, T, X, h, s_cross, exits, face_check_mm, shaft_step_mm)
+
     min_tip = float(phi_tip.min())
     min_shaft = float(sh_min.min())  # inf when every tip is outside the nostril plane
     max_exc = float(excess.max())
@@ -226,6 +263,9 @@ def check_trajectory(anatomy, side: str, poses, scope, clearance_mm: float, *,
         failures.append(f"tip clearance {min_tip:.2f} mm < {clearance_mm:.2f} mm near pose {int(seg[np.argmin(phi_tip)])}")
     if min_shaft < need:
         failures.append(f"shaft clearance {min_shaft:.2f} mm < {clearance_mm:.2f} mm near pose {int(seg[np.argmin(sh_min)])}")
+    if face_min.min() < need:
+        failures.append(f"outer shaft {face_min.min():.2f} mm from the face < {clearance_mm:.2f} mm near pose "
+                        f"{int(seg[np.argmin(face_min)])}")
     if max_exc > tolerance_mm:
         failures.append(f"shaft leaves the {side} nostril opening by {max_exc:.2f} mm near pose {int(seg[np.argmax(excess)])}")
     if max_step > max_orientation_step_deg:
@@ -233,7 +273,8 @@ def check_trajectory(anatomy, side: str, poses, scope, clearance_mm: float, *,
     if not in_airway:
         failures.append(f"tip leaves the {side} airway")
     worst = {"tip": int(seg[np.argmin(phi_tip)]), "shaft": int(seg[np.argmin(sh_min)]),
-             "nostril": int(seg[np.argmax(excess)]), "orientation_step": int(np.argmax(steps))}
+             "nostril": int(seg[np.argmax(excess)]), "face": int(seg[np.argmin(face_min)]),
+             "orientation_step": int(np.argmax(steps))}
     return SafetyReport(not failures, float(clearance_mm), min_tip, min_shaft, max_exc, max_step,
                         float(max_orientation_step_deg), in_airway, len(poses), int(len(T)), worst, tuple(failures),
-                        float(tolerance_mm))
+                        float(tolerance_mm), float(face_min.min()))

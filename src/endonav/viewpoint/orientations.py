@@ -20,7 +20,11 @@ directions. This module computes the geometric equivalent directly:
    crossing keeps SDF clearance ≥ ``d_min`` everywhere (one batched trilinear
    SDF sample for all candidates, refined to ¼ voxel where the coarse samples
    cannot certify the interval, using that the trilinear SDF changes by at
-   most √3 mm per mm).
+   most √3 mm per mm);
+5. and whose first ``FACE_CHECK_MM`` of shaft outside the nostril plane keep
+   ``d_min`` from the face (nose tip, columella, lip), where the anatomy labels
+   the air in front of the face (``exterior``): a steeply tilted scope passes
+   the nostril but its outer shaft can lie on the upper lip.
 
 A tip outside the nostril plane (entry and exit, in the exterior slab) has
 one proposal: the shaft along the inward nostril axis, kept when its
@@ -49,6 +53,10 @@ from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 
 ROOF_UP = np.array([0.0, 0.0, 1.0])  # RAS superior: the image-up convention's reference
+
+#: Length of shaft outside the nostril plane kept clear of the face, mm (the nose tip and the lip lie
+#: within it; the execution monitor checks the same length).
+FACE_CHECK_MM = 20.0
 
 
 @dataclass(frozen=True)
@@ -190,6 +198,36 @@ def certified_min_sdf(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm:
     return out, ok
 
 
+def face_clear(anatomy, side: str, crossing_mm: np.ndarray, shaft_axes: np.ndarray, clearance_mm: float,
+               length_mm: float = FACE_CHECK_MM) -> np.ndarray:
+    """Whether the shaft outside the nostril plane keeps ``clearance_mm`` from the face.
+
+    Parameters
+    ----------
+    crossing_mm : ndarray, shape (M, 3)
+        Where each shaft leaves the nose (its nostril-plane crossing, or the
+        tip itself when the tip is outside).
+    shaft_axes : ndarray, shape (M, 3)
+        Unit distal axes (nostril → tip); the outer shaft runs along ``−axis``.
+
+    Returns
+    -------
+    ndarray of bool, shape (M,)
+        All true when the anatomy has no ``exterior`` label (its outside then
+        reads as tissue and cannot be judged). The segment stops where it
+        leaves the volume (away from the head).
+    """
+    a = np.atleast_2d(np.asarray(crossing_mm, dtype=float))
+    if not len(a) or not anatomy.has("exterior", side):
+        return np.ones(len(a), dtype=bool)
+    d = -np.atleast_2d(np.asarray(shaft_axes, dtype=float))
+    lo, hi = anatomy.bounds_mm()
+    with np.errstate(divide="ignore", invalid="ignore"):  # slab exit of each ray from the volume
+        t_hi = np.where(d > 1e-12, (hi - a) / d, np.where(d < -1e-12, (lo - a) / d, np.inf)).min(axis=1)
+    t = np.clip(t_hi, 0.0, length_mm)
+    return certified_min_sdf(anatomy, a, a + t[:, None] * d, clearance_mm)[1]
+
+
 def shaft_proposals_batch(anatomy, side: str, p_tips_mm: np.ndarray, scope: Endoscope, clearance_mm: float,
                           n_max: int = 64, max_tilt_deg: float = 80.0) -> list[ShaftProposals]:
     """:func:`shaft_proposals` for many tip positions with one ray cast and one SDF batch.
@@ -228,6 +266,7 @@ def shaft_proposals_batch(anatomy, side: str, p_tips_mm: np.ndarray, scope: Endo
         Q = P[outside] - heights[outside, None] * nostril.normal
         passes = nostril.contains(Q, scope.radius_mm)
         mins, ok = certified_min_sdf(anatomy, P[outside], Q, clearance_mm)
+        ok &= face_clear(anatomy, side, P[outside], np.repeat(inward[None], len(outside), 0), clearance_mm)
         for i, q, m, good in zip(outside, Q, mins, passes & ok):
             results[i] = (ShaftProposals(P[i].copy(), inward[None].copy(), q[None], np.array([m]), "outside", 1)
                           if good else _none(i, 1))
@@ -257,6 +296,7 @@ def shaft_proposals_batch(anatomy, side: str, p_tips_mm: np.ndarray, scope: Endo
             visible[np.flatnonzero(keep)] = vis
         cand = np.flatnonzero(visible)
         mins, ok = certified_min_sdf(anatomy, T[tip_i[cand]], q_f[cand], clearance_mm)
+        ok[ok] = face_clear(anatomy, side, q_f[cand[ok]], axes_f[cand[ok]], clearance_mm)
         good = cand[ok]
         return tip_i, axes_f, q_f, visible, good, dict(zip(cand[ok].tolist(), mins[ok].tolist()))
 
@@ -310,6 +350,7 @@ def camera_shaft_proposals(anatomy, side: str, p_tip_mm, scope: Endoscope, clear
         keep = np.linspace(0, len(axes) - 1, n_max).round().astype(int)
         axes, q = axes[keep], q[keep]
     mins, ok = certified_min_sdf(anatomy, np.repeat(p[None], len(q), 0), q, clearance_mm)
+    ok &= face_clear(anatomy, side, q, axes, clearance_mm)
     return ShaftProposals(p.copy(), axes[ok], q[ok], mins[ok], "camera" if ok.any() else "none", len(q))
 
 

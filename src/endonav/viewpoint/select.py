@@ -49,7 +49,7 @@ from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError, NotVisibleError
 from endonav.planning.freespace import free_space
-from endonav.viewpoint.orientations import certified_min_sdf, roll_candidates, shaft_proposals_batch
+from endonav.viewpoint.orientations import certified_min_sdf, face_clear, roll_candidates, shaft_proposals_batch
 from endonav.viewpoint.region import SearchRegion, search_region
 from endonav.viewpoint.scoring import score_candidates, target_surface, visible_fractions
 
@@ -316,8 +316,9 @@ def shaft_clearance(anatomy, side: str, positions_mm: np.ndarray, shaft_axes: np
 
     The shaft is followed from the tip back to where it crosses the nostril
     plane (a tip outside the nose: its foot on the plane); the whole segment
-    must keep ``φ ≥ clearance_mm`` and the crossing must lie inside the
-    opening shrunk by the scope radius.
+    must keep ``φ ≥ clearance_mm``, the crossing must lie inside the
+    opening shrunk by the scope radius, and the outer shaft must keep
+    ``clearance_mm`` from the face (:func:`~endonav.viewpoint.orientations.face_clear`).
 
     Parameters
     ----------
@@ -339,6 +340,7 @@ def shaft_clearance(anatomy, side: str, positions_mm: np.ndarray, shaft_axes: np
     q = np.where(through[:, None], p - s[:, None] * z, p - np.maximum(h, 0.0)[:, None] * nostril.normal)
     phi, ok = certified_min_sdf(anatomy, p, q, clearance_mm - 1e-6)
     ok &= nostril.contains(q, scope.radius_mm) & ((h >= 0) | through)
+    ok &= face_clear(anatomy, side, np.where(through[:, None], q, p), z, clearance_mm - 1e-6)
     return phi, ok
 
 
