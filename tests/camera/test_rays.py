@@ -64,6 +64,31 @@ def test_boxes_depth_and_structure_match_the_analytic_slab_intersection():
         assert (h.face[~hit] == -1).all() and h.front[hit].all()
 
 
+@pytest.mark.parametrize("backend", ["embree", "numpy"])
+def test_unoccluded_segments_match_the_analytic_box_hits(backend):
+    """A segment is free exactly when the analytic first hit along it lies beyond its end (minus the tolerance)."""
+    scene = two_boxes()
+    c = RayCaster(scene, backend=backend)
+    rng = np.random.default_rng(3)
+    o = np.zeros((3000, 3))
+    d = np.column_stack([rng.uniform(-0.4, 0.4, 3000), rng.uniform(-0.3, 0.3, 3000), np.ones(3000)])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    first = np.minimum(*(box_hit_distance(m.bounds[0], m.bounds[1], np.zeros(3), d) for m in scene.values()))
+    length = rng.uniform(10.0, 120.0, 3000)
+    tol = 0.25
+    free = c.unoccluded(o, o + length[:, None] * d, tol)
+    clear_cut = np.abs(first - (length - tol)) > 1e-3  # away from the boundary case
+    assert np.array_equal(free[clear_cut], (first >= length - tol)[clear_cut])
+    assert free.any() and (~free).any()
+    # A target on the surface is reached with the tolerance, and hidden without a little of it.
+    on = np.isfinite(first)
+    hit_pts = first[on, None] * d[on]
+    assert c.unoccluded(o[on], hit_pts, tol).all()
+    assert not c.unoccluded(o[on], hit_pts + 1.0 * d[on], tol).any()
+    with pytest.raises(EndoNavError, match="distinct"):
+        c.unoccluded(np.zeros((1, 3)), np.zeros((1, 3)))
+
+
 def test_per_ray_origins_and_bad_input():
     c = RayCaster(two_boxes())
     o = np.array([[-10.0, 0, 0], [10.0, 2, 0], [0, 0, 0]])

@@ -247,6 +247,40 @@ class RayCaster:
             uv = bc[:, 1:].astype(np.float32)
         return FirstHits(ray, face, t, uv)
 
+    def unoccluded(self, origins_mm: np.ndarray, targets_mm: np.ndarray, tolerance_mm: float = 0.0) -> np.ndarray:
+        """Whether the straight segment from each origin to its target is free of the surface.
+
+        The segment ends ``tolerance_mm`` before the target, so a target on the
+        surface itself counts as reached. Embree answers this as an any-hit
+        (occlusion) query, about twice as fast as first hits.
+
+        Parameters
+        ----------
+        origins_mm, targets_mm : ndarray, shape (N, 3)
+
+        Returns
+        -------
+        ndarray of bool, shape (N,)
+        """
+        o = np.atleast_2d(np.asarray(origins_mm, dtype=np.float64))
+        v = np.atleast_2d(np.asarray(targets_mm, dtype=np.float64)) - o
+        dist = np.linalg.norm(v, axis=1)
+        if not len(o):
+            return np.zeros(0, dtype=bool)
+        if np.any(dist < 1e-12):
+            raise EndoNavError("a visibility segment needs distinct origin and target points")
+        d = v / dist[:, None]
+        reach = dist - tolerance_mm
+        if self._scene is not None:
+            occluded = self._scene.run(np.ascontiguousarray(o, dtype=np.float32), np.ascontiguousarray(d, dtype=np.float32),
+                                       dists=np.ascontiguousarray(np.maximum(reach, 0.0), dtype=np.float32),
+                                       query="OCCLUDED")
+            return (np.asarray(occluded) < 0) | (reach <= 0)
+        fh = self.first_hits(o, d)
+        free = np.ones(len(o), dtype=bool)
+        free[fh.ray] = fh.distance_mm >= reach[fh.ray]
+        return free
+
     def camera_hits(self, world_T_camera: np.ndarray, rays_cam: np.ndarray,
                     barycentric: bool = False) -> tuple[np.ndarray, np.ndarray, FirstHits]:
         """First hits of a camera's unit pixel rays, cast from its centre.

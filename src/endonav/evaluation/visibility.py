@@ -66,6 +66,28 @@ def observed_batch(caster, points_mm: np.ndarray, normals: np.ndarray, world_T_c
         Samples in each camera frame (for depth, image position and framing).
     """
     T = np.asarray(world_T_cameras, dtype=float).reshape(-1, 4, 4)
+    cand, p_cam = in_view_batch(points_mm, normals, T, intrinsics, max_depth_mm)
+    observed = np.zeros(cand.shape, dtype=bool)
+    k, n = np.nonzero(cand)
+    if len(k):
+        observed[k, n] = caster.unoccluded(T[k, :3, 3], points_mm[n], tolerance_mm)
+    return observed, p_cam
+
+
+def in_view_batch(points_mm: np.ndarray, normals: np.ndarray, world_T_cameras: np.ndarray, intrinsics,
+                  max_depth_mm: float = 120.0) -> tuple[np.ndarray, np.ndarray]:
+    """Which samples each pose could observe before occlusion: inside the aperture, facing, in range.
+
+    No rays are cast, so this is an upper bound of :func:`observed_batch`
+    (the samples it keeps are the ones that one then casts to).
+
+    Returns
+    -------
+    in_view : ndarray of bool, shape (K, N)
+    p_cam : ndarray, shape (K, N, 3)
+        Samples in each camera frame.
+    """
+    T = np.asarray(world_T_cameras, dtype=float).reshape(-1, 4, 4)
     K, N = len(T), len(points_mm)
     c = T[:, :3, 3]
     rel = points_mm[None] - c[:, None]  # camera → sample, (K, N, 3)
@@ -73,14 +95,7 @@ def observed_batch(caster, points_mm: np.ndarray, normals: np.ndarray, world_T_c
     _, inside = intrinsics.project(p_cam.reshape(-1, 3))
     dist = np.linalg.norm(rel, axis=2)
     facing = np.einsum("kni,ni->kn", rel, normals) < 0
-    cand = inside.reshape(K, N) & facing & (dist < max_depth_mm) & (dist > 1e-6)
-    observed = np.zeros((K, N), dtype=bool)
-    k, n = np.nonzero(cand)
-    if len(k):
-        hits = caster.cast(c[k], rel[k, n])
-        first = np.where(hits.hit, hits.distance_mm, np.inf)
-        observed[k, n] = first >= dist[k, n] - tolerance_mm
-    return observed, p_cam
+    return inside.reshape(K, N) & facing & (dist < max_depth_mm) & (dist > 1e-6), p_cam
 
 
 def observation_weight(p_cam: np.ndarray, intrinsics) -> np.ndarray:
