@@ -23,8 +23,9 @@ from endonav.evaluation.upper_bound import feasible_poses
 from endonav.evaluation.visibility import observe_samples, observed_batch
 
 
-SELECTION_SAMPLES = 150
-"""Target samples the greedy choice is scored on."""
+SELECTION_SAMPLES = 400
+"""Most target samples the greedy choice is scored on (a structure's whole target set: on the
+~100 a thinner set keeps of a small structure, one sample is 1 % and the choice follows noise)."""
 
 CANDIDATE_STEP_MM = 2.0
 """Spacing of the tip lattice the extra views are chosen from (built once per head and side)."""
@@ -40,7 +41,7 @@ def candidate_poses(anatomy, side: str, scope, up=None, around_mm=None, radius_m
 
 
 def extra_views(anatomy, side: str, target, first: ScopePose, scope, caster, intrinsics, n_extra: int = 2,
-                min_gain: float = 0.02, radius_mm: float = 22.0, up=None) -> list[ScopePose]:
+                min_gain: float = 0.01, radius_mm: float = 22.0, up=None) -> list[ScopePose]:
     """Up to ``n_extra`` poses that add the most unseen target surface to the view from ``first``.
 
     Parameters
@@ -54,7 +55,6 @@ def extra_views(anatomy, side: str, target, first: ScopePose, scope, caster, int
     """
     if n_extra <= 0:
         return []
-    # Every k-th sample: enough to rank views, and the cast over thousands of candidates stays short.
     sub = target.thinned(SELECTION_SAMPLES)
     pts, nrm = sub.points_mm, sub.normals
     seen = observe_samples(caster, pts, nrm, first.world_T_camera, intrinsics).observed

@@ -70,9 +70,11 @@ class ExamConfig:
         least this much: an examination goes on with the best view there is
         rather than stopping.
     extra_views : int
-        Most next-best views added after each structure viewpoint, each
-        while it still shows 2 % more of the structure (0: the paper's single
-        viewpoint per objective).
+        Most next-best views added after each structure viewpoint (0: the
+        paper's single viewpoint per objective).
+    extra_view_min_gain : float
+        An extra view is added only while it shows at least this fraction
+        of the structure that the views before it did not.
     """
 
     sample_spacing_mm: float = 1.0
@@ -83,7 +85,8 @@ class ExamConfig:
     save_frames: int = 6
     preferred_visible_fraction: float = 0.3
     min_visible_fraction: float = 0.15
-    extra_views: int = 6
+    extra_views: int = 8
+    extra_view_min_gain: float = 0.01
 
 
 def side_keys(side: str, structures=REPORTED) -> list[str]:
@@ -322,7 +325,7 @@ class Examination:
         target = target_surface(self.anatomy, structure_key(objective.structure, side), node.facing_vector)
         up = -self.scene.cavity(side).axis("RF")
         return extra_views(self.anatomy, side, target, first, self.scope, self.caster, self.intrinsics,
-                           n_extra=self.config.extra_views, up=up)
+                           n_extra=self.config.extra_views, min_gain=self.config.extra_view_min_gain, up=up)
 
     def run_pass(self, side: str, k: int, exam_pass, coverage: CoverageMap, q_start):
         """Plan, execute and observe pass ``k`` (1-based); returns (pass record, last joint state)."""
@@ -356,6 +359,7 @@ class Examination:
             "ik_time_s": round(result.ik_time_s, 3), "n_frames": int(len(frames)),
             "safety": {"ok": bool(s.ok), "min_tip_clearance_mm": s.min_tip_clearance_mm,
                        "min_shaft_clearance_mm": s.min_shaft_clearance_mm,
+                       "min_face_clearance_mm": s.to_json()["min_face_clearance_mm"],
                        "max_nostril_excess_mm": s.max_nostril_excess_mm,
                        "max_orientation_step_deg": s.max_orientation_step_deg,
                        "required_clearance_mm": s.required_clearance_mm},
