@@ -33,6 +33,8 @@ def test_short_exam_writes_results_and_report(tmp_path, capsys, demo_head):
     state = json.loads(capsys.readouterr().out)
     p = state["sides"]["right"]["passes"][0]
     assert p["safety"]["ok"] and p["safety"]["min_shaft_clearance_mm"] >= p["safety"]["required_clearance_mm"] - 0.01
+    # The demo head labels the air in front of the face, so the outer shaft is judged against the face.
+    assert p["safety"]["required_clearance_mm"] - 0.01 <= p["safety"]["min_face_clearance_mm"] < 1e9
     assert state["sides"]["right"]["coverage"]["choana"] > 50
     assert p["viewpoints"][0]["visible_fraction"] >= 0.3  # the viewpoint stage's own threshold, where it can be met
     html = (out / "report.html").read_text()

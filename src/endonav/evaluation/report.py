@@ -48,16 +48,18 @@ def coverage_rows(exam: dict) -> tuple[list[str], list[list[str]]]:
 def timing_rows(exam: dict) -> tuple[list[str], list[list[str]]]:
     """Table III style rows: pass × side with planning and execution time and path length."""
     header = ["Side", "Pass", "Planning (s)", "Execution (s)", "Path (mm)", "Safe", "Min tip clearance (mm)",
-              "Min shaft clearance (mm)"]
+              "Min shaft clearance (mm)", "Min face clearance (mm)"]
     rows = []
     for s, d in exam.get("sides", {}).items():
         if "preparation_s" in d:  # once per side: free space and nostril shafts (not any one pass's planning)
-            rows.append([s, "(preparation)", _fmt(d["preparation_s"], 2), "–", "–", "–", "–", "–"])
+            rows.append([s, "(preparation)", _fmt(d["preparation_s"], 2)] + ["–"] * 6)
         for p in d.get("passes", []):
             safety = p.get("safety", {})
+            face = safety.get("min_face_clearance_mm")  # 1e9: no exterior label, the face was not judged
             rows.append([s, p["name"], _fmt(p.get("planning_s"), 2), _fmt(p.get("execution_s"), 1),
                          _fmt(p.get("path_length_mm"), 1), "yes" if safety.get("ok") else "NO",
-                         _fmt(safety.get("min_tip_clearance_mm"), 2), _fmt(safety.get("min_shaft_clearance_mm"), 2)])
+                         _fmt(safety.get("min_tip_clearance_mm"), 2), _fmt(safety.get("min_shaft_clearance_mm"), 2),
+                         "–" if face is None or face >= 1e9 else _fmt(face, 2)])
     return header, rows
 
 

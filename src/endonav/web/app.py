@@ -74,6 +74,9 @@ def path_markdown(n_poses: int, length_mm: float, safety) -> str:
     extra = ""
     if tip is not None and shaft is not None:
         extra = f", min clearance tip {tip:.2f} mm / shaft {shaft:.2f} mm"
+        face = s.get("min_face_clearance_mm")
+        if face is not None and face < 1e9:  # 1e9: the anatomy labels no exterior, so the face is not judged
+            extra += f" / face {face:.2f} mm"
     return f"**Path**: {n_poses} poses, {length_mm:.1f} mm, {ok}{extra}"
 
 
