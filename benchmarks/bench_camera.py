@@ -67,11 +67,16 @@ def main() -> None:
     Kq = K.scaled(0.25)
     mq = int(Kq.aperture_mask.sum())
     nostril = head.nostrils["left"]
+    fh = caster.first_hits(T[:3, 3], d)  # segments to the surface points the camera sees: a visibility test
+    seg_o = np.repeat(T[:3, 3][None], len(fh.ray), 0)
+    seg_t = seg_o + fh.distance_mm[:, None] * d[fh.ray]
     cases = [
         ("render_view 256×256, shaded (colour+depth+labels)", lambda: frame(True), 60, m),
         ("render_view 256×256, geometry only (depth+labels)", lambda: frame(False), 60, m),
         ("RayCaster.first_hits (Embree + exact float64 depth)", lambda: caster.first_hits(T[:3, 3], d), 60, m),
         ("raw embreex scene.run (float32, first hit id only)", lambda: caster._scene.run(o32, d32), 60, m),
+        ("RayCaster.unoccluded (any-hit segments to seen points)", lambda: caster.unoccluded(seg_o, seg_t, 0.25), 60,
+         len(seg_o)),
         (f"observe 16 poses at 64×64 ({mq} px/pose)", lambda: observe(caster, poses, Kq), 10, 16 * mq),
         ("backward_view 96×96 fisheye 150°", lambda: backward_view(caster, tips[3], nostril, resolution=96), 20,
          int((fisheye_rays(150.0, 96)[0]).sum())),
