@@ -66,12 +66,30 @@ def observed_batch(caster, points_mm: np.ndarray, normals: np.ndarray, world_T_c
         Samples in each camera frame (for depth, image position and framing).
     """
     T = np.asarray(world_T_cameras, dtype=float).reshape(-1, 4, 4)
-    cand, p_cam = in_view_batch(points_mm, normals, T, intrinsics, max_depth_mm)
-    observed = np.zeros(cand.shape, dtype=bool)
-    k, n = np.nonzero(cand)
+    in_view, p_cam = in_view_batch(points_mm, normals, T, intrinsics, max_depth_mm)
+    return unoccluded_in_view(caster, points_mm, T, in_view, tolerance_mm), p_cam
+
+
+def unoccluded_in_view(caster, points_mm: np.ndarray, world_T_cameras: np.ndarray, in_view: np.ndarray,
+                       tolerance_mm: float = 0.25) -> np.ndarray:
+    """The occlusion half of :func:`observed_batch`: which in-view samples the camera rays reach.
+
+    Parameters
+    ----------
+    world_T_cameras : ndarray, shape (K, 4, 4)
+    in_view : ndarray of bool, shape (K, N)
+        From :func:`in_view_batch`; only these pairs are ray cast.
+
+    Returns
+    -------
+    observed : ndarray of bool, shape (K, N)
+    """
+    T = np.asarray(world_T_cameras, dtype=float).reshape(-1, 4, 4)
+    observed = np.zeros(in_view.shape, dtype=bool)
+    k, n = np.nonzero(in_view)
     if len(k):
         observed[k, n] = caster.unoccluded(T[k, :3, 3], points_mm[n], tolerance_mm)
-    return observed, p_cam
+    return observed
 
 
 def in_view_batch(points_mm: np.ndarray, normals: np.ndarray, world_T_cameras: np.ndarray, intrinsics,

@@ -11,7 +11,9 @@ from the nostril-pivot proposals, so it is as feasible as the viewpoint.
 Candidates are the tips of a 2 mm lattice of the reachable free space within
 ``radius_mm`` of the viewpoint with all their shafts; that lattice is built
 once per head and side (:func:`~endonav.evaluation.upper_bound.feasible_poses`
-caches it), so choosing views costs one batched ray cast per structure.
+caches it), so choosing views costs one batched ray cast per structure, to
+the samples the viewpoint missed only and from the poses that have enough of
+them in view.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 
 from endonav.endoscope.scope import ScopePose, world_T_cameras
 from endonav.evaluation.upper_bound import feasible_poses
-from endonav.evaluation.visibility import observe_samples, observed_batch
+from endonav.evaluation.visibility import in_view_batch, observe_samples, unoccluded_in_view
 
 
 SELECTION_SAMPLES = 400
@@ -58,18 +60,30 @@ def extra_views(anatomy, side: str, target, first: ScopePose, scope, caster, int
     sub = target.thinned(SELECTION_SAMPLES)
     pts, nrm = sub.points_mm, sub.normals
     seen = observe_samples(caster, pts, nrm, first.world_T_camera, intrinsics).observed
+    need = min_gain * len(pts)  # samples a view must add
+    if (~seen).sum() < need:
+        return []
     cands = candidate_poses(anatomy, side, scope, up, around_mm=first.position_mm, radius_mm=radius_mm)
     if not cands:
         return []
-    vis, _ = observed_batch(caster, pts, nrm, world_T_cameras(cands), intrinsics)
+    # Only what the viewpoint missed can be gained, and a pose observes no more than it has in view:
+    # cast rays to the unseen samples, from the poses that have enough of them in view (same choice).
+    T = world_T_cameras(cands)
+    unseen = np.flatnonzero(~seen)
+    in_view, _ = in_view_batch(pts[unseen], nrm[unseen], T, intrinsics)
+    useful = np.flatnonzero(in_view.sum(1) >= need)
+    vis = unoccluded_in_view(caster, pts[unseen], T[useful], in_view[useful])
+    got = np.zeros(len(unseen), dtype=bool)
     chosen = []
     for _ in range(n_extra):
-        gain = (vis & ~seen).sum(1)
-        i = int(np.argmax(gain))
-        if gain[i] < min_gain * len(pts):
+        gain = (vis & ~got).sum(1)
+        if not len(gain):
             break
-        chosen.append(cands[i])
-        seen |= vis[i]
+        i = int(np.argmax(gain))
+        if gain[i] < need:
+            break
+        chosen.append(cands[int(useful[i])])
+        got |= vis[i]
     # A short tour from the viewpoint: nearest next.
     tour, here = [], first.position_mm
     while chosen:
