@@ -103,3 +103,24 @@ def test_camera_frames_include_the_step_nearest_each_viewpoint():
     frames = camera_frames(log, fps=2.0, stops=[stop])
     assert len(frames) == 4
     assert any(np.allclose(f, stop.world_T_camera) for f in frames)
+
+
+@pytest.mark.parametrize("side, sign", [("left", -1.0), ("right", 1.0)])
+def test_side_samples_count_the_septum_face_of_that_side(demo_head, side, sign):
+    """Through one nostril only one face of the septum can be seen: coverage counts that face, all of the nasopharynx."""
+    from endonav.evaluation.samples import wall_samples
+    from endonav.exam.run import side_samples
+
+    s = side_samples(demo_head, side)
+    both = wall_samples(demo_head.wall, ["septum", "nasopharynx"], 1.0, seed=0)
+    sep, sep_all = s.of("septum"), both.of("septum")
+    assert 0.4 < len(sep) / len(sep_all) < 0.6  # one of its two faces
+    # This side's face: normals point to this side (RAS x: left is −x; its rim at floor, roof and back edge
+    # faces down, up or back) and the air beside it is this airway.
+    assert (sign * s.normals[sep, 0] > 0).mean() > 0.95 and (sign * s.normals[sep, 0] < -0.5).mean() < 0.01
+    assert demo_head.faces_airway(s.points_mm[sep], s.normals[sep], side).all()
+    other = demo_head.faces_airway(s.points_mm[sep], s.normals[sep], "right" if side == "left" else "left")
+    y = s.points_mm[sep, 1]
+    assert other.mean() < 0.05 and (y[other] < y.min() + 3.0).all()  # only its back edge, facing the nasopharynx
+    assert len(s.of("nasopharynx")) >= 0.99 * len(both.of("nasopharynx"))  # shared air: seen whole from either side
+    assert len(s.of(f"middle_turbinate_{side}")) > 100 and not len(s.of("middle_turbinate_" + ("right" if side == "left" else "left")))

@@ -293,6 +293,27 @@ class Anatomy:
             raise EndoNavError(f"side must be 'left' or 'right', got {side!r}")
         return self._side_air[side]
 
+    def faces_airway(self, points_mm: np.ndarray, normals: np.ndarray, side: str, offset_mm: float = 1.0) -> np.ndarray:
+        """Whether surface points face ``side``'s airway: the air ``offset_mm`` off them along the normal is in it.
+
+        A shared structure seen through one nostril is only its part facing
+        that airway (the septum from the left is its left face).
+
+        Parameters
+        ----------
+        points_mm, normals : ndarray, shape (N, 3)
+            Surface points and their airway-facing unit normals.
+
+        Returns
+        -------
+        ndarray of bool, shape (N,)
+        """
+        off = np.rint(self.world_to_voxel(np.asarray(points_mm) + offset_mm * np.asarray(normals))).astype(int)
+        ok = np.all((off >= 0) & (off < np.array(self.labels.shape)), axis=1)
+        out = np.zeros(len(off), dtype=bool)
+        out[ok] = self.air_mask(side)[tuple(off[ok].T)]
+        return out
+
     @cached_property
     def _side_air(self) -> dict[str, np.ndarray]:
         out = {}

@@ -46,6 +46,12 @@ class SurfaceSamples:
     def __len__(self) -> int:
         return len(self.points_mm)
 
+    def subset(self, keep: np.ndarray) -> "SurfaceSamples":
+        """The samples where ``keep`` (bool (N,)) holds, with the same keys."""
+        keep = np.asarray(keep, dtype=bool)
+        return SurfaceSamples(self.points_mm[keep], self.normals[keep], self.structure[keep], self.keys,
+                              self.spacing_mm)
+
 
 def sample_mesh_even(mesh: trimesh.Trimesh, spacing_mm: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Roughly evenly spaced points on a mesh: about one per ``spacing_mm²`` of area.

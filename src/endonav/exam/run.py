@@ -30,7 +30,7 @@ from typing import Callable
 
 import numpy as np
 
-from endonav.anatomy.ontology import STRUCTURES, structure_key
+from endonav.anatomy.ontology import STRUCTURES, parse_structure_key, structure_key
 from endonav.camera.rays import caster_for
 from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.scope import Endoscope
@@ -95,9 +95,19 @@ def side_keys(side: str, structures=REPORTED) -> list[str]:
 
 
 def side_samples(anatomy, side: str, spacing_mm: float = 1.0):
-    """The surface samples coverage is counted on for one side (seeded, so every run gets the same)."""
+    """The surface samples coverage is counted on for one side (seeded, so every run gets the same).
+
+    A shared structure counts with its part that faces this side's airway
+    (the septum through the left nostril is its left face; the nasopharynx is
+    all of it), as the viewpoint stage targets it.
+    """
     keys = [k for k in side_keys(side) if k in anatomy.wall.keys]
-    return wall_samples(anatomy.wall, keys, spacing_mm, seed=0)
+    samples = wall_samples(anatomy.wall, keys, spacing_mm, seed=0)
+    shared = np.array([parse_structure_key(k)[1] is None for k in samples.keys])
+    if not len(samples) or not shared.any():
+        return samples
+    keep = ~shared[samples.structure] | anatomy.faces_airway(samples.points_mm, samples.normals, side)
+    return samples.subset(keep)
 
 
 def _atomic_write_json(path: Path, data: dict) -> None:
@@ -108,8 +118,6 @@ def _atomic_write_json(path: Path, data: dict) -> None:
 
 def _by_structure(values: dict[str, float]) -> dict[str, float]:
     """``{"middle_turbinate_left": v}`` → ``{"middle_turbinate": v}`` (rounded)."""
-    from endonav.anatomy.ontology import parse_structure_key
-
     return {parse_structure_key(k)[0]: round(float(v), 2) for k, v in values.items()}
 
 

@@ -11,7 +11,7 @@ from endonav.camera.rays import caster_for
 from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.evaluation.coverage import CoverageMap
 from endonav.evaluation.tracked import import_tracked
-from endonav.exam.run import ExamConfig, _atomic_write_json, _by_structure, side_keys
+from endonav.exam.run import ExamConfig, _atomic_write_json, _by_structure, side_samples
 
 
 def write_tracked_exam(anatomy, head: str, side: str, out_dir, poses_csv, hand_eye_json, fiducials_json,
@@ -21,8 +21,6 @@ def write_tracked_exam(anatomy, head: str, side: str, out_dir, poses_csv, hand_e
     Poses are thinned to ``fps`` per second of tracked time (the same frame
     rate the robot examination is evaluated at).
     """
-    from endonav.evaluation.samples import wall_samples
-
     cfg = config or ExamConfig()
     out = Path(out_dir)
     (out / side).mkdir(parents=True, exist_ok=True)
@@ -30,8 +28,7 @@ def write_tracked_exam(anatomy, head: str, side: str, out_dir, poses_csv, hand_e
     t = exam.times_s - exam.times_s[0]
     keep = np.unique(np.searchsorted(t, np.arange(0.0, t[-1] + 1e-9, 1.0 / fps)).clip(0, len(t) - 1))
     frames = exam.anatomy_T_camera[keep]
-    keys = [k for k in side_keys(side) if k in anatomy.wall.keys]
-    cov = CoverageMap(wall_samples(anatomy.wall, keys, cfg.sample_spacing_mm, seed=0))
+    cov = CoverageMap(side_samples(anatomy, side, cfg.sample_spacing_mm))
     cov.add_views(caster_for(anatomy), frames, CameraIntrinsics.default())
     cov.save(out / side / "coverage.npz")
     np.save(out / side / "camera_poses.npy", frames)

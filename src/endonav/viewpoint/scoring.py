@@ -79,11 +79,7 @@ def target_surface(anatomy, key: str, facing: np.ndarray, n_samples: int = 400, 
     pts, f = sample_mesh_even(sub, spacing, seed=seed)
     nrm = np.asarray(sub.face_normals)[f]
     if side is not None and shared:
-        off = np.rint(anatomy.world_to_voxel(pts + 1.0 * nrm)).astype(int)
-        shape = np.array(anatomy.labels.shape)
-        ok = np.all((off >= 0) & (off < shape), axis=1)
-        mine = np.zeros(len(pts), dtype=bool)
-        mine[ok] = anatomy.air_mask(side)[tuple(off[ok].T)]
+        mine = anatomy.faces_airway(pts, nrm, side)
         if mine.any():
             pts, nrm = pts[mine], nrm[mine]
     per[cache_key] = (pts, nrm)
