@@ -82,6 +82,31 @@ def test_an_unreachable_optional_view_is_left_out_and_a_required_one_is_an_error
         plan_pass(tube, "left", [goal, right], scope0, names=["a", "extra"])
 
 
+def test_an_optional_view_the_next_objective_cannot_be_reached_from_is_left_out(tube, scope0, goal, monkeypatch):
+    """Fault injection: the leg from the extra view on to objective b fails; b is planned from a instead."""
+    import endonav.planning.pass_plan as pass_plan
+
+    extra = look_at_goal(tube, "left", [-6.0, -20.0, 6.0], [-14.0, -20.0, 2.0], scope0, D_MIN)
+    b = look_at_goal(tube, "left", [-8.0, -10.0, 8.0], [-14.0, -25.0, 2.0], scope0, D_MIN)
+    real = pass_plan.plan_to_pose
+
+    def flaky(anatomy, side, start, target, *args, **kw):
+        if np.allclose(start.position_mm, extra.position_mm) and target is b:
+            raise EndoNavError("no smooth orientation sequence (injected)")
+        return real(anatomy, side, start, target, *args, **kw)
+
+    monkeypatch.setattr(pass_plan, "plan_to_pose", flaky)
+    pp = plan_pass(tube, "left", [goal, extra, b], scope0, names=["a", "extra", "b"], optional=[1])
+    assert pp.names == ("a", "b")
+    assert pp.skipped == (("extra", "no leg from it reaches b: no smooth orientation sequence (injected)"),)
+    assert [s[0] for s in pp.trajectory.segments()] == ["entry", "to:a", "to:b", "to:nostril", "exit"]
+    vi = pp.viewpoint_indices()
+    assert np.allclose(pp.trajectory[vi[1]].position_mm, b.position_mm) and pp.safety.ok
+    assert_trajectory_safe(tube, "left", pp.trajectory.poses, scope0.radius_mm, D_MIN)
+    with pytest.raises(EndoNavError, match="cannot reach b: no smooth"):  # no extra view to leave out
+        plan_pass(tube, "left", [extra, b], scope0, names=["a", "b"])
+
+
 def test_a_plan_failing_the_safety_check_is_never_returned(tube, scope0, goal, monkeypatch):
     # Fault injection: a proposer bug that tilts every shaft by 25° (and a planner that does not notice)
     # must be caught by the independent check.

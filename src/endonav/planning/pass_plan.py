@@ -105,7 +105,8 @@ class PassPlan:
         Of the whole joined trajectory.
     timings_s : dict
     skipped : tuple of (str, str)
-        Optional viewpoints left out, with why (no leg could reach them).
+        Optional viewpoints left out, with why (no leg could reach them, or
+        none could go on from them).
     """
 
     side: str
@@ -162,8 +163,9 @@ def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope 
         Return to the nostril and exit (``False``: end at the last viewpoint,
         as for a single command).
     optional : iterable of int
-        Indices of viewpoints that may be left out when no leg reaches them
-        (an examination's extra views); the plan lists them in ``skipped``.
+        Indices of viewpoints that may be left out when no leg reaches them,
+        or when the next viewpoint cannot be reached from them (an
+        examination's extra views); the plan lists them in ``skipped``.
 
     Raises
     ------
@@ -184,28 +186,34 @@ def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope 
     times: dict[str, float] = {}
     ent = entry_axis(anatomy, side, scope, d_min)
     traj = _straight(ent.outside, ent.inside, cfg.waypoint_spacing_mm, "entry", side, scope)
-    legs = []
-    current = ent.inside
     stops = list(zip(names, viewpoints)) + ([("nostril", ent.inside)] if withdraw else [])
     optional = set(optional)
-    skipped, kept = [], []
+    skipped, done = [], []  # done: (stop index, leg) in visiting order
     for i_stop, (name, vp) in enumerate(stops):
-        try:
-            leg = plan_to_pose(anatomy, side, current, vp, scope, cfg, label=f"to:{name}", check=False)
-        except UnsafePlanError:
-            raise
-        except EndoNavError as exc:  # say which objective failed
-            if i_stop in optional:
-                skipped.append((name, str(exc)))
-                continue
-            raise EndoNavError(f"cannot reach {name}: {exc}") from None
-        if i_stop < len(names):
-            kept.append(name)
-        legs.append(leg)
-        for k, v in leg.timings_s.items():
-            times[k] = times.get(k, 0.0) + v
+        while True:
+            current = stops[done[-1][0]][1] if done else ent.inside
+            try:
+                leg = plan_to_pose(anatomy, side, current, vp, scope, cfg, label=f"to:{name}", check=False)
+            except UnsafePlanError:
+                raise
+            except EndoNavError as exc:  # say which objective failed
+                if i_stop in optional:
+                    skipped.append((name, str(exc)))
+                    break
+                if done and done[-1][0] in optional:
+                    # An extra view from which the next objective cannot be reached is left out instead.
+                    j, _ = done.pop()
+                    skipped.append((stops[j][0], f"no leg from it reaches {name}: {exc}"))
+                    continue
+                raise EndoNavError(f"cannot reach {name}: {exc}") from None
+            for k, v in leg.timings_s.items():
+                times[k] = times.get(k, 0.0) + v
+            done.append((i_stop, leg))
+            break
+    legs = [leg for _, leg in done]
+    kept = [stops[i][0] for i, _ in done if i < len(names)]
+    for leg in legs:
         traj = traj.concat(leg.trajectory)
-        current = vp
     if withdraw:
         traj = traj.concat(_straight(ent.inside, ent.outside, cfg.waypoint_spacing_mm, "exit", side, scope))
     # The joined pass is checked again as a whole (junctions included).
