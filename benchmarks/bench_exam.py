@@ -42,6 +42,9 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
+NOTES_HEADING = "## Reading the tables"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--heads", default="demo,phantom:1,phantom:2,phantom:3")
@@ -116,7 +119,11 @@ def main(argv=None) -> int:
             + (f"{np.mean(preparation):.2f} s on average ({min(preparation):.2f}–{max(preparation):.2f} s), "
                "reported apart." if preparation else "not recorded in these runs."), "",
         ]
-        Path(args.write).write_text("\n".join(text))
+        out = Path(args.write)
+        # The hand-written reading of the tables (from its heading on) outlives a re-run: it is kept.
+        old = out.read_text() if out.exists() else ""
+        kept = old[old.index(NOTES_HEADING):] if NOTES_HEADING in old else ""
+        out.write_text("\n".join(text) + ("\n" + kept if kept else ""))
         Path(args.out, "results.json").write_text(json.dumps(results, indent=1))
         print(f"wrote {args.write}")
     return 0

@@ -187,3 +187,18 @@ def test_fingerprint_follows_the_labels_and_the_affine():
     d = S.two_cavity_anatomy(1.0)
     d.affine[0, 3] += 0.5  # the same voxels, moved
     assert d.fingerprint != a.fingerprint
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.tuples(*[st.floats(-1.0, 1.0, allow_nan=False) for _ in range(3)]).filter(
+    lambda v: np.linalg.norm(v) > 1e-3))
+def test_a_nostril_round_trips_through_json_bit_for_bit(v):
+    """A saved head must load exactly as generated: re-normalizing a unit normal can move its last digit."""
+    n = np.asarray(v) / np.linalg.norm(v)
+    outline = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]])
+    a = Nostril("left", np.array([1.5, -2.0, 3.25]), n, outline)
+    b = Nostril.from_json("left", a.to_json())
+    assert np.array_equal(a.normal, b.normal) and np.array_equal(a.center_mm, b.center_mm)
+    assert np.array_equal(a.outline_mm, b.outline_mm)
+    scaled = Nostril.from_json("left", {**a.to_json(), "normal": list(3.0 * n)})  # a user's normal: made unit
+    assert abs(np.linalg.norm(scaled.normal) - 1.0) < 1e-12

@@ -108,7 +108,9 @@ class Nostril:
         n = np.linalg.norm(normal)
         if n == 0 or len(outline) < 3:
             raise EndoNavError(f"{side} nostril needs a non-zero normal and an outline of at least 3 points")
-        return Nostril(side, center, normal / n, outline)
+        # A saved unit normal is kept bit for bit (dividing by its norm again can move the last digit, and
+        # a head must load exactly as it was generated); a user's non-unit normal is normalized.
+        return Nostril(side, center, normal if abs(n - 1.0) < 1e-12 else normal / n, outline)
 
     def plane_basis(self) -> tuple[np.ndarray, np.ndarray]:
         """Two unit vectors spanning the opening plane, shape (3,) each."""
