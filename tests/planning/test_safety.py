@@ -70,7 +70,7 @@ def _outer_shaft_min_sdf(anatomy, q, axis, length=20.0, step=0.05):
     s = np.arange(step, length + 1e-9, step)
     pts = q[None] - s[:, None] * axis[None]
     lo, hi = anatomy.bounds_mm()
-    return float(anatomy.sdf_at(pts[np.all((pts >= lo) & (pts <= hi), axis=1)]).min())  # beyond: away from the head
+    return float(anatomy.sdf_at(pts[np.all((pts >= lo + 1e-6) & (pts <= hi - 1e-6), axis=1)]).min())  # beyond: away from the head
 
 
 def test_outer_shaft_lying_on_the_face_is_flagged(tube, scope0):

@@ -36,7 +36,8 @@ def _outer_min_sdf(head, q, axis, length_mm=20.0, step_mm=0.1):
     """Dense SDF minimum along the first ``length_mm`` of shaft outside the nostril plane (inside the volume)."""
     pts = q[None] - np.arange(step_mm, length_mm + 1e-9, step_mm)[:, None] * axis[None]
     lo, hi = head.bounds_mm()
-    return float(head.sdf_at(pts[np.all((pts >= lo) & (pts <= hi), axis=1)]).min())
+    inside = np.all((pts >= lo + 1e-6) & (pts <= hi - 1e-6), axis=1)
+    return float(head.sdf_at(pts[inside]).min()) if inside.any() else np.inf
 
 
 @pytest.mark.parametrize("side", ["left", "right"])
@@ -172,3 +173,23 @@ def test_shafts_whose_outer_part_lies_on_the_face_are_not_proposed(head, side):
                 on_face += 1
                 assert tuple(np.round(q, 6)) not in proposed
     assert on_face > 0  # such shafts exist on this head: the check is doing work
+
+
+def test_outer_shaft_leaving_the_volume_is_judged_inside_it_only(head):
+    """An outer shaft that leaves the scan through its floor is judged on the part inside (on the boundary
+    itself the SDF reads "outside", which must not count as the face)."""
+    from endonav.viewpoint.orientations import face_clear
+
+    lo, hi = head.bounds_mm()
+    rng = np.random.default_rng(4)
+    p = np.column_stack([rng.uniform(lo[0], hi[0], 40000), rng.uniform(lo[1], hi[1], 40000),
+                         rng.uniform(lo[2] + 4.0, lo[2] + 15.0, 40000)])
+    p = p[head.sdf_at(p) > D_MIN + 3.0][:1500]  # clear air above the floor of the volume
+    tilt = rng.normal(scale=0.3, size=(len(p), 2))
+    down = np.column_stack([tilt, -np.ones(len(p))])
+    down /= np.linalg.norm(down, axis=1, keepdims=True)
+    axes = -down  # distal axes: the outer shaft runs along −axis, down through the floor
+    clear = np.array([_outer_min_sdf(head, q, a, length_mm=20.0, step_mm=0.05) >= D_MIN + 0.1
+                      for q, a in zip(p, axes)])
+    assert clear.sum() > 50
+    assert face_clear(head, "left", p[clear], axes[clear], D_MIN).all()
