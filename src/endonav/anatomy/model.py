@@ -366,10 +366,15 @@ class Anatomy:
         return g / np.where(n > 0, n, 1)
 
     def bounds_mm(self) -> np.ndarray:
-        """World bounding box of the volume, shape (2, 3)."""
+        """World bounding box of the volume, shape (2, 3): where ``sdf_at`` reads the volume.
+
+        It lies a hair (1e-6 mm) inside the outermost voxel centres: a point
+        computed to land on the boundary can round to just outside it, where
+        the SDF reads "outside" (−10 mm, as if tissue).
+        """
         corners = np.array(np.meshgrid(*[[0, n - 1] for n in self.labels.shape], indexing="ij")).reshape(3, -1).T
         w = self.voxel_to_world(corners)
-        return np.stack([w.min(0), w.max(0)])
+        return np.stack([w.min(0) + 1e-6, w.max(0) - 1e-6])
 
     def mirrored(self) -> "Anatomy":
         """The same head mirrored left to right (x → −x), sides swapped.

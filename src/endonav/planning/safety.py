@@ -163,7 +163,7 @@ def _face_clearance(anatomy, side: str, T: np.ndarray, X: np.ndarray, h: np.ndar
     s = np.arange(step_mm, length_mm + 1e-9, step_mm)
     pts = T[judged][:, None, :] - (start[:, None] + s[None, :])[..., None] * X[judged][:, None, :]
     lo, hi = anatomy.bounds_mm()
-    in_vol = np.all((pts >= lo + 1e-6) & (pts <= hi - 1e-6), axis=2)  # the SDF reads "outside" on the boundary
+    in_vol = np.all((pts >= lo) & (pts <= hi), axis=2)
     phi = np.full(in_vol.shape, np.inf)
     phi[in_vol] = anatomy.sdf_at(pts[in_vol])
     out[judged] = phi.min(axis=1)

@@ -130,7 +130,7 @@ class SafetyMonitor:
         self.q_lower, self.q_upper = np.asarray(q_lower, float), np.asarray(q_upper, float)
         self.velocity_limit = None if velocity_limit is None else np.asarray(velocity_limit, float)
         self.joint_names = list(joint_names) or [f"joint {i + 1}" for i in range(len(self.q_lower))]
-        self._bounds = anatomy.bounds_mm() + [[1e-6], [-1e-6]]  # a hair inside: on the boundary the SDF reads "outside"
+        self._bounds = anatomy.bounds_mm()
         self._check_face = limits.external_check_mm > 0 and anatomy.has("exterior", side)
         # The opening in its plane's 2-D coordinates, prepared once (same test as Nostril.contains).
         from matplotlib.path import Path as _Path

@@ -224,7 +224,7 @@ def face_clear(anatomy, side: str, crossing_mm: np.ndarray, shaft_axes: np.ndarr
     lo, hi = anatomy.bounds_mm()
     with np.errstate(divide="ignore", invalid="ignore"):  # slab exit of each ray from the volume
         t_hi = np.where(d > 1e-12, (hi - a) / d, np.where(d < -1e-12, (lo - a) / d, np.inf)).min(axis=1)
-    t = np.clip(t_hi - 1e-3, 0.0, length_mm)  # end a hair inside: on the boundary itself the SDF reads "outside"
+    t = np.clip(t_hi, 0.0, length_mm)
     return certified_min_sdf(anatomy, a, a + t[:, None] * d, clearance_mm)[1]
 
 
