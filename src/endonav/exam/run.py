@@ -284,7 +284,9 @@ class Examination:
         for name, info in STRUCTURES.items():  # surface samples of every target (viewpoints, extra views)
             key = structure_key(name, side if info.sided else None)
             if info.target and key in self.anatomy.wall.keys:
-                target_surface(self.anatomy, key, self.scene.structure(name, side).facing_vector, side=side)
+                facing = self.scene.structure(name, side).facing_vector
+                target_surface(self.anatomy, key, facing, side=side)
+                target_surface(self.anatomy, key, facing)
         if self.config.extra_views > 0:  # the lattice next-best views are chosen from
             candidate_poses(self.anatomy, side, self.scope, up=-self.scene.cavity(side).axis("RF"))
         return time.perf_counter() - t0
@@ -323,12 +325,12 @@ class Examination:
         """Next-best views that complete the inspection of a structure (see :mod:`endonav.exam.inspection`)."""
         if objective.kind != "structure" or self.config.extra_views <= 0:
             return []
+        from endonav.anatomy.ontology import structure_key
         from endonav.exam.inspection import extra_views
         from endonav.viewpoint.scoring import target_surface
 
         node = self.scene.structure(objective.structure, side)
-        # The surface the viewpoint targeted: of a shared structure, its face toward this side.
-        target = target_surface(self.anatomy, structure_key(objective.structure, side), node.facing_vector, side=side)
+        target = target_surface(self.anatomy, structure_key(objective.structure, side), node.facing_vector)
         up = -self.scene.cavity(side).axis("RF")
         return extra_views(self.anatomy, side, target, first, self.scope, self.caster, self.intrinsics,
                            n_extra=self.config.extra_views, min_gain=self.config.extra_view_min_gain, up=up)
