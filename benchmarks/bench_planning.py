@@ -36,10 +36,11 @@ import time
 
 import numpy as np
 
+from endonav.access.context import side_context
+from endonav.access.freespace import free_space
 from endonav.anatomy.ontology import structure_key
 from endonav.anatomy.phantom import generate_phantom
 from endonav.endoscope.scope import Endoscope
-from endonav.planning.freespace import free_space
 from endonav.planning.pass_plan import plan_pass
 from endonav.planning.planner import PlannerConfig
 from endonav.planning.targets import standin_goal
@@ -131,8 +132,8 @@ def ompl_query(valid, lo, hi, p0, p1, planner: str, budget_s: float, resolution_
 
 def rigid_fraction(anatomy, side, scope, d_min, pts) -> float:
     """Fraction of 1 mm waypoints along a tip path that some straight shaft through the nostril reaches."""
+    from endonav.access.shafts import shaft_proposals_batch
     from endonav.planning.smoothing import resample
-    from endonav.viewpoint.orientations import shaft_proposals_batch
 
     w = resample(pts, 1.0)
     props = shaft_proposals_batch(anatomy, side, w, scope, d_min, 128)
@@ -167,7 +168,7 @@ def main() -> None:
             goals = [standin_goal(anatomy, side, k, scope, d_min) for k in keys]
             walls, cpus, pp = [], [], None
             for _ in range(args.repeats):
-                fs.shaft_status[:] = 0
+                side_context(anatomy, side, scope, d_min, cfg.grid_step_mm).shaft_status[:] = 0
                 w0, c0 = time.perf_counter(), time.process_time()
                 pp = plan_pass(anatomy, side, goals, scope, cfg, names=keys)
                 walls.append(time.perf_counter() - w0)
@@ -192,7 +193,7 @@ def main() -> None:
     print(f"\nmean per pass: wall {mw:.3f} s, CPU {mc:.3f} s (target ≤ 1 s; paper 17 / 14 / 23 s)")
 
     # Orientation proposals alone: one batch for 100 waypoints along a pass (what the planner does per leg).
-    from endonav.viewpoint.orientations import shaft_proposals_batch
+    from endonav.access.shafts import shaft_proposals_batch
 
     wps = rows and np.concatenate([leg.waypoints_mm for leg in pp.legs])[:100]
     for n_max in (32, 64):

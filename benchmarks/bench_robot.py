@@ -55,7 +55,8 @@ def main() -> None:
 
     passes = {f"insertion {s}": (s, list(insertion_trajectory(head, s).poses)) for s in ("left", "right")}
     if args.planner:
-        from endonav.planning.pass_plan import entry_axis, plan_pass
+        from endonav.access.entry import entry_axis
+        from endonav.planning.pass_plan import plan_pass
         from endonav.planning.planner import PlannerConfig
 
         for s, goal in (("left", (-7.0, -70.0, 12.0)), ("right", (7.0, -70.0, 12.0))):

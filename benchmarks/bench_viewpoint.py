@@ -43,15 +43,21 @@ def _timed(fn):
 
 def exhaustive(head: str, structure: str, n_shafts: int = 64, optics_deg: float = 0.0) -> None:
     """Best visible fraction of ``structure`` from any feasible pose (both sides), printed."""
+    from endonav.access.clearance import shaft_clearance
+    from endonav.access.context import side_context
+    from endonav.access.freespace import free_space
     from endonav.anatomy.head import resolve_head
     from endonav.anatomy.ontology import structure_key
     from endonav.camera.rays import caster_for
     from endonav.endoscope.calibration import CameraIntrinsics
     from endonav.endoscope.scope import Endoscope
-    from endonav.planning.freespace import free_space
     from endonav.scene.graph import build_scene_graph
-    from endonav.viewpoint.scoring import score_candidates, target_surface, visible_fractions
-    from endonav.viewpoint.select import candidates_at, shaft_clearance
+    from endonav.viewpoint.scoring import (
+        score_candidates,
+        target_surface,
+        visible_fractions,
+    )
+    from endonav.viewpoint.select import candidates_at
 
     anatomy = resolve_head(head)
     scene = build_scene_graph(anatomy)
@@ -64,8 +70,8 @@ def exhaustive(head: str, structure: str, n_shafts: int = 64, optics_deg: float 
         target = target_surface(anatomy, structure_key(structure, side), scene.structure(structure, side).facing_vector)
         best, at, n_cand, n_cast = 0.0, None, 0, 0
         for i0 in range(0, fs.n_nodes, 2000):
-            c = candidates_at(anatomy, fs, np.arange(i0, min(i0 + 2000, fs.n_nodes)), scope, n_shafts,
-                              scene.cavity(side).direction("roof"))
+            c = candidates_at(side_context(anatomy, side, scope, d_min), np.arange(i0, min(i0 + 2000, fs.n_nodes)),
+                              n_shafts, scene.cavity(side).direction("roof"))
             if not len(c):
                 continue
             n_cand += len(c)
@@ -95,13 +101,18 @@ def main() -> None:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     if args.exhaustive:
         return exhaustive(args.head, args.exhaustive)
+    from endonav.access.freespace import free_space
     from endonav.anatomy.head import resolve_head
     from endonav.command.interpret import interpret
     from endonav.endoscope.calibration import CameraIntrinsics
     from endonav.endoscope.scope import Endoscope
-    from endonav.planning.freespace import free_space
     from endonav.scene.graph import build_scene_graph
-    from endonav.viewpoint.select import ViewpointConfig, pose_at, prepare_viewpoints, target_viewpoint
+    from endonav.viewpoint.select import (
+        ViewpointConfig,
+        pose_at,
+        prepare_viewpoints,
+        target_viewpoint,
+    )
 
     anatomy = resolve_head(args.head)
     (_, t_head, _) = _timed(lambda: (anatomy.sdf, anatomy.wall))

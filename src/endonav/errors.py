@@ -13,3 +13,7 @@ class EndoNavError(ValueError):
 
 class NotVisibleError(EndoNavError):
     """No feasible endoscope pose sees enough of the requested target (a property of the anatomy)."""
+
+
+class InternalCheckError(RuntimeError):
+    """An internal invariant failed (a bug, not a user mistake): the CLI keeps its traceback."""

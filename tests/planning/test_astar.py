@@ -4,7 +4,7 @@ from hypothesis import given, settings, strategies as st
 
 from endonav.errors import EndoNavError
 from endonav.planning.astar import astar_nodes, graph_distance, plan_tip_path
-from endonav.planning.freespace import free_space
+from endonav.access.freespace import free_space
 
 from .conftest import D_MIN
 

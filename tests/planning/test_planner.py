@@ -1,9 +1,10 @@
 import numpy as np
 import pytest
 
+from endonav.access.entry import entry_axis
 from endonav.endoscope.scope import Endoscope
 from endonav.errors import EndoNavError
-from endonav.planning.pass_plan import entry_axis, plan_pass
+from endonav.planning.pass_plan import plan_pass
 from endonav.planning.planner import plan_to_pose
 from endonav.planning.safety import UnsafePlanError
 from endonav.planning.targets import look_at_goal
@@ -113,7 +114,7 @@ def test_a_plan_failing_the_safety_check_is_never_returned(tube, scope0, goal, m
     import dataclasses
 
     import endonav.planning.planner as planner
-    from endonav.viewpoint.orientations import rotate_about
+    from endonav.endoscope.frames import rotate_about
 
     real = planner.shaft_proposals_batch
 

@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from endonav.planning.astar import astar_nodes
-from endonav.planning.freespace import free_space
+from endonav.access.freespace import free_space
 from endonav.planning.smoothing import polyline_length, refine_corners, resample, shortcut
 
 from .conftest import D_MIN

@@ -2,16 +2,21 @@
 
 import numpy as np
 import pytest
-from tests.conftest import phantom_head
 
+from endonav.access.context import side_context
+from endonav.access.freespace import free_space
 from endonav.camera.rays import caster_for
 from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.scope import Endoscope
 from endonav.evaluation.visibility import observe_samples
-from endonav.planning.freespace import free_space
 from endonav.scene.graph import build_scene_graph
-from endonav.viewpoint.scoring import score_candidates, target_surface, visible_fractions
+from endonav.viewpoint.scoring import (
+    score_candidates,
+    target_surface,
+    visible_fractions,
+)
 from endonav.viewpoint.select import candidates_at
+from tests.conftest import phantom_head
 
 K = CameraIntrinsics.default()
 
@@ -32,7 +37,8 @@ def setup():
 @pytest.mark.parametrize("optics", [0.0, 30.0])
 def test_candidate_frames_match_scope_poses(setup, optics):
     anatomy, scene, fs, near, _ = setup
-    c = candidates_at(anatomy, fs, near, Endoscope(optics_deg=optics), 16, scene.cavity("left").direction("roof"))
+    ctx = side_context(anatomy, "left", Endoscope(optics_deg=optics), fs.clearance_mm)
+    c = candidates_at(ctx, near, 16, scene.cavity("left").direction("roof"))
     assert len(c) > 0
     R = c.world_R_cameras
     for i in range(0, len(c), max(1, len(c) // 15)):
@@ -44,7 +50,8 @@ def test_candidate_frames_match_scope_poses(setup, optics):
 
 def test_batched_visibility_equals_observe_samples(setup):
     anatomy, scene, fs, near, target = setup
-    c = candidates_at(anatomy, fs, near, Endoscope(), 8, scene.cavity("left").direction("roof"))
+    c = candidates_at(side_context(anatomy, "left", Endoscope(), fs.clearance_mm), near, 8,
+                      scene.cavity("left").direction("roof"))
     caster = caster_for(anatomy)
     vis, framing = visible_fractions(caster, c.positions_mm, c.world_R_cameras, target, K)
     sc = score_candidates(c.positions_mm, c.world_R_cameras, target, K)
@@ -58,7 +65,8 @@ def test_batched_visibility_equals_observe_samples(setup):
 
 def test_align_term_is_forward_against_facing(setup):
     anatomy, scene, fs, near, target = setup
-    c = candidates_at(anatomy, fs, near, Endoscope(), 8, scene.cavity("left").direction("roof"))
+    c = candidates_at(side_context(anatomy, "left", Endoscope(), fs.clearance_mm), near, 8,
+                      scene.cavity("left").direction("roof"))
     sc = score_candidates(c.positions_mm, c.world_R_cameras, target, K)
     assert np.allclose(sc.s_align, c.forward @ -target.facing)
     assert np.allclose(sc.score, 0.5 * sc.s_align + 0.5 * sc.s_framing)

@@ -6,8 +6,6 @@ import functools
 
 import numpy as np
 import pytest
-from tests.conftest import phantom_head
-from tests.viewpoint.vp_checks import fresh_wall_caster, nostril_margin_mm, shaft_min_sdf, visible_fraction
 
 from endonav.anatomy.ontology import structure_key
 from endonav.command.interpret import interpret
@@ -16,8 +14,21 @@ from endonav.endoscope.scope import Endoscope
 from endonav.errors import EndoNavError, NotVisibleError
 from endonav.scene.graph import build_scene_graph
 from endonav.viewpoint.scoring import target_surface
-from endonav.viewpoint.select import (MOVE_MM, ViewpointConfig, candidates_at, pose_at, prepare_viewpoints,
-                                      target_viewpoint)
+from endonav.viewpoint.select import (
+    MOVE_MM,
+    ViewpointConfig,
+    candidates_at,
+    pose_at,
+    prepare_viewpoints,
+    target_viewpoint,
+)
+from tests.conftest import phantom_head
+from tests.viewpoint.vp_checks import (
+    fresh_wall_caster,
+    nostril_margin_mm,
+    shaft_min_sdf,
+    visible_fraction,
+)
 
 SIDED = ["nasal_cavity", "inferior_turbinate", "middle_turbinate", "inferior_meatus", "middle_meatus",
          "eustachian_tube", "choana"]
@@ -94,12 +105,13 @@ def test_viewpoint_json_round_trip():
 # ------------------------------------------------------------------ directions
 def _mid_cavity_pose(anatomy, scene, side):
     """A feasible pose with the tip at the free-space node nearest the cavity centre that a shaft reaches."""
-    from endonav.planning.freespace import free_space
+    from endonav.access.context import side_context
 
-    fs = free_space(anatomy, side, CONFIG.clearance_mm(SCOPE))
+    ctx = side_context(anatomy, side, SCOPE, CONFIG.clearance_mm(SCOPE))
+    fs = ctx.free_space
     order = np.argsort(np.linalg.norm(fs.nodes_mm - scene.cavity(side).center_mm, axis=1))
     for n in order[:400]:
-        if len(candidates_at(anatomy, fs, [n], SCOPE, CONFIG.n_proposals, scene.cavity(side).direction("roof"))):
+        if len(candidates_at(ctx, [n], CONFIG.n_proposals, scene.cavity(side).direction("roof"))):
             return pose_at(anatomy, scene, side, fs.nodes_mm[n], SCOPE, CONFIG)
     raise AssertionError("no reachable tip near the cavity centre")
 

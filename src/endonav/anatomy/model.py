@@ -187,6 +187,25 @@ class Anatomy:
         """Voxel size along i, j, k in mm, shape (3,)."""
         return np.linalg.norm(self.affine[:3, :3], axis=0)
 
+    def derived(self, key: tuple, build):
+        """A value computed from this anatomy, built once by ``build()`` and kept with it.
+
+        The caches of later stages (side contexts, target samples, the ray
+        caster) are held here, on the object they describe, so they live and
+        die with the anatomy (as trimesh keeps a mesh's caches on the mesh).
+
+        Parameters
+        ----------
+        key : tuple
+            What the value is (its kind first, then what it depends on).
+        build : callable
+            ``build() -> value``, called only the first time ``key`` is asked for.
+        """
+        held = self.__dict__.setdefault("_derived", {})
+        if key not in held:
+            held[key] = build()
+        return held[key]
+
     @cached_property
     def fingerprint(self) -> str:
         """Short hash of the label volume, affine and label table: the same anatomy gives the same string."""

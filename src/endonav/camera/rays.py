@@ -20,7 +20,6 @@ an anatomy, a wall, a mesh or a dict of meshes.
 
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -346,7 +345,9 @@ class RayCaster:
 
 
 # ---------------------------------------------------------------- scene cache
-_CACHE: dict[int, tuple[weakref.ref, RayCaster]] = {}
+#: Attribute under which a scene object holds its caster (on the object, as trimesh keeps a mesh's
+#: ray intersector on the mesh): it lives and dies with what it casts against.
+_HELD = "_endonav_ray_caster"
 
 
 def caster_for(scene) -> RayCaster:
@@ -359,10 +360,9 @@ def caster_for(scene) -> RayCaster:
     """
     if isinstance(scene, RayCaster):
         return scene
-    key = id(scene)
-    cached = _CACHE.get(key)
-    if cached is not None and cached[0]() is scene:
-        return cached[1]
+    held = getattr(scene, "__dict__", None)  # a plain dict of meshes has none: built each time
+    if held is not None and isinstance(held.get(_HELD), RayCaster):
+        return held[_HELD]
     if hasattr(scene, "wall") and hasattr(scene, "labels"):
         caster = RayCaster.from_anatomy(scene)
     elif hasattr(scene, "face_structure") and hasattr(scene, "mesh"):
@@ -373,8 +373,6 @@ def caster_for(scene) -> RayCaster:
         caster = RayCaster(scene)
     else:
         raise EndoNavError(f"cannot cast rays against a {type(scene).__name__}; expected an anatomy, wall or mesh")
-    try:
-        _CACHE[key] = (weakref.ref(scene, lambda _r, k=key: _CACHE.pop(k, None)), caster)
-    except TypeError:  # not weak-referenceable (dict): do not cache
-        pass
+    if held is not None:
+        held[_HELD] = caster  # written into __dict__: frozen dataclasses (the wall) hold it too
     return caster

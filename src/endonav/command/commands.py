@@ -1,4 +1,4 @@
-"""CLI commands of the command stage: ``endonav interpret`` (and ``endonav transcribe``, see the end)."""
+"""CLI commands of the command stage: ``endonav interpret`` and ``endonav transcribe``."""
 
 from __future__ import annotations
 
@@ -13,6 +13,15 @@ INTERPRET_HELP = (
     "the typical-location atlas (fast, no head needed); with --head it is checked against that head's scene "
     "graph. TEXT '-' reads one command per line from stdin (batch: one JSON object per line, "
     "{\"error\": ...} for a rejected line, exit 0)."
+)
+
+TRANSCRIBE_HELP = (
+    "Transcribe a spoken command from a WAV recording (offline, pocketsphinx's bundled US-English "
+    "model and a grammar generated from the ontology).\n\n"
+    "Prints the command text, or 'no command recognized' (exit code 1) when the recording holds "
+    "silence, noise or speech that is not a command. Any WAV works: stereo is mixed to mono and "
+    "other sample rates are resampled to 16 kHz. --interpret passes the text to the interpreter "
+    "(as 'endonav interpret')."
 )
 
 
@@ -92,7 +101,44 @@ def register(app: typer.Typer) -> None:
             r = o.region
             print(f"{i}. {o.describe()}  [region EN={r.EN} LS={r.LS} RF={r.RF}; source {o.source}]")
 
-    # --- speech commands (endonav transcribe) are registered below this line by endonav.command.speech ---
-    from endonav.command.speech import register_speech
+    @app.command("transcribe", help=TRANSCRIBE_HELP)
+    def transcribe_command(
+        wav: str = typer.Argument(..., help="the recording, e.g. command.wav"),
+        as_json: bool = typer.Option(False, "--json", help="print the transcript (and objectives) as JSON"),
+        interpret: bool = typer.Option(False, "--interpret", help="also interpret the transcript into objectives"),
+        side: str = typer.Option(None, "--side", help="session side for --interpret when the command names none"),
+        head: str = typer.Option(None, "--head", help="head for --interpret (default: the ontology atlas)"),
+    ) -> None:
+        from endonav.command.speech import transcribe
+        from endonav.errors import EndoNavError
 
-    register_speech(app)
+        check_side_option(side)
+        result = transcribe(wav)
+        out: dict = {"transcript": result.to_json()}
+        objectives = None
+        if result.recognized and interpret:
+            from endonav.command.interpret import interpret as run
+            from endonav.command.interpret import scene_view
+
+            try:
+                objectives = run(result.text, scene_view(_load_scene(head, None)), side)
+            except EndoNavError as exc:
+                if not as_json:
+                    print(result.text)
+                    raise
+                out["error"] = str(exc)
+                print(json.dumps(out, indent=2))
+                print(f"error: {exc}", file=sys.stderr)
+                raise typer.Exit(2) from None
+            out["objectives"] = [o.to_json() for o in objectives]
+        if as_json:
+            print(json.dumps(out if interpret else out["transcript"], indent=2))
+        elif not result.recognized:
+            print(result.reason)
+        else:
+            print(result.text)
+            for i, o in enumerate(objectives or (), 1):
+                r = o.region
+                print(f"{i}. {o.describe()}  [region EN={r.EN} LS={r.LS} RF={r.RF}]")
+        if not result.recognized:
+            raise typer.Exit(1)

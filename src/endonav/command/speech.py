@@ -39,7 +39,6 @@ rates are resampled to 16 kHz with :func:`scipy.signal.resample_poly`
 from __future__ import annotations
 
 import math
-import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -356,69 +355,7 @@ def transcribe(wav_path: str | Path) -> Transcript:
     return transcribe_samples(load_wav(wav_path))
 
 
-transcribe_wav = transcribe  # the CLI's own command function is also called ``transcribe``
-
 
 def real_time_factor(transcript: Transcript) -> float:
     """Decoding time divided by audio duration (below 1 is faster than real time)."""
     return transcript.decode_s / transcript.duration_s if transcript.duration_s > 0 else math.inf
-
-
-# ----------------------------------------------------------------------------- CLI
-
-TRANSCRIBE_HELP = (
-    "Transcribe a spoken command from a WAV recording (offline, pocketsphinx's bundled US-English "
-    "model and a grammar generated from the ontology).\n\n"
-    "Prints the command text, or 'no command recognized' (exit code 1) when the recording holds "
-    "silence, noise or speech that is not a command. Any WAV works: stereo is mixed to mono and "
-    "other sample rates are resampled to 16 kHz. --interpret passes the text to the interpreter "
-    "(as 'endonav interpret')."
-)
-
-
-def register_speech(app) -> None:
-    """Add ``endonav transcribe`` to the CLI (called from :func:`endonav.command.commands.register`)."""
-    import json
-
-    import typer
-
-    @app.command(help=TRANSCRIBE_HELP)
-    def transcribe(
-        wav: str = typer.Argument(..., help="the recording, e.g. command.wav"),
-        as_json: bool = typer.Option(False, "--json", help="print the transcript (and objectives) as JSON"),
-        interpret: bool = typer.Option(False, "--interpret", help="also interpret the transcript into objectives"),
-        side: str = typer.Option(None, "--side", help="session side for --interpret when the command names none"),
-        head: str = typer.Option(None, "--head", help="head for --interpret (default: the ontology atlas)"),
-    ) -> None:
-        from endonav.command.commands import _load_scene, check_side_option
-
-        check_side_option(side)
-        result = transcribe_wav(wav)
-        out: dict = {"transcript": result.to_json()}
-        objectives = None
-        if result.recognized and interpret:
-            from endonav.command.interpret import interpret as run
-            from endonav.command.interpret import scene_view
-
-            try:
-                objectives = run(result.text, scene_view(_load_scene(head, None)), side)
-            except EndoNavError as exc:
-                if not as_json:
-                    print(result.text)
-                    raise
-                out["error"] = str(exc)
-                print(json.dumps(out, indent=2))
-                print(f"error: {exc}", file=sys.stderr)
-                raise typer.Exit(2) from None
-            out["objectives"] = [o.to_json() for o in objectives]
-        if as_json:
-            print(json.dumps(out if interpret else out["transcript"], indent=2))
-        elif not result.recognized:
-            print(result.reason)
-        else:
-            print(result.text)
-            for i, o in enumerate(objectives or (), 1):
-                r = o.region
-                print(f"{i}. {o.describe()}  [region EN={r.EN} LS={r.LS} RF={r.RF}]")
-        if not result.recognized:
-            raise typer.Exit(1)

@@ -20,11 +20,47 @@ a cone of half-angle 30° around the shaft.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from endonav.endoscope.frames import optics_forward, optics_up, rotate_about
 from endonav.errors import EndoNavError
+
+
+#: Optics angles (degrees) the examination, planner, viewpoint and camera all support.
+SUPPORTED_OPTICS_DEG: tuple[float, ...] = (0.0, 30.0)
+
+
+def check_optics_deg(optics_deg, option: str = "--scope") -> float:
+    """The optics angle a command was given, checked once for every command.
+
+    Parameters
+    ----------
+    optics_deg : float or int or str
+        The value the user gave.
+    option : str
+        The option that carried it, for the message (``"--scope"``, ``"--optics"``).
+
+    Returns
+    -------
+    float
+        The angle in degrees, one of :data:`SUPPORTED_OPTICS_DEG`.
+
+    Raises
+    ------
+    EndoNavError
+        The value is not a number or not a supported angle.
+    """
+    expected = " or ".join(f"{a:g}" for a in SUPPORTED_OPTICS_DEG)
+    try:
+        value = float(optics_deg)
+    except (TypeError, ValueError):
+        raise EndoNavError(f"{option} {optics_deg!r}: expected {expected} (degrees)") from None
+    if value not in SUPPORTED_OPTICS_DEG:
+        raise EndoNavError(f"{option} {value:g}: expected {expected} (degrees)")
+    return value
 
 
 @dataclass(frozen=True)
@@ -166,22 +202,19 @@ class ScopePose:
         shaft axis (right-hand rule), so a 30° scope's view direction moves
         by the same angle around its cone.
         """
-        a = np.deg2rad(roll_deg)
-        z, u = self.shaft_axis, self.roll_up
-        return ScopePose(self.position_mm.copy(), z.copy(), np.cos(a) * u + np.sin(a) * np.cross(z, u),
+        z = self.shaft_axis
+        return ScopePose(self.position_mm.copy(), z.copy(), rotate_about(self.roll_up, z, math.radians(roll_deg)),
                          self.optics_deg)
 
     @property
     def forward(self) -> np.ndarray:
         """Optical forward direction, shape (3,)."""
-        a = np.deg2rad(self.optics_deg)
-        return np.cos(a) * self.shaft_axis + np.sin(a) * self.roll_up
+        return optics_forward(self.shaft_axis, self.roll_up, self.optics_deg)
 
     @property
     def up(self) -> np.ndarray:
         """Image-up direction, perpendicular to forward, shape (3,)."""
-        a = np.deg2rad(self.optics_deg)
-        return -np.sin(a) * self.shaft_axis + np.cos(a) * self.roll_up
+        return optics_up(self.shaft_axis, self.roll_up, self.optics_deg)
 
     @property
     def world_T_tip(self) -> np.ndarray:
@@ -235,9 +268,9 @@ def world_T_cameras(poses) -> np.ndarray:
         return T
     shaft = np.stack([p.shaft_axis for p in poses])
     roll = np.stack([p.roll_up for p in poses])
-    a = np.deg2rad(np.array([p.optics_deg for p in poses]))[:, None]
-    z = np.cos(a) * shaft + np.sin(a) * roll
-    y = -(-np.sin(a) * shaft + np.cos(a) * roll)
+    optics = np.array([p.optics_deg for p in poses])
+    z = optics_forward(shaft, roll, optics)
+    y = -optics_up(shaft, roll, optics)
     T[:, :3, 0] = np.cross(y, z)
     T[:, :3, 1] = y
     T[:, :3, 2] = z

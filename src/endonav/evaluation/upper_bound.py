@@ -11,44 +11,38 @@ examination missed it" from "no rigid scope through this nostril can see it".
 
 from __future__ import annotations
 
-import weakref
 
 import numpy as np
 
 from endonav.camera.rays import caster_for
 from endonav.evaluation.coverage import CoverageMap
 
-_LATTICES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-"""Per anatomy: {lattice key: (positions (M, 3), shafts per position)} and {("poses", lattice key, optics,
-thinning, up): {position index: poses}}."""
-
-
 def _shaft_lattice(anatomy, side: str, scope, step_mm: float, n_proposals: int, d_min: float,
                    inside_nose_mm: float | None):
-    """Cache key, lattice tip positions of the reachable free space and their shaft proposals (cached per anatomy).
+    """Cache key, lattice tip positions of the reachable free space and their shaft proposals (held by the anatomy).
 
     The shafts through the nostril at a tip do not depend on the caller, so
     the lattice is built once per head, side and setting and then filtered.
     """
-    from endonav.planning.freespace import free_space
-    from endonav.viewpoint.orientations import shaft_proposals_batch
+    from endonav.access.freespace import free_space
+    from endonav.access.shafts import shaft_proposals_batch
 
-    key = (side, scope.radius_mm, scope.working_length_mm, round(d_min, 6), float(step_mm), int(n_proposals),
-           inside_nose_mm)
-    per = _LATTICES.setdefault(anatomy, {})
-    if key not in per:  # the key is also how the poses made from these shafts are found again
+    key = ("shaft_lattice", side, scope.radius_mm, scope.working_length_mm, round(d_min, 6), float(step_mm),
+           int(n_proposals), inside_nose_mm)
+
+    def build():
         nodes = free_space(anatomy, side, d_min).nodes_mm
         if inside_nose_mm is not None:
             nostril = anatomy.nostrils[side]
             nodes = nodes[(nodes - nostril.center_mm) @ nostril.normal < -inside_nose_mm]
-        if len(nodes):
-            _, first = np.unique(np.floor(nodes / step_mm).astype(np.int64), axis=0, return_index=True)
-            positions = nodes[np.sort(first)]
-            props = shaft_proposals_batch(anatomy, side, positions, scope, d_min, n_proposals)
-        else:
-            positions, props = np.zeros((0, 3)), []
-        per[key] = (positions, props)
-    return key, *per[key]
+        if not len(nodes):
+            return np.zeros((0, 3)), []
+        _, first = np.unique(np.floor(nodes / step_mm).astype(np.int64), axis=0, return_index=True)
+        positions = nodes[np.sort(first)]
+        return positions, shaft_proposals_batch(anatomy, side, positions, scope, d_min, n_proposals)
+
+    # held by the anatomy; the key is also how the poses made from these shafts are found again
+    return key, *anatomy.derived(key, build)
 
 
 def feasible_poses(anatomy, side: str, scope, step_mm: float = 3.0, n_proposals: int = 12, margin_mm: float = 0.5,
@@ -77,7 +71,7 @@ def feasible_poses(anatomy, side: str, scope, step_mm: float = 3.0, n_proposals:
     -------
     list of ScopePose
     """
-    from endonav.viewpoint.orientations import poses_from_shafts
+    from endonav.access.shafts import poses_from_shafts
 
     d_min = scope.radius_mm + margin_mm
     key, positions, shafts = _shaft_lattice(anatomy, side, scope, step_mm, n_proposals, d_min, inside_nose_mm)
@@ -88,8 +82,8 @@ def feasible_poses(anatomy, side: str, scope, step_mm: float = 3.0, n_proposals:
         pick = pick[np.linspace(0, len(pick) - 1, max_positions).round().astype(int)]
     kw = {} if up is None else {"up": up}
     # The poses of a lattice tip depend only on its shafts, the optics and the roll convention: made once.
-    made = _LATTICES[anatomy].setdefault(("poses", key, scope.optics_deg, max_per_position,
-                                          None if up is None else tuple(np.round(up, 9))), {})
+    made = anatomy.derived(("lattice_poses", key, scope.optics_deg, max_per_position,
+                            None if up is None else tuple(np.round(up, 9))), dict)
     poses = []
     for i in pick:
         if i not in made:

@@ -15,7 +15,7 @@ import numpy as np
 from scipy.sparse import csgraph
 
 from endonav.errors import EndoNavError
-from endonav.planning.freespace import FreeSpace, project_to_graph
+from endonav.access.freespace import FreeSpace, project_to_graph
 
 
 @dataclass(frozen=True)

@@ -14,70 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from endonav.access.entry import EntryAxis, entry_axis
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
-from endonav.planning.freespace import segment_clearance
 from endonav.planning.planner import Plan, PlannerConfig, plan_to_pose
 from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
 from endonav.planning.smoothing import resample
 from endonav.planning.trajectory import PoseTrajectory
-from endonav.viewpoint.orientations import ROOF_UP, roll_for
-
-
-@dataclass(frozen=True)
-class EntryAxis:
-    """The straight entry/exit stretch on the nostril axis.
-
-    Attributes
-    ----------
-    outside : ScopePose
-        Tip in the exterior slab, shaft along the inward nostril axis.
-    inside : ScopePose
-        Tip just past the opening, same shaft.
-    """
-
-    outside: ScopePose
-    inside: ScopePose
-
-    def to_json(self) -> dict:
-        return {"outside": self.outside.to_json(), "inside": self.inside.to_json()}
-
-
-def entry_axis(anatomy, side: str, scope: Endoscope, clearance_mm: float, outside_mm: float = 10.0,
-               inside_mm: float = 3.0, up=ROOF_UP) -> EntryAxis:
-    """Entry start (outside the nostril) and entry end (inside it) on the nostril axis.
-
-    Each distance is reduced (in 0.5 mm steps, to at least 0.5 mm) until the
-    axis segment from it to the opening centre keeps ``φ ≥ clearance_mm``.
-
-    Raises
-    ------
-    EndoNavError
-        When the scope cannot pass the nostril on its axis.
-    """
-    if side not in anatomy.nostrils:
-        raise EndoNavError(f"this anatomy has no {side} nostril; it has: {', '.join(anatomy.nostrils) or 'none'}")
-    nos = anatomy.nostrils[side]
-    c, n = np.asarray(nos.center_mm, dtype=float), np.asarray(nos.normal, dtype=float)
-    step = 0.25 * float(anatomy.spacing_mm.min())
-
-    def longest(direction, dist):
-        d = dist
-        while d >= 0.5:
-            # Every ¼ voxel, and at least the midpoint.
-            if segment_clearance(anatomy, c[None], (c + direction * d)[None], min(step, 0.5 * d))[0] >= clearance_mm:
-                return d
-            d -= 0.5
-        raise EndoNavError(
-            f"the scope (clearance {clearance_mm:.2f} mm) cannot pass the {side} nostril along its axis; "
-            "expected a thinner scope or a smaller margin")
-
-    d_out = longest(n, outside_mm)
-    d_in = longest(-n, inside_mm)
-    axis = -n
-    roll = roll_for(axis, None, np.asarray(up, dtype=float))
-    mk = lambda p: ScopePose(p, axis.copy(), roll.copy(), scope.optics_deg)  # noqa: E731
-    return EntryAxis(mk(c + d_out * n), mk(c - d_in * n))
 
 
 def _straight(a: ScopePose, b: ScopePose, spacing_mm: float, label: str, side: str, scope) -> PoseTrajectory:

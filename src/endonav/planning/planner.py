@@ -11,7 +11,7 @@ Stages (each timed; see :class:`Plan`):
 3. smoothing — shortcuts under the same clearance, never longer;
 4. resampling and proposals — waypoints every ``waypoint_spacing_mm`` and
    the nostril-pivot shaft orientations at each
-   (:mod:`endonav.viewpoint.orientations`, one batch); a shortcut that
+   (:mod:`endonav.access.shafts`, one batch); a shortcut that
    crosses a region no straight shaft reaches is split at an A* vertex;
 5. DP — global orientation selection against a slerped baseline of view
    directions, first pose = start, last pose = goal. Transitions whose
@@ -30,17 +30,23 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from endonav.access.clearance import certified_min_sdf, face_clear
+from endonav.access.context import SideContext, side_context
+from endonav.access.freespace import segment_clearance
+from endonav.access.shafts import shaft_proposals_batch
+from endonav.endoscope.frames import ROOF_UP, optics_forward, roll_candidates, rotate_about
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 from endonav.planning.astar import plan_tip_path
-from endonav.planning.freespace import free_space, segment_clearance
-from endonav.planning.orientation_dp import (NoOrientationSequence, OrientationChoice, baseline_directions,
-                                             select_orientations)
+from endonav.planning.orientation_dp import (
+    NoOrientationSequence,
+    OrientationChoice,
+    baseline_directions,
+    select_orientations,
+)
 from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
 from endonav.planning.smoothing import polyline_length, resample, shortcut_indices
 from endonav.planning.trajectory import PoseTrajectory
-from endonav.viewpoint.orientations import (ROOF_UP, certified_min_sdf, face_clear, roll_candidates,
-                                            rotate_about, shaft_proposals_batch)
 
 
 @dataclass(frozen=True)
@@ -279,23 +285,20 @@ def _bad_transitions(anatomy, side: str, wps: np.ndarray, cand_axes: list, indic
     return sorted(set(owner[~ok].tolist()))
 
 
-def _shaft_reachable_path(anatomy, fs, side: str, scope: Endoscope, cfg: "PlannerConfig", p0: np.ndarray,
-                          p1: np.ndarray, probe_radius_mm: float = 2.0, max_replans: int = 60):
+def _shaft_reachable_path(ctx: SideContext, n_proposals: int, p0: np.ndarray, p1: np.ndarray,
+                          probe_radius_mm: float = 2.0, max_replans: int = 60):
     """A* path whose nodes a straight shaft through the nostril can reach (lazy, cached per node).
 
     Nodes on the path are tested with the orientation proposals (results kept
-    in ``fs.shaft_status``); a path through an unreachable node blocks it and
+    in ``ctx.shaft_status``); a path through an unreachable node blocks it and
     the untested nodes within ``probe_radius_mm`` of it are tested too, then
     A* runs again.
     """
-    status = fs.shaft_status
-    d_min = fs.clearance_mm
+    anatomy, side, fs = ctx.anatomy, ctx.side, ctx.free_space
+    status = ctx.shaft_status
 
     def probe(nodes: np.ndarray) -> None:
-        unk = nodes[status[nodes] == 0]
-        if len(unk):
-            props = shaft_proposals_batch(anatomy, side, fs.nodes_mm[unk], scope, d_min, cfg.n_proposals)
-            status[unk] = np.where([len(p) > 0 for p in props], 1, -1)
+        ctx.probe_nodes(nodes, n_proposals)
 
     for _ in range(max_replans):
         path = plan_tip_path(anatomy, fs, p0, p1, blocked=status < 0)
@@ -343,11 +346,12 @@ def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: E
     t_all = time.perf_counter()
 
     t = time.perf_counter()
-    fs = free_space(anatomy, side, d_min, cfg.grid_step_mm)
+    ctx = side_context(anatomy, side, scope, d_min, cfg.grid_step_mm)
+    fs = ctx.free_space
     times["freespace"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    path = _shaft_reachable_path(anatomy, fs, side, scope, cfg, start.position_mm, goal.position_mm)
+    path = _shaft_reachable_path(ctx, cfg.n_proposals, start.position_mm, goal.position_mm)
     times["astar"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -403,7 +407,6 @@ def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: E
     times["proposals"] = time.perf_counter() - t - t_resample
     t = time.perf_counter()
     n_rolls = 1 if scope.optics_deg == 0 else cfg.n_rolls
-    a = math.radians(scope.optics_deg)
 
     def candidate_sets(props_list):
         """Candidate (shaft, roll, view) arrays per waypoint; start and goal are fixed."""
@@ -414,7 +417,7 @@ def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: E
             rolls.append(r)
         axes.append(goal.shaft_axis[None])
         rolls.append(goal.roll_up[None])
-        views = [math.cos(a) * z + math.sin(a) * r for z, r in zip(axes, rolls)]
+        views = [optics_forward(z, r, scope.optics_deg) for z, r in zip(axes, rolls)]
         views[0], views[-1] = start.forward[None], goal.forward[None]
         return axes, rolls, views
 

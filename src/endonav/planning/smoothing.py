@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from endonav.planning.freespace import segment_clearance
+from endonav.access.freespace import segment_clearance
 
 
 def polyline_length(points_mm: np.ndarray) -> float:

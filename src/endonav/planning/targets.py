@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from endonav.access.shafts import orientation_proposals
+from endonav.endoscope.frames import ROOF_UP
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
-from endonav.viewpoint.orientations import ROOF_UP, orientation_proposals
 
 
 def wall_centroid(anatomy, side: str, key: str) -> np.ndarray:
@@ -92,8 +93,8 @@ def standin_goal(anatomy, side: str, key: str, scope: Endoscope, clearance_mm: f
     """
     from scipy.spatial import cKDTree
 
-    from endonav.planning.freespace import free_space
-    from endonav.viewpoint.orientations import poses_from_shafts, shaft_proposals_batch
+    from endonav.access.freespace import free_space
+    from endonav.access.shafts import poses_from_shafts, shaft_proposals_batch
 
     c = wall_centroid(anatomy, side, key)
     try:

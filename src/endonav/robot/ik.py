@@ -193,17 +193,15 @@ def joint_margin(setup: RobotSetup, q: np.ndarray) -> float:
     return float(np.min(np.minimum(q - setup.q_lower, setup.q_upper - q) / rng))
 
 
-_REACH_CACHE: dict = {}
-
-
 def flange_reach_m(setup: RobotSetup, samples: int = 3000) -> tuple[np.ndarray, float]:
     """Shoulder point (base frame, m) and the largest flange distance from it over random configurations.
 
     The shoulder is the origin of the second joint (on the first joint's axis
     for the usual arms); a flange farther than the reach cannot be placed.
     """
-    key = (setup.urdf, setup.flange_frame, setup.model.nq, samples)  # same URDF + flange: same kinematics
-    if key not in _REACH_CACHE:
+    key = ("flange_reach", samples)
+    cache = setup.kinematic_cache  # shared by every placement of this arm: the same kinematics
+    if key not in cache:
         model, data = setup.model, setup.model.createData()
         fid = model.getFrameId(setup.flange_frame)
         rng = np.random.default_rng(0)
@@ -213,8 +211,8 @@ def flange_reach_m(setup: RobotSetup, samples: int = 3000) -> tuple[np.ndarray, 
         for q in setup.q_lower + rng.random((samples, model.nq)) * (setup.q_upper - setup.q_lower):
             pin.framesForwardKinematics(model, data, q)
             reach = max(reach, float(np.linalg.norm(data.oMf[fid].translation - shoulder)))
-        _REACH_CACHE[key] = (shoulder, reach)
-    return _REACH_CACHE[key]
+        cache[key] = (shoulder, reach)
+    return cache[key]
 
 
 def solve_ik_cold(setup: RobotSetup, target_m: pin.SE3, options: IKOptions = IKOptions(),

@@ -90,6 +90,8 @@ class RobotSetup:
         Where the model came from.
     endoscope : Endoscope
         The scope that is mounted.
+    kinematic_cache : dict
+        Values computed from the kinematic model alone (see :func:`~endonav.robot.ik.flange_reach_m`).
     """
 
     model: pin.Model
@@ -100,6 +102,9 @@ class RobotSetup:
     q_home: np.ndarray
     urdf: str
     endoscope: Endoscope = field(default_factory=Endoscope)
+    # Values that depend only on the kinematic model (the flange reach): shared by the copies
+    # ``with_base`` makes, since they share the model, and gone with them.
+    kinematic_cache: dict = field(default_factory=dict, repr=False)
 
     # ------------------------------------------------------------- properties
     @property

@@ -17,12 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from endonav.endoscope.frames import rotate_about
 from endonav.endoscope.scope import ScopePose
 from endonav.errors import EndoNavError
-from endonav.robot.ik import (IKOptions, flange_reach_m, joint_margin, solve_ik, solve_ik_cold, substeps,
-                              tip_T_flange_m)
+from endonav.robot.ik import IKOptions, flange_reach_m, joint_margin, solve_ik, solve_ik_cold, substeps, tip_T_flange_m
 from endonav.robot.model import RobotSetup, world_pose_to_base_m
-from endonav.viewpoint.orientations import rotate_about
 
 #: Smallest joint-limit margin (fraction of each joint's range) a good placement keeps.
 DEFAULT_MIN_MARGIN = 0.05

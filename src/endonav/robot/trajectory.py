@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from endonav.anatomy.model import plane_basis
+from endonav.endoscope.frames import rotate_about
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 from endonav.jsonfile import read_json
 from endonav.planning.trajectory import PoseTrajectory
-from endonav.viewpoint.orientations import rotate_about
 
 
 def load_plan(source, name: str = "") -> list[tuple[str, PoseTrajectory]]:

@@ -3,7 +3,7 @@
 Paper, "Target Viewpoint Optimization" and "Nostril-Constrained Orientation Generation".
 
 * :mod:`endonav.viewpoint.region` — the tip search region ``B`` (objective buckets × cavity semi-axes);
-* :mod:`endonav.viewpoint.orientations` — nostril-pivot shaft proposals at a tip position (planning stage's);
+* :mod:`endonav.access.shafts` — nostril-pivot shaft proposals at a tip position (planning stage's);
 * :mod:`endonav.viewpoint.scoring` — target surface samples, ``S = ½ S_align + ½ S_framing``, batched
   occlusion-aware visibility;
 * :mod:`endonav.viewpoint.select` — :func:`~endonav.viewpoint.select.target_viewpoint` (structure and

@@ -13,7 +13,6 @@ and not hidden behind other anatomy (a ray cast to each sample).
 
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,9 +46,6 @@ class TargetSurface:
         return TargetSurface(self.key, self.points_mm[::step], self.normals[::step], self.facing)
 
 
-_SURFACES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
 def target_surface(anatomy, key: str, facing: np.ndarray, n_samples: int = 400, seed: int = 0,
                    side: str | None = None) -> TargetSurface:
     """Even samples of a structure's wall surface (about ``n_samples`` of them), cached per anatomy.
@@ -60,16 +56,18 @@ def target_surface(anatomy, key: str, facing: np.ndarray, n_samples: int = 400, 
     when the air 1 mm off the surface along its normal is in
     ``anatomy.air_mask(side)``. Sided structures are unaffected.
     """
-    from endonav.errors import EndoNavError
-
     shared = not key.endswith(("_left", "_right"))
     if not shared:
         side = None  # a sided structure's samples are the same whichever side asks: one cache entry
-    cache_key = (key, int(n_samples), int(seed), side)
-    per = _SURFACES.setdefault(anatomy, {})
-    if cache_key in per:
-        pts, nrm = per[cache_key]
-        return TargetSurface(key, pts, nrm, np.asarray(facing, float))
+    pts, nrm = anatomy.derived(("target_surface", key, int(n_samples), int(seed), side),
+                               lambda: _surface_samples(anatomy, key, n_samples, seed, side))
+    return TargetSurface(key, pts, nrm, np.asarray(facing, float))
+
+
+def _surface_samples(anatomy, key: str, n_samples: int, seed: int, side: str | None):
+    """Points (S, 3) and normals (S, 3) of :func:`target_surface` (uncached)."""
+    from endonav.errors import EndoNavError
+
     wall = anatomy.wall
     faces = wall.faces_of(key)
     if not len(faces):
@@ -78,12 +76,11 @@ def target_surface(anatomy, key: str, facing: np.ndarray, n_samples: int = 400, 
     spacing = max(float(np.sqrt(sub.area / n_samples)), 0.3)
     pts, f = sample_mesh_even(sub, spacing, seed=seed)
     nrm = np.asarray(sub.face_normals)[f]
-    if side is not None and shared:
+    if side is not None:
         mine = anatomy.faces_airway(pts, nrm, side)
         if mine.any():
             pts, nrm = pts[mine], nrm[mine]
-    per[cache_key] = (pts, nrm)
-    return TargetSurface(key, pts, per[cache_key][1], np.asarray(facing, float))
+    return pts, nrm
 
 
 @dataclass(frozen=True)

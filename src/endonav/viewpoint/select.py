@@ -9,7 +9,7 @@ Structure objectives (paper, "Target Viewpoint Optimization"):
    (inside the airway, reachable from that nostril, SDF ≥ scope radius +
    margin) that lie in ``B``, thinned to one per ``position_step_mm`` cube;
 3. nostril-pivot orientation proposals at each position
-   (:mod:`endonav.viewpoint.orientations`: only shafts that pass the nostril
+   (:mod:`endonav.access.shafts`: only shafts that pass the nostril
    opening and keep clearance along their whole length), cached per
    free-space node so that later commands on the same head reuse them;
 4. every candidate is scored ``S = ½ S_align + ½ S_framing`` without
@@ -38,18 +38,20 @@ from __future__ import annotations
 
 import math
 import time
-import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from endonav.access.clearance import certify_pose, shaft_clearance
+from endonav.access.context import SideContext, side_context
+from endonav.access.entry import entry_axis
+from endonav.access.freespace import project_to_graph
 from endonav.anatomy.ontology import structure_key
 from endonav.camera.rays import caster_for
 from endonav.endoscope.calibration import CameraIntrinsics
+from endonav.endoscope.frames import optics_forward, optics_up, roll_candidates
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError, NotVisibleError
-from endonav.planning.freespace import free_space
-from endonav.viewpoint.orientations import certified_min_sdf, face_clear, roll_candidates, shaft_proposals_batch
 from endonav.viewpoint.region import SearchRegion, search_region
 from endonav.viewpoint.scoring import score_candidates, target_surface, visible_fractions
 
@@ -211,14 +213,12 @@ class Candidates:
     @property
     def forward(self) -> np.ndarray:
         """Optical forward directions, shape (K, 3) (as :attr:`ScopePose.forward`)."""
-        a = math.radians(self.optics_deg)
-        return math.cos(a) * self.shaft_axes + math.sin(a) * self.roll_up
+        return optics_forward(self.shaft_axes, self.roll_up, self.optics_deg)
 
     @property
     def up(self) -> np.ndarray:
         """Image-up directions, shape (K, 3) (as :attr:`ScopePose.up`)."""
-        a = math.radians(self.optics_deg)
-        return -math.sin(a) * self.shaft_axes + math.cos(a) * self.roll_up
+        return optics_up(self.shaft_axes, self.roll_up, self.optics_deg)
 
     @property
     def world_R_cameras(self) -> np.ndarray:
@@ -236,46 +236,28 @@ class Candidates:
                          self.optics_deg)
 
 
-_SHAFTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
-def node_shafts(anatomy, fs, nodes: np.ndarray, scope: Endoscope, n_proposals: int) -> list[np.ndarray]:
-    """Feasible shaft axes at free-space nodes, computed once per node (cached on the anatomy).
-
-    Parameters
-    ----------
-    fs : FreeSpace
-        Its side and clearance ``d_min`` are those of the shafts.
-    nodes : ndarray of int, shape (M,)
-
-    Returns
-    -------
-    list of ndarray, each shape (K_i, 3)
-    """
-    key = (fs.side, round(fs.clearance_mm, 6), round(scope.radius_mm, 6), int(n_proposals))
-    per = _SHAFTS.setdefault(anatomy, {}).setdefault(key, {})
-    nodes = [int(n) for n in nodes]
-    todo = sorted({n for n in nodes if n not in per})
-    if todo:
-        props = shaft_proposals_batch(anatomy, fs.side, fs.nodes_mm[todo], scope, fs.clearance_mm, n_proposals)
-        for n, pr in zip(todo, props):
-            per[n] = pr.shaft_axes
-            if len(pr):  # share what is known with the planner's lazy reachability
-                fs.shaft_status[n] = 1
-    return [per[n] for n in nodes]
-
-
-def candidates_at(anatomy, fs, nodes: np.ndarray, scope: Endoscope, n_proposals: int, up: np.ndarray,
+def candidates_at(ctx: SideContext, nodes: np.ndarray, n_proposals: int, up: np.ndarray,
                   prev_roll_up: np.ndarray | None = None) -> Candidates:
     """All orientation candidates at the given free-space nodes (rolls enumerated for angled optics).
 
     Tips on the outer side of the nostril plane are left out: a viewpoint is
     a pose inside the nose, with the shaft passing the nostril opening.
+
+    Parameters
+    ----------
+    ctx : SideContext
+        Side, scope and clearance; its free space numbers the nodes, and it keeps the shafts found.
+    nodes : ndarray of int, shape (M,)
+    n_proposals : int
+        Nostril opening points tested per node.
+    up : ndarray, shape (3,)
+        The anatomy's up for the image-up roll convention.
     """
+    fs, scope = ctx.free_space, ctx.scope
     nodes = np.asarray(nodes, dtype=int)
-    nostril = anatomy.nostrils[fs.side]
+    nostril = ctx.anatomy.nostrils[ctx.side]
     nodes = nodes[(fs.nodes_mm[nodes] - nostril.center_mm) @ nostril.normal < 0]
-    axes = node_shafts(anatomy, fs, nodes, scope, n_proposals)
+    axes = ctx.node_shafts(nodes, n_proposals)
     counts = np.array([len(a) for a in axes], dtype=int)
     if not counts.sum():
         e = np.zeros((0, 3))
@@ -310,55 +292,6 @@ def _thin(idx: np.ndarray, n: int) -> np.ndarray:
     return idx[np.linspace(0, len(idx) - 1, n).round().astype(int)]
 
 
-def shaft_clearance(anatomy, side: str, positions_mm: np.ndarray, shaft_axes: np.ndarray, scope: Endoscope,
-                    clearance_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """Independent re-check of poses: clearance along the shaft and passage through the nostril opening.
-
-    The shaft is followed from the tip back to where it crosses the nostril
-    plane (a tip outside the nose: its foot on the plane); the whole segment
-    must keep ``φ ≥ clearance_mm``, the crossing must lie inside the
-    opening shrunk by the scope radius, and the outer shaft must keep
-    ``clearance_mm`` from the face (:func:`~endonav.viewpoint.orientations.face_clear`).
-
-    Parameters
-    ----------
-    positions_mm, shaft_axes : ndarray, shape (K, 3)
-
-    Returns
-    -------
-    min_sdf_mm : ndarray, shape (K,)
-        Smallest SDF along each shaft segment.
-    ok : ndarray of bool, shape (K,)
-    """
-    nostril = anatomy.nostrils[side]
-    p = np.atleast_2d(positions_mm)
-    z = np.atleast_2d(shaft_axes)
-    h = (p - nostril.center_mm) @ nostril.normal  # < 0: tip inside the nose
-    zn = z @ nostril.normal
-    through = (h < 0) & (zn < -1e-9)
-    s = np.where(through, h / np.where(through, zn, -1.0), 0.0)
-    q = np.where(through[:, None], p - s[:, None] * z, p - np.maximum(h, 0.0)[:, None] * nostril.normal)
-    phi, ok = certified_min_sdf(anatomy, p, q, clearance_mm - 1e-6)
-    ok &= nostril.contains(q, scope.radius_mm) & ((h >= 0) | through)
-    ok &= face_clear(anatomy, side, np.where(through[:, None], q, p), z, clearance_mm - 1e-6)
-    return phi, ok
-
-
-def certify_pose(anatomy, side: str, pose: ScopePose, scope: Endoscope, clearance_mm: float) -> float:
-    """:func:`shaft_clearance` of one pose; raises rather than return an unsafe pose.
-
-    Raises
-    ------
-    EndoNavError
-        When the shaft lacks clearance or misses the nostril opening (never expected).
-    """
-    phi, ok = shaft_clearance(anatomy, side, pose.position_mm[None], pose.shaft_axis[None], scope, clearance_mm)
-    if not ok[0]:
-        raise EndoNavError(f"internal check failed: the chosen {side} pose's shaft has {phi[0]:.2f} mm clearance "
-                           f"(needs {clearance_mm:.2f}) or misses the nostril opening; no pose is given")
-    return float(phi[0])
-
-
 # -------------------------------------------------------- structure objectives
 @dataclass
 class _Search:
@@ -372,7 +305,7 @@ class _Search:
 
 
 def _evaluate(cands: Candidates, target, caster, intrinsics, config: ViewpointConfig, n_cast: int,
-              by_view: bool, search: _Search, anatomy, side: str, scope: Endoscope, d_min: float) -> bool:
+              by_view: bool, search: _Search, ctx: SideContext) -> bool:
     """Score candidates, ray cast the most promising, keep the best feasible in ``search``; True if one was."""
     if not len(cands):
         return False
@@ -398,8 +331,8 @@ def _evaluate(cands: Candidates, target, caster, intrinsics, config: ViewpointCo
     search.near += [(float(vis[j]), cands.positions_mm[order[j]]) for j in top]
     good = np.flatnonzero(vis >= config.min_visible_fraction)
     if len(good):
-        _, safe = shaft_clearance(anatomy, side, cands.positions_mm[order[good]], cands.shaft_axes[order[good]],
-                                  scope, d_min)
+        _, safe = shaft_clearance(ctx.anatomy, ctx.side, cands.positions_mm[order[good]],
+                                  cands.shaft_axes[order[good]], ctx.scope, ctx.clearance_mm)
         good = good[safe]
     if not len(good):
         return False
@@ -422,13 +355,13 @@ def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
     key = structure_key(objective.structure, side)
     target = target_surface(anatomy, key, node.facing_vector, side=side)
     d_min = config.clearance_mm(scope)
-    fs = free_space(anatomy, side, d_min)
+    ctx = side_context(anatomy, side, scope, d_min)
+    fs = ctx.free_space
     up = cavity.direction("roof")  # image up toward the roof of this cavity
     caster = caster_for(anatomy)
     base = search_region(objective.region.to_json(), cavity)
     notes = []
     search = _Search()
-    safety = (anatomy, side, scope, d_min)
     region = base
     seen = np.zeros(0, dtype=int)
     for grow in config.grow_steps_mm:
@@ -436,8 +369,8 @@ def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
         nodes = _thin(_lattice_nodes(fs, region, config.position_step_mm), config.max_positions)
         nodes = np.setdiff1d(nodes, seen)  # a grown region re-scores only its new positions
         seen = np.union1d(seen, nodes)
-        cands = candidates_at(anatomy, fs, nodes, scope, config.n_proposals, up)
-        if _evaluate(cands, target, caster, intrinsics, config, config.n_visibility, False, search, *safety):
+        cands = candidates_at(ctx, nodes, config.n_proposals, up)
+        if _evaluate(cands, target, caster, intrinsics, config, config.n_visibility, False, search, ctx):
             if grow:
                 notes.append(f"search region grown by {grow:g} mm to find a feasible view")
             break
@@ -446,8 +379,8 @@ def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
         region = SearchRegion(side, cavity.center_mm, cavity.axes, np.full(3, -np.inf), np.full(3, np.inf),
                               {"EN": "any", "LS": "any", "RF": "any"})
         nodes = np.setdiff1d(_airway_lattice(fs, config.fallback_step_mm), seen)
-        cands = candidates_at(anatomy, fs, nodes, scope, config.n_proposals, up)
-        if _evaluate(cands, target, caster, intrinsics, config, config.n_visibility_fallback, True, search, *safety):
+        cands = candidates_at(ctx, nodes, config.n_proposals, up)
+        if _evaluate(cands, target, caster, intrinsics, config, config.n_visibility_fallback, True, search, ctx):
             notes.append("no good view in the predicted region; searched the whole airway")
     if search.best is None and config.refine_radius_mm > 0:
         # Nothing reached the threshold on the coarse lattice: climb densely from the near misses.
@@ -463,8 +396,8 @@ def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
                 break
             for c in centres:
                 idx = np.asarray(fs.kdtree.query_ball_point(c, config.refine_radius_mm), dtype=int)
-                cands = candidates_at(anatomy, fs, idx, scope, 2 * config.n_proposals, up)
-                _evaluate(cands, target, caster, intrinsics, config, config.n_visibility, False, search, *safety)
+                cands = candidates_at(ctx, idx, 2 * config.n_proposals, up)
+                _evaluate(cands, target, caster, intrinsics, config, config.n_visibility, False, search, ctx)
             done += centres
             if search.best is not None:
                 notes.append("found by a dense search around the best views of the coarse search")
@@ -478,8 +411,8 @@ def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
     if config.refine_radius_mm > 0:
         # Second round: every node near the winner, with a denser fan of shafts through the nostril.
         near = fs.kdtree.query_ball_point(search.best[4].position_mm, config.refine_radius_mm)
-        cands = candidates_at(anatomy, fs, np.asarray(near, dtype=int), scope, 2 * config.n_proposals, up)
-        _evaluate(cands, target, caster, intrinsics, config, config.n_visibility, False, search, *safety)
+        cands = candidates_at(ctx, np.asarray(near, dtype=int), 2 * config.n_proposals, up)
+        _evaluate(cands, target, caster, intrinsics, config, config.n_visibility, False, search, ctx)
     s, s_align, s_framing, vis, pose, _ = search.best
     phi = certify_pose(anatomy, side, pose, scope, d_min)
     return Viewpoint(pose, objective.to_json(), s, s_align, s_framing, vis, len(search.nodes),
@@ -503,8 +436,8 @@ def prepare_viewpoints(anatomy, side: str, scope: Endoscope | None = None,
     t0 = time.perf_counter()
     scope = scope or Endoscope()
     config = config or ViewpointConfig()
-    fs = free_space(anatomy, side, config.clearance_mm(scope))
-    node_shafts(anatomy, fs, _airway_lattice(fs, config.fallback_step_mm), scope, config.n_proposals)
+    ctx = side_context(anatomy, side, scope, config.clearance_mm(scope))
+    ctx.node_shafts(_airway_lattice(ctx.free_space, config.fallback_step_mm), config.n_proposals)
     caster_for(anatomy)
     return time.perf_counter() - t0
 
@@ -512,8 +445,6 @@ def prepare_viewpoints(anatomy, side: str, scope: Endoscope | None = None,
 # -------------------------------------------------------- direction objectives
 def home_pose(anatomy, side: str, scope: Endoscope, config: ViewpointConfig) -> ScopePose:
     """The pose just inside the nostril on its axis, where a pass starts."""
-    from endonav.planning.pass_plan import entry_axis
-
     return entry_axis(anatomy, side, scope, config.clearance_mm(scope)).inside
 
 
@@ -529,16 +460,14 @@ def pose_at(anatomy, scene, side: str, p_tip_mm, scope: Endoscope | None = None,
     EndoNavError
         When the point is not in the reachable airway or no shaft reaches it.
     """
-    from endonav.planning.freespace import project_to_graph
-
     scope = scope or Endoscope()
     config = config or ViewpointConfig()
-    fs = free_space(anatomy, side, config.clearance_mm(scope))
+    ctx = side_context(anatomy, side, scope, config.clearance_mm(scope))
+    fs = ctx.free_space
     n = project_to_graph(anatomy, fs, np.asarray(p_tip_mm, dtype=float), what="tip position")
     near = np.asarray(fs.kdtree.query_ball_point(fs.nodes_mm[n], 4.0), dtype=int)
     near = near[np.argsort(np.linalg.norm(fs.nodes_mm[near] - fs.nodes_mm[n], axis=1))]
-    cands = candidates_at(anatomy, fs, near[:40], scope, config.n_proposals, scene.cavity(side).direction("roof"),
-                          prev_roll_up)
+    cands = candidates_at(ctx, near[:40], config.n_proposals, scene.cavity(side).direction("roof"), prev_roll_up)
     if not len(cands):
         p = np.asarray(p_tip_mm, dtype=float)
         raise EndoNavError(f"no straight shaft through the {side} nostril reaches ({p[0]:.1f}, {p[1]:.1f}, "
@@ -557,7 +486,8 @@ def direction_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
         raise EndoNavError("a direction command needs a side; pass --side left or right")
     cavity = scene.cavity(side)
     d_min = config.clearance_mm(scope)
-    fs = free_space(anatomy, side, d_min)
+    ctx = side_context(anatomy, side, scope, d_min)
+    fs = ctx.free_space
     current = current or home_pose(anatomy, side, scope, config)
     up = cavity.direction("roof")
     want = cavity.direction(objective.direction)
@@ -574,7 +504,7 @@ def direction_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
         d_goal = np.linalg.norm(fs.nodes_mm - goal, axis=1)
         idx = np.flatnonzero((depth_all > 0.3 * move) & (d_goal < 0.6 * move + 4.0))
         idx = _thin(idx[np.argsort(d_goal[idx])], 4 * config.max_positions)[: config.max_positions]
-        cands = candidates_at(anatomy, fs, idx, scope, config.n_proposals, up, current.roll_up)
+        cands = candidates_at(ctx, idx, config.n_proposals, up, current.roll_up)
         if not len(cands):
             raise EndoNavError(f"the tip cannot move {mag} toward the {objective.direction} from "
                                f"({p0[0]:.1f}, {p0[1]:.1f}, {p0[2]:.1f}) mm with {d_min:.2f} mm clearance")
@@ -594,7 +524,7 @@ def direction_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
         for radius in (1.5, LOOK_RADIUS_MM[mag] / 2, LOOK_RADIUS_MM[mag]):
             idx = np.flatnonzero(dist <= radius)
             idx = _thin(idx[np.argsort(dist[idx])], config.max_positions)
-            c = candidates_at(anatomy, fs, idx, scope, config.n_proposals, up, current.roll_up)
+            c = candidates_at(ctx, idx, config.n_proposals, up, current.roll_up)
             if not len(c):
                 continue
             gain = c.forward @ want
@@ -652,5 +582,5 @@ def target_viewpoint(anatomy, scene, objective, scope: Endoscope | None = None, 
     return direction_viewpoint(anatomy, scene, objective, scope, config, current)
 
 
-__all__ = ["Candidates", "Viewpoint", "ViewpointConfig", "candidates_at", "certify_pose", "home_pose",
-           "node_shafts", "pose_at", "prepare_viewpoints", "shaft_clearance", "target_viewpoint"]
+__all__ = ["Candidates", "Viewpoint", "ViewpointConfig", "candidates_at", "home_pose", "pose_at",
+           "prepare_viewpoints", "target_viewpoint"]

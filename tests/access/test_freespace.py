@@ -1,10 +1,9 @@
 import numpy as np
 import pytest
 
+from endonav.access.freespace import build_free_space, free_space, project_to_graph
 from endonav.errors import EndoNavError
-from endonav.planning.freespace import build_free_space, free_space, project_to_graph
-
-from .conftest import D_MIN
+from tests.planning.conftest import D_MIN
 
 
 @pytest.fixture(scope="module")

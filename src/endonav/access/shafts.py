@@ -44,19 +44,14 @@ around that are enumerated because roll then changes the view direction.
 from __future__ import annotations
 
 import math
-import weakref
 from dataclasses import dataclass
 
 import numpy as np
 
+from endonav.access.clearance import certified_min_sdf, face_clear
+from endonav.endoscope.frames import ROOF_UP, roll_candidates
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
-
-ROOF_UP = np.array([0.0, 0.0, 1.0])  # RAS superior: the image-up convention's reference
-
-#: Length of shaft outside the nostril plane kept clear of the face, mm (the nose tip and the lip lie
-#: within it; the execution monitor checks the same length).
-FACE_CHECK_MM = 20.0
 
 
 @dataclass(frozen=True)
@@ -101,10 +96,6 @@ class ShaftProposals:
         }
 
 
-# ----------------------------------------------------------------- caches
-_SAMPLES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
 def opening_samples(anatomy, side: str, margin_mm: float, n_max: int = 64,
                     periphery: bool = False) -> np.ndarray:
     """Points of the nostril opening shrunk by ``margin_mm``, in its plane, shape (S, 3).
@@ -114,11 +105,12 @@ def opening_samples(anatomy, side: str, margin_mm: float, n_max: int = 64,
     ``periphery=True``: a dense square grid over the plane kept inside the
     shrunk opening (the fallback).
     """
-    key = (side, round(margin_mm, 6), n_max, periphery)
-    per = _SAMPLES.setdefault(anatomy, {})
-    if key in per:
-        return per[key]
-    nostril = anatomy.nostrils[side]
+    key = ("nostril_opening_samples", side, round(margin_mm, 6), n_max, periphery)
+    return anatomy.derived(key, lambda: _opening_samples(anatomy.nostrils[side], margin_mm, n_max, periphery))
+
+
+def _opening_samples(nostril, margin_mm: float, n_max: int, periphery: bool) -> np.ndarray:
+    """:func:`opening_samples` of one nostril (uncached)."""
     c = nostril.center_mm
     u, v = nostril.plane_basis()
     rel = nostril.outline_mm - c
@@ -146,86 +138,7 @@ def opening_samples(anatomy, side: str, margin_mm: float, n_max: int = 64,
         pts2 = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
     pts = c + pts2[:, :1] * u + pts2[:, 1:] * v
     inside = nostril.contains(pts, margin_mm)
-    pts = pts[inside] if inside.any() else c[None]
-    per[key] = pts
-    return pts
-
-
-def certified_min_sdf(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm: float,
-                       coarse_mm: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """Minimum sampled SDF on segments ``a → b`` and whether ``φ ≥ clearance`` holds all along.
-
-    Coarse samples every ``coarse_mm``; an interval between two coarse samples
-    is refined at ¼ voxel only when the Lipschitz bound ``(φ_i + φ_j − √3 h)/2``
-    cannot certify it.
-
-    Returns
-    -------
-    min_mm : ndarray, shape (M,)
-    ok : ndarray of bool, shape (M,)
-    """
-    a = np.atleast_2d(a_mm)
-    b = np.atleast_2d(b_mm)
-    m = len(a)
-    if m == 0:
-        return np.zeros(0), np.zeros(0, dtype=bool)
-    length = np.linalg.norm(b - a, axis=1)
-    n = np.maximum(1, np.ceil(length / coarse_mm).astype(int))
-    seg = np.repeat(np.arange(m), n + 1)
-    first = np.concatenate([[0], np.cumsum(n + 1)[:-1]])
-    k = np.arange(len(seg)) - first[seg]
-    t = k / n[seg]
-    pts = a[seg] + t[:, None] * (b - a)[seg]
-    phi = anatomy.sdf_at(pts)
-    out = np.minimum.reduceat(phi, first)  # each segment's samples are one contiguous run
-    ok = out >= clearance_mm
-    # Intervals (sample s, s+1 of the same segment) the bound cannot certify.
-    h = (length / n)[seg[:-1]]
-    same = seg[1:] == seg[:-1]
-    lb = 0.5 * (phi[:-1] + phi[1:] - math.sqrt(3.0) * h)
-    unsure = np.flatnonzero(same & (lb < clearance_mm) & ok[seg[:-1]])
-    if len(unsure):
-        fine = 0.25 * float(anatomy.spacing_mm.min())
-        q = max(2, int(math.ceil(float(h[unsure].max()) / fine)))
-        tt = np.arange(1, q) / q
-        p0, p1 = pts[unsure], pts[unsure + 1]
-        fpts = p0[:, None, :] + tt[None, :, None] * (p1 - p0)[:, None, :]
-        fphi = anatomy.sdf_at(fpts.reshape(-1, 3)).reshape(len(unsure), -1).min(axis=1)
-        # ``unsure`` is sorted, so each segment's refined intervals are contiguous too.
-        owners, starts = np.unique(seg[unsure], return_index=True)
-        out[owners] = np.minimum(out[owners], np.minimum.reduceat(fphi, starts))
-        ok = out >= clearance_mm
-    return out, ok
-
-
-def face_clear(anatomy, side: str, crossing_mm: np.ndarray, shaft_axes: np.ndarray, clearance_mm: float,
-               length_mm: float = FACE_CHECK_MM) -> np.ndarray:
-    """Whether the shaft outside the nostril plane keeps ``clearance_mm`` from the face.
-
-    Parameters
-    ----------
-    crossing_mm : ndarray, shape (M, 3)
-        Where each shaft leaves the nose (its nostril-plane crossing, or the
-        tip itself when the tip is outside).
-    shaft_axes : ndarray, shape (M, 3)
-        Unit distal axes (nostril → tip); the outer shaft runs along ``−axis``.
-
-    Returns
-    -------
-    ndarray of bool, shape (M,)
-        All true when the anatomy has no ``exterior`` label (its outside then
-        reads as tissue and cannot be judged). The segment stops where it
-        leaves the volume (away from the head).
-    """
-    a = np.atleast_2d(np.asarray(crossing_mm, dtype=float))
-    if not len(a) or not anatomy.has("exterior", side):
-        return np.ones(len(a), dtype=bool)
-    d = -np.atleast_2d(np.asarray(shaft_axes, dtype=float))
-    lo, hi = anatomy.bounds_mm()
-    with np.errstate(divide="ignore", invalid="ignore"):  # slab exit of each ray from the volume
-        t_hi = np.where(d > 1e-12, (hi - a) / d, np.where(d < -1e-12, (lo - a) / d, np.inf)).min(axis=1)
-    t = np.clip(t_hi, 0.0, length_mm)
-    return certified_min_sdf(anatomy, a, a + t[:, None] * d, clearance_mm)[1]
+    return pts[inside] if inside.any() else c[None]
 
 
 def shaft_proposals_batch(anatomy, side: str, p_tips_mm: np.ndarray, scope: Endoscope, clearance_mm: float,
@@ -372,66 +285,6 @@ def shaft_proposals(anatomy, side: str, p_tip_mm, scope: Endoscope, clearance_mm
     """
     return shaft_proposals_batch(anatomy, side, np.asarray(p_tip_mm, dtype=float).reshape(1, 3), scope,
                                  clearance_mm, n_max, max_tilt_deg)[0]
-
-
-def roll_for(shaft_axis: np.ndarray, prev_roll_up: np.ndarray | None = None,
-             up: np.ndarray = ROOF_UP) -> np.ndarray:
-    """``roll_up`` for a shaft: the previous one carried over (continuity), else image-up.
-
-    Both are the reference projected onto the plane perpendicular to the shaft
-    (the smallest roll change); a reference parallel to the shaft falls back
-    to the other one, then to the anterior axis.
-    """
-    z = np.asarray(shaft_axis, dtype=float)
-    for ref in ((prev_roll_up, up, np.array([0.0, 1.0, 0.0])) if prev_roll_up is not None
-                else (up, np.array([0.0, 1.0, 0.0]))):
-        if ref is None:
-            continue
-        r = np.asarray(ref, dtype=float) - (np.asarray(ref, dtype=float) @ z) * z
-        n = np.linalg.norm(r)
-        if n > 1e-6:
-            return r / n
-    x = np.cross(z, [1.0, 0.0, 0.0])
-    return x / np.linalg.norm(x)
-
-
-def rotate_about(v: np.ndarray, axis: np.ndarray, angle_rad: float) -> np.ndarray:
-    """Rodrigues rotation of ``v`` (3,) about unit ``axis`` (3,)."""
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    return v * c + np.cross(axis, v) * s + axis * (axis @ v) * (1 - c)
-
-
-def roll_candidates(shaft_axes: np.ndarray, n_rolls: int = 1, prev_roll_up=None,
-                    up=ROOF_UP) -> tuple[np.ndarray, np.ndarray]:
-    """Shaft axes repeated per roll and their ``roll_up`` vectors, vectorized.
-
-    Roll ``r`` of ``n_rolls`` is the reference roll (continuity or image-up,
-    see :func:`roll_for`) turned by ``2π r / n_rolls`` about the shaft.
-
-    Returns
-    -------
-    axes : ndarray, shape (K · n_rolls, 3)
-    roll_up : ndarray, shape (K · n_rolls, 3)
-        Grouped by shaft: rows ``k·n_rolls … k·n_rolls + n_rolls − 1`` belong to shaft ``k``.
-    """
-    z = np.asarray(shaft_axes, dtype=float).reshape(-1, 3)
-    refs = [r for r in (prev_roll_up, up) if r is not None] + [np.array([0.0, 1.0, 0.0]), np.array([1.0, 0.0, 0.0])]
-    base = np.zeros_like(z)
-    todo = np.ones(len(z), dtype=bool)
-    for ref in refs:
-        ref = np.asarray(ref, dtype=float)
-        r = ref[None] - (z @ ref)[:, None] * z
-        n = np.linalg.norm(r, axis=1)
-        ok = todo & (n > 1e-6)
-        base[ok] = r[ok] / n[ok, None]
-        todo &= ~ok
-    if n_rolls <= 1:
-        return z.copy(), base
-    ang = 2 * np.pi * np.arange(n_rolls) / n_rolls
-    c, s_ = np.cos(ang)[None, :, None], np.sin(ang)[None, :, None]
-    side = np.cross(z, base)[:, None, :]  # rotation about z of a vector ⊥ z
-    rolls = c * base[:, None, :] + s_ * side
-    return np.repeat(z, n_rolls, axis=0), rolls.reshape(-1, 3)
 
 
 def poses_from_shafts(props: ShaftProposals, scope: Endoscope, prev_roll_up=None, up=ROOF_UP,

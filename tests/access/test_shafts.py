@@ -3,11 +3,15 @@
 import numpy as np
 import pytest
 
+from endonav.access.freespace import free_space
+from endonav.access.shafts import (
+    orientation_proposals,
+    shaft_proposals,
+    shaft_proposals_batch,
+)
 from endonav.camera.rays import RayCaster
+from endonav.endoscope.frames import roll_for
 from endonav.endoscope.scope import Endoscope
-from endonav.planning.freespace import free_space
-from endonav.viewpoint.orientations import (orientation_proposals, roll_for, shaft_proposals,
-                                            shaft_proposals_batch)
 
 SCOPE = Endoscope(diameter_mm=4.0)
 D_MIN = 2.5
@@ -134,7 +138,7 @@ def test_angled_scope_enumerates_rolls(head, tips):
 
 
 def test_backward_camera_route_agrees_with_the_geometric_one(head, tips):
-    from endonav.viewpoint.orientations import camera_shaft_proposals
+    from endonav.access.shafts import camera_shaft_proposals
 
     nos = head.nostrils["left"]
     agree = 0
@@ -152,7 +156,7 @@ def test_backward_camera_route_agrees_with_the_geometric_one(head, tips):
 @pytest.mark.parametrize("side", ["left", "right"])
 def test_shafts_whose_outer_part_lies_on_the_face_are_not_proposed(head, side):
     """Just inside the nostril a steep shaft can pass the opening yet lie on the lip or nose tip outside."""
-    from endonav.viewpoint.orientations import opening_samples
+    from endonav.access.shafts import opening_samples
 
     nos = head.nostrils[side]
     nodes = free_space(head, side, D_MIN).nodes_mm
@@ -178,7 +182,7 @@ def test_shafts_whose_outer_part_lies_on_the_face_are_not_proposed(head, side):
 def test_outer_shaft_leaving_the_volume_is_judged_inside_it_only(head):
     """An outer shaft that leaves the scan through its floor is judged on the part inside (on the boundary
     itself the SDF reads "outside", which must not count as the face)."""
-    from endonav.viewpoint.orientations import face_clear
+    from endonav.access.clearance import face_clear
 
     lo, hi = head.bounds_mm()
     rng = np.random.default_rng(4)

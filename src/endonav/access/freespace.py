@@ -16,7 +16,6 @@ trilinear SDF sampled along it at ≤ ¼ voxel stays ≥ ``d_min``.
 from __future__ import annotations
 
 import math
-import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -58,7 +57,7 @@ class FreeSpace:
     graph: sparse.csr_matrix
     entry_node: int
     build_s: float = 0.0
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)  # its own lookups (k-d tree, lists)
 
     @property
     def n_nodes(self) -> int:
@@ -73,16 +72,6 @@ class FreeSpace:
         if "kdtree" not in self._cache:
             self._cache["kdtree"] = cKDTree(self.nodes_mm)
         return self._cache["kdtree"]
-
-    @property
-    def shaft_status(self) -> np.ndarray:
-        """Per node: 0 not yet known, 1 a straight shaft through the nostril reaches it, −1 none does.
-
-        Filled lazily by the planner (it depends only on the anatomy, side and clearance), shape (N,).
-        """
-        if "shaft" not in self._cache:
-            self._cache["shaft"] = np.zeros(self.n_nodes, dtype=np.int8)
-        return self._cache["shaft"]
 
     @property
     def adjacency_lists(self) -> tuple[list, list, list]:
@@ -237,16 +226,10 @@ def build_free_space(anatomy, side: str, clearance_mm: float, grid_step_mm: floa
                      int(remap[entry]), time.perf_counter() - t0)
 
 
-_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-
-
 def free_space(anatomy, side: str, clearance_mm: float, grid_step_mm: float = 1.0) -> FreeSpace:
-    """Cached :func:`build_free_space`: built once per anatomy, side, clearance and lattice step."""
-    per = _CACHE.setdefault(anatomy, {})
-    key = (side, round(float(clearance_mm), 6), round(float(grid_step_mm), 6))
-    if key not in per:
-        per[key] = build_free_space(anatomy, side, clearance_mm, grid_step_mm)
-    return per[key]
+    """:func:`build_free_space`, built once per anatomy, side, clearance and lattice step (held by the anatomy)."""
+    key = ("free_space", side, round(float(clearance_mm), 6), round(float(grid_step_mm), 6))
+    return anatomy.derived(key, lambda: build_free_space(anatomy, side, clearance_mm, grid_step_mm))
 
 
 def project_to_graph(anatomy, fs: FreeSpace, p_mm: np.ndarray, what: str = "point", k: int = 32,

@@ -1,0 +1,126 @@
+"""The side context: one approach side of one anatomy with one scope and clearance, and its caches.
+
+What the viewpoint stage and the planner learn about where the scope can be
+(the free-space graph, which nodes a straight shaft through the nostril
+reaches, the shafts at each node) depends only on the anatomy, the side, the
+scope's radius and the clearance ``d_min``. A :class:`SideContext` names that
+bundle once, so functions take one argument instead of four, and it holds
+those caches on the anatomy (:meth:`Anatomy.derived`): they live and die with
+the anatomy, and no module keeps state of its own.
+
+Contexts of scopes that differ only in their optics share the caches (a
+shaft through the nostril does not depend on where the optics look).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from endonav.access.freespace import FreeSpace, free_space
+from endonav.access.shafts import shaft_proposals_batch
+from endonav.endoscope.scope import Endoscope
+
+if TYPE_CHECKING:
+    from endonav.anatomy.model import Anatomy
+
+__all__ = ["SideContext", "side_context"]
+
+
+class _NodeShafts:
+    """Per free-space node: whether a straight shaft reaches it, and the shafts found (mutable, owned here)."""
+
+    def __init__(self, n_nodes: int):
+        # 0 not yet known, 1 a straight shaft through the nostril reaches the node, −1 none does
+        self.status = np.zeros(n_nodes, dtype=np.int8)
+        self.axes: dict[int, dict[int, np.ndarray]] = {}  # n_proposals → node → shaft axes (K, 3)
+
+
+@dataclass(frozen=True, eq=False)
+class SideContext:
+    """One approach side of an anatomy, a scope and the clearance it keeps.
+
+    Attributes
+    ----------
+    anatomy : Anatomy
+    side : {"left", "right"}
+    scope : Endoscope
+    clearance_mm : float
+        ``d_min``: the SDF the tip and the whole shaft keep inside the nose.
+    grid_step_mm : float
+        Free-space lattice spacing.
+    """
+
+    anatomy: "Anatomy"
+    side: str
+    scope: Endoscope
+    clearance_mm: float
+    grid_step_mm: float = 1.0
+
+    @property
+    def free_space(self) -> FreeSpace:
+        """The side's navigation graph for ``clearance_mm`` (built once per anatomy, side, clearance, step)."""
+        return free_space(self.anatomy, self.side, self.clearance_mm, self.grid_step_mm)
+
+    @property
+    def _shafts(self) -> _NodeShafts:
+        key = ("node_shafts", self.side, round(self.scope.radius_mm, 6), round(float(self.clearance_mm), 6),
+               round(float(self.grid_step_mm), 6))
+        return self.anatomy.derived(key, lambda: _NodeShafts(self.free_space.n_nodes))
+
+    @property
+    def shaft_status(self) -> np.ndarray:
+        """Per free-space node: 0 unknown, 1 a straight shaft reaches it, −1 none does, shape (N,).
+
+        Filled lazily by :meth:`probe_nodes` and :meth:`node_shafts`; the planner blocks the −1 nodes.
+        """
+        return self._shafts.status
+
+    def probe_nodes(self, nodes: np.ndarray, n_proposals: int) -> None:
+        """Find out, for the nodes not yet known, whether any straight shaft through the nostril reaches them.
+
+        Parameters
+        ----------
+        nodes : ndarray of int, shape (M,)
+        n_proposals : int
+            Opening points tested per node.
+        """
+        status = self.shaft_status
+        unknown = nodes[status[nodes] == 0]
+        if len(unknown):
+            props = shaft_proposals_batch(self.anatomy, self.side, self.free_space.nodes_mm[unknown], self.scope,
+                                          self.clearance_mm, n_proposals)
+            status[unknown] = np.where([len(p) > 0 for p in props], 1, -1)
+
+    def node_shafts(self, nodes, n_proposals: int) -> list[np.ndarray]:
+        """Feasible shaft axes at free-space nodes, computed once per node.
+
+        Parameters
+        ----------
+        nodes : array_like of int, shape (M,)
+        n_proposals : int
+            Opening points tested per node.
+
+        Returns
+        -------
+        list of ndarray, each shape (K_i, 3)
+        """
+        cache = self._shafts
+        per = cache.axes.setdefault(int(n_proposals), {})
+        nodes = [int(n) for n in nodes]
+        todo = sorted({n for n in nodes if n not in per})
+        if todo:
+            props = shaft_proposals_batch(self.anatomy, self.side, self.free_space.nodes_mm[todo], self.scope,
+                                          self.clearance_mm, n_proposals)
+            for n, pr in zip(todo, props):
+                per[n] = pr.shaft_axes
+                if len(pr):  # what is known is shared with the planner's lazy reachability
+                    cache.status[n] = 1
+        return [per[n] for n in nodes]
+
+
+def side_context(anatomy, side: str, scope: Endoscope, clearance_mm: float, grid_step_mm: float = 1.0) -> SideContext:
+    """The context of one side, scope and clearance (cheap: its caches are held on the anatomy)."""
+    return SideContext(anatomy, side, scope, float(clearance_mm), float(grid_step_mm))
