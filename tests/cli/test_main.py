@@ -1,3 +1,4 @@
+import json
 import subprocess
 import sys
 
@@ -13,3 +14,23 @@ def test_unknown_command_is_one_line_error(capsys):
 def test_console_script_reports_version():
     out = subprocess.run([sys.executable, "-m", "endonav.cli.main", "version"], capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.strip() == "0.1.0"
+
+
+def test_every_command_refuses_the_same_unsupported_optics(capsys, tmp_path):
+    """view, viewpoint and plan (and execute, from the plan file) share one optics check."""
+    from endonav.endoscope.scope import ScopePose
+
+    pose = ScopePose.from_axis([-8.0, -60.0, 5.0], [0.0, 1.0, 0.0], optics_deg=45.0)
+    plan = tmp_path / "plan.json"
+    plan.write_text(json.dumps({"side": "left", "scope": {"optics_deg": 45}, "poses": [pose.to_json()]}))
+    nohead = str(tmp_path / "nohead")  # the optics are checked before the head is loaded
+    for argv, option in [
+        (["view", "--tip", "1,2,3", "--look", "0,0,0", "--scope", "45"], "--scope"),
+        (["viewpoint", "look up", "--side", "left", "--scope", "45"], "--scope"),
+        (["plan", "--goal=-8,-40,10", "--side", "left", "--optics", "45"], "--optics"),
+        (["execute", str(plan), "--out", str(tmp_path / "run")], "optics_deg"),
+    ]:
+        assert main([*argv, "--head", nohead]) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("error:") and err.count("\n") == 1
+        assert f"{option} 45: expected 0 or 30 (degrees)" in err, err

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from endonav.endoscope.calibration import CameraIntrinsics
+from endonav.endoscope.calibration import MAX_IMAGE_SIDE_PX, CameraIntrinsics
 from endonav.errors import EndoNavError
 
 
@@ -74,6 +74,9 @@ def test_json_round_trip_and_nested_camera_key(tmp_path):
     ('{"fx": 1}', "lacks fy"),
     ('{"fx": -1, "fy": 1, "cx": 1, "cy": 1, "width": 4, "height": 4, "aperture_radius_px": 2}', "positive"),
     ('{"fx": 1, "fy": 1, "cx": 9, "cy": 1, "width": 4, "height": 4, "aperture_radius_px": 2}', "outside"),
+    # int() used to truncate a fractional size and raise OverflowError (a traceback) on an infinite one.
+    ('{"fx": 1, "fy": 1, "cx": 1, "cy": 1, "width": 4.5, "height": 4, "aperture_radius_px": 2}', "integers"),
+    ('{"fx": 1, "fy": 1, "cx": 1, "cy": 1, "width": 1e999, "height": 4, "aperture_radius_px": 2}', "integers"),
 ])
 def test_bad_calibration_files_are_user_errors(tmp_path, content, msg):
     p = tmp_path / "cal.json"
@@ -99,3 +102,23 @@ def test_normalized_span_of_a_target_filling_the_aperture_is_one():
     dx, dy = K.normalized_span(pts)
     assert dx == pytest.approx(1.0) and dy == pytest.approx(0.5)
     assert K.normalized_span(np.array([[0, 0, -1.0]])) == (float("inf"), float("inf"))
+
+
+@pytest.mark.parametrize("width, height", [(100000, 100000), (MAX_IMAGE_SIDE_PX + 1, 16), (16, 10**12)])
+def test_absurd_image_size_is_refused_before_allocating(tmp_path, width, height):
+    p = tmp_path / "cal.json"
+    p.write_text(json.dumps({"fx": 100.0, "fy": 100.0, "cx": 8.0, "cy": 8.0, "width": width, "height": height,
+                             "aperture_radius_px": 8.0}))
+    # Raised by the constructor, before aperture_mask or pixel_rays could allocate width×height arrays.
+    with pytest.raises(EndoNavError) as exc:
+        CameraIntrinsics.from_json(p)
+    msg = str(exc.value)
+    assert msg.startswith(f"{p}: image size {width}×{height} px")
+    assert f"{MAX_IMAGE_SIDE_PX}×{MAX_IMAGE_SIDE_PX}" in msg and "\n" not in msg
+    with pytest.raises(EndoNavError, match="beyond the limit"):
+        CameraIntrinsics(100.0, 100.0, 8.0, 8.0, width, height, 8.0)
+
+
+def test_largest_allowed_image_side_is_accepted():
+    K = CameraIntrinsics(100.0, 100.0, 8.0, 8.0, MAX_IMAGE_SIDE_PX, 16, 8.0)
+    assert K.width == MAX_IMAGE_SIDE_PX

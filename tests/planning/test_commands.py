@@ -51,3 +51,21 @@ def test_plan_a_spoken_command_end_to_end(capsys):
     assert d["objectives"][0]["structure"] == "middle_turbinate"
     vp = d["viewpoints"][0]["pose"]
     assert np.allclose(d["plan"]["trajectory"]["poses"][-1]["position_mm"], vp["position_mm"])
+
+
+@pytest.mark.parametrize("extra, msg", [
+    (["--optics", "45"], "--optics 45: expected 0 or 30 (degrees)"),  # was accepted and planned (exit 0)
+    (["--out", "{tmp}/afile/t.json"], "--out {tmp}/afile/t.json: {tmp}/afile is a file, not a folder"),
+    (["--out", "{tmp}/dir"], "--out {tmp}/dir is a folder; expected a file name"),
+    (["--execute", "--execute-dir", "{tmp}/afile"], "--execute-dir {tmp}/afile is a file; expected a folder"),
+    (["--execute", "--execute-dir", "{tmp}/afile/run"], "--execute-dir {tmp}/afile/run: {tmp}/afile is a file"),
+    (["--execute-dir", "{tmp}/run"], "--execute-dir needs --execute"),
+])
+def test_bad_options_and_outputs_are_refused_before_planning(capsys, tmp_path, extra, msg):
+    (tmp_path / "afile").write_text("not a folder")
+    (tmp_path / "dir").mkdir()
+    # A missing head: an option checked only after loading it would fail with the head's error instead.
+    argv = ["plan", "--goal=-8,-40,10", "--side", "left", "--head", str(tmp_path / "nohead"),
+            *[a.format(tmp=tmp_path) for a in extra]]
+    assert main(argv) == 2
+    assert msg.format(tmp=tmp_path) in _err(capsys)

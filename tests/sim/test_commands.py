@@ -40,3 +40,28 @@ def test_execute_command_user_errors(tmp_path, capsys):
         rc = main(argv)
         err = capsys.readouterr().err
         assert rc == 2 and err.startswith("error:") and what in err and len(err.strip().splitlines()) == 1
+
+
+def _one_pose_plan(path, optics_deg=0.0):
+    """A minimal plan file (one pose) that ``load_plan`` accepts."""
+    from endonav.endoscope.scope import ScopePose
+
+    pose = ScopePose.from_axis([-8.0, -60.0, 5.0], [0.0, 1.0, 0.0], optics_deg=optics_deg)
+    path.write_text(json.dumps({"side": "left", "optics_deg": optics_deg, "scope": {"optics_deg": optics_deg},
+                                "poses": [pose.to_json()]}))
+    return path
+
+
+def test_execute_refuses_bad_out_and_optics_before_any_work(tmp_path, capsys):
+    (tmp_path / "afile").write_text("not a folder")
+    plan, plan45 = _one_pose_plan(tmp_path / "plan.json"), _one_pose_plan(tmp_path / "plan45.json", 45.0)
+    nohead = str(tmp_path / "nohead")  # checked later: an error naming it means the check came too late
+    for argv, what in [
+        ([str(plan), "--out", str(tmp_path / "afile")], f"--out {tmp_path / 'afile'} is a file; expected a folder"),
+        ([str(plan), "--out", str(tmp_path / "afile" / "run")], f"{tmp_path / 'afile'} is a file, not a folder"),
+        ([str(plan45), "--out", str(tmp_path / "run")], "optics_deg 45: expected 0 or 30 (degrees)"),
+    ]:
+        rc = main(["execute", *argv, "--head", nohead])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.startswith("error:") and what in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "run").exists()

@@ -39,3 +39,17 @@ def test_viewpoint_user_errors(capsys, args, msg):
     assert main(["viewpoint", *args, "--head", "demo"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and msg in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("png, msg", [
+    ("afile/v.png", "afile is a file, not a folder"),  # an unwritable place, even for root
+    ("dir.png", "dir.png is a folder; expected a file name"),
+])
+def test_viewpoint_png_is_checked_before_the_search(capsys, tmp_path, png, msg):
+    (tmp_path / "afile").write_text("not a folder")
+    (tmp_path / "dir.png").mkdir()
+    # A missing head: a --png checked only after the search would fail on the head first.
+    assert main(["viewpoint", "inspect the choana", "--side", "left", "--head", str(tmp_path / "nohead"),
+                 "--png", str(tmp_path / png)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: --png {tmp_path / png}") and msg in err and len(err.strip().splitlines()) == 1

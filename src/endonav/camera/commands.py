@@ -24,6 +24,29 @@ def parse_point(text: str, what: str) -> np.ndarray:
     return v
 
 
+def _check_distinct(outputs: dict) -> None:
+    """Refuse two output options naming the same file (the second write would replace the first).
+
+    Parameters
+    ----------
+    outputs : dict of str to Path or None
+        Option name to the path it gave (``None``: not given).
+
+    Raises
+    ------
+    EndoNavError
+        Two options name the same file.
+    """
+    seen: dict = {}
+    for option, path in outputs.items():
+        if path is None:
+            continue
+        key = Path(path).resolve()
+        if key in seen:
+            raise EndoNavError(f"{option} {path} is the same file as {seen[key]}; give each output its own name")
+        seen[key] = f"{option} {path}"
+
+
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to the endonav CLI."""
 
@@ -46,15 +69,21 @@ def register(app: typer.Typer) -> None:
         """Render the endoscope view from a tip position looking along the shaft."""
         from endonav.camera.render import render_view
         from endonav.endoscope.calibration import CameraIntrinsics
-        from endonav.endoscope.scope import ScopePose
+        from endonav.endoscope.scope import ScopePose, check_optics_deg
+        from endonav.outputs import check_output_file
 
         p_tip = parse_point(tip, "--tip")
         p_look = parse_point(look, "--look")
-        if scope not in (0.0, 30.0):
-            raise EndoNavError(f"--scope {scope:g} is not available; expected 0 or 30")
+        scope = check_optics_deg(scope, "--scope")
         K = CameraIntrinsics.from_json(calibration) if calibration else CameraIntrinsics.default()
-        if out.suffix.lower() != ".png":
-            raise EndoNavError(f"--out {out} must end in .png")
+        # Every output is checked before the head is loaded and rendered, so a bad
+        # --depth or --json is one line, not a traceback after the colour PNG.
+        out = check_output_file(out, "--out", (".png",))
+        if depth is not None:
+            depth = check_output_file(depth, "--depth", (".png",))  # PIL picks the format from the ending
+        if json_out is not None:
+            json_out = check_output_file(json_out, "--json")
+        _check_distinct({"--out": out, "--depth": depth, "--json": json_out})
         pose = ScopePose.looking_at(p_tip, p_look, roll_deg=roll, optics_deg=scope)
 
         from endonav.anatomy.head import resolve_head  # lazily: heavy, and written by the anatomy stage
@@ -77,6 +106,7 @@ def register(app: typer.Typer) -> None:
             view_.save_depth_png(depth)
         summary = view_.to_json()
         if json_out is not None:
+            json_out.parent.mkdir(parents=True, exist_ok=True)
             json_out.write_text(json.dumps(summary, indent=2))
         seen = ", ".join(f"{k} {100 * v:.0f}%" for k, v in list(summary["pixel_fraction"].items())[:5])
         print(f"wrote {out}" + (f" and {depth}" if depth else "") + f"; in view: {seen}")

@@ -24,6 +24,20 @@ from endonav.errors import EndoNavError
 
 _FIELDS = ("fx", "fy", "cx", "cy", "width", "height", "aperture_radius_px")
 
+#: Largest image side (pixels) a calibration may claim. Rendering keeps several
+#: per-pixel arrays (rays, depth, labels, colour), so a 4096×4096 image already
+#: needs gigabytes; beyond it a typo such as 100000×100000 would fail in
+#: ``numpy`` (MemoryError) instead of as a one-line error. Scope video is at most 4K.
+MAX_IMAGE_SIDE_PX = 4096
+
+
+def _is_whole(v) -> bool:
+    """``v`` is a finite whole number (an image side); ``int(v)`` would raise on inf and truncate 2.5."""
+    try:
+        return bool(np.isfinite(v)) and float(v) == int(v)
+    except (TypeError, ValueError, OverflowError):
+        return False
+
 
 @dataclass(frozen=True)
 class CameraIntrinsics:
@@ -54,8 +68,12 @@ class CameraIntrinsics:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise EndoNavError(f"camera {name} must be a positive number, got {v!r}")
-        if int(self.width) != self.width or int(self.height) != self.height or self.width < 1 or self.height < 1:
+        if not all(_is_whole(v) and v >= 1 for v in (self.width, self.height)):
             raise EndoNavError(f"image size must be positive integers, got {self.width}×{self.height}")
+        # Before any per-pixel array (aperture mask, rays) can be allocated.
+        if max(self.width, self.height) > MAX_IMAGE_SIDE_PX:
+            raise EndoNavError(f"image size {int(self.width)}×{int(self.height)} px is beyond the limit of "
+                               f"{MAX_IMAGE_SIDE_PX}×{MAX_IMAGE_SIDE_PX} px")
         if not (0 <= self.cx < self.width and 0 <= self.cy < self.height):
             raise EndoNavError(
                 f"principal point ({self.cx}, {self.cy}) lies outside the {self.width}×{self.height} image")
@@ -106,8 +124,14 @@ class CameraIntrinsics:
             vals = {k: float(d[k]) for k in _FIELDS}
         except (TypeError, ValueError):
             raise EndoNavError(f"{where}: {', '.join(_FIELDS)} must be numbers") from None
-        vals["width"], vals["height"] = int(vals["width"]), int(vals["height"])
-        return CameraIntrinsics(**vals)
+        try:
+            if not (_is_whole(vals["width"]) and _is_whole(vals["height"])):
+                # int() would truncate 256.5 silently and raise OverflowError on inf.
+                raise EndoNavError(f"image size must be positive integers, got {d['width']}×{d['height']}")
+            vals["width"], vals["height"] = int(vals["width"]), int(vals["height"])
+            return CameraIntrinsics(**vals)
+        except EndoNavError as exc:
+            raise EndoNavError(f"{where}: {exc}") from None
 
     def to_json(self) -> dict:
         d = asdict(self)

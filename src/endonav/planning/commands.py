@@ -79,8 +79,9 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         from rich.console import Console
 
-        from endonav.endoscope.scope import Endoscope
+        from endonav.endoscope.scope import Endoscope, check_optics_deg
         from endonav.errors import EndoNavError
+        from endonav.outputs import check_output_dir, check_output_file
         from endonav.planning.pass_plan import plan_pass
         from endonav.planning.planner import PlannerConfig
 
@@ -92,7 +93,16 @@ def register(app: typer.Typer) -> None:
             raise EndoNavError(f"--side must be left or right, got {side!r}")
         if look is not None and goal is None:
             raise EndoNavError("--look needs --goal")
+        if execute_dir is not None and not execute:
+            raise EndoNavError("--execute-dir needs --execute")
         goal_mm, look_mm = _vec3(goal, "--goal"), _vec3(look, "--look")
+        optics = check_optics_deg(optics, "--optics")
+        # Outputs are checked before the head is loaded and the plan made, so a bad
+        # path costs a one-line error, not a traceback after minutes of planning.
+        if out is not None:
+            out = check_output_file(out, "--out")
+        if execute_dir is not None:
+            execute_dir = check_output_dir(execute_dir, "--execute-dir")
         scope = Endoscope(diameter_mm=diameter, optics_deg=optics)
         cfg = PlannerConfig(margin_mm=margin, waypoint_spacing_mm=spacing)
         d_min = cfg.clearance_mm(scope)

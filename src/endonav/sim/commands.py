@@ -50,6 +50,8 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
 
         from endonav.anatomy.head import resolve_head
+        from endonav.endoscope.scope import check_optics_deg
+        from endonav.outputs import check_output_dir
         from endonav.robot.model import load_robot
         from endonav.robot.timing import SpeedLimits
         from endonav.robot.trajectory import load_plan
@@ -67,7 +69,14 @@ def register(app: typer.Typer) -> None:
             raise EndoNavError(f"--patient {patient!r} is not 'supine' or 'upright'")
         if margin < 0:
             raise EndoNavError(f"--margin {margin} must not be negative")
+        # The run is written only after every pass has executed: check --out first.
+        out = check_output_dir(out, "--out")
         passes = load_plan(plan)  # fail early on a bad plan, before loading the head
+        for name, traj in passes:
+            # The plan file carries the optics (scope, trajectory and every pose): the same
+            # check as every command's --scope/--optics, so a 45° plan is not run as if supported.
+            for optics in sorted({traj.scope.optics_deg, traj.optics_deg, *(p.optics_deg for p in traj.poses)}):
+                check_optics_deg(optics, f"plan {plan} ({name}): optics_deg")
         T_base = read_base(base) if base is not None else None
         limits = SpeedLimits(tip_speed, angular_speed, outside_tip_mm_s=outside_speed)
         with console.status("loading the head"):

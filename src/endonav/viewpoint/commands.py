@@ -47,16 +47,16 @@ def register(app: typer.Typer) -> None:
         """Choose the endoscope pose that shows what a command asks for, reachable through the nostril."""
         from endonav.camera.commands import parse_point
         from endonav.endoscope.calibration import CameraIntrinsics
-        from endonav.endoscope.scope import Endoscope
+        from endonav.endoscope.scope import Endoscope, check_optics_deg
+        from endonav.outputs import check_output_file
 
         if side is not None and side not in ("left", "right"):
             raise EndoNavError(f"--side must be 'left' or 'right', got {side!r}")
-        if scope not in (0.0, 30.0):
-            raise EndoNavError(f"--scope {scope:g} is not available; expected 0 or 30")
+        scope = check_optics_deg(scope, "--scope")
         if not margin >= 0:
             raise EndoNavError(f"--margin {margin:g} must be a non-negative number of mm")
-        if png is not None and png.suffix.lower() != ".png":
-            raise EndoNavError(f"--png {png} must end in .png")
+        if png is not None:  # checked before the head and the search, not when the view is saved
+            png = check_output_file(png, "--png", (".png",))
         p_from = parse_point(start, "--from") if start is not None else None
 
         from rich.console import Console
