@@ -4,12 +4,42 @@ The pipeline stages are sub-packages, in order: ``anatomy`` (label volume,
 meshes, phantom), ``scene`` (ellipsoid frames, scene graph, descriptions),
 ``command`` (text or speech to a validated objective), ``endoscope`` and
 ``camera`` (scope model, virtual endoscope), ``viewpoint`` (target pose),
-``planning`` (free space, A*, orientations, safety check), ``robot`` and
+``access`` (where the scope can be: free space, nostril shafts, shaft
+clearance), ``planning`` (A*, orientations, safety check), ``robot`` and
 ``sim`` (IK, timing, simulated execution with a safety monitor), ``exam`` and
 ``evaluation`` (three-pass examination, coverage, reports), ``web`` (viewer).
 
 Frames: every position is in millimetres in the patient's RAS frame
 (+x right, +y anterior, +z superior), called ``world``.
+
+The front door: the pipeline's entry points are importable from here
+(``endonav.resolve_head``, ``endonav.plan_pass``, ...); each stage package
+re-exports its own, and the modules behind them hold the details. Names load
+on first use, so ``import endonav`` stays cheap.
 """
 
+from endonav._exports import lazy_exports
+
+__all__ = [
+    "CameraIntrinsics", "CoverageMap", "EndoNavError", "Endoscope", "ScopePose", "build_scene_graph",
+    "camera_frames", "caster_for", "check_trajectory", "describe_scene", "execute_plan", "generate_phantom",
+    "interpret", "load_head", "load_robot", "place_base", "plan_pass", "plan_to_pose", "render_view",
+    "resolve_head", "run_exam", "run_pass", "target_viewpoint", "transcribe", "wall_samples",
+]
+
 __version__ = "0.1.0"
+
+__getattr__, __dir__ = lazy_exports(__name__, globals(), {
+    "endonav.errors": ("EndoNavError",),
+    "endonav.anatomy": ("generate_phantom", "load_head", "resolve_head"),
+    "endonav.scene": ("build_scene_graph", "describe_scene"),
+    "endonav.command": ("interpret", "transcribe"),
+    "endonav.endoscope": ("CameraIntrinsics", "Endoscope", "ScopePose"),
+    "endonav.camera": ("caster_for", "render_view"),
+    "endonav.viewpoint": ("target_viewpoint",),
+    "endonav.planning": ("check_trajectory", "plan_pass", "plan_to_pose"),
+    "endonav.robot": ("load_robot", "place_base"),
+    "endonav.sim": ("execute_plan", "run_pass"),
+    "endonav.exam": ("camera_frames", "run_exam"),
+    "endonav.evaluation": ("CoverageMap", "wall_samples"),
+})

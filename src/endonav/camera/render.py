@@ -157,17 +157,6 @@ class EndoscopeView:
         v = np.where(self.hit, np.round(np.nan_to_num(self.depth_mm) / mm_per_unit), 0)
         Image.fromarray(np.clip(v, 0, 65535).astype(np.uint16)).save(path)
 
-    def save_depth_preview_png(self, path, max_mm: float | None = None) -> None:
-        """Depth as a colour-mapped 8-bit image (near = bright), for looking at."""
-        from matplotlib import colormaps
-        from PIL import Image
-
-        d = self.depth_mm
-        top = float(max_mm or (np.nanpercentile(d[self.hit], 98) if self.hit.any() else 1.0))
-        rgb = (colormaps["turbo"](1.0 - np.clip(np.nan_to_num(d, nan=top) / top, 0, 1))[..., :3] * 255)
-        rgb[~self.hit] = 0
-        Image.fromarray(rgb.astype(np.uint8)).save(path)
-
     def save_labels_png(self, path, legend: bool = True) -> None:
         """Label image: one colour per structure (see :func:`structure_colors`), black = nothing."""
         from PIL import Image

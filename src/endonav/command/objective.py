@@ -29,7 +29,6 @@ Field conventions
 
 from __future__ import annotations
 
-import json
 from typing import Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -152,8 +151,3 @@ def objective_list_json_schema() -> dict:
     """JSON schema of the LLM reply ``{"objectives": [Objective, ...]}``."""
     return ObjectiveList.model_json_schema()
 
-
-def objectives_to_json(objectives: list[Objective]) -> str:
-    """Compact JSON text of a list of objectives (one object when there is one)."""
-    data = [o.to_json() for o in objectives]
-    return json.dumps(data[0] if len(data) == 1 else data)

@@ -1,11 +1,11 @@
 """Planning stage: geometry-constrained endoscope motion (paper, "Collision-Aware Tip
 Trajectory Planning" and "Global Pose Optimization").
 
+The free space, the nostril shafts and the shaft clearance it plans with
+are the :mod:`endonav.access` kernel's (shared with the viewpoint stage).
+
 Modules
 -------
-freespace
-    The side's free space (``φ ≥ d_min`` in its airway, reachable from the
-    nostril) as a 26-connected graph on a ~1 mm lattice.
 astar
     A* with the Euclidean heuristic; start and goal projected onto the graph.
 smoothing
@@ -25,19 +25,16 @@ targets
     Stand-in goals in front of a structure (benchmarks, tests, ``--goal``).
 """
 
-# Lazy exports: importing ``endonav.planning.safety`` alone must not load the planner.
-_EXPORTS = {
-    "PassPlan": "pass_plan", "plan_pass": "pass_plan",
-    "Plan": "planner", "PlannerConfig": "planner", "plan_to_pose": "planner",
-    "SafetyReport": "safety", "UnsafePlanError": "safety", "check_trajectory": "safety",
-    "PoseTrajectory": "trajectory",
-}
-__all__ = sorted(_EXPORTS)
+from endonav._exports import lazy_exports
 
+__all__ = [
+    "PassPlan", "Plan", "PlannerConfig", "PoseTrajectory", "SafetyReport", "UnsafePlanError",
+    "check_trajectory", "plan_pass", "plan_to_pose",
+]
 
-def __getattr__(name):
-    if name in _EXPORTS:
-        import importlib
-
-        return getattr(importlib.import_module(f"endonav.planning.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module 'endonav.planning' has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, globals(), {
+    "endonav.planning.pass_plan": ("PassPlan", "plan_pass"),
+    "endonav.planning.planner": ("Plan", "PlannerConfig", "plan_to_pose"),
+    "endonav.planning.safety": ("SafetyReport", "UnsafePlanError", "check_trajectory"),
+    "endonav.planning.trajectory": ("PoseTrajectory",),
+})

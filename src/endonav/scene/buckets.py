@@ -79,19 +79,6 @@ def parse_bucket(bucket: str) -> tuple[str, str | None]:
     return mag, direction
 
 
-def make_bucket(direction: str, magnitude: str) -> str:
-    """Bucket from a direction and a magnitude (``"center"`` ignores the direction)."""
-    bucket = "center" if magnitude == "center" else f"{magnitude}_{direction}"
-    parse_bucket(bucket)
-    return bucket
-
-
-def axis_of_bucket(bucket: str) -> str | None:
-    """Axis a bucket's direction belongs to (None for ``"center"``)."""
-    _, direction = parse_bucket(bucket)
-    return None if direction is None else DIRECTIONS[direction][0]
-
-
 def interval(axis: str, bucket: str) -> tuple[float, float]:
     """Signed normalized interval ``[l, u]`` of a bucket on an axis.
 

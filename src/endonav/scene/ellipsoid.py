@@ -58,12 +58,6 @@ class Ellipsoid:
             "radii_mm": [float(v) for v in self.radii_mm],
         }
 
-    def endpoints_mm(self) -> np.ndarray:
-        """Both ends of the longest principal axis ``μ ± r₀ a₀``, shape (2, 3)."""
-        d = self.radii_mm[0] * self.axes[0]
-        return np.stack([self.center_mm - d, self.center_mm + d])
-
-
 @dataclass(frozen=True)
 class VoxelMoments:
     """Zeroth, first and second raw moments of a voxel set in index space.

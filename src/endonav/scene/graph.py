@@ -135,11 +135,6 @@ class StructureNode:
         """Bucket per axis, e.g. ``{"EN": "slightly_nasopharynx", "LS": "center", "RF": "moderately_roof"}``."""
         return {k: bucket_of(k, v) for k, v in self.location.items()}
 
-    @property
-    def span_buckets(self) -> tuple[str, str]:
-        """EN buckets of the two span ends."""
-        return bucket_of("EN", self.span[0]), bucket_of("EN", self.span[1])
-
     def to_json(self) -> dict:
         return {
             "structure": self.structure,

@@ -6,3 +6,15 @@
 * :mod:`~endonav.sim.run` — plan → IK → timing → monitored execution → camera (:func:`execute_plan`);
 * :mod:`~endonav.sim.plot` — a picture of an executed pass; :mod:`~endonav.sim.commands` — ``endonav execute``.
 """
+
+from endonav._exports import lazy_exports
+
+__all__ = [
+    "ExecutionLog", "PassResult", "SafetyLimits", "SafetyMonitor", "execute_plan", "run_pass",
+]
+
+__getattr__, __dir__ = lazy_exports(__name__, globals(), {
+    "endonav.sim.run": ("PassResult", "execute_plan", "run_pass"),
+    "endonav.sim.execute": ("ExecutionLog",),
+    "endonav.sim.monitor": ("SafetyLimits", "SafetyMonitor"),
+})

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from endonav.evaluation.samples import sample_mesh_even
-from endonav.evaluation.visibility import observe_samples, observed_batch
+from endonav.evaluation.visibility import observed_batch
 
 
 @dataclass(frozen=True)
@@ -132,18 +132,6 @@ def score_candidates(positions_mm: np.ndarray, world_R_cameras: np.ndarray, targ
     s_align = forward @ (-target.facing)
     s_framing = 1.0 / (1.0 + _spans(uv, mask, 2.0 * intrinsics.aperture_radius_px))
     return CandidateScores(s_align, s_framing, mask.mean(1))
-
-
-def visible_terms(caster, world_T_camera: np.ndarray, target: TargetSurface, intrinsics) -> tuple[float, float]:
-    """Occlusion-aware (visible fraction, S_framing) of one pose."""
-    obs = observe_samples(caster, target.points_mm, target.normals, world_T_camera, intrinsics)
-    vis = obs.observed
-    if not vis.any():
-        return 0.0, 0.0
-    R, c = world_T_camera[:3, :3], world_T_camera[:3, 3]
-    uv, _ = intrinsics.project((target.points_mm[vis] - c) @ R)
-    span = _spans(uv[None], np.ones((1, len(uv)), bool), 2.0 * intrinsics.aperture_radius_px)[0]
-    return float(vis.mean()), float(1.0 / (1.0 + span))
 
 
 def visible_fractions(caster, positions_mm: np.ndarray, world_R_cameras: np.ndarray, target: TargetSurface,
