@@ -50,7 +50,9 @@ def interpret(text: str, scene=None, side: str | None = None, agent: str = "rule
     ------
     CommandRejected
         (an :class:`~endonav.errors.EndoNavError`) with a one-line reason and
-        the list of what endonav can do.
+        the list of what endonav can do; category ``too_long`` for a command over
+        :data:`~endonav.command.rules.MAX_COMMAND_CHARS` characters or
+        :data:`~endonav.command.rules.MAX_COMMAND_TOKENS` tokens (both agents).
     """
     if agent not in AGENTS:
         raise EndoNavError(f"unknown agent {agent!r}; expected 'rules' or 'llm'")

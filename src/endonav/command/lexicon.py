@@ -14,7 +14,10 @@ for 7 or more; shorter tokens must match exactly (too many short English words
 are one letter from an anatomy word). Candidates are found with a deletion
 index (SymSpell), so a lookup costs microseconds. Words that are real English
 words near an anatomy word (``light`` / ``right``) are listed as fillers so
-they are never "corrected".
+they are never "corrected". The work per token is bounded: a token longer than
+the longest indexed word plus the edit distance cannot be within that distance
+of any word, so it is not looked up at all, and a shorter one looks up at most
+:func:`max_lookup_keys` deletion keys (:func:`spelling_lookup` reports the work).
 """
 
 from __future__ import annotations
@@ -22,7 +25,6 @@ from __future__ import annotations
 import unicodedata
 from dataclasses import dataclass
 from functools import lru_cache
-from itertools import combinations
 
 from endonav.anatomy.ontology import STRUCTURES
 
@@ -532,6 +534,7 @@ def glued_table() -> dict[str, str]:
 # ---------------------------------------------------------------------------
 
 _MIN_FUZZY_LEN = 5
+_MAX_EDIT_DISTANCE = 2  # the largest threshold of _max_distance
 
 
 @lru_cache(maxsize=1)
@@ -541,10 +544,12 @@ def vocabulary() -> frozenset[str]:
 
 
 def _deletes(word: str, max_d: int) -> set[str]:
+    # Up to C(n, 0) + ... + C(n, max_d) strings of length ~n: only call it for short words.
     out = {word}
-    for d in range(1, max_d + 1):
-        for idx in combinations(range(len(word)), d):
-            out.add("".join(c for i, c in enumerate(word) if i not in idx))
+    frontier = {word}
+    for _ in range(max_d):
+        frontier = {w[:i] + w[i + 1:] for w in frontier for i in range(len(w))}
+        out |= frontier
     return out
 
 
@@ -559,6 +564,27 @@ def _delete_index() -> dict[str, tuple[str, ...]]:
     return {k: tuple(v) for k, v in index.items()}
 
 
+@lru_cache(maxsize=1)
+def longest_fuzzy_word() -> int:
+    """Length of the longest word the misspelling index holds (18: ``salpingopharyngeal``)."""
+    return max(len(w) for w in vocabulary() if len(w) >= _MIN_FUZZY_LEN and not w.isdigit())
+
+
+def max_fuzzy_token() -> int:
+    """Longest token that is looked up in the misspelling index.
+
+    Any longer token differs from every indexed word by more letters than the
+    largest edit distance, so it cannot be a misspelling of one.
+    """
+    return longest_fuzzy_word() + _MAX_EDIT_DISTANCE
+
+
+def max_lookup_keys() -> int:
+    """Most deletion keys one token can look up: all ≤ 2-letter deletions of a :func:`max_fuzzy_token` token."""
+    n = max_fuzzy_token()
+    return 1 + n + n * (n - 1) // 2
+
+
 def load_tables() -> None:
     """Build the phrase tables and the misspelling index now (cached; else the first command pays)."""
     phrase_table()
@@ -566,10 +592,11 @@ def load_tables() -> None:
     max_phrase_tokens()
     glued_table()
     _delete_index()
+    longest_fuzzy_word()
 
 
 def _max_distance(n: int) -> int:
-    return 1 if n < 7 else 2
+    return 1 if n < 7 else _MAX_EDIT_DISTANCE
 
 
 def osa_distance(a: str, b: str) -> int:
@@ -588,6 +615,64 @@ def osa_distance(a: str, b: str) -> int:
     return prev[m]
 
 
+@dataclass(frozen=True)
+class SpellingLookup:
+    """The outcome of one misspelling lookup and the work it took.
+
+    Attributes
+    ----------
+    word : str or None
+        What :func:`correct_token` returns for the token.
+    keys : int
+        Deletion strings generated and looked up in the index (0 for a known
+        word, a short token or one too long to be a misspelling).
+    candidates : tuple of str
+        Known words whose edit distance to the token was computed.
+    """
+
+    word: str | None
+    keys: int = 0
+    candidates: tuple[str, ...] = ()
+
+
+def spelling_lookup(token: str) -> SpellingLookup:
+    """Find the known word a token stands for, reporting how much work that took.
+
+    Parameters
+    ----------
+    token : str
+        A normalized (lower-case) word.
+
+    Returns
+    -------
+    SpellingLookup
+        ``word`` is ``token`` when it is a known word, the unique closest
+        known word within the edit-distance threshold, else None; ``keys`` is
+        at most :func:`max_lookup_keys`.
+    """
+    vocab = vocabulary()
+    if token in vocab or token.isdigit():
+        return SpellingLookup(token)
+    if len(token) < _MIN_FUZZY_LEN or len(token) > max_fuzzy_token():
+        return SpellingLookup(None)
+    max_d = _max_distance(len(token))
+    index = _delete_index()
+    keys = _deletes(token, max_d)
+    candidates: set[str] = set()
+    for d in keys:
+        candidates.update(index.get(d, ()))
+    best: tuple[int, int, str] | None = None
+    for c in candidates:
+        dist = osa_distance(token, c)
+        if dist > min(max_d, _max_distance(len(c))):
+            continue
+        # Prefer the smallest distance, then a candidate with the same first letter.
+        score = (dist, 0 if c[0] == token[0] else 1, c)
+        if best is None or score < best:
+            best = score
+    return SpellingLookup(None if best is None else best[2], len(keys), tuple(sorted(candidates)))
+
+
 @lru_cache(maxsize=4096)
 def correct_token(token: str) -> str | None:
     """The known word a token stands for: itself, its closest spelling, or None when unknown.
@@ -601,25 +686,6 @@ def correct_token(token: str) -> str | None:
     -------
     str or None
         ``token`` when it is a known word, the unique closest known word within
-        the edit-distance threshold, else None.
+        the edit-distance threshold, else None (:func:`spelling_lookup`).
     """
-    vocab = vocabulary()
-    if token in vocab or token.isdigit():
-        return token
-    if len(token) < _MIN_FUZZY_LEN:
-        return None
-    max_d = _max_distance(len(token))
-    index = _delete_index()
-    candidates: set[str] = set()
-    for d in _deletes(token, max_d):
-        candidates.update(index.get(d, ()))
-    best: tuple[int, int, str] | None = None
-    for c in candidates:
-        dist = osa_distance(token, c)
-        if dist > min(max_d, _max_distance(len(c))):
-            continue
-        # Prefer the smallest distance, then a candidate with the same first letter.
-        score = (dist, 0 if c[0] == token[0] else 1, c)
-        if best is None or score < best:
-            best = score
-    return None if best is None else best[2]
+    return spelling_lookup(token).word

@@ -31,9 +31,14 @@ Pipeline for one command:
 
 Every rejection is a :class:`~endonav.command.validate.CommandRejected` with a
 one-line reason followed by the list of what endonav can do; its ``category``
-is one of ``empty``, ``meaningless``, ``outside_anatomy``, ``not_in_head``,
-``not_a_target``, ``action``, ``distance``, ``override``, ``ambiguous``
-("the turbinate", "move left") or ``no_side``.
+is one of ``empty``, ``too_long``, ``meaningless``, ``outside_anatomy``,
+``not_in_head``, ``not_a_target``, ``action``, ``distance``, ``override``,
+``ambiguous`` ("the turbinate", "move left") or ``no_side``.
+
+The work per command is bounded: a command longer than
+:data:`MAX_COMMAND_CHARS` characters or :data:`MAX_COMMAND_TOKENS` tokens is
+refused (``too_long``) before any word is looked up, and each word's spelling
+lookup is bounded too (:func:`endonav.command.lexicon.spelling_lookup`).
 
 Accuracy is measured on ``tests/command/corpus.yaml`` (the test prints the
 misses); two batches of it were written blind, after the parser, and scored
@@ -69,6 +74,13 @@ _DIRECTION_ENDS = {"septum": "septal", "nasopharynx": "nasopharynx"}
 _AMOUNT_LIKE = frozenset({"further", "farther", "deeper", "more"})
 _CONTEXT_BEFORE = frozenset({"the", "your", "that", "this", "my", "our"})
 
+MAX_COMMAND_CHARS = 2000
+"""Longest command accepted, in characters (the longest corpus command has 91; a minute of speech,
+the recognizer's limit, is about 150 words or 900 characters)."""
+MAX_COMMAND_TOKENS = 200
+"""Most tokens (words and ``.`` ``;`` ``,`` breaks) accepted in one command; phrase matching and
+side/magnitude pairing are quadratic in the tokens of a clause, so they must be few."""
+
 
 @dataclass(frozen=True)
 class Token:
@@ -89,21 +101,59 @@ class Match:
     raw: str
 
 
-def tokenize(text: str) -> list[Token]:
-    """Tokens of a command (see module docstring, steps 1–2)."""
+def split_words(text: str) -> list[tuple[str, str]]:
+    """Step 1: ``(raw, normalized)`` of each token of a command, before any spelling correction."""
     raw_text = re.sub(r"(\d)([^\W\d_])", r"\1 \2", text)  # 5mm -> 5 mm
     raw_text = re.sub(r"\b([A-Za-z])\.(?=[A-Za-z]\b)", r"\1", raw_text)  # E.T. -> ET.
     raw_text = re.sub(r"(?<!\d)[.;:!?]|[.;:!?](?!\d)", " ; ", raw_text)
-    tokens = []
+    words = []
     for raw in raw_text.split():
         parts = normalize(raw).replace(";", " ; ").replace(",", " , ").split()
         for part in parts:
-            part_raw = raw if len(parts) == 1 else part
-            if part in _BREAKS:
-                tokens.append(Token(raw=part, norm=part, word=part))
-            else:
-                tokens.append(Token(raw=part_raw, norm=part, word=correct_token(part)))
-    return tokens
+            words.append((part if part in _BREAKS or len(parts) > 1 else raw, part))
+    return words
+
+
+def _correct(words: list[tuple[str, str]]) -> list[Token]:
+    """Step 2: the spelling-corrected tokens."""
+    return [Token(raw=raw, norm=norm, word=norm if norm in _BREAKS else correct_token(norm))
+            for raw, norm in words]
+
+
+def tokenize(text: str) -> list[Token]:
+    """Tokens of a command (see module docstring, steps 1–2)."""
+    return _correct(split_words(text))
+
+
+def check_length(text: str, scene: SceneView) -> list[tuple[str, str]]:
+    """Refuse a command too long to interpret; returns its uncorrected tokens (see :func:`split_words`).
+
+    Parameters
+    ----------
+    text : str
+        The command.
+    scene : SceneView
+        For the list of what endonav can do in the rejection.
+
+    Returns
+    -------
+    list of (str, str)
+        The (raw, normalized) tokens, at most :data:`MAX_COMMAND_TOKENS`.
+
+    Raises
+    ------
+    CommandRejected
+        ``too_long``, naming the length and the limit.
+    """
+    # Checked before normalizing: the regexes and Unicode folding are linear, but need not run on megabytes.
+    if len(text) > MAX_COMMAND_CHARS:
+        raise reject("too_long", f"command is {len(text)} characters long; at most {MAX_COMMAND_CHARS} "
+                     "are accepted", scene)
+    words = split_words(text)
+    if len(words) > MAX_COMMAND_TOKENS:
+        raise reject("too_long", f"command has {len(words)} words and punctuation marks; at most "
+                     f"{MAX_COMMAND_TOKENS} are accepted", scene)
+    return words
 
 
 def match_phrases(tokens: list[Token]) -> list[Match | Token]:
@@ -244,7 +294,7 @@ def _screened_items(text: str, scene: SceneView) -> list[Match | Token]:
     """Steps 1–4 of the module docstring: the recognized phrases of a command that passed the screen."""
     if not text or not text.strip():
         raise reject("empty", "empty command", scene)
-    items = _resolve_context(match_phrases(tokenize(text)))
+    items = _resolve_context(match_phrases(_correct(check_length(text, scene))))
     _screen(items, scene)
     return items
 

@@ -28,7 +28,8 @@ MOTIONS_HELP = ("or move the view: look up/down, toward the septum/lateral wall,
 class CommandRejected(EndoNavError):
     """A command endonav will not carry out; ``category`` says why.
 
-    Categories: ``empty``, ``meaningless``, ``outside_anatomy``, ``not_in_head``,
+    Categories: ``empty``, ``too_long`` (over the length limits of
+    :mod:`endonav.command.rules`), ``meaningless``, ``outside_anatomy``, ``not_in_head``,
     ``not_a_target`` (the nostril), ``action``, ``distance``, ``override``, ``ambiguous``,
     ``no_side``, ``refused`` (the LLM agent declined). ``reason`` is the message without the
     list of what endonav can do (:func:`reject` appends it).
