@@ -168,10 +168,11 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Generate the seeded sinonasal phantom and write it as a saved head directory."""
         from endonav.anatomy.head import phantom_head
-        from endonav.anatomy.headdir import save_head
+        from endonav.anatomy.headdir import check_head_out, save_head
 
         if seed < 0:
             raise EndoNavError(f"--seed must be >= 0, got {seed}")
+        check_head_out(out, "--out")  # before generating: a folder that is not a head is refused
         with working(f"generating phantom seed {seed}") as progress:
             anatomy = phantom_head(seed, progress=progress)
             progress(f"writing {out}")
@@ -215,10 +216,11 @@ def register(app: typer.Typer) -> None:
         labelmap: Optional[str] = typer.Option(None, "--labelmap", help=LABELMAP_OPTION_HELP),
     ) -> None:
         """Draw the anatomy (sagittal cut-away of one cavity, coronal slice through both) to a PNG."""
+        from endonav.outputs import check_output_file
+
         if side not in ("left", "right"):
             raise EndoNavError(f"--side must be 'left' or 'right', got {side!r}")
-        if out.suffix.lower() != ".png":
-            raise EndoNavError(f"--out {out} must end in .png")
+        check_output_file(out, "--out", (".png",))
         try:
             from endonav.anatomy.render import render_anatomy
         except ImportError as exc:
@@ -238,7 +240,7 @@ def register(app: typer.Typer) -> None:
         units: Optional[str] = typer.Option(None, "--units", help="Units of a mesh directory: m, cm or mm (default: detect)."),
     ) -> None:
         """Convert a user segmentation (label volume or mesh directory) into a saved head directory."""
-        from endonav.anatomy.headdir import is_head_dir, save_head
+        from endonav.anatomy.headdir import check_head_out, is_head_dir, save_head
         from endonav.anatomy.loaders_mesh import load_mesh_dir
         from endonav.anatomy.loaders_volume import load_label_volume
 
@@ -246,6 +248,7 @@ def register(app: typer.Typer) -> None:
             raise EndoNavError(f"--labels {labels} not found")
         if voxel_mm <= 0:
             raise EndoNavError(f"--voxel-mm must be > 0, got {voxel_mm}")
+        check_head_out(out, "--out")  # before the loading and meshing
         with working(f"loading {labels}") as progress:
             if labels.is_dir():
                 if is_head_dir(labels):

@@ -142,7 +142,7 @@ def resolve_head(spec: str | Path, labelmap: str | Path | None = None, *, cache:
     EndoNavError
         Bad spec, missing path, or any loader error.
     """
-    from endonav.anatomy.headdir import JSON_FILE, is_head_dir, load_head
+    from endonav.anatomy.headdir import JSON_FILE, load_head
     from endonav.anatomy.loaders_mesh import is_mesh_dir, load_mesh_dir
     from endonav.anatomy.loaders_volume import is_volume_path, load_label_volume
 
@@ -162,7 +162,7 @@ def resolve_head(spec: str | Path, labelmap: str | Path | None = None, *, cache:
     if path.is_dir():
         if labelmap is not None:
             raise EndoNavError("--labelmap applies to a label volume, not to a directory")
-        if is_head_dir(path):
+        if (path / JSON_FILE).is_file():  # meant as a saved head: load_head says what is wrong with it
             return load_head(path)
         if is_mesh_dir(path):
             return load_mesh_dir(path, voxel_mm=voxel_mm, progress=progress)

@@ -243,6 +243,11 @@ def load_mesh_dir(directory: str | Path, voxel_mm: float = 0.5, units: str | Non
     hi = np.array([m.bounds[1] for m in closed.values()]).max(0) + 2.0
     lo = np.floor(lo / voxel_mm) * voxel_mm
     shape = tuple(int(n) for n in np.ceil((hi - lo) / voxel_mm).astype(int) + 1)
+    # the same limit as a label volume read from disk, checked before the grid is allocated
+    from endonav.anatomy.loaders_volume import check_voxel_count
+
+    check_voxel_count(shape, f"the {voxel_mm:g} mm grid of {d}",
+                      "choose a larger --voxel-mm, check --units, or raise ENDONAV_MAX_VOXELS")
     affine = np.diag([voxel_mm, voxel_mm, voxel_mm, 1.0])
     affine[:3, 3] = lo
     table = []

@@ -9,10 +9,19 @@ Frames: NIfTI affines are RAS already; NRRD ``space directions`` /
 ``space origin`` are given in the file's named ``space`` (usually
 ``left-posterior-superior``) and are converted to RAS by flipping the axes
 that point left or posterior.
+
+Size limit: every label volume endonav reads (``load --labels``, a volume
+``--head``, a saved head's ``labels.nii.gz``) and every grid it voxelizes a
+mesh directory on is checked against :data:`MAX_VOXELS` (512³ voxels) *from
+the header, before any voxel is read*, so a huge or corrupt header gives a
+one-line error instead of minutes of work and gigabytes of memory. Set
+``ENDONAV_MAX_VOXELS`` (a whole number of voxels) to raise or lower it.
 """
 
 from __future__ import annotations
 
+import math
+import os
 import zlib
 from pathlib import Path
 
@@ -33,6 +42,18 @@ NIFTI_SUFFIXES = (".nii", ".nii.gz")
 NRRD_SUFFIXES = (".nrrd", ".nhdr")
 VOLUME_SUFFIXES = NIFTI_SUFFIXES + NRRD_SUFFIXES
 
+MAX_VOXELS = 512 ** 3
+"""Default largest volume endonav reads or makes, in voxels (512³ ≈ 134 million).
+
+A sinus CT at 0.5 mm (512 × 512 × up to ~400 slices, ~105 M voxels) fits; the
+built-in phantom is 113 × 291 × 153. The later stages (distance field,
+meshing, ray casting) need roughly 12–20 bytes per voxel, so 512³ is already
+2–3 GB of memory.
+"""
+
+MAX_VOXELS_ENV = "ENDONAV_MAX_VOXELS"
+"""Environment variable that overrides :data:`MAX_VOXELS`."""
+
 # Per NRRD space word: sign that takes it to RAS.
 _RAS_SIGN = {"right": 1.0, "left": -1.0, "anterior": 1.0, "posterior": -1.0, "superior": 1.0, "inferior": -1.0}
 _SPACE_ALIASES = {"ras": "right-anterior-superior", "lps": "left-posterior-superior",
@@ -44,11 +65,134 @@ def is_volume_path(path: str | Path) -> bool:
     return str(path).lower().endswith(VOLUME_SUFFIXES)
 
 
+def max_voxels() -> int:
+    """The volume size limit in voxels: ``$ENDONAV_MAX_VOXELS`` or :data:`MAX_VOXELS`.
+
+    Raises
+    ------
+    EndoNavError
+        The environment variable is set but is not a positive whole number.
+    """
+    text = os.environ.get(MAX_VOXELS_ENV, "").strip()
+    if not text:
+        return MAX_VOXELS
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n <= 0:
+        raise EndoNavError(f"{MAX_VOXELS_ENV}={text!r}: expected a positive whole number of voxels "
+                           f"(default {MAX_VOXELS})")
+    return n
+
+
+def check_voxel_count(shape, what: str, hint: str) -> None:
+    """Refuse a volume whose shape is impossible or larger than :func:`max_voxels`.
+
+    Called with the shape a header *claims*, before reading or allocating.
+
+    Parameters
+    ----------
+    shape : sequence of int
+    what : str
+        The volume, for the message (``"label volume seg.nii.gz"``).
+    hint : str
+        What the user can do about a too-large volume.
+
+    Raises
+    ------
+    EndoNavError
+    """
+    dims = tuple(int(n) for n in shape)
+    if not dims or any(n <= 0 for n in dims):
+        raise EndoNavError(f"{what} is corrupt: its header gives the impossible shape {dims}")
+    n, limit = math.prod(dims), max_voxels()
+    if n > limit:
+        raise EndoNavError(
+            f"{what} is too large: {' x '.join(map(str, dims))} = {n:,} voxels, over the limit of {limit:,} "
+            f"({MAX_VOXELS_ENV}); {hint}"
+        )
+
+
+_TOO_LARGE_HINT = f"crop or resample it, or raise {MAX_VOXELS_ENV} if the memory is there"
+
+
 def _read_errors():
+    import struct
+
     import nibabel.filebasedimages
+    import nibabel.spatialimages
     import nrrd
 
-    return (OSError, EOFError, ValueError, zlib.error, nibabel.filebasedimages.ImageFileError, nrrd.NRRDError)
+    # HeaderDataError: nonsense header fields (data type code, vox_offset); struct.error: short header
+    return (OSError, EOFError, ValueError, TypeError, zlib.error, struct.error,
+            nibabel.filebasedimages.ImageFileError, nibabel.spatialimages.HeaderDataError, nrrd.NRRDError)
+
+
+def _first_line(exc: BaseException) -> str:
+    return str(exc).splitlines()[0] if str(exc).strip() else type(exc).__name__
+
+
+def read_nifti(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Voxels and affine of a NIfTI file, the size checked from the header before the data are read.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    data : ndarray
+        As stored (any dtype, any number of dimensions).
+    affine : ndarray, shape (4, 4)
+
+    Raises
+    ------
+    EndoNavError
+        Unreadable, truncated or corrupt file (one line naming it), or more voxels than :func:`max_voxels`.
+    """
+    import nibabel as nib
+
+    path = Path(path)
+    try:
+        img = nib.load(str(path))  # reads the header only; the voxels stay on disk
+        check_voxel_count(img.shape, f"label volume {path}", _TOO_LARGE_HINT)
+        data = np.asanyarray(img.dataobj)
+        affine = np.asarray(img.affine, dtype=float)
+    except EndoNavError:
+        raise
+    except _read_errors() as exc:
+        raise EndoNavError(f"cannot read {path}: file is truncated or corrupt ({_first_line(exc)})") from None
+    except MemoryError:  # under the limit, but more than this machine has
+        raise EndoNavError(f"cannot read {path}: not enough memory for its voxels; {_TOO_LARGE_HINT}") from None
+    return data, affine
+
+
+def read_nrrd(path: str | Path) -> tuple[np.ndarray, dict]:
+    """Voxels (Fortran order) and header of a NRRD file (``.nrrd`` or detached ``.nhdr``), size checked first.
+
+    Raises
+    ------
+    EndoNavError
+        Unreadable, truncated or corrupt file, or more voxels than :func:`max_voxels`.
+    """
+    import nrrd
+
+    path = Path(path)
+    try:
+        header = nrrd.read_header(str(path))
+        sizes = header.get("sizes")
+        if sizes is None:
+            raise EndoNavError(f"cannot read {path}: file is corrupt (its header has no 'sizes')")
+        check_voxel_count(np.atleast_1d(sizes), f"label volume {path}", _TOO_LARGE_HINT)
+        data, header = nrrd.read(str(path), index_order="F")
+    except EndoNavError:
+        raise
+    except _read_errors() as exc:
+        raise EndoNavError(f"cannot read {path}: file is truncated or corrupt ({_first_line(exc)})") from None
+    except MemoryError:
+        raise EndoNavError(f"cannot read {path}: not enough memory for its voxels; {_TOO_LARGE_HINT}") from None
+    return data, header
 
 
 def _nrrd_affine(header: dict, path: Path) -> tuple[np.ndarray, list[str]]:
@@ -114,27 +258,16 @@ def read_label_volume(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[st
         raise EndoNavError(f"label volume {path} is not a file")
     name = path.name.lower()
     notes: list[str] = []
-    try:
-        if name.endswith(NIFTI_SUFFIXES):
-            import nibabel as nib
-
-            img = nib.load(str(path))
-            data = np.asanyarray(img.dataobj)
-            affine = np.asarray(img.affine, dtype=float)
-        elif name.endswith(NRRD_SUFFIXES):
-            import nrrd
-
-            data, header = nrrd.read(str(path), index_order="F")
+    if name.endswith(NIFTI_SUFFIXES):
+        data, affine = read_nifti(path)
+    elif name.endswith(NRRD_SUFFIXES):
+        data, header = read_nrrd(path)
+        try:
             affine, notes = _nrrd_affine(header, path)
-        else:
-            raise EndoNavError(
-                f"{path} is not a label volume; expected one of {', '.join(VOLUME_SUFFIXES)}"
-            )
-    except EndoNavError:
-        raise
-    except _read_errors() as exc:
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise EndoNavError(f"cannot read {path}: file is truncated or corrupt ({msg})") from None
+        except (ValueError, TypeError) as exc:  # space directions / origin of the wrong form
+            raise EndoNavError(f"cannot read {path}: its header is corrupt ({_first_line(exc)})") from None
+    else:
+        raise EndoNavError(f"{path} is not a label volume; expected one of {', '.join(VOLUME_SUFFIXES)}")
     data = np.asarray(data)
     if data.ndim == 4 and data.shape[3] == 1:
         data = data[..., 0]
@@ -158,8 +291,8 @@ def read_label_volume(path: str | Path) -> tuple[np.ndarray, np.ndarray, list[st
         )
     if hi > np.iinfo(np.int16).max:
         raise EndoNavError(f"{path} has label ids up to {hi:g}; expected ids <= 32767")
-    if np.linalg.matrix_rank(affine[:3, :3]) < 3:
-        raise EndoNavError(f"{path} has a degenerate voxel-to-world matrix (zero voxel size)")
+    if not np.all(np.isfinite(affine)) or np.linalg.matrix_rank(affine[:3, :3]) < 3:
+        raise EndoNavError(f"{path} has a degenerate voxel-to-world matrix (zero or non-finite voxel size)")
     return data.astype(np.int16, copy=False), affine, notes
 
 
@@ -282,4 +415,5 @@ def load_label_volume(path: str | Path, labelmap: str | Path | None = None, prog
                          progress=progress)
 
 
-__all__ = ["read_label_volume", "load_label_volume", "label_anatomy", "is_volume_path"]
+__all__ = ["read_label_volume", "load_label_volume", "label_anatomy", "is_volume_path", "read_nifti", "read_nrrd",
+           "check_voxel_count", "max_voxels", "MAX_VOXELS", "MAX_VOXELS_ENV"]

@@ -54,6 +54,10 @@ def register(app: typer.Typer) -> None:
         report: bool = typer.Option(False, "--report", help="Add the agreement tables to DIR_B's report."),
     ) -> None:
         """IoU and recall per structure between two examinations of the same head (paper, Table I)."""
+        if report:
+            from endonav.outputs import check_output_dir
+
+            check_output_dir(dir_b, "DIR_B")  # --report writes there: say so before the comparison
         result = compare_exams(dir_a, dir_b)
         if report:
             from endonav.anatomy.commands import load_head_for_cli
@@ -92,10 +96,13 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Register a tracked manual examination to the anatomy and evaluate its coverage (for compare)."""
         from endonav.anatomy.commands import load_head_for_cli
-        from endonav.exam.tracked_exam import write_tracked_exam
+        from endonav.exam.tracked_exam import check_tracked_out, write_tracked_exam
 
         if side not in ("left", "right"):
             raise EndoNavError(f"--side {side!r}: expected left or right")
+        if fps <= 0:
+            raise EndoNavError(f"--fps must be > 0, got {fps:g}")
+        check_tracked_out(out, "--out")  # before loading the head and registering
         anatomy = load_head_for_cli(head)
         state = write_tracked_exam(anatomy, head, side, out, poses, hand_eye, fiducials, points, fps)
         cov = state["sides"][side]["coverage"]

@@ -19,28 +19,27 @@ def _sides(text: str) -> tuple[str, ...]:
     return sides
 
 
-def _scope(optics: int):
-    from endonav.endoscope.scope import Endoscope
+def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], scope: float, resume: bool,
+                 labelmap: Optional[str] = None, upper_bound: bool = True, fresh: bool = False) -> dict:
+    """The body of ``endonav exam`` (also used by ``endonav demo``).
 
-    if optics not in (0, 30):
-        raise EndoNavError(f"--scope {optics}: expected 0 or 30 (degrees)")
-    return Endoscope(optics_deg=float(optics))
-
-
-def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], scope: int, resume: bool,
-                 labelmap: Optional[str] = None, upper_bound: bool = True) -> dict:
-    """The body of ``endonav exam`` (also used by ``endonav demo``)."""
+    Everything the user gave is checked before the head is loaded: the sides,
+    the protocol, the optics, and that ``out`` may take this examination
+    (writable; ``resume`` or ``fresh`` when it already holds one).
+    """
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from endonav.anatomy.commands import load_head_for_cli
+    from endonav.endoscope.scope import Endoscope, check_optics_deg
     from endonav.exam.protocol import load_protocol
     from endonav.exam.reporting import make_report
-    from endonav.exam.run import ExamConfig, Examination
+    from endonav.exam.run import ExamConfig, Examination, check_exam_out
 
     side_list = _sides(sides)
+    endoscope = Endoscope(optics_deg=check_optics_deg(scope, "--scope"))
     proto = load_protocol(protocol)
-    endoscope = _scope(scope)
+    check_exam_out(out, resume, fresh, head=head, protocol=proto)
     anatomy = load_head_for_cli(head, labelmap)
     console = Console(stderr=True)
     steps = len(side_list) * (len(proto.passes) + (1 if upper_bound else 0))
@@ -49,14 +48,17 @@ def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], sco
         task = bar.add_task("examination", total=steps)
 
         def say(msg: str) -> None:
-            bar.console.print(f"  {msg}")
+            bar.console.print(f"  {msg}", markup=False, highlight=False)
             bar.update(task, description=msg[:60])
             if ": done" in msg or "already done" in msg or msg.endswith("(dense feasible poses)"):
                 bar.advance(task)
 
+        def warn(msg: str) -> None:
+            bar.console.print(f"warning: {msg}", markup=False, highlight=False, soft_wrap=True)
+
         exam = Examination(anatomy, head, out, side_list, proto, endoscope, ExamConfig(upper_bound=upper_bound),
-                           say)
-        state = exam.run(resume=resume)
+                           say, warn=warn)
+        state = exam.run(resume=resume, fresh=fresh)
         bar.update(task, completed=steps, description="writing the report")
         md, html = make_report(out, anatomy)
     return state
@@ -90,14 +92,17 @@ def register(app: typer.Typer) -> None:
         sides: str = typer.Option("left,right", "--sides", help="Nostrils to examine: left, right or left,right."),
         protocol: Optional[Path] = typer.Option(None, "--protocol", help="Protocol YAML/JSON (default: built-in "
                                                 "three-pass examination)."),
-        scope: int = typer.Option(0, "--scope", help="Optics angle: 0 or 30 degrees."),
-        resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run in --out."),
+        scope: float = typer.Option(0, "--scope", help="Optics angle: 0 or 30 degrees."),
+        resume: bool = typer.Option(False, "--resume", help="Continue the examination in --out (finished passes "
+                                    "are kept)."),
+        fresh: bool = typer.Option(False, "--fresh", help="Replace the examination in --out (removes the files "
+                                   "it wrote, nothing else)."),
         labelmap: Optional[str] = typer.Option(None, "--labelmap", help="Label map for a label-volume --head."),
         no_upper_bound: bool = typer.Option(False, "--no-upper-bound", help="Skip the visibility upper bound."),
         json_out: bool = typer.Option(False, "--json", help="Print exam.json instead of tables."),
     ) -> None:
         """Run the structured three-pass examination: interpret, plan, execute, evaluate, report."""
-        state = run_exam_cli(head, out, sides, protocol, scope, resume, labelmap, not no_upper_bound)
+        state = run_exam_cli(head, out, sides, protocol, scope, resume, labelmap, not no_upper_bound, fresh)
         if json_out:
             print(json.dumps(state, indent=1))
         else:
@@ -112,8 +117,10 @@ def register(app: typer.Typer) -> None:
         """(Re)write report.md and report.html of an examination directory."""
         from endonav.anatomy.commands import load_head_for_cli
         from endonav.exam.reporting import make_report, read_exam
+        from endonav.outputs import check_output_dir
 
         state = read_exam(exam_dir)
+        check_output_dir(exam_dir, "EXAM_DIR")  # the report is written there
         anatomy = load_head_for_cli(head or state["head"])
         md, html = make_report(exam_dir, anatomy)
         print(f"wrote {md} and {html}")
@@ -125,21 +132,26 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """The main job on the built-in demo head: write the head and its picture, examine both sides, report."""
         from endonav.anatomy.commands import load_head_for_cli
-        from endonav.anatomy.headdir import save_head
+        from endonav.anatomy.headdir import check_head_out, save_head
         from endonav.anatomy.render import render_anatomy
+        from endonav.outputs import check_output_dir
 
+        check_output_dir(out, "--out")
+        check_head_out(out / "head", "--out")
         anatomy = load_head_for_cli("demo")
         save_head(anatomy, out / "head")
         render_anatomy(anatomy, out / "head" / "anatomy.png")
         print(f"demo head: {out / 'head'} (picture {out / 'head' / 'anatomy.png'})")
         earlier = out / "exam" / "exam.json"
+        fresh = not resume
         if resume and earlier.is_file():
             try:
                 examined = json.loads(earlier.read_text()).get("anatomy")
-            except ValueError:
+            except (ValueError, UnicodeDecodeError, AttributeError):
                 examined = None
             if examined != anatomy.fingerprint:  # an older phantom's run: its passes say nothing of this head
-                print(f"the earlier run in {earlier.parent} examined another version of the demo head; starting over")
-                resume = False
-        state = run_exam_cli("demo", out / "exam", "left,right", None, 0, resume)
+                print(f"the earlier run in {earlier.parent} examined another version of the demo head (or cannot be "
+                      "read); starting over")
+                resume, fresh = False, True
+        state = run_exam_cli("demo", out / "exam", "left,right", None, 0, resume, fresh=fresh)
         _print_summary(state, out / "exam")

@@ -14,13 +14,20 @@ from endonav.evaluation.report import write_report
 
 
 def read_exam(exam_dir: Path) -> dict:
-    """The ``exam.json`` of an examination directory, with a clear error when it is not one."""
+    """The ``exam.json`` of an examination directory, validated, with a clear error when it is not one.
+
+    Raises
+    ------
+    EndoNavError
+        No ``exam.json``, not JSON, or not an examination (see :func:`endonav.exam.state.validate_exam`).
+    """
+    from endonav.exam.state import EXAM_FILE, validate_exam
     from endonav.jsonfile import read_json
 
-    path = Path(exam_dir) / "exam.json"
+    path = Path(exam_dir) / EXAM_FILE
     if not path.is_file():
         raise EndoNavError(f"{exam_dir} is not an examination directory: it has no exam.json")
-    return read_json(path, "examination file")
+    return validate_exam(read_json(path, "examination file"), path)
 
 
 def coverage_maps(exam_dir: Path, exam: dict) -> dict[str, CoverageMap]:

@@ -17,13 +17,21 @@ Results are written as each pass ends: ``exam.json`` is rewritten
 atomically, the pass's plan, execution log and coverage map are saved
 beside it, so an interrupted run keeps what it finished and ``resume``
 continues from there.
+
+An output folder that already holds an examination is never overwritten
+silently: :meth:`Examination.run` needs ``resume`` (continue it) or ``fresh``
+(remove the files the earlier run wrote, and only those, then start over). A
+non-empty folder that holds no examination is refused. A symlinked folder is
+followed (the examination is written in its target).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import sys
 import time
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -39,6 +47,8 @@ from endonav.evaluation.coverage import CoverageMap
 from endonav.evaluation.report import EVALUATED
 from endonav.evaluation.samples import wall_samples
 from endonav.exam.protocol import Protocol, load_protocol
+from endonav.exam.state import (EXAM_FILE, check_resumable, foreign_entries, remove_exam_files,
+                                validate_exam)
 
 REPORTED = EVALUATED + ("septum", "inferior_meatus", "choana")
 """Structures whose coverage is recorded (the paper's six first)."""
@@ -108,6 +118,78 @@ def side_samples(anatomy, side: str, spacing_mm: float = 1.0):
         return samples
     keep = ~shared[samples.structure] | anatomy.faces_airway(samples.points_mm, samples.normals, side)
     return samples.subset(keep)
+
+
+def check_exam_out(out_dir, resume: bool = False, fresh: bool = False, option: str = "--out", *,
+                   head: str | None = None, protocol: Protocol | None = None) -> Path:
+    """Check, before any work, that an examination may be written in ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+    resume : bool
+        Continue the examination there.
+    fresh : bool
+        Replace the examination there.
+    option : str
+        The option that named ``out_dir``, for the messages.
+    head, protocol : optional
+        When resuming, the examination there must be of this head and protocol.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    EndoNavError
+        Not a writable folder; both ``resume`` and ``fresh``; an examination there
+        and neither; a non-empty folder without an examination.
+    """
+    from endonav.outputs import check_output_dir
+
+    out = check_output_dir(Path(out_dir).expanduser(), option)
+    if resume and fresh:
+        raise EndoNavError("--resume and --fresh exclude each other: continue the examination or replace it")
+    path = out / EXAM_FILE
+    if path.exists() or path.is_symlink():
+        if not path.is_file():
+            raise EndoNavError(f"{option} {out}: {path} is not a file; choose a new or empty {option}")
+        if resume:  # a damaged or mismatched file is reported now, not after the head is loaded
+            state = _read_state(path)
+            if head is not None and state["head"] != head:
+                raise EndoNavError(f"{path} is an examination of head {state['head']!r}, not {head!r}; "
+                                   "expected the same --head to resume")
+            if protocol is not None:
+                check_resumable(state, path, [p.name for p in protocol.passes], hint=_START_OVER)
+        elif not fresh:
+            try:
+                done = "finished" if json.loads(path.read_text()).get("complete") else "unfinished"
+            except (OSError, ValueError, AttributeError):
+                done = "unreadable"
+            raise EndoNavError(f"{option} {out} already holds an examination ({done}, {path.name}); use --resume "
+                               f"to continue it or --fresh to replace it, or choose another {option}")
+    else:
+        foreign = foreign_entries(out)
+        if foreign:
+            shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+            raise EndoNavError(f"{option} {out} is not empty ({shown}) and holds no examination ({EXAM_FILE}); "
+                               f"choose a new or empty {option}")
+    return out
+
+
+_START_OVER = "use --fresh to start over"
+
+
+def _read_state(path: Path) -> dict:
+    """A saved ``exam.json``, parsed and validated (one-line errors naming the file)."""
+    try:
+        state = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError):
+        raise EndoNavError(f"{path} is not valid JSON; cannot resume ({_START_OVER})") from None
+    except OSError as exc:
+        raise EndoNavError(f"cannot read {path}: {exc.strerror or exc}") from None
+    return validate_exam(state, path, hint=_START_OVER)
 
 
 def _atomic_write_json(path: Path, data: dict) -> None:
@@ -195,11 +277,15 @@ class Examination:
         Receives one line per step.
     scene : SceneGraph, optional
         The head's scene graph when the caller already has it (built otherwise).
+    warn : callable(str), optional
+        Receives warnings (a side re-run because its saved coverage is missing);
+        default: ``warning: ...`` lines on stderr.
     """
 
     def __init__(self, anatomy, head: str, out_dir: Path, sides=("left", "right"), protocol: Protocol | None = None,
                  scope: Endoscope | None = None, config: ExamConfig | None = None,
-                 progress: Callable[[str], None] | None = None, scene=None):
+                 progress: Callable[[str], None] | None = None, scene=None,
+                 warn: Callable[[str], None] | None = None):
         from endonav.scene.graph import build_scene_graph
 
         self.anatomy = anatomy
@@ -215,11 +301,18 @@ class Examination:
         self.scope = scope or Endoscope()
         self.config = config or ExamConfig()
         self.say = progress or (lambda msg: None)
+        self.warn = warn or (lambda msg: print(f"warning: {msg}", file=sys.stderr))
         self.intrinsics = CameraIntrinsics.default()
         self.scene = scene if scene is not None else build_scene_graph(anatomy)
         self.caster = caster_for(anatomy)
         self._setup = None
-        self.out.mkdir(parents=True, exist_ok=True)
+        from endonav.outputs import check_output_dir
+
+        check_output_dir(self.out, "--out")
+        try:  # realpath: a symlink to a folder not made yet is followed, not an error
+            Path(os.path.realpath(self.out)).mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise EndoNavError(f"--out {self.out}: cannot make the folder ({exc.strerror or exc})") from None
 
     # ----------------------------------------------------------- state
     def _fresh_state(self) -> dict:
@@ -228,23 +321,36 @@ class Examination:
                 "config": self.config.__dict__, "sides": {}, "complete": False}
 
     def load_state(self, resume: bool) -> dict:
-        path = self.out / "exam.json"
+        """The ``exam.json`` to continue (validated) when resuming and there is one, else a fresh state."""
+        path = self.out / EXAM_FILE
         if resume and path.is_file():
-            try:
-                state = json.loads(path.read_text())
-            except ValueError:
-                raise EndoNavError(f"{path} is not valid JSON; cannot resume (remove it to start over)") from None
+            hint = _START_OVER
+            state = _read_state(path)
             if state.get("head") != self.head:
                 raise EndoNavError(f"{path} is an examination of head {state.get('head')!r}, not {self.head!r}; "
                                    "expected the same --head to resume")
             if state.get("anatomy", self.anatomy.fingerprint) != self.anatomy.fingerprint:
                 raise EndoNavError(f"{path} was run on a different anatomy than head {self.head!r} is now (its "
-                                   "segmentation or the phantom changed); remove it to start over")
-            if [p["name"] for p in state.get("protocol", {}).get("passes", [])] != \
+                                   f"segmentation or the phantom changed); {hint}")
+            if state.get("protocol") is not None and [p["name"] for p in state["protocol"]["passes"]] != \
                     [p.name for p in self.protocol.passes]:
                 raise EndoNavError(f"{path} was run with another protocol; expected the same --protocol to resume")
+            check_resumable(state, path, [p.name for p in self.protocol.passes], hint=hint)
             return state
         return self._fresh_state()
+
+    def _saved_coverage(self, side: str, samples) -> tuple[CoverageMap | None, str | None]:
+        """The side's saved coverage map to resume from, or (None, why it cannot be used)."""
+        cov_path = self.out / side / "coverage.npz"
+        if not cov_path.is_file():
+            return None, f"{cov_path.name} is missing"
+        try:
+            coverage = CoverageMap.load(cov_path)
+        except (EndoNavError, zipfile.BadZipFile, EOFError) as exc:
+            return None, f"{cov_path.name} cannot be read ({str(exc).splitlines()[0] if str(exc) else exc!r})"
+        if tuple(coverage.samples.keys) != tuple(samples.keys) or len(coverage.samples) != len(samples):
+            return None, f"{cov_path.name} was counted on other surface samples"
+        return coverage, None
 
     def samples(self, side: str):
         return side_samples(self.anatomy, side, self.config.sample_spacing_mm)
@@ -388,19 +494,44 @@ class Examination:
             render_view(self.anatomy, frames[i], self.intrinsics).save_png(d / f"frame_{j}.png", legend=False)
 
     # ----------------------------------------------------------- all
-    def run(self, resume: bool = False) -> dict:
-        """Run (or resume) the whole examination; returns the content of ``exam.json``."""
+    def run(self, resume: bool = False, fresh: bool = False) -> dict:
+        """Run (or resume) the whole examination; returns the content of ``exam.json``.
+
+        Parameters
+        ----------
+        resume : bool
+            Continue the examination in the output folder: finished passes are kept.
+        fresh : bool
+            Replace the examination in the output folder: the files the earlier
+            run wrote (and only those) are removed first.
+
+        Raises
+        ------
+        EndoNavError
+            The folder holds an examination and neither ``resume`` nor ``fresh``
+            was given (see :func:`check_exam_out`), its ``exam.json`` cannot be
+            resumed, or a pass fails.
+        """
+        check_exam_out(self.out, resume, fresh)
         state = self.load_state(resume)
-        path = self.out / "exam.json"
+        path = self.out / EXAM_FILE
+        if fresh:
+            n = remove_exam_files(self.out)
+            if n:
+                self.say(f"replacing the earlier examination in {self.out} ({n} files removed)")
         _atomic_write_json(path, state)
         for side in self.sides:
             entry = state["sides"].setdefault(side, {"passes": []})
             samples = self.samples(side)
             cov_path = self.out / side / "coverage.npz"
             done = len(entry["passes"])
-            if done and cov_path.is_file():
-                coverage = CoverageMap.load(cov_path)
-            else:
+            coverage = None
+            if done:
+                coverage, problem = self._saved_coverage(side, samples)
+                if problem:
+                    self.warn(f"{side}: {problem}; re-running the {side} side ({done} finished "
+                              f"pass{'es' if done > 1 else ''} done again)")
+            if coverage is None:
                 entry["passes"], done, coverage = [], 0, CoverageMap(samples)
             q = None
             if done < len(self.protocol.passes):
@@ -437,9 +568,9 @@ class Examination:
 
 
 def run_exam(anatomy, head: str, out_dir, sides=("left", "right"), protocol=None, scope=None, config=None,
-             resume: bool = False, progress=None) -> dict:
-    """Run the structured examination; see :class:`Examination`."""
-    return Examination(anatomy, head, Path(out_dir), sides, protocol, scope, config, progress).run(resume)
+             resume: bool = False, progress=None, fresh: bool = False) -> dict:
+    """Run the structured examination; see :class:`Examination` and :meth:`Examination.run`."""
+    return Examination(anatomy, head, Path(out_dir), sides, protocol, scope, config, progress).run(resume, fresh)
 
 
-__all__ = ["ExamConfig", "Examination", "run_exam", "REPORTED", "STRUCTURES"]
+__all__ = ["ExamConfig", "Examination", "run_exam", "check_exam_out", "REPORTED", "STRUCTURES"]
