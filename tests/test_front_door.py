@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -40,6 +41,20 @@ def test_a_package_lists_each_name_once_and_every_listed_name_is_public():
         package = importlib.import_module(f"endonav.{stage}")
         assert len(set(package.__all__)) == len(package.__all__), stage
         assert all(not n.startswith("_") for n in package.__all__), stage
+
+
+@pytest.mark.parametrize("stage", STAGES)
+def test_no_exported_name_is_also_a_submodule(stage):
+    # importing endonav.<stage>.<name> would replace the package's attribute by that module
+    package = importlib.import_module(f"endonav.{stage}")
+    folder = Path(package.__file__).parent
+    assert not {n for n in package.__all__ if (folder / f"{n}.py").exists()}
+
+
+def test_front_door_survives_importing_the_modules_behind_it():
+    import endonav.command.interpret  # noqa: F401  (binds endonav.command.interpret to the module)
+
+    assert callable(endonav.interpret) and endonav.interpret.__module__ == "endonav.command.interpret"
 
 
 def test_unknown_names_are_an_attribute_error():

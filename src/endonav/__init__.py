@@ -29,17 +29,29 @@ __all__ = [
 
 __version__ = "0.1.0"
 
+# Each name from the module that defines it (a stage package's attribute can be shadowed by its
+# submodule of the same name, as ``endonav.command.interpret`` is).
 __getattr__, __dir__ = lazy_exports(__name__, globals(), {
     "endonav.errors": ("EndoNavError",),
-    "endonav.anatomy": ("generate_phantom", "load_head", "resolve_head"),
-    "endonav.scene": ("build_scene_graph", "describe_scene"),
-    "endonav.command": ("interpret", "transcribe"),
-    "endonav.endoscope": ("CameraIntrinsics", "Endoscope", "ScopePose"),
-    "endonav.camera": ("caster_for", "render_view"),
-    "endonav.viewpoint": ("target_viewpoint",),
-    "endonav.planning": ("check_trajectory", "plan_pass", "plan_to_pose"),
-    "endonav.robot": ("load_robot", "place_base"),
-    "endonav.sim": ("execute_plan", "run_pass"),
-    "endonav.exam": ("camera_frames", "run_exam"),
-    "endonav.evaluation": ("CoverageMap", "wall_samples"),
+    "endonav.anatomy.head": ("resolve_head",),
+    "endonav.anatomy.headdir": ("load_head",),
+    "endonav.anatomy.phantom": ("generate_phantom",),
+    "endonav.scene.graph": ("build_scene_graph",),
+    "endonav.scene.describe": ("describe_scene",),
+    "endonav.command.interpret": ("interpret",),
+    "endonav.command.speech": ("transcribe",),
+    "endonav.endoscope.scope": ("Endoscope", "ScopePose"),
+    "endonav.endoscope.calibration": ("CameraIntrinsics",),
+    "endonav.camera.rays": ("caster_for",),
+    "endonav.camera.render": ("render_view",),
+    "endonav.viewpoint.select": ("target_viewpoint",),
+    "endonav.planning.pass_plan": ("plan_pass",),
+    "endonav.planning.planner": ("plan_to_pose",),
+    "endonav.planning.safety": ("check_trajectory",),
+    "endonav.robot.model": ("load_robot",),
+    "endonav.robot.placement": ("place_base",),
+    "endonav.sim.run": ("execute_plan", "run_pass"),
+    "endonav.exam.run": ("camera_frames", "run_exam"),
+    "endonav.evaluation.coverage": ("CoverageMap",),
+    "endonav.evaluation.samples": ("wall_samples",),
 })

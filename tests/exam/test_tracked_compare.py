@@ -15,7 +15,7 @@ import trimesh
 
 from tests.transforms import rigid
 from endonav.cli.main import main
-from endonav.evaluation.commands import compare_exams
+from endonav.exam.compare import compare_exams
 from endonav.evaluation.tracked import write_marker_poses
 from endonav.exam.protocol import load_protocol
 from endonav.exam.run import Examination

@@ -29,7 +29,6 @@ COMMAND_MODULES = (
     "endonav.planning.commands",
     "endonav.sim.commands",
     "endonav.exam.commands",
-    "endonav.evaluation.commands",
     "endonav.web.commands",
 )
 

@@ -3,14 +3,13 @@
 from endonav._exports import lazy_exports
 
 __all__ = [
-    "CoverageMap", "SurfaceSamples", "agreement", "import_tracked", "soft_coverage", "visibility_upper_bound",
+    "CoverageMap", "SurfaceSamples", "import_tracked", "soft_coverage", "visibility_upper_bound",
     "wall_samples", "write_report",
 ]
 
 __getattr__, __dir__ = lazy_exports(__name__, globals(), {
     "endonav.evaluation.coverage": ("CoverageMap", "soft_coverage"),
     "endonav.evaluation.samples": ("SurfaceSamples", "wall_samples"),
-    "endonav.evaluation.agreement": ("agreement",),
     "endonav.evaluation.upper_bound": ("visibility_upper_bound",),
     "endonav.evaluation.tracked": ("import_tracked",),
     "endonav.evaluation.report": ("write_report",),

@@ -1,4 +1,4 @@
-"""The evaluation commands check where they write before any work, and never overwrite a robot examination."""
+"""The compare and import-tracked commands check where they write before any work, and never overwrite a robot examination."""
 
 from __future__ import annotations
 
@@ -28,10 +28,10 @@ def one_line_error(rc, err, *fragments):
 def no_work(monkeypatch):
     """Fail the test if a command loads its head (its checks should have stopped it)."""
     import endonav.anatomy.commands as anatomy_commands
-    import endonav.evaluation.commands as evaluation_commands
+    import endonav.exam.compare as exam_compare
 
     monkeypatch.setattr(anatomy_commands, "load_head_for_cli", lambda *a, **k: pytest.fail("the head was loaded"))
-    monkeypatch.setattr(evaluation_commands, "compare_exams", lambda *a, **k: pytest.fail("compared first"))
+    monkeypatch.setattr(exam_compare, "compare_exams", lambda *a, **k: pytest.fail("compared first"))
 
 
 def robot_exam(d):
