@@ -243,9 +243,6 @@ class Anatomy:
             raise EndoNavError(f"no surface mesh for {key}")
         return self.meshes[key]
 
-    def side_of_key(self, key: str) -> Side | None:
-        return parse_structure_key(key)[1]
-
     # -------------------------------------------------------------- geometry
     def voxel_to_world(self, ijk: np.ndarray) -> np.ndarray:
         """Voxel indices (N, 3) (float allowed) to world mm (N, 3)."""
