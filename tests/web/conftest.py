@@ -22,3 +22,13 @@ def viewer():
     app = ViewerApp(resolve_head("demo"), head="demo", port=free_port(), playback_speed=2.0)
     yield app
     app.stop()
+
+
+@pytest.fixture(scope="session")
+def remote_viewer(viewer):
+    """A viewer bound beyond loopback (``0.0.0.0``): every request needs its token (reached via 127.0.0.1)."""
+    from endonav.web.app import ViewerApp
+
+    app = ViewerApp(viewer.anatomy, head="demo", host="0.0.0.0", port=free_port())
+    yield app
+    app.stop()

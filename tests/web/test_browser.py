@@ -84,6 +84,12 @@ def wait_idle(page, timeout_ms: int = 60_000) -> None:
     page.get_by_text("Idle", exact=True).wait_for(timeout=timeout_ms)
 
 
+def tab_number(page) -> int:
+    """The number this tab is known by in job names ("execute from tab 3")."""
+    text = page.get_by_text(re.compile(r"^This tab is tab \d+")).inner_text(timeout=10_000)
+    return int(re.search(r"tab (\d+)", text).group(1))
+
+
 def shot(page, name: str) -> Path:
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     path = ARTIFACTS / f"{name}.png"
@@ -99,11 +105,14 @@ def test_command_plan_execute_and_rejection(browser, viewer):
     page.wait_for_timeout(500)
     before = endoscope_image(page)
     shot(page, "0_opened")
+    tab, other = tab_number(page), tab_number(other_tab)
+    assert tab != other
 
     # type a command: the objective, the viewpoint and the path appear
     command_input(page).fill("inspect the left middle turbinate")
     button(page, "Submit").click()
-    page.get_by_text("plan 'inspect the left middle turbinate': done", exact=True).wait_for(timeout=60_000)
+    page.get_by_text(f"plan 'inspect the left middle turbinate' from tab {tab}: done",
+                     exact=True).wait_for(timeout=60_000)
     objective = page.get_by_text(re.compile(r"^Objective: inspect the left middle turbinate$"))
     assert objective.count() == 1
     assert page.locator("pre, code").filter(has_text='"structure": "middle_turbinate"').count() >= 1
@@ -120,7 +129,7 @@ def test_command_plan_execute_and_rejection(browser, viewer):
     # execute: the scope moves to the viewpoint and the endoscope view changes
     pose_before = page.get_by_text(re.compile(r"^Scope pose \(frame")).inner_text()
     button(page, "Execute").click()
-    page.get_by_text(re.compile(r"execute: done")).wait_for(timeout=60_000)
+    page.get_by_text(f"execute from tab {tab}: done", exact=True).wait_for(timeout=60_000)
     page.wait_for_timeout(500)
     pose_after = page.get_by_text(re.compile(r"^Scope pose \(frame")).inner_text()
     assert pose_after != pose_before
@@ -131,7 +140,7 @@ def test_command_plan_execute_and_rejection(browser, viewer):
     after = endoscope_image(page)
     assert before.shape == after.shape
     assert np.abs(after - before).mean() > 5.0, "the endoscope view did not change"
-    assert "execute: done" in other_tab.get_by_text(re.compile(r"execute: done")).inner_text()
+    other_tab.get_by_text(f"execute from tab {tab}: done", exact=True).wait_for(timeout=10_000)
     other_tab.close()
     executed = shot(page, "2_executed")
     if os.environ.get("ENDONAV_UPDATE_DOCS") == "1":
@@ -140,7 +149,7 @@ def test_command_plan_execute_and_rejection(browser, viewer):
     # a command the interpreter rejects shows its message
     command_input(page).fill("inspect the left kidney")
     button(page, "Submit").click()
-    page.get_by_text("plan 'inspect the left kidney': failed", exact=True).wait_for(timeout=30_000)
+    page.get_by_text(f"plan 'inspect the left kidney' from tab {tab}: failed", exact=True).wait_for(timeout=30_000)
     rejected = page.get_by_text(re.compile(r"^Rejected: the kidney is outside the nasal cavity"))
     rejected.wait_for(timeout=30_000)
     assert "cannot be reached through the nostril" in rejected.inner_text()
@@ -309,8 +318,145 @@ def test_a_spoken_command_uploaded_in_the_page(browser, viewer, tmp_path):
     with page.expect_file_chooser() as chooser:
         button(page, "Upload WAV").click()
     chooser.value.set_files(str(wav))
-    page.get_by_text("transcribe 'spoken.wav': done", exact=True).wait_for(timeout=60_000)
+    page.get_by_text(f"transcribe 'spoken.wav' from tab {tab_number(page)}: done", exact=True).wait_for(timeout=60_000)
     assert page.get_by_text(re.compile(r"^Objective: inspect the left middle meatus$")).count() == 1
     assert command_input(page).input_value() == "inspect the left middle meatus"
     shot(page, "5_spoken_command")
+    page.close()
+
+
+#: What a page may not contain after user text was shown: each injected element, and the script's effect.
+INJECTED = """() => ({
+  title: document.title,
+  iframes: document.querySelectorAll("iframe").length,
+  injected: document.querySelectorAll("[id^='injected']").length,
+  styles: [...document.querySelectorAll("style")].filter(s => s.textContent.includes("injected")).length,
+  links: document.querySelectorAll("a[href*='evil.example']").length,
+  bold: [...document.querySelectorAll("strong, b")].filter(b => b.textContent.includes("sneaky")).length,
+})"""
+CLEAN = {"iframes": 0, "injected": 0, "styles": 0, "links": 0, "bold": 0}
+
+
+def assert_clean(page, title: str) -> None:
+    found = page.evaluate(INJECTED)
+    assert found.pop("title") == title, "an injected script changed the page title"
+    assert found == CLEAN, found
+
+
+def test_user_text_is_shown_literally_never_as_html(browser, viewer):
+    command = ("""<iframe srcdoc="<script>parent.document.title='x'</script>"></iframe>"""
+               """<style>#injected-style { color: red }</style><img src=x id=injected-img>"""
+               """<b id=injected-b>b</b> **sneaky** [link](http://evil.example)""")
+    page = open_page(browser, viewer, size=(480, 360))
+    other_tab = open_page(browser, viewer, size=(480, 360))
+    title = page.title()
+    tab = tab_number(page)
+    command_input(page).fill(command)
+    button(page, "Submit").click()
+    # the Progress box shows the job's name, as typed
+    page.get_by_text(f"plan {command!r} from tab {tab}: failed", exact=True).wait_for(timeout=30_000)
+    page.get_by_text(re.compile(r"^Rejected: ")).wait_for(timeout=10_000)
+    page.wait_for_timeout(500)  # time for an injected frame to load and run its script
+    later_tab = open_page(browser, viewer, size=(480, 360))
+    later_tab.get_by_text(f"plan {command!r} from tab {tab}: failed", exact=True).wait_for(timeout=10_000)
+    later_tab.wait_for_timeout(500)
+    for p in (page, other_tab, later_tab):
+        assert_clean(p, title)
+
+    # an uploaded file's name is shown the same way (in the job name and in the error quoting it)
+    name = "<img src=x id=injected-wav onerror=\"document.title='x'\"> **sneaky**.wav"
+    with page.expect_file_chooser() as chooser:
+        button(page, "Upload WAV").click()
+    chooser.value.set_files({"name": name, "mimeType": "audio/wav", "buffer": b"RIFF, but not a wave file"})
+    page.get_by_text(f"transcribe {name!r} from tab {tab}: failed", exact=True).wait_for(timeout=30_000)
+    page.get_by_text(f"Rejected: {name!r} is not a readable WAV file", exact=False).wait_for(timeout=10_000)
+    page.wait_for_timeout(500)
+    for p in (page, other_tab, later_tab):
+        assert_clean(p, title)
+    shot(page, "6_user_text_literal")
+    for p in (page, other_tab, later_tab):
+        p.close()
+
+
+#: Run in a page from another origin: open the viewer's websocket, report whether it opened.
+PROBE_WEBSOCKET = """async ([url, protocol]) => await new Promise(resolve => {
+  const ws = new WebSocket(url, [protocol]);
+  ws.onopen = () => { ws.close(); resolve("open"); };
+  ws.onerror = () => resolve("refused");
+  setTimeout(() => resolve("timeout"), 10000);
+})"""
+
+
+def test_a_page_from_another_local_port_cannot_open_the_viewers_websocket(browser, viewer):
+    import threading
+    import viser
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+    class Page(BaseHTTPRequestHandler):
+        def do_GET(self):
+            body = b"<html><body>another local site</body></html>"
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args):
+            pass
+
+    other = ThreadingHTTPServer(("127.0.0.1", 0), Page)
+    threading.Thread(target=other.serve_forever, daemon=True).start()
+    page = browser.new_page()
+    try:
+        page.goto(f"http://127.0.0.1:{other.server_address[1]}/")
+        ws_url = f"ws://127.0.0.1:{viewer.port}/"
+        assert page.evaluate(PROBE_WEBSOCKET, [ws_url, f"viser-v{viser.__version__}"]) == "refused"
+        # the viewer's own page still connects
+        own = open_page(browser, viewer, size=(480, 360))
+        assert own.evaluate(PROBE_WEBSOCKET, [ws_url, f"viser-v{viser.__version__}"]) == "open"
+        own.close()
+    finally:
+        page.close()
+        other.shutdown()
+
+
+def test_beyond_loopback_the_printed_url_opens_the_page_and_the_bare_one_does_not(browser, remote_viewer):
+    assert "?token=" in remote_viewer.url
+    bare = browser.new_page()
+    response = bare.goto(remote_viewer.url.split("?")[0])
+    assert response.status == 403 and "needs its access token" in bare.content()
+    bare.close()
+    page = open_page(browser, remote_viewer, size=(480, 360))  # opens remote_viewer.url
+    page.get_by_text(re.compile(r"^Scope pose \(frame")).wait_for(timeout=30_000)  # the websocket is live
+    page.close()
+
+
+def labelled_input(page, label: str):
+    """The input in the row labelled ``label``."""
+    row = page.locator("div.mantine-Flex-root").filter(has=page.locator("label", has_text=re.compile(f"^{label}$")))
+    return row.locator("input").first
+
+
+def test_a_refused_side_change_shows_the_side_the_server_holds(browser, viewer):
+    import threading
+
+    page = open_page(browser, viewer, size=(640, 480))
+    side = labelled_input(page, "Side")
+    assert side.input_value() == viewer.state.side == "left"
+    assert viewer.runner.wait_idle(60)
+    release = threading.Event()
+    viewer.runner.submit("hold", lambda ctx: release.wait(60))
+    try:
+        while viewer.runner.status.running != "hold":
+            time.sleep(0.01)
+        while viewer.runner.submit("filler", lambda ctx: None) is not None:  # the queue is full now
+            pass
+        side.click()
+        page.get_by_role("option", name="right", exact=True).click()
+        page.get_by_text(re.compile(r"^Not run: 'change side from tab \d+' was not queued")).wait_for(timeout=10_000)
+        page.wait_for_function("el => el.value === 'left'", arg=side.element_handle(), timeout=10_000)
+    finally:
+        release.set()
+    assert viewer.runner.wait_idle(60)
+    assert viewer.state.side == "left" and side.input_value() == "left"
     page.close()

@@ -6,7 +6,7 @@ import threading
 import time
 
 from endonav.errors import EndoNavError
-from endonav.web.session import JobRunner
+from endonav.web.session import JobRunner, NotRun
 
 
 def test_jobs_run_one_at_a_time_in_order_and_report_progress():
@@ -59,7 +59,24 @@ def test_a_full_queue_refuses_more_jobs():
     time.sleep(0.1)  # "long" is running now, the queue is empty
     assert runner.submit("second", lambda ctx: None) is not None
     assert runner.submit("third", lambda ctx: None) is None
+    assert runner.status.notice.startswith("'third' was not queued: 1 jobs are already waiting")
     assert runner.busy
     release.set()
     assert runner.wait_idle(5) and not runner.busy
+    runner.stop()
+
+
+def test_a_refusal_shows_until_the_next_job_is_queued_and_not_run_is_no_failure():
+    runner = JobRunner()
+    runner.refuse("execute from tab 4: tab 3 has already sent this plan")
+    assert runner.status.notice == "execute from tab 4: tab 3 has already sent this plan"
+
+    def stale(ctx):
+        raise NotRun("the plan changed")
+
+    runner.submit("execute", stale).wait(5)
+    status = runner.status
+    assert status.notice is None  # queueing a job clears it
+    assert status.message == "execute: not run: the plan changed" and status.error is None
+    assert status.to_json()["notice"] is None
     runner.stop()

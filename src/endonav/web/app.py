@@ -9,7 +9,15 @@ Execute, side, 0°/30° scope, protocol pass, coverage heatmap, WAV upload).
 
 Every action is a job on one :class:`~endonav.web.session.JobRunner`, so one
 command runs at a time whichever tab sent it; GUI elements are server-wide,
-so every tab sees the same objective, path, pose, image and progress.
+so every tab sees the same objective, path, pose, image and progress. Jobs
+sent from the page are named after the tab that sent them ("execute from
+tab 3"; each tab shows its own number), and a request that is refused or
+finds its work done by another tab's job is reported as not run.
+
+Everything the page shows that it did not write itself (commands, file
+names, protocol and structure names, error messages quoting them) is
+escaped with :func:`~endonav.web.text.md_text`: viser renders markdown with
+raw HTML. Who may connect at all is :mod:`endonav.web.guard`'s business.
 
 Planning a command moves nothing: it interprets the words, picks the target
 viewpoint from the *current* pose and plans a path there (``plan_to_pose``).
@@ -34,7 +42,9 @@ import numpy as np
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 from endonav.web import scene3d
-from endonav.web.session import JobContext, JobRunner, JobStatus
+from endonav.web.guard import AccessGuard, start_viser
+from endonav.web.session import JobContext, JobRunner, JobStatus, NotRun
+from endonav.web.text import md_code_block, md_text
 
 OPTICS = {"0°": 0.0, "30°": 30.0}
 
@@ -46,13 +56,20 @@ def _vec(v, digits: int = 1) -> str:
 
 def objective_markdown(objectives) -> str:
     """The interpreted objectives, one-line descriptions plus their JSON."""
-    lines = [f"**Objective**: {o.describe()}" for o in objectives]
+    lines = [f"**Objective**: {md_text(o.describe())}" for o in objectives]
     body = json.dumps([o.to_json() for o in objectives] if len(objectives) > 1 else objectives[0].to_json())
-    return "\n\n".join(lines) + f"\n\n```json\n{body}\n```"
+    return "\n\n".join(lines) + "\n\n" + md_code_block(body, "json")
 
 
 def rejection_markdown(message: str) -> str:
-    return f"**Rejected**: {message}"
+    """Why a command (or recording) was not accepted; the message is shown literally."""
+    return f"**Rejected**: {md_text(message)}"
+
+
+def not_planned_markdown(message: str, objectives=()) -> str:
+    """A command understood but not planned (no reachable viewpoint, no safe path): what and why."""
+    head = objective_markdown(objectives) + "\n\n" if objectives else ""
+    return head + f"**Not planned**: {md_text(message)}"
 
 
 def viewpoint_markdown(viewpoints) -> str:
@@ -88,13 +105,31 @@ def pose_markdown(pose: ScopePose, frame: int, t_s: float | None = None) -> str:
 
 
 def status_markdown(status: JobStatus) -> str:
-    head = f"**Running**: {status.running}" if status.running else "**Idle**"
-    lines = [head, status.message]
+    """The Progress box: running job, last progress line, queue, error, last refused request."""
+    head = f"**Running**: {md_text(status.running)}" if status.running else "**Idle**"
+    lines = [head, md_text(status.message)]
     if status.queued:
-        lines.append("waiting: " + ", ".join(status.queued))
+        lines.append("waiting: " + ", ".join(md_text(q) for q in status.queued))
     if status.error:
-        lines.append(f"**Error**: {status.error}")
+        lines.append(f"**Error**: {md_text(status.error)}")
+    if status.notice:
+        lines.append(f"**Not run**: {md_text(status.notice)}")
     return "\n\n".join(lines)
+
+
+def tab_markdown(client_id: int) -> str:
+    """Shown in each tab only: the number job names use for it."""
+    return f"This tab is **tab {client_id}** (jobs say which tab sent them)"
+
+
+def _from(client_id: int | None) -> str:
+    """Job-name suffix naming the tab that sent it (nothing for calls from Python)."""
+    return "" if client_id is None else f" from tab {client_id}"
+
+
+def _upload_message(message: str, path: Path, name: str) -> str:
+    """An error about the server's copy of an upload, naming the file the user gave instead."""
+    return message.replace(repr(str(path)), repr(name)).replace(str(path), name)
 
 
 @dataclass
@@ -140,7 +175,8 @@ class ViewerApp:
     head : str
         How the head was named (shown on the page).
     host, port : str, int
-        Where to serve (loopback by default; viser moves to the next port if busy).
+        Where to serve (loopback by default; viser moves to the next port if busy). Beyond
+        loopback every request must carry a per-run token (:attr:`url` includes it).
     playback_speed : float
         Executed motion is streamed at this multiple of simulated time.
     stream_hz : float
@@ -156,8 +192,6 @@ class ViewerApp:
         from endonav.endoscope.calibration import CameraIntrinsics
         from endonav.exam.protocol import load_protocol
         from endonav.exam.run import ExamConfig
-        import viser
-
         from endonav.scene.graph import build_scene_graph
 
         if playback_speed <= 0 or stream_hz <= 0:
@@ -182,8 +216,23 @@ class ViewerApp:
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="endonav-web-robot")
         self._view_lock = threading.Lock()
         self.state = ExamState(self.sides[0], 0.0, self.home(self.sides[0], 0.0))
+        # The plan shown and the Execute presses for it. Every change of the plan bumps the serial; an
+        # Execute runs the plan of the serial it was pressed for, so a second tab's press cannot run it
+        # twice or run a plan it never saw.
+        self._plan_lock = threading.Lock()
+        self._plan_serial = 0
+        self._plan_ended: dict[int, str] = {}  # serial → "<job> executed" / "<job> replaced" (that plan)
+        self._execute_claim: tuple[int, str] | None = None  # (serial, job) of the Execute sent for a plan
+        # Side/scope the controls show: the last accepted request (the state once its job has run).
+        self._scope_lock = threading.RLock()
+        self._scope_wanted = (self.state.side, "0°")
+        self._scope_jobs = 0  # accepted side/scope jobs not finished yet
+        self._syncing_controls = False
+        self._greet_lock = threading.Lock()
 
-        self.server = viser.ViserServer(host=host, port=port, label="EndoNav", verbose=verbose)
+        self.host = host
+        self.guard = AccessGuard(host)
+        self.server = start_viser(self.guard, host=host, port=port, label="EndoNav", verbose=verbose)
         self.server.scene.set_up_direction("+z")
         # GUI first: a new tab receives messages in order, so the controls show before the meshes arrive
         self._build_gui()
@@ -200,7 +249,18 @@ class ViewerApp:
 
     @property
     def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}/"
+        """Where this machine opens the page (with the access token when the server needs one)."""
+        return self.guard.url(f"http://{self.local_host}:{self.port}/")
+
+    @property
+    def local_host(self) -> str:
+        """The address this machine reaches the server at (loopback for the wildcard hosts)."""
+        host = self.host.strip("[]")
+        if host in ("", "0.0.0.0"):
+            return "127.0.0.1"
+        if host == "::":
+            return "[::1]"
+        return f"[{host}]" if ":" in host else host
 
     def stop(self) -> None:
         self.runner.stop()
@@ -300,9 +360,19 @@ class ViewerApp:
         self.goal_drawing.move(poses[-1])
         self.goal_drawing.visible = True
 
+    def _set_planned(self, poses: list[ScopePose], ended: str = "replaced") -> None:
+        """Replace the planned move; the running job is noted as what ``ended`` the old plan."""
+        with self._plan_lock:
+            self._plan_ended[self._plan_serial] = f"{self.runner.status.running or 'another job'} {ended}"
+            for old in [k for k in self._plan_ended if k < self._plan_serial - 16]:
+                del self._plan_ended[old]
+            self._plan_serial += 1
+            self.state.planned = list(poses)
+
     def _forget_plan(self) -> None:
         """Drop the planned move (state, drawn path and goal, viewpoint and path text) before a new one."""
-        self.state.planned = []
+        if self.state.planned:
+            self._set_planned([])
         if self.path_handle is not None:
             self.path_handle.remove()
             self.path_handle = None
@@ -329,14 +399,15 @@ class ViewerApp:
         colors = scene3d.heat_colors(cov.weight, cov.observed)
         self.coverage_handle = self.server.scene.add_point_cloud(
             "/coverage", cov.samples.points_mm.astype(np.float32), colors, point_size=0.9)
-        pct = ", ".join(f"{k.replace('_' + self.state.side, '')} {v:.0f}%" for k, v in cov.coverage().items())
-        self.gui_coverage_text.content = f"**Coverage ({self.state.side}, {cov.n_views} views)**: {pct}"
+        pct = ", ".join(f"{md_text(k.replace('_' + self.state.side, ''))} {v:.0f}%" for k, v in cov.coverage().items())
+        self.gui_coverage_text.content = f"**Coverage ({md_text(self.state.side)}, {cov.n_views} views)**: {pct}"
 
     # ----------------------------------------------------------- GUI
     def _build_gui(self) -> None:
         gui = self.server.gui
-        gui.configure_theme(control_width="large")
-        gui.add_markdown(f"**EndoNav** · head `{self.head}`")
+        # no Share button: it would tunnel the robot's controls through viser's public share server
+        gui.configure_theme(control_width="large", show_share_button=False)
+        gui.add_markdown(f"**EndoNav** · head {md_text(self.head)}")
         self.gui_image = gui.add_image(np.zeros((256, 256, 3), np.uint8), label="Endoscope view",
                                        format="jpeg", jpeg_quality=85)
         self.gui_pose = gui.add_markdown("")
@@ -355,7 +426,7 @@ class ViewerApp:
             names = tuple(p.name for p in self.protocol.passes)
             self.gui_pass = gui.add_dropdown("Pass", names, initial_value=names[0])
             self.gui_run_pass = gui.add_button("Run protocol pass")
-        with gui.add_folder("Progress"):
+        with gui.add_folder("Progress") as self.gui_progress_folder:
             self.gui_status = gui.add_markdown("**Idle**")
             self.gui_progress = gui.add_progress_bar(0.0, animated=False)
         with gui.add_folder("Display"):
@@ -364,15 +435,24 @@ class ViewerApp:
             self.gui_opacity = gui.add_slider("Wall opacity", min=0.1, max=1.0, step=0.05, initial_value=scene3d.WALL_OPACITY)
             self.gui_structures_folder = gui.add_folder("Structures", expand_by_default=False)
 
-        self.gui_submit.on_click(lambda _e: self.submit_command(self.gui_command.value))
-        self.gui_execute.on_click(lambda _e: self.execute())
-        self.gui_run_pass.on_click(lambda _e: self.run_protocol_pass(self.gui_pass.value))
-        self.gui_side.on_update(lambda _e: self._submit("change side", self._change_scope_job))
-        self.gui_optics.on_update(lambda _e: self._submit("change scope", self._change_scope_job))
+        # event.client_id is the tab that acted (None when the server itself set a value)
+        self.gui_submit.on_click(lambda e: self.submit_command(self.gui_command.value, e.client_id))
+        self.gui_execute.on_click(lambda e: self.execute(e.client_id))
+        self.gui_run_pass.on_click(lambda e: self.run_protocol_pass(self.gui_pass.value, e.client_id))
+        self.gui_side.on_update(lambda e: self.request_scope(self.gui_side.value, self.gui_optics.value, e.client_id))
+        self.gui_optics.on_update(lambda e: self.request_scope(self.gui_side.value, self.gui_optics.value,
+                                                               e.client_id))
         self.gui_coverage.on_update(lambda _e: self._draw_coverage())
         self.gui_opacity.on_update(lambda _e: self._set_opacity(float(self.gui_opacity.value)))
-        self.gui_upload.on_upload(lambda _e: self.submit_wav(self.gui_upload.value.name,
-                                                             self.gui_upload.value.content))
+        self.gui_upload.on_upload(lambda e: self.submit_wav(self.gui_upload.value.name,
+                                                            self.gui_upload.value.content, e.client_id))
+        self.server.on_client_connect(self._greet_tab)
+
+    def _greet_tab(self, client) -> None:
+        """Tell a new tab its number (a client-only element in the shared Progress folder)."""
+        # one thread at a time may hold a viser folder open
+        with self._greet_lock, self.gui_progress_folder:
+            client.gui.add_markdown(tab_markdown(client.client_id))
 
     def _build_structure_toggles(self) -> None:
         """One checkbox per drawn structure (after the scene: it needs the mesh handles)."""
@@ -396,28 +476,74 @@ class ViewerApp:
         self.gui_execute.disabled = busy or not self.state.planned
 
     # ----------------------------------------------------------- actions
+    # Each returns the job's done-event, or None when it was not queued (the status then says why).
+    # ``client_id`` is the tab that asked (None from Python); it names the job.
     def _submit(self, name: str, job) -> threading.Event | None:
-        done = self.runner.submit(name, job)
-        if done is None:
-            self.gui_status.content = status_markdown(self.runner.status) + \
-                f"\n\n**Busy**: {name!r} was not queued; wait for the running command"
+        return self.runner.submit(name, job)
+
+    def submit_command(self, text: str, client_id: int | None = None) -> threading.Event | None:
+        """Interpret and plan a typed command (a job)."""
+        return self._submit(f"plan {text.strip()!r}{_from(client_id)}", lambda ctx: self._plan_job(ctx, text))
+
+    def execute(self, client_id: int | None = None) -> threading.Event | None:
+        """Execute the planned move in simulation (a job).
+
+        The job runs the plan shown when Execute was pressed: a press for a plan another
+        press already sent is not queued, and one whose plan was executed or replaced in
+        the meantime is not run.
+        """
+        name = f"execute{_from(client_id)}"
+        with self._plan_lock:
+            serial = self._plan_serial
+            claim = self._execute_claim
+            if claim is not None and claim[0] == serial:
+                self.runner.refuse(f"{name}: {claim[1]} has already sent this plan to the robot")
+                return None
+            done = self._submit(name, lambda ctx: self._execute_job(ctx, serial))
+            if done is not None and self.state.planned:
+                self._execute_claim = (serial, name)
         return done
 
-    def submit_command(self, text: str) -> threading.Event | None:
-        """Interpret and plan a typed command (a job); returns its done-event."""
-        return self._submit(f"plan {text.strip()!r}", lambda ctx: self._plan_job(ctx, text))
-
-    def execute(self) -> threading.Event | None:
-        """Execute the planned move in simulation (a job)."""
-        return self._submit("execute", self._execute_job)
-
-    def run_protocol_pass(self, pass_name: str) -> threading.Event | None:
+    def run_protocol_pass(self, pass_name: str, client_id: int | None = None) -> threading.Event | None:
         """Plan and execute one pass of the structured examination on the current side (a job)."""
-        return self._submit(f"protocol pass {pass_name!r}", lambda ctx: self._protocol_job(ctx, pass_name))
+        return self._submit(f"protocol pass {pass_name!r}{_from(client_id)}",
+                            lambda ctx: self._protocol_job(ctx, pass_name))
 
-    def submit_wav(self, name: str, content: bytes) -> threading.Event | None:
+    def submit_wav(self, name: str, content: bytes, client_id: int | None = None) -> threading.Event | None:
         """Transcribe an uploaded WAV with the offline recognizer, then plan the command heard (a job)."""
-        return self._submit(f"transcribe {name!r}", lambda ctx: self._speech_job(ctx, name, content))
+        return self._submit(f"transcribe {name!r}{_from(client_id)}",
+                            lambda ctx: self._speech_job(ctx, name, content))
+
+    def request_scope(self, side: str, optics: str, client_id: int | None = None) -> threading.Event | None:
+        """Withdraw to ``side``'s nostril with the ``optics`` scope ("0°" or "30°"; a job).
+
+        Called when the Side or Scope control changes. If the job cannot be queued the
+        controls go back to what the server holds (the last accepted request), so a tab never
+        shows a side or scope the next command would not use; a failed change puts them back
+        to the state.
+        """
+        if optics not in OPTICS:
+            raise EndoNavError(f"unknown scope {optics!r}; expected one of {', '.join(OPTICS)}")
+        with self._scope_lock:
+            if self._syncing_controls or (side, optics) == self._scope_wanted:
+                return None  # our own revert, or nothing to change
+            what = "change side" if side != self._scope_wanted[0] else "change scope"
+            done = self._submit(f"{what}{_from(client_id)}",
+                                lambda ctx: self._change_scope_job(ctx, side, OPTICS[optics]))
+            if done is None:
+                self._show_scope_controls(*self._scope_wanted)
+            else:
+                self._scope_wanted = (side, optics)
+                self._scope_jobs += 1
+            return done
+
+    def _show_scope_controls(self, side: str, optics: str) -> None:
+        """Set the Side and Scope controls without treating it as a request (caller holds the scope lock)."""
+        self._syncing_controls = True
+        try:
+            self.gui_side.value, self.gui_optics.value = side, optics
+        finally:
+            self._syncing_controls = False
 
     # ----------------------------------------------------------- jobs (worker thread)
     def _plan_job(self, ctx: JobContext, text: str) -> None:
@@ -426,7 +552,9 @@ class ViewerApp:
         from endonav.exam.run import examination_viewpoint
 
         st, scope = self.state, self.scope
+        # nothing of the previous command stays on the page, whatever happens to this one
         self._forget_plan()
+        self.gui_result.content = f"**Command**: {md_text(text)} (interpreting)"
         st.command = text
         ctx.progress("interpreting", 0.05)
         try:
@@ -437,27 +565,38 @@ class ViewerApp:
         self.gui_result.content = objective_markdown(objectives)
         viewpoints, poses, current = [], [st.pose], st.pose
         length_mm, safety = 0.0, None
-        for i, obj in enumerate(objectives):
-            ctx.progress(f"choosing the viewpoint for '{obj.describe()}'", 0.1 + 0.8 * i / len(objectives))
-            # like the examination: a view that meets the stage's threshold, else the best there is
-            vp = examination_viewpoint(self.anatomy, self.scene_graph, obj, scope, current, self.exam_config)
-            viewpoints.append(vp)
-            self.gui_viewpoint.content = viewpoint_markdown(viewpoints)
-            ctx.progress(f"planning the path to viewpoint {i + 1}", 0.1 + 0.8 * (i + 0.6) / len(objectives))
-            plan = plan_to_pose(self.anatomy, st.side, current, vp.pose, scope)
-            poses.extend(plan.poses[1:])
-            length_mm += plan.path_length_mm
-            safety = plan.safety
-            current = vp.pose
-        st.planned = poses
+        try:
+            for i, obj in enumerate(objectives):
+                ctx.progress(f"choosing the viewpoint for '{obj.describe()}'", 0.1 + 0.8 * i / len(objectives))
+                # like the examination: a view that meets the stage's threshold, else the best there is
+                vp = examination_viewpoint(self.anatomy, self.scene_graph, obj, scope, current, self.exam_config)
+                viewpoints.append(vp)
+                self.gui_viewpoint.content = viewpoint_markdown(viewpoints)
+                ctx.progress(f"planning the path to viewpoint {i + 1}", 0.1 + 0.8 * (i + 0.6) / len(objectives))
+                plan = plan_to_pose(self.anatomy, st.side, current, vp.pose, scope)
+                poses.extend(plan.poses[1:])
+                length_mm += plan.path_length_mm
+                safety = plan.safety
+                current = vp.pose
+        except EndoNavError as exc:
+            self._forget_plan()
+            self.gui_result.content = not_planned_markdown(str(exc), objectives)
+            raise
+        self._set_planned(poses)
         self._show_plan(poses, length_mm, safety)
         ctx.progress(f"planned {len(poses)} poses; press Execute", 1.0)
 
-    def _execute_job(self, ctx: JobContext) -> None:
+    def _execute_job(self, ctx: JobContext, serial: int | None = None) -> None:
+        """Run the plan of ``serial`` (the one shown when Execute was pressed; default: the current one)."""
         st = self.state
-        if not st.planned:
-            raise EndoNavError("nothing planned to execute; type a command and press Submit first")
-        poses, st.planned = st.planned, []
+        with self._plan_lock:
+            if serial is not None and serial != self._plan_serial:
+                raise NotRun(f"{self._plan_ended.get(serial, 'another job replaced')} the plan it was pressed "
+                             "for; press Execute again for the plan shown now")
+            if not st.planned:
+                raise EndoNavError("nothing planned to execute; type a command and press Submit first")
+            poses = st.planned
+        self._set_planned([], ended="executed")
         result = self._run(ctx, poses, st.command or "command")
         st.pose = ScopePose.from_matrix(result.log.world_T_tip_mm[-1], st.optics_deg)
         st.q = result.log.q[-1]
@@ -506,10 +645,16 @@ class ViewerApp:
             raise EndoNavError(f"unknown protocol pass {pass_name!r}; expected one of {', '.join(passes)}")
         exam_pass = passes[pass_name]
         self._forget_plan()
+        title = f"**Protocol pass** {md_text(repr(pass_name))}"
+        self.gui_result.content = f"{title} (planning)"
         st.command = pass_name
         ctx.progress(f"planning pass {pass_name!r} ({len(exam_pass.commands)} commands)", 0.05)
-        objectives, viewpoints, plan, _ = self._exam(st.optics_deg).plan_pass(st.side, exam_pass)
-        self.gui_result.content = f"**Protocol pass** {pass_name!r}\n\n" + objective_markdown(objectives)
+        try:
+            objectives, viewpoints, plan, _ = self._exam(st.optics_deg).plan_pass(st.side, exam_pass)
+        except EndoNavError as exc:
+            self.gui_result.content = f"{title}\n\n" + not_planned_markdown(str(exc))
+            raise
+        self.gui_result.content = f"{title}\n\n" + objective_markdown(objectives)
         self.gui_viewpoint.content = viewpoint_markdown(viewpoints)
         poses = list(plan.trajectory.poses)
         self._show_plan(poses, plan.path_length_mm, plan.safety)
@@ -522,30 +667,52 @@ class ViewerApp:
         if not result.completed:
             raise EndoNavError(f"pass {pass_name!r} stopped by the safety monitor: {result.log.stop.message()}")
 
-    def _change_scope_job(self, ctx: JobContext) -> None:
+    def _change_scope_job(self, ctx: JobContext, side: str, optics: float) -> None:
+        """Withdraw to ``side``'s nostril with the ``optics``° scope (the values requested, not the controls')."""
         st = self.state
-        side, optics = self.gui_side.value, OPTICS[self.gui_optics.value]
-        if (side, optics) == (st.side, st.optics_deg):
-            return
-        ctx.progress(f"withdrawing to the {side} nostril with the {optics:.0f}° scope", 0.3)
-        st.side, st.optics_deg = side, optics
-        st.pose, st.q = self.home(side, optics), None
-        self._forget_plan()
-        self._robot(optics)
-        self._show_pose(st.pose)
-        self._draw_coverage()
+        try:
+            if (side, optics) == (st.side, st.optics_deg):
+                return
+            if side not in self.sides:
+                raise EndoNavError(f"this head has no {side} nostril; expected one of {', '.join(self.sides)}")
+            ctx.progress(f"withdrawing to the {side} nostril with the {optics:.0f}° scope", 0.3)
+            home = self.home(side, optics)
+            st.side, st.optics_deg = side, optics
+            st.pose, st.q = home, None
+            self._forget_plan()
+            self._robot(optics)
+            self._show_pose(st.pose)
+            self._draw_coverage()
+        finally:
+            with self._scope_lock:
+                self._scope_jobs -= 1
+                if self._scope_jobs <= 0:  # the last requested change has run: show what it left
+                    self._scope_jobs = 0
+                    label = next(k for k, v in OPTICS.items() if v == st.optics_deg)
+                    self._scope_wanted = (st.side, label)
+                    self._show_scope_controls(st.side, label)
 
     def _speech_job(self, ctx: JobContext, name: str, content: bytes) -> None:
-        from endonav.command.speech import transcribe
+        from endonav.command.speech import NO_COMMAND, transcribe
 
-        ctx.progress(f"transcribing {name}", 0.05)
-        with tempfile.TemporaryDirectory(prefix="endonav-web-wav-") as d:
-            path = Path(d) / "command.wav"
-            path.write_bytes(content)
-            transcript = transcribe(path)
-        if transcript.text is None:
-            self.gui_result.content = rejection_markdown(f"no command recognized in {name}")
-            raise EndoNavError(f"no command recognized in {name}")
+        # nothing of the previous command stays on the page, whatever happens to this recording
+        self._forget_plan()
+        self.gui_result.content = f"**Recording**: {md_text(repr(name))} (transcribing)"
+        ctx.progress(f"transcribing {name!r}", 0.05)
+        try:
+            with tempfile.TemporaryDirectory(prefix="endonav-web-wav-") as d:
+                path = Path(d) / "upload.wav"
+                path.write_bytes(content)
+                try:
+                    transcript = transcribe(path)
+                except EndoNavError as exc:  # it names the server's copy: name the user's file
+                    raise EndoNavError(_upload_message(str(exc), path, name)) from None
+            if transcript.text is None:
+                why = (transcript.reason or "").removeprefix(NO_COMMAND).lstrip(": ")
+                raise EndoNavError(f"{NO_COMMAND} in {name!r}" + (f": {why}" if why else ""))
+        except EndoNavError as exc:
+            self.gui_result.content = rejection_markdown(str(exc))
+            raise
         self.gui_command.value = transcript.text
         self._plan_job(ctx, transcript.text)
 
@@ -558,4 +725,5 @@ def serve(head: str = "demo", host: str = "127.0.0.1", port: int = 8080, **kwarg
 
 
 __all__ = ["ViewerApp", "ExamState", "serve", "objective_markdown", "viewpoint_markdown", "path_markdown",
-           "pose_markdown", "rejection_markdown", "status_markdown", "OPTICS"]
+           "pose_markdown", "rejection_markdown", "not_planned_markdown", "status_markdown", "tab_markdown",
+           "OPTICS"]

@@ -12,7 +12,8 @@ def register(app: typer.Typer) -> None:
     def serve(
         head: str = typer.Option("demo", "--head", help="demo, phantom:SEED, or a head dir / label volume"),
         port: int = typer.Option(8080, "--port", help="TCP port (the next free one is used if taken)"),
-        host: str = typer.Option("127.0.0.1", "--host", help="Interface to bind (loopback by default)"),
+        host: str = typer.Option("127.0.0.1", "--host", help="Interface to bind (loopback by default; any other "
+                                 "needs the access token printed at start)"),
         speed: float = typer.Option(1.0, "--speed", help="Playback speed of executed motion (× simulated time)"),
         protocol: str = typer.Option(None, "--protocol", help="Examination protocol YAML/JSON (default built-in)"),
     ) -> None:
@@ -35,6 +36,24 @@ def register(app: typer.Typer) -> None:
             anatomy = resolve_head(head)
             viewer = ViewerApp(anatomy, head=head, host=host, port=port, playback_speed=speed,
                                protocol=passes)
-        console.print(f"EndoNav viewer of head [bold]{head}[/bold] at [bold]http://{host}:{viewer.port}/[/bold] "
-                      "(Ctrl-C to stop)")
+        for line in access_lines(viewer):
+            console.print(line, markup=False, highlight=False, soft_wrap=True)  # URLs stay on one line
         viewer.serve_forever()
+
+
+def access_lines(viewer) -> list[str]:
+    """What ``endonav serve`` prints: where to open the viewer and who can.
+
+    Beyond loopback the URLs carry the run's token (like Jupyter's): the page and its
+    websocket refuse requests without it.
+    """
+    import socket
+
+    lines = [f"EndoNav viewer of head {viewer.head} at {viewer.url} (Ctrl-C to stop)"]
+    if viewer.guard.token is None:
+        return lines
+    if viewer.host.strip("[]") in ("", "0.0.0.0", "::"):
+        lines.append(f"  from other machines: {viewer.guard.url(f'http://{socket.gethostname()}:{viewer.port}/')}")
+    lines.append("  bound beyond loopback: anyone with this URL (token included) can drive the robot; "
+                 "the connection is plain HTTP, not encrypted")
+    return lines

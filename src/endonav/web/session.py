@@ -6,6 +6,10 @@ every tab sees the running job's name and progress (the viewer mirrors
 :class:`JobStatus` into GUI elements shared by all clients).  The worker
 thread also keeps heavy numerics off viser's event loop, so pages still load
 while a pass executes.
+
+A request that is not carried out (the queue is full, or a job finds its work
+already done by another tab's job) is *not run*, which is not a failure: the
+status says so in :attr:`JobStatus.notice` or as ``"<job>: not run: <why>"``.
 """
 
 from __future__ import annotations
@@ -37,7 +41,10 @@ class JobStatus:
     queued : tuple of str
         Names of jobs waiting, in order.
     error : str or None
-        One-line error of the last finished job (``None`` if it succeeded).
+        One-line error of the last finished job (``None`` if it succeeded or was not run).
+    notice : str or None
+        The last request that was refused without running (e.g. the queue was full); cleared
+        when the next job is queued.
     """
 
     running: str | None = None
@@ -45,10 +52,15 @@ class JobStatus:
     fraction: float = 0.0
     queued: tuple = ()
     error: str | None = None
+    notice: str | None = None
 
     def to_json(self) -> dict:
         return {"running": self.running, "message": self.message, "fraction": self.fraction,
-                "queued": list(self.queued), "error": self.error}
+                "queued": list(self.queued), "error": self.error, "notice": self.notice}
+
+
+class NotRun(EndoNavError):
+    """Raised by a job that finds nothing left to do (another job did it): reported as not run, not failed."""
 
 
 @dataclass
@@ -99,15 +111,26 @@ class JobRunner:
         return s.running is not None or bool(s.queued)
 
     def submit(self, name: str, run: Callable[[JobContext], None]) -> threading.Event | None:
-        """Queue a job; returns an event set when it has finished, or ``None`` if the queue is full."""
+        """Queue a job; returns an event set when it has finished, or ``None`` if the queue is full.
+
+        A refused job is reported in :attr:`JobStatus.notice`; an accepted one clears the notice.
+        """
         with self._lock:
-            if len(self._waiting) >= self._max_queued:
-                return None
-            job = _Job(name, run)
-            self._waiting.append(name)
-            self._queue.put(job)
-        self._update()
+            full = len(self._waiting) >= self._max_queued
+            if not full:
+                job = _Job(name, run)
+                self._waiting.append(name)
+                self._queue.put(job)
+        if full:
+            self.refuse(f"{name!r} was not queued: {self._max_queued} jobs are already waiting; "
+                        "wait for the running command")
+            return None
+        self._update(notice=None)
         return job.done
+
+    def refuse(self, notice: str) -> None:
+        """Report a request that is not carried out (shown to every tab until the next job is queued)."""
+        self._update(notice=notice)
 
     def wait_idle(self, timeout_s: float = 60.0) -> bool:
         """Block until no job runs or waits (for tests and scripts)."""
@@ -122,7 +145,7 @@ class JobRunner:
         self._queue.put(None)
 
     # ----------------------------------------------------------- worker
-    def _update(self, running=_KEEP, message=_KEEP, fraction=_KEEP, error=_KEEP) -> None:
+    def _update(self, running=_KEEP, message=_KEEP, fraction=_KEEP, error=_KEEP, notice=_KEEP) -> None:
         with self._lock:
             s = self._status
             self._status = JobStatus(
@@ -130,7 +153,8 @@ class JobRunner:
                 message=s.message if message is _KEEP else message,
                 fraction=s.fraction if fraction is _KEEP else float(min(max(fraction, 0.0), 1.0)),
                 queued=tuple(self._waiting),
-                error=s.error if error is _KEEP else error)
+                error=s.error if error is _KEEP else error,
+                notice=s.notice if notice is _KEEP else notice)
             status = self._status
         try:
             self._on_status(status)
@@ -145,17 +169,20 @@ class JobRunner:
             with self._lock:
                 self._waiting.remove(job.name)
             self._update(running=job.name, message=f"{job.name}: started", fraction=0.0, error=None)
-            error = None
+            error, msg = None, f"{job.name}: done"
             try:
                 job.run(JobContext(self))
+            except NotRun as exc:
+                msg = f"{job.name}: not run: {exc}"
             except EndoNavError as exc:
                 error = str(exc)
             except Exception as exc:  # keep serving; show what broke
                 traceback.print_exc()
                 error = f"internal error in {job.name!r}: {type(exc).__name__}: {exc}"
-            msg = f"{job.name}: failed" if error else f"{job.name}: done"
+            if error:
+                msg = f"{job.name}: failed"
             self._update(running=None, message=msg, fraction=0.0 if error else 1.0, error=error)
             job.done.set()
 
 
-__all__ = ["JobRunner", "JobStatus", "JobContext"]
+__all__ = ["JobRunner", "JobStatus", "JobContext", "NotRun"]
