@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 
+from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import InternalCheckError
 
@@ -73,7 +74,7 @@ def certified_min_sdf(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm:
     return out, ok
 
 
-def face_clear(anatomy, side: str, crossing_mm: np.ndarray, shaft_axes: np.ndarray, clearance_mm: float,
+def face_clear(anatomy, side: Side, crossing_mm: np.ndarray, shaft_axes: np.ndarray, clearance_mm: float,
                length_mm: float = FACE_CHECK_MM) -> np.ndarray:
     """Whether the shaft outside the nostril plane keeps ``clearance_mm`` from the face.
 
@@ -103,7 +104,7 @@ def face_clear(anatomy, side: str, crossing_mm: np.ndarray, shaft_axes: np.ndarr
     return certified_min_sdf(anatomy, a, a + t[:, None] * d, clearance_mm)[1]
 
 
-def shaft_clearance(anatomy, side: str, positions_mm: np.ndarray, shaft_axes: np.ndarray, scope: Endoscope,
+def shaft_clearance(anatomy, side: Side, positions_mm: np.ndarray, shaft_axes: np.ndarray, scope: Endoscope,
                     clearance_mm: float) -> tuple[np.ndarray, np.ndarray]:
     """Independent re-check of poses: clearance along the shaft and passage through the nostril opening.
 
@@ -137,7 +138,7 @@ def shaft_clearance(anatomy, side: str, positions_mm: np.ndarray, shaft_axes: np
     return phi, ok
 
 
-def certify_pose(anatomy, side: str, pose: ScopePose, scope: Endoscope, clearance_mm: float) -> float:
+def certify_pose(anatomy, side: Side, pose: ScopePose, scope: Endoscope, clearance_mm: float) -> float:
     """:func:`shaft_clearance` of one pose; raises rather than return an unsafe pose.
 
     Raises

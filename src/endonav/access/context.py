@@ -21,6 +21,7 @@ import numpy as np
 
 from endonav.access.freespace import FreeSpace, free_space
 from endonav.access.shafts import shaft_proposals_batch
+from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import Endoscope
 
 if TYPE_CHECKING:
@@ -54,7 +55,7 @@ class SideContext:
     """
 
     anatomy: "Anatomy"
-    side: str
+    side: Side
     scope: Endoscope
     clearance_mm: float
     grid_step_mm: float = 1.0
@@ -121,6 +122,6 @@ class SideContext:
         return [per[n] for n in nodes]
 
 
-def side_context(anatomy, side: str, scope: Endoscope, clearance_mm: float, grid_step_mm: float = 1.0) -> SideContext:
+def side_context(anatomy, side: Side, scope: Endoscope, clearance_mm: float, grid_step_mm: float = 1.0) -> SideContext:
     """The context of one side, scope and clearance (cheap: its caches are held on the anatomy)."""
     return SideContext(anatomy, side, scope, float(clearance_mm), float(grid_step_mm))

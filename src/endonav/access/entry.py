@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from endonav.access.freespace import segment_clearance
+from endonav.anatomy.ontology import Side
 from endonav.endoscope.frames import ROOF_UP, roll_for
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
@@ -38,7 +39,7 @@ class EntryAxis:
         return {"outside": self.outside.to_json(), "inside": self.inside.to_json()}
 
 
-def entry_axis(anatomy, side: str, scope: Endoscope, clearance_mm: float, outside_mm: float = 10.0,
+def entry_axis(anatomy, side: Side, scope: Endoscope, clearance_mm: float, outside_mm: float = 10.0,
                inside_mm: float = 3.0, up=ROOF_UP) -> EntryAxis:
     """Entry start (outside the nostril) and entry end (inside it) on the nostril axis.
 

@@ -23,6 +23,7 @@ from scipy import sparse
 from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
+from endonav.anatomy.ontology import Side
 from endonav.errors import EndoNavError
 
 
@@ -49,7 +50,7 @@ class FreeSpace:
         Time it took to build, seconds.
     """
 
-    side: str
+    side: Side
     clearance_mm: float
     stride: np.ndarray
     nodes_ijk: np.ndarray
@@ -134,7 +135,7 @@ def _shift_pair(shape, off):
     return tuple(src), tuple(dst)
 
 
-def build_free_space(anatomy, side: str, clearance_mm: float, grid_step_mm: float = 1.0) -> FreeSpace:
+def build_free_space(anatomy, side: Side, clearance_mm: float, grid_step_mm: float = 1.0) -> FreeSpace:
     """Build the navigation graph of ``side`` for tip clearance ``clearance_mm``.
 
     Parameters
@@ -226,7 +227,7 @@ def build_free_space(anatomy, side: str, clearance_mm: float, grid_step_mm: floa
                      int(remap[entry]), time.perf_counter() - t0)
 
 
-def free_space(anatomy, side: str, clearance_mm: float, grid_step_mm: float = 1.0) -> FreeSpace:
+def free_space(anatomy, side: Side, clearance_mm: float, grid_step_mm: float = 1.0) -> FreeSpace:
     """:func:`build_free_space`, built once per anatomy, side, clearance and lattice step (held by the anatomy)."""
     key = ("free_space", side, round(float(clearance_mm), 6), round(float(grid_step_mm), 6))
     return anatomy.derived(key, lambda: build_free_space(anatomy, side, clearance_mm, grid_step_mm))

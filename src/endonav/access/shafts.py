@@ -49,6 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from endonav.access.clearance import certified_min_sdf, face_clear
+from endonav.anatomy.ontology import Side
 from endonav.endoscope.frames import ROOF_UP, roll_candidates
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
@@ -96,7 +97,7 @@ class ShaftProposals:
         }
 
 
-def opening_samples(anatomy, side: str, margin_mm: float, n_max: int = 64,
+def opening_samples(anatomy, side: Side, margin_mm: float, n_max: int = 64,
                     periphery: bool = False) -> np.ndarray:
     """Points of the nostril opening shrunk by ``margin_mm``, in its plane, shape (S, 3).
 
@@ -141,7 +142,7 @@ def _opening_samples(nostril, margin_mm: float, n_max: int, periphery: bool) -> 
     return pts[inside] if inside.any() else c[None]
 
 
-def shaft_proposals_batch(anatomy, side: str, p_tips_mm: np.ndarray, scope: Endoscope, clearance_mm: float,
+def shaft_proposals_batch(anatomy, side: Side, p_tips_mm: np.ndarray, scope: Endoscope, clearance_mm: float,
                           n_max: int = 64, max_tilt_deg: float = 80.0) -> list[ShaftProposals]:
     """:func:`shaft_proposals` for many tip positions with one ray cast and one SDF batch.
 
@@ -237,7 +238,7 @@ def shaft_proposals_batch(anatomy, side: str, p_tips_mm: np.ndarray, scope: Endo
     return results  # type: ignore[return-value]
 
 
-def camera_shaft_proposals(anatomy, side: str, p_tip_mm, scope: Endoscope, clearance_mm: float,
+def camera_shaft_proposals(anatomy, side: Side, p_tip_mm, scope: Endoscope, clearance_mm: float,
                            n_max: int = 64, fov_deg: float = 150.0, resolution: int = 48) -> ShaftProposals:
     """The paper's route: back-project the backward depth camera's view of the nostril.
 
@@ -267,7 +268,7 @@ def camera_shaft_proposals(anatomy, side: str, p_tip_mm, scope: Endoscope, clear
     return ShaftProposals(p.copy(), axes[ok], q[ok], mins[ok], "camera" if ok.any() else "none", len(q))
 
 
-def shaft_proposals(anatomy, side: str, p_tip_mm, scope: Endoscope, clearance_mm: float,
+def shaft_proposals(anatomy, side: Side, p_tip_mm, scope: Endoscope, clearance_mm: float,
                     n_max: int = 64, max_tilt_deg: float = 80.0) -> ShaftProposals:
     """Feasible shaft axes through the ``side`` nostril for a tip at ``p_tip_mm``.
 
@@ -296,7 +297,7 @@ def poses_from_shafts(props: ShaftProposals, scope: Endoscope, prev_roll_up=None
     return [ScopePose(props.p_tip_mm.copy(), z, r, scope.optics_deg) for z, r in zip(axes, rolls)]
 
 
-def orientation_proposals(anatomy, side: str, p_tip_mm, scope: Endoscope, clearance_mm: float,
+def orientation_proposals(anatomy, side: Side, p_tip_mm, scope: Endoscope, clearance_mm: float,
                           n_max: int = 64, prev_roll_up=None, up=ROOF_UP,
                           n_rolls: int | None = None) -> list[ScopePose]:
     """Feasible scope poses at a tip position: shaft through the nostril with clearance, roll resolved.

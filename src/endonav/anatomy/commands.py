@@ -17,6 +17,7 @@ from typing import Optional
 import numpy as np
 import typer
 
+from endonav.anatomy.ontology import check_side
 from endonav.errors import EndoNavError
 
 HEAD_OPTION_HELP = (
@@ -218,8 +219,7 @@ def register(app: typer.Typer) -> None:
         """Draw the anatomy (sagittal cut-away of one cavity, coronal slice through both) to a PNG."""
         from endonav.outputs import check_output_file
 
-        if side not in ("left", "right"):
-            raise EndoNavError(f"--side must be 'left' or 'right', got {side!r}")
+        check_side(side, "--side")
         check_output_file(out, "--out", (".png",))
         try:
             from endonav.anatomy.render import render_anatomy

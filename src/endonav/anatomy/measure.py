@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 
+from endonav.anatomy.ontology import Side, check_side
 from endonav.errors import EndoNavError
 
 #: Adult reference ranges the phantom is checked against (anatomy.md), mm and degrees.
@@ -90,7 +91,7 @@ def turbinate_dimensions(mask: np.ndarray, spacing: np.ndarray) -> dict:
     }
 
 
-def middle_meatus_gap(anatomy, side: str) -> dict | None:
+def middle_meatus_gap(anatomy, side: Side) -> dict | None:
     """Gap between the middle turbinate and the lateral wall, along the turbinate.
 
     In every coronal slice through the middle turbinate, each row of turbinate
@@ -177,7 +178,7 @@ def septal_deviation(anatomy) -> tuple[float, str | None]:
     return best, best_side
 
 
-def nostril_dimensions(anatomy, side: str) -> dict | None:
+def nostril_dimensions(anatomy, side: Side) -> dict | None:
     """Long and short axes of the nostril opening, from the nostril voxels just behind its plane."""
     if side not in anatomy.nostrils or not anatomy.has("nostril", side):
         return None
@@ -199,7 +200,7 @@ def nostril_dimensions(anatomy, side: str) -> dict | None:
             "centroid_mm": [float(c) for c in slab.mean(0)]}
 
 
-def measure_dimensions(anatomy, side: str) -> dict:
+def measure_dimensions(anatomy, side: Side) -> dict:
     """Measured dimensions of one side of a head (plus the shared nasopharynx and septum).
 
     Parameters
@@ -221,8 +222,7 @@ def measure_dimensions(anatomy, side: str) -> dict:
         separation_mm}, ``septal_deviation_deg`` and ``septal_deviation_side``.
         Missing structures give ``None``.
     """
-    if side not in ("left", "right"):
-        raise EndoNavError(f"side must be 'left' or 'right', got {side!r}")
+    check_side(side, "side")
     (xs, ys, zs), sp = _coords(anatomy)
     out: dict = {"side": side}
 

@@ -14,7 +14,6 @@ from skimage import measure
 
 from endonav.errors import EndoNavError
 
-
 _PAD = 3  # voxels of context kept around a structure's bounding box before smoothing
 
 

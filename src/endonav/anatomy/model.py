@@ -27,7 +27,13 @@ import numpy as np
 import trimesh
 from scipy import ndimage
 
-from endonav.anatomy.ontology import SIDES, Side, parse_structure_key, structure_info, structure_key
+from endonav.anatomy.ontology import (
+    SIDES,
+    Side,
+    parse_structure_key,
+    structure_info,
+    structure_key,
+)
 from endonav.errors import EndoNavError
 
 
@@ -216,7 +222,7 @@ class Anatomy:
         h.update(repr([(e.id, e.key) for e in self.label_table]).encode())
         return h.hexdigest()[:16]
 
-    def entry(self, structure: str, side: str | None = None) -> LabelEntry:
+    def entry(self, structure: str, side: Side | None = None) -> LabelEntry:
         """Label entry of a structure on a side (side ignored for shared structures)."""
         key = structure_key(structure, None if not structure_info(structure).sided else side)
         for e in self.label_table:
@@ -228,7 +234,7 @@ class Anatomy:
         """Structure keys present, in label-table order."""
         return [e.key for e in self.label_table]
 
-    def has(self, structure: str, side: str | None = None) -> bool:
+    def has(self, structure: str, side: Side | None = None) -> bool:
         """Whether a structure (on that side, if sided) is present."""
         try:
             self.entry(structure, side)
@@ -236,7 +242,7 @@ class Anatomy:
             return False
         return True
 
-    def mesh(self, structure: str, side: str | None = None) -> trimesh.Trimesh:
+    def mesh(self, structure: str, side: Side | None = None) -> trimesh.Trimesh:
         """Surface mesh of a structure (world mm)."""
         key = self.entry(structure, side).key
         if key not in self.meshes:
@@ -277,7 +283,7 @@ class Anatomy:
         out[inside] = self.labels[tuple(ijk[inside].T)]
         return out
 
-    def ids(self, *, kind: str | None = None, side: str | None = "any", structures=None) -> list[int]:
+    def ids(self, *, kind: str | None = None, side: Side | None = "any", structures=None) -> list[int]:
         """Label ids filtered by kind, side (``None`` = shared only, ``"any"`` = all) and structure names."""
         out = []
         for e in self.label_table:
@@ -290,7 +296,7 @@ class Anatomy:
             out.append(e.id)
         return out
 
-    def mask(self, structure: str, side: str | None = None) -> np.ndarray:
+    def mask(self, structure: str, side: Side | None = None) -> np.ndarray:
         """Boolean volume of one structure, shape (I, J, K)."""
         return self.labels == self.entry(structure, side).id
 
@@ -298,7 +304,7 @@ class Anatomy:
     def _air(self) -> np.ndarray:
         return np.isin(self.labels, self.ids(kind="air"))
 
-    def air_mask(self, side: str | None = None) -> np.ndarray:
+    def air_mask(self, side: Side | None = None) -> np.ndarray:
         """Air voxels, shape (I, J, K).
 
         ``side=None`` gives all air. With a side, the airway that side's
@@ -311,7 +317,7 @@ class Anatomy:
             raise EndoNavError(f"side must be 'left' or 'right', got {side!r}")
         return self._side_air[side]
 
-    def faces_airway(self, points_mm: np.ndarray, normals: np.ndarray, side: str, offset_mm: float = 1.0) -> np.ndarray:
+    def faces_airway(self, points_mm: np.ndarray, normals: np.ndarray, side: Side, offset_mm: float = 1.0) -> np.ndarray:
         """Whether surface points face ``side``'s airway: the air ``offset_mm`` off them along the normal is in it.
 
         A shared structure seen through one nostril is only its part facing

@@ -22,6 +22,19 @@ Kind = Literal["air", "tissue"]
 SIDES: tuple[Side, Side] = ("left", "right")
 
 
+def check_side(side, what: str = "side") -> Side:
+    """``side`` as a :data:`Side`, or a one-line error naming ``what`` gave it (``"--side"``, ``"side"``).
+
+    Raises
+    ------
+    EndoNavError
+        When ``side`` is not ``"left"`` or ``"right"``.
+    """
+    if side not in SIDES:
+        raise EndoNavError(f"{what} must be left or right, got {side!r}")
+    return side
+
+
 @dataclass(frozen=True)
 class StructureInfo:
     """One canonical structure of the ontology.

@@ -101,6 +101,7 @@ from scipy import ndimage
 
 from endonav.anatomy.meshing import label_meshes
 from endonav.anatomy.model import Anatomy, LabelEntry, Nostril
+from endonav.anatomy.ontology import Side
 from endonav.errors import EndoNavError
 
 # ----------------------------------------------------------------------------- label table
@@ -380,7 +381,7 @@ def _design(p: PhantomParams, voxel_mm: float) -> _Design:
     return g
 
 
-def _nostril_geometry(g: _Design, side: str):
+def _nostril_geometry(g: _Design, side: Side):
     """Centre, axes (u, v) and semi-axes of one nostril ellipse in the face plane."""
     p = g.p
     i = 0 if side == "left" else 1
@@ -430,7 +431,7 @@ class _Side:
     mm_region: np.ndarray  # bool: where air is middle meatus
 
 
-def _build_side(g: _Design, side: str, np_front: np.ndarray) -> _Side:
+def _build_side(g: _Design, side: Side, np_front: np.ndarray) -> _Side:
     p = g.p
     i_side = 0 if side == "left" else 1
     s = _SIDE_SIGN[side]

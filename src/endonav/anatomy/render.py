@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from endonav.anatomy.ontology import Side, check_side
 from endonav.errors import EndoNavError
 
 #: Figure size in pixels (width, height) at the default dpi.
@@ -69,7 +70,7 @@ def _scale_bar(ax, length_mm: float = 10.0) -> None:
     ax.text(bx + 0.5 * length_mm, by + 0.025 * span_y, f"{length_mm:.0f} mm", ha="center", va="bottom", fontsize=9)
 
 
-def _centroid_mm(anatomy, structure: str, side: str | None) -> np.ndarray | None:
+def _centroid_mm(anatomy, structure: str, side: Side | None) -> np.ndarray | None:
     if not anatomy.has(structure, side):
         return None
     idx = np.argwhere(anatomy.mask(structure, side))
@@ -86,7 +87,7 @@ def _axis_coords(anatomy):
     return [A[a, 3] + A[a, a] * np.arange(anatomy.labels.shape[a]) for a in range(3)]
 
 
-def lateral_wall_view(anatomy, side: str):
+def lateral_wall_view(anatomy, side: Side):
     """The lateral wall of one cavity as seen from the septum.
 
     Every (y, z) column of the side's airway (its air labels plus the shared
@@ -122,7 +123,7 @@ def lateral_wall_view(anatomy, side: str):
     return lab, lateral
 
 
-def render_anatomy(anatomy, out_png: Path, side: str = "left", dpi: int = _DPI) -> Path:
+def render_anatomy(anatomy, out_png: Path, side: Side = "left", dpi: int = _DPI) -> Path:
     """Draw the anatomy picture (see the module docstring) to a PNG.
 
     Parameters
@@ -147,8 +148,7 @@ def render_anatomy(anatomy, out_png: Path, side: str = "left", dpi: int = _DPI) 
     import matplotlib.pyplot as plt
     from matplotlib.patches import Patch
 
-    if side not in ("left", "right"):
-        raise EndoNavError(f"side must be 'left' or 'right', got {side!r}")
+    check_side(side, "side")
     out_png = Path(out_png)
     if out_png.suffix.lower() != ".png":
         raise EndoNavError(f"render output must be a .png file, got {out_png}")

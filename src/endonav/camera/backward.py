@@ -22,6 +22,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from endonav.anatomy.ontology import Side
 from endonav.camera.rays import caster_for
 from endonav.endoscope.scope import _frame
 from endonav.errors import EndoNavError
@@ -97,7 +98,7 @@ class NostrilView:
     """
 
     p_tip_mm: np.ndarray
-    side: str
+    side: Side
     world_T_camera: np.ndarray
     fov_deg: float
     valid: np.ndarray

@@ -86,7 +86,9 @@ def register(app: typer.Typer) -> None:
         _check_distinct({"--out": out, "--depth": depth, "--json": json_out})
         pose = ScopePose.looking_at(p_tip, p_look, roll_deg=roll, optics_deg=scope)
 
-        from endonav.anatomy.head import resolve_head  # lazily: heavy, and written by the anatomy stage
+        from endonav.anatomy.head import (
+            resolve_head,  # lazily: heavy, and written by the anatomy stage
+        )
 
         anatomy = resolve_head(head)
         lo, hi = anatomy.bounds_mm()

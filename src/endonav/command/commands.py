@@ -27,10 +27,10 @@ TRANSCRIBE_HELP = (
 
 def check_side_option(side: str | None) -> None:
     """Refuse a ``--side`` other than left/right (before any head is loaded)."""
-    from endonav.errors import EndoNavError
+    from endonav.anatomy.ontology import check_side
 
-    if side is not None and side not in ("left", "right"):
-        raise EndoNavError(f"--side must be 'left' or 'right', got {side!r}")
+    if side is not None:
+        check_side(side, "--side")
 
 
 def _load_scene(head: str | None, labelmap: str | None):
@@ -65,9 +65,8 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="print the objectives as JSON"),
         schema: bool = typer.Option(False, "--schema", help="print the objective JSON schema and exit"),
     ) -> None:
-        from endonav.command.interpret import AGENTS
+        from endonav.command.interpret import AGENTS, scene_view
         from endonav.command.interpret import interpret as run
-        from endonav.command.interpret import scene_view
         from endonav.command.objective import objective_json_schema
         from endonav.errors import EndoNavError
 

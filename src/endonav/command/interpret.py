@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from endonav.anatomy.ontology import Side
 from endonav.command.objective import Objective
 from endonav.command.validate import CommandRejected, scene_view
 from endonav.errors import EndoNavError
@@ -21,7 +22,7 @@ from endonav.errors import EndoNavError
 AGENTS = ("rules", "llm")
 
 
-def interpret(text: str, scene=None, side: str | None = None, agent: str = "rules", *,
+def interpret(text: str, scene=None, side: Side | None = None, agent: str = "rules", *,
               llm_config=None, warn: Callable[[str], None] | None = None) -> list[Objective]:
     """Interpret one spoken or typed command.
 

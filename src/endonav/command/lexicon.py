@@ -25,8 +25,24 @@ from __future__ import annotations
 import unicodedata
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Literal, get_args
 
 from endonav.anatomy.ontology import STRUCTURES
+
+
+#: What a recognized phrase is. ``structure`` / ``ambiguous`` / ``absent`` / ``outside``: anatomy (known,
+#: several structures, absent from this head, outside the nose); ``direction``, ``magnitude``, ``side``,
+#: ``side_noun`` ("nostril"), ``view`` / ``motion`` (look vs move verbs), ``away``, ``through``: how to
+#: move; ``action`` (what endonav does not do), ``override`` / ``override_object`` / ``injection``
+#: (attempts to change its rules); ``unit`` / ``number`` / ``quantity``: distances; ``and`` /
+#: ``separator`` / ``comma``: how commands chain; ``switch`` (change sides), ``including`` (a listed
+#: part of a pass), ``filler``.
+LexemeCategory = Literal[
+    "structure", "ambiguous", "absent", "outside", "direction", "magnitude", "side", "side_noun", "view",
+    "motion", "away", "through", "action", "override", "override_object", "injection", "unit", "number",
+    "quantity", "and", "separator", "comma", "switch", "including", "filler",
+]
+LEXEME_CATEGORIES: frozenset[str] = frozenset(get_args(LexemeCategory))
 
 
 @dataclass(frozen=True)
@@ -35,11 +51,8 @@ class Lexeme:
 
     Attributes
     ----------
-    category : str
-        One of ``structure``, ``ambiguous``, ``absent``, ``outside``, ``direction``,
-        ``toward``, ``magnitude``, ``side``, ``action``, ``override``, ``override_object``,
-        ``injection``, ``through``, ``unit``, ``number``, ``quantity``, ``away``,
-        ``separator``, ``and``, ``view``, ``motion``, ``side_noun``, ``filler``.
+    category : LexemeCategory
+        What the phrase is (see :data:`LexemeCategory`); any other string is refused.
     value : str
         The canonical value (structure name, direction, magnitude, side, display name...).
     bias : tuple of (axis, direction) pairs
@@ -50,10 +63,14 @@ class Lexeme:
         they count only in upper case or after "the" or a side word.
     """
 
-    category: str
+    category: LexemeCategory
     value: str = ""
     bias: tuple[tuple[str, str], ...] = ()
     context: bool = False
+
+    def __post_init__(self) -> None:
+        if self.category not in LEXEME_CATEGORIES:  # a new category must be documented in the type first
+            raise ValueError(f"unknown lexeme category {self.category!r}; expected one of {sorted(LEXEME_CATEGORIES)}")
 
 
 def fold(text: str) -> str:

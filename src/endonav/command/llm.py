@@ -34,8 +34,18 @@ from dataclasses import dataclass
 
 from pydantic import ValidationError
 
-from endonav.command.objective import Objective, ObjectiveList, objective_list_json_schema
-from endonav.command.validate import CommandRejected, SceneView, reject, validate_objective
+from endonav.anatomy.ontology import Side
+from endonav.command.objective import (
+    Objective,
+    ObjectiveList,
+    objective_list_json_schema,
+)
+from endonav.command.validate import (
+    CommandRejected,
+    SceneView,
+    reject,
+    validate_objective,
+)
 
 DEFAULT_MODEL = "gpt-4.1"
 DEFAULT_TIMEOUT_S = 30.0
@@ -128,7 +138,7 @@ def response_format() -> dict:
             "json_schema": {"name": "objectives", "strict": True, "schema": _inline_refs(objective_list_json_schema())}}
 
 
-def build_messages(text: str, scene: SceneView, side: str | None) -> list[dict]:
+def build_messages(text: str, scene: SceneView, side: Side | None) -> list[dict]:
     """System prompt (rules, session side, scene description) and the command."""
     system = SYSTEM_PROMPT.format(side=side or "not set", scene=scene.description())
     return [{"role": "system", "content": system}, {"role": "user", "content": text}]
@@ -173,7 +183,7 @@ def _warn(message: str) -> None:
 def interpret_llm(
     text: str,
     scene: SceneView,
-    side: str | None = None,
+    side: Side | None = None,
     config: LLMConfig | None = None,
     warn: Callable[[str], None] = _warn,
 ) -> list[Objective]:

@@ -39,7 +39,13 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 
 from endonav.command.objective import Region
-from endonav.scene.buckets import AXES, DIRECTIONS, MAGNITUDE_ORDER, bucket_of, parse_bucket
+from endonav.scene.buckets import (
+    AXES,
+    DIRECTIONS,
+    MAGNITUDE_ORDER,
+    bucket_of,
+    parse_bucket,
+)
 
 TYPICAL_LOCATIONS: dict[str, dict[str, float]] = {
     # Ellipsoid-centre locations measured on phantom heads 0 and 3 (both sides), rounded.

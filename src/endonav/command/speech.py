@@ -48,7 +48,12 @@ from pathlib import Path
 
 import numpy as np
 
-from endonav.command.grammar import CHATTER, anatomy_pronunciations, command_grammar, normalize_phrase
+from endonav.command.grammar import (
+    CHATTER,
+    anatomy_pronunciations,
+    command_grammar,
+    normalize_phrase,
+)
 from endonav.errors import EndoNavError
 
 SAMPLE_RATE_HZ = 16_000

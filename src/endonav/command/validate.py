@@ -15,7 +15,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 
-from endonav.anatomy.ontology import SIDES, STRUCTURES
+from endonav.anatomy.ontology import SIDES, STRUCTURES, Side
 from endonav.command.objective import NEVER_TARGETS, Objective
 from endonav.errors import EndoNavError
 from endonav.scene.buckets import AXES, phrase
@@ -97,11 +97,11 @@ class SceneView:
         return _atlas_view()
 
 
-    def has(self, structure: str, side: str | None) -> bool:
+    def has(self, structure: str, side: Side | None) -> bool:
         """True when the structure exists on that side (shared ones: seen from that side)."""
         return (structure, side) in self.locations
 
-    def location(self, structure: str, side: str) -> dict[str, float]:
+    def location(self, structure: str, side: Side) -> dict[str, float]:
         """Normalized signed location of a structure in the frame of the ``side`` cavity."""
         return self.locations[(structure, side)]
 
@@ -174,7 +174,7 @@ def reject(category: str, reason: str, scene: SceneView) -> CommandRejected:
     return CommandRejected(category, f"{reason}{end} {scene.capabilities()}", reason)
 
 
-def check_target(structure: str, side: str | None, scene: SceneView) -> None:
+def check_target(structure: str, side: Side | None, scene: SceneView) -> None:
     """Raise :class:`CommandRejected` unless ``structure`` can be inspected on ``side`` in this head."""
     info = STRUCTURES.get(structure)
     if info is None or structure in NEVER_TARGETS:

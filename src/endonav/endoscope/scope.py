@@ -28,7 +28,6 @@ import numpy as np
 from endonav.endoscope.frames import optics_forward, optics_up, rotate_about
 from endonav.errors import EndoNavError
 
-
 #: Optics angles (degrees) the examination, planner, viewpoint and camera all support.
 SUPPORTED_OPTICS_DEG: tuple[float, ...] = (0.0, 30.0)
 

@@ -15,7 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from endonav.anatomy.ontology import parse_structure_key, STRUCTURES  # noqa: E402
+from endonav.anatomy.ontology import STRUCTURES, Side, parse_structure_key  # noqa: E402
 
 
 def coverage_heatmap(coverage_by_side: dict, out_png: Path, title: str = "Observed surface") -> Path:
@@ -57,7 +57,7 @@ def coverage_heatmap(coverage_by_side: dict, out_png: Path, title: str = "Observ
     return Path(out_png)
 
 
-def trajectory_figure(anatomy, side: str, planned: list[np.ndarray], executed: list[np.ndarray],
+def trajectory_figure(anatomy, side: Side, planned: list[np.ndarray], executed: list[np.ndarray],
                       names: list[str], out_png: Path) -> Path:
     """Planned and executed tip paths of each pass over the side's airway wall (sagittal and axial).
 

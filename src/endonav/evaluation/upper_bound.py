@@ -11,13 +11,14 @@ examination missed it" from "no rigid scope through this nostril can see it".
 
 from __future__ import annotations
 
-
 import numpy as np
 
+from endonav.anatomy.ontology import Side
 from endonav.camera.rays import caster_for
 from endonav.evaluation.coverage import CoverageMap
 
-def _shaft_lattice(anatomy, side: str, scope, step_mm: float, n_proposals: int, d_min: float,
+
+def _shaft_lattice(anatomy, side: Side, scope, step_mm: float, n_proposals: int, d_min: float,
                    inside_nose_mm: float | None):
     """Cache key, lattice tip positions of the reachable free space and their shaft proposals (held by the anatomy).
 
@@ -45,7 +46,7 @@ def _shaft_lattice(anatomy, side: str, scope, step_mm: float, n_proposals: int, 
     return key, *anatomy.derived(key, build)
 
 
-def feasible_poses(anatomy, side: str, scope, step_mm: float = 3.0, n_proposals: int = 12, margin_mm: float = 0.5,
+def feasible_poses(anatomy, side: Side, scope, step_mm: float = 3.0, n_proposals: int = 12, margin_mm: float = 0.5,
                    max_per_position: int | None = 6, around_mm=None, radius_mm: float | None = None,
                    max_positions: int | None = None, inside_nose_mm: float | None = None, up=None):
     """Feasible scope poses on a lattice of the reachable free space.
@@ -98,7 +99,7 @@ def feasible_poses(anatomy, side: str, scope, step_mm: float = 3.0, n_proposals:
     return poses
 
 
-def visibility_upper_bound(anatomy, side: str, samples, scope, intrinsics, step_mm: float = 3.0,
+def visibility_upper_bound(anatomy, side: Side, samples, scope, intrinsics, step_mm: float = 3.0,
                            n_proposals: int = 12, max_per_position: int = 6) -> CoverageMap:
     """Coverage map of the union of every feasible pose's view (see module docstring)."""
     poses = feasible_poses(anatomy, side, scope, step_mm, n_proposals, max_per_position=max_per_position)

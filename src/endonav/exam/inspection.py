@@ -20,10 +20,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import ScopePose, world_T_cameras
 from endonav.evaluation.upper_bound import feasible_poses
-from endonav.evaluation.visibility import in_view_batch, observe_samples, unoccluded_in_view
-
+from endonav.evaluation.visibility import (
+    in_view_batch,
+    observe_samples,
+    unoccluded_in_view,
+)
 
 SELECTION_SAMPLES = 400
 """Most target samples the greedy choice is scored on (a structure's whole target set: on the
@@ -33,7 +37,7 @@ CANDIDATE_STEP_MM = 2.0
 """Spacing of the tip lattice the extra views are chosen from (built once per head and side)."""
 
 
-def candidate_poses(anatomy, side: str, scope, up=None, around_mm=None, radius_mm: float | None = None):
+def candidate_poses(anatomy, side: Side, scope, up=None, around_mm=None, radius_mm: float | None = None):
     """Feasible poses of the candidate lattice (tips inside the nose, every shaft), cached per head and side.
 
     Only tips at least 2 mm inside the nostril plane: a view from the exterior slab shows nothing new.
@@ -42,7 +46,7 @@ def candidate_poses(anatomy, side: str, scope, up=None, around_mm=None, radius_m
                           around_mm=around_mm, radius_mm=radius_mm, inside_nose_mm=2.0, up=up)
 
 
-def extra_views(anatomy, side: str, target, first: ScopePose, scope, caster, intrinsics, n_extra: int = 2,
+def extra_views(anatomy, side: Side, target, first: ScopePose, scope, caster, intrinsics, n_extra: int = 2,
                 min_gain: float = 0.01, radius_mm: float = 22.0, up=None) -> list[ScopePose]:
     """Up to ``n_extra`` poses that add the most unseen target surface to the view from ``first``.
 

@@ -38,7 +38,12 @@ from typing import Callable
 
 import numpy as np
 
-from endonav.anatomy.ontology import STRUCTURES, parse_structure_key, structure_key
+from endonav.anatomy.ontology import (
+    STRUCTURES,
+    Side,
+    parse_structure_key,
+    structure_key,
+)
 from endonav.camera.rays import caster_for
 from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.scope import Endoscope
@@ -47,8 +52,13 @@ from endonav.evaluation.coverage import CoverageMap
 from endonav.evaluation.report import EVALUATED
 from endonav.evaluation.samples import wall_samples
 from endonav.exam.protocol import Protocol, load_protocol
-from endonav.exam.state import (EXAM_FILE, check_resumable, foreign_entries, remove_exam_files,
-                                validate_exam)
+from endonav.exam.state import (
+    EXAM_FILE,
+    check_resumable,
+    foreign_entries,
+    remove_exam_files,
+    validate_exam,
+)
 
 REPORTED = EVALUATED + ("septum", "inferior_meatus", "choana")
 """Structures whose coverage is recorded (the paper's six first)."""
@@ -99,12 +109,12 @@ class ExamConfig:
     extra_view_min_gain: float = 0.01
 
 
-def side_keys(side: str, structures=REPORTED) -> list[str]:
+def side_keys(side: Side, structures=REPORTED) -> list[str]:
     """Structure keys evaluated for one side (shared structures by their name)."""
     return [structure_key(s, side) for s in structures]
 
 
-def side_samples(anatomy, side: str, spacing_mm: float = 1.0):
+def side_samples(anatomy, side: Side, spacing_mm: float = 1.0):
     """The surface samples coverage is counted on for one side (seeded, so every run gets the same).
 
     A shared structure counts with its part that faces this side's airway
@@ -339,7 +349,7 @@ class Examination:
             return state
         return self._fresh_state()
 
-    def _saved_coverage(self, side: str, samples) -> tuple[CoverageMap | None, str | None]:
+    def _saved_coverage(self, side: Side, samples) -> tuple[CoverageMap | None, str | None]:
         """The side's saved coverage map to resume from, or (None, why it cannot be used)."""
         cov_path = self.out / side / "coverage.npz"
         if not cov_path.is_file():
@@ -352,7 +362,7 @@ class Examination:
             return None, f"{cov_path.name} was counted on other surface samples"
         return coverage, None
 
-    def samples(self, side: str):
+    def samples(self, side: Side):
         return side_samples(self.anatomy, side, self.config.sample_spacing_mm)
 
     def robot(self):
@@ -366,7 +376,7 @@ class Examination:
             self.say(f"robot base: {self.placement.description}")
         return self._setup
 
-    def prepare(self, side: str) -> float:
+    def prepare(self, side: Side) -> float:
         """Once-per-head work for one side, before its passes; returns the seconds it took.
 
         The SDF, the free-space graph, the shafts of the whole-airway lattice
@@ -381,7 +391,11 @@ class Examination:
         from endonav.command.lexicon import load_tables
         from endonav.exam.inspection import candidate_poses
         from endonav.viewpoint.scoring import target_surface
-        from endonav.viewpoint.select import ViewpointConfig, home_pose, prepare_viewpoints
+        from endonav.viewpoint.select import (
+            ViewpointConfig,
+            home_pose,
+            prepare_viewpoints,
+        )
 
         self.say(f"{side}: preparing free space and nostril shafts")
         load_tables()
@@ -398,11 +412,11 @@ class Examination:
         return time.perf_counter() - t0
 
     # ----------------------------------------------------------- one pass
-    def plan_pass(self, side: str, exam_pass):
+    def plan_pass(self, side: Side, exam_pass):
         """Interpret, choose viewpoints and plan one pass; returns (objectives, viewpoints, plan, seconds)."""
         from endonav.command.interpret import interpret
         from endonav.planning.pass_plan import plan_pass
-        from endonav.viewpoint.select import home_pose, ViewpointConfig
+        from endonav.viewpoint.select import ViewpointConfig, home_pose
 
         t0 = time.perf_counter()
         objectives, viewpoints, poses, pose_names, extra_idx = [], [], [], [], []
@@ -427,7 +441,7 @@ class Examination:
         plan = plan_pass(self.anatomy, side, poses, self.scope, names=pose_names, optional=extra_idx)
         return objectives, viewpoints, plan, time.perf_counter() - t0
 
-    def extra_views(self, side: str, objective, first):
+    def extra_views(self, side: Side, objective, first):
         """Next-best views that complete the inspection of a structure (see :mod:`endonav.exam.inspection`)."""
         if objective.kind != "structure" or self.config.extra_views <= 0:
             return []
@@ -441,7 +455,7 @@ class Examination:
         return extra_views(self.anatomy, side, target, first, self.scope, self.caster, self.intrinsics,
                            n_extra=self.config.extra_views, min_gain=self.config.extra_view_min_gain, up=up)
 
-    def run_pass(self, side: str, k: int, exam_pass, coverage: CoverageMap, q_start):
+    def run_pass(self, side: Side, k: int, exam_pass, coverage: CoverageMap, q_start):
         """Plan, execute and observe pass ``k`` (1-based); returns (pass record, last joint state)."""
         from endonav.sim.run import run_pass
 

@@ -7,11 +7,12 @@ from pathlib import Path
 
 import numpy as np
 
+from endonav.anatomy.ontology import Side
 from endonav.camera.rays import caster_for
 from endonav.endoscope.calibration import CameraIntrinsics
+from endonav.errors import EndoNavError
 from endonav.evaluation.coverage import CoverageMap
 from endonav.evaluation.tracked import import_tracked
-from endonav.errors import EndoNavError
 from endonav.exam.run import ExamConfig, _atomic_write_json, _by_structure, side_samples
 from endonav.exam.state import EXAM_FILE, foreign_entries, remove_exam_files
 
@@ -47,7 +48,7 @@ def check_tracked_out(out_dir, option: str = "--out") -> Path:
     return out
 
 
-def write_tracked_exam(anatomy, head: str, side: str, out_dir, poses_csv, hand_eye_json, fiducials_json,
+def write_tracked_exam(anatomy, head: str, side: Side, out_dir, poses_csv, hand_eye_json, fiducials_json,
                        points=None, fps: float = 2.0, config: ExamConfig | None = None) -> dict:
     """Register the tracked examination, evaluate its coverage on the standard samples, write ``out_dir``.
 

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse import csgraph
 
-from endonav.errors import EndoNavError
 from endonav.access.freespace import FreeSpace, project_to_graph
+from endonav.errors import EndoNavError
 
 
 @dataclass(frozen=True)

@@ -81,6 +81,7 @@ def register(app: typer.Typer) -> None:
 
         from endonav.endoscope.scope import Endoscope, check_optics_deg
         from endonav.errors import EndoNavError
+        from endonav.anatomy.ontology import check_side
         from endonav.outputs import check_output_dir, check_output_file
         from endonav.planning.pass_plan import plan_pass
         from endonav.planning.planner import PlannerConfig
@@ -89,8 +90,8 @@ def register(app: typer.Typer) -> None:
         given = [x is not None for x in (command, pass_file, goal)]
         if sum(given) != 1:
             raise EndoNavError("give exactly one of COMMAND, --pass FILE or --goal X,Y,Z")
-        if side is not None and side not in ("left", "right"):
-            raise EndoNavError(f"--side must be left or right, got {side!r}")
+        if side is not None:
+            check_side(side, "--side")
         if look is not None and goal is None:
             raise EndoNavError("--look needs --goal")
         if execute_dir is not None and not execute:
@@ -129,7 +130,11 @@ def register(app: typer.Typer) -> None:
         else:
             from endonav.command.interpret import interpret
             from endonav.scene.graph import build_scene_graph
-            from endonav.viewpoint.select import ViewpointConfig, home_pose, target_viewpoint
+            from endonav.viewpoint.select import (
+                ViewpointConfig,
+                home_pose,
+                target_viewpoint,
+            )
 
             commands = [command] if command is not None else _read_pass_file(pass_file)
             t = time.perf_counter()

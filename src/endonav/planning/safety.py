@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from endonav.anatomy.ontology import Side
 from endonav.errors import EndoNavError
 
 
@@ -146,7 +147,7 @@ def _rim_signed_distance(nostril, pts: np.ndarray) -> np.ndarray:
     return np.where(inside, dist, -dist)
 
 
-def _face_clearance(anatomy, side: str, T: np.ndarray, X: np.ndarray, h: np.ndarray, s_cross: np.ndarray,
+def _face_clearance(anatomy, side: Side, T: np.ndarray, X: np.ndarray, h: np.ndarray, s_cross: np.ndarray,
                     exits: np.ndarray, length_mm: float, step_mm: float) -> np.ndarray:
     """Smallest SDF on the outer shaft of each tip sample, shape (N,) (``inf`` where nothing is judged).
 
@@ -170,7 +171,7 @@ def _face_clearance(anatomy, side: str, T: np.ndarray, X: np.ndarray, h: np.ndar
     return out
 
 
-def check_trajectory(anatomy, side: str, poses, scope, clearance_mm: float, *,
+def check_trajectory(anatomy, side: Side, poses, scope, clearance_mm: float, *,
                      position_step_mm: float = 0.2, angle_step_deg: float = 0.5, shaft_step_mm: float = 0.25,
                      max_orientation_step_deg: float = 15.0, tolerance_mm: float = 0.01,
                      face_check_mm: float = 20.0) -> SafetyReport:

@@ -13,12 +13,13 @@ from __future__ import annotations
 import numpy as np
 
 from endonav.access.shafts import orientation_proposals
+from endonav.anatomy.ontology import Side
 from endonav.endoscope.frames import ROOF_UP
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 
 
-def wall_centroid(anatomy, side: str, key: str) -> np.ndarray:
+def wall_centroid(anatomy, side: Side, key: str) -> np.ndarray:
     """Area-weighted centroid of the structure's airway-wall faces that face the ``side`` airway, (3,)."""
     wall = anatomy.wall
     faces = wall.faces_of(key)
@@ -57,7 +58,7 @@ def pull_to_clearance(anatomy, p_mm: np.ndarray, clearance_mm: float, step_mm: f
     raise EndoNavError(f"no point with clearance {clearance_mm:.2f} mm near ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm")
 
 
-def look_at_goal(anatomy, side: str, p_tip_mm, look_at_mm, scope: Endoscope, clearance_mm: float,
+def look_at_goal(anatomy, side: Side, p_tip_mm, look_at_mm, scope: Endoscope, clearance_mm: float,
                  n_max: int = 64, up=ROOF_UP) -> ScopePose:
     """The feasible pose at ``p_tip_mm`` whose optical forward points most directly at ``look_at_mm``.
 
@@ -82,7 +83,7 @@ def _most_facing(poses: list[ScopePose], p_tip_mm: np.ndarray, look_at_mm) -> Sc
     return poses[int(np.argmax([q.forward @ d for q in poses]))]
 
 
-def standin_goal(anatomy, side: str, key: str, scope: Endoscope, clearance_mm: float,
+def standin_goal(anatomy, side: Side, key: str, scope: Endoscope, clearance_mm: float,
                  extra_mm: float = 1.0, n_max: int = 64, grid_step_mm: float = 1.0) -> ScopePose:
     """Goal pose in front of structure ``key`` (see module docstring).
 

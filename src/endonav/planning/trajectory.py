@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 
@@ -33,7 +34,7 @@ class PoseTrajectory:
     """
 
     poses: tuple[ScopePose, ...]
-    side: str
+    side: Side
     optics_deg: float = 0.0
     labels: tuple[str, ...] = ()
     scope: Endoscope = field(default_factory=Endoscope)

@@ -17,10 +17,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from endonav.anatomy.ontology import Side
 from endonav.endoscope.frames import rotate_about
 from endonav.endoscope.scope import ScopePose
 from endonav.errors import EndoNavError
-from endonav.robot.ik import IKOptions, flange_reach_m, joint_margin, solve_ik, solve_ik_cold, substeps, tip_T_flange_m
+from endonav.robot.ik import (
+    IKOptions,
+    flange_reach_m,
+    joint_margin,
+    solve_ik,
+    solve_ik_cold,
+    substeps,
+    tip_T_flange_m,
+)
 from endonav.robot.model import RobotSetup, world_pose_to_base_m
 
 #: Smallest joint-limit margin (fraction of each joint's range) a good placement keeps.
@@ -64,7 +73,7 @@ def _rotate(v, axis, angle_deg):
     return rotate_about(v, axis / np.linalg.norm(axis), np.deg2rad(angle_deg))
 
 
-def representative_poses(anatomy, side: str, optics_deg: float = 0.0) -> list[ScopePose]:
+def representative_poses(anatomy, side: Side, optics_deg: float = 0.0) -> list[ScopePose]:
     """Scope poses one nostril's examination needs, ordered so each follows the last closely.
 
     The shaft passes the nostril centre, pointing posteriorly (−normal), and

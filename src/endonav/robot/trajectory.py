@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from endonav.anatomy.model import plane_basis
+from endonav.anatomy.ontology import Side
 from endonav.endoscope.frames import rotate_about
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
@@ -106,7 +107,7 @@ def _cone_directions(axis: np.ndarray, half_angle_deg: float, n_rings: int = 14,
     return np.array(dirs)
 
 
-def clear_insertion_line(anatomy, side: str, endoscope: Endoscope = Endoscope(), margin_mm: float = 0.5,
+def clear_insertion_line(anatomy, side: Side, endoscope: Endoscope = Endoscope(), margin_mm: float = 0.5,
                          half_angle_deg: float = 35.0, step_mm: float = 0.5) -> tuple[np.ndarray, float]:
     """The straight line through the nostril centre that goes deepest with clearance.
 
@@ -134,7 +135,7 @@ def clear_insertion_line(anatomy, side: str, endoscope: Endoscope = Endoscope(),
     return dirs[best], float(depth[best])
 
 
-def insertion_trajectory(anatomy, side: str, endoscope: Endoscope = Endoscope(), *, margin_mm: float = 0.5,
+def insertion_trajectory(anatomy, side: Side, endoscope: Endoscope = Endoscope(), *, margin_mm: float = 0.5,
                          outside_mm: float = 10.0, depth_mm: float | None = None, step_mm: float = 1.0,
                          roll_deg: float = 30.0, roll_step_deg: float = 2.0) -> PoseTrajectory:
     """Straight-in, roll, straight-out pass through the nostril centre.

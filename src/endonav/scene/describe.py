@@ -17,11 +17,11 @@ in order of decreasing magnitude.
 
 from __future__ import annotations
 
-from endonav.anatomy.ontology import structure_info
+from endonav.anatomy.ontology import Side, structure_info
 from endonav.scene.buckets import DIRECTION_NOUNS, MAGNITUDES, bucket_of, phrase
 
 
-def structure_name(structure: str, side: str | None) -> str:
+def structure_name(structure: str, side: Side | None) -> str:
     """``"left middle turbinate"``, or ``"nasal septum"`` for a shared structure."""
     info = structure_info(structure)
     return f"{side} {info.display}" if info.sided and side else info.display
@@ -51,7 +51,7 @@ def span_phrase(span: tuple[float, float]) -> str:
     return f"extends from {a} to {b}"
 
 
-def structure_sentence(structure: str, side: str | None, cavity_side: str, location: dict[str, float],
+def structure_sentence(structure: str, side: Side | None, cavity_side: str, location: dict[str, float],
                        facing: str, span: tuple[float, float]) -> str:
     """The paper-style sentence describing one structure in one cavity frame."""
     name = structure_name(structure, side)

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from endonav.anatomy.ontology import SIDES, other_side
+from endonav.anatomy.ontology import SIDES, Side, other_side
 from endonav.errors import EndoNavError
 from endonav.scene.buckets import AXES
 from endonav.scene.ellipsoid import Ellipsoid, VoxelMoments, label_moments
@@ -72,7 +72,7 @@ class CavityFrame:
         Semi-axis lengths along EN, LS, RF.
     """
 
-    side: str
+    side: Side
     center_mm: np.ndarray
     axes: np.ndarray
     radii_mm: np.ndarray
@@ -128,7 +128,7 @@ class CavityFrame:
         }
 
     @staticmethod
-    def from_json(side: str, d: dict) -> "CavityFrame":
+    def from_json(side: Side, d: dict) -> "CavityFrame":
         try:
             center = np.asarray(d["center_mm"], dtype=float).reshape(3)
             axes = np.array([d["axes"][k] for k in AXIS_NAMES], dtype=float).reshape(3, 3)
@@ -140,7 +140,7 @@ class CavityFrame:
         return CavityFrame(side, center, axes, radii)
 
 
-def region_moments(anatomy, structures: tuple[str, ...], side: str | None,
+def region_moments(anatomy, structures: tuple[str, ...], side: Side | None,
                    moments: dict[int, VoxelMoments]) -> VoxelMoments | None:
     """Summed moments of the labels of some structures on one side (None if none is present)."""
     total = None
@@ -150,12 +150,12 @@ def region_moments(anatomy, structures: tuple[str, ...], side: str | None,
     return total
 
 
-def _centroid(anatomy, structure: str, side: str | None, moments) -> np.ndarray | None:
+def _centroid(anatomy, structure: str, side: Side | None, moments) -> np.ndarray | None:
     m = region_moments(anatomy, (structure,), side, moments)
     return None if m is None else m.ellipsoid(anatomy.affine).center_mm
 
 
-def _closest_point(anatomy, structure: str, side: str | None, to_mm: np.ndarray) -> np.ndarray | None:
+def _closest_point(anatomy, structure: str, side: Side | None, to_mm: np.ndarray) -> np.ndarray | None:
     """Nearest surface vertex of a structure to a point (None when the structure is absent)."""
     if not anatomy.has(structure, side):
         return None
@@ -175,7 +175,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / n
 
 
-def reference_directions(anatomy, side: str, ellipsoid: Ellipsoid, moments, others: dict[str, Ellipsoid]) -> np.ndarray:
+def reference_directions(anatomy, side: Side, ellipsoid: Ellipsoid, moments, others: dict[str, Ellipsoid]) -> np.ndarray:
     """Anatomy-derived unit references for EN, LS, RF of one cavity, rows of shape (3, 3).
 
     See the module docstring for the landmarks and their fallbacks. The rows

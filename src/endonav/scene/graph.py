@@ -54,15 +54,27 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
-from endonav.anatomy.ontology import SIDES, STRUCTURES, structure_info
+from endonav.anatomy.ontology import STRUCTURES, Side, check_side, structure_info
 from endonav.errors import EndoNavError
 from endonav.scene.buckets import bucket_of
 from endonav.scene.describe import describe_scene, structure_sentence
 from endonav.scene.descriptors import facing_direction, location, span
 from endonav.scene.ellipsoid import label_moments
-from endonav.scene.exposure import (LAMBDA_MAX_MM, LUMEN_DEPTH_MM, LUMEN_REACH_MM, CavityRegion, SurfaceSamples,
-                                    facing_vector, lumen)
-from endonav.scene.frames import AXIS_NAMES, CAVITY_STRUCTURES, CavityFrame, cavity_frames
+from endonav.scene.exposure import (
+    LAMBDA_MAX_MM,
+    LUMEN_DEPTH_MM,
+    LUMEN_REACH_MM,
+    CavityRegion,
+    SurfaceSamples,
+    facing_vector,
+    lumen,
+)
+from endonav.scene.frames import (
+    AXIS_NAMES,
+    CAVITY_STRUCTURES,
+    CavityFrame,
+    cavity_frames,
+)
 
 EXCLUDED_STRUCTURES: frozenset[str] = frozenset()
 """Target structures left out of the graph (none: the nasal cavity is both a frame and a node)."""
@@ -117,7 +129,7 @@ class StructureNode:
     """
 
     structure: str
-    side: str
+    side: Side
     shared: bool
     center_mm: np.ndarray
     axes: np.ndarray
@@ -181,26 +193,25 @@ class SceneGraph:
     cavities: dict
     structures: tuple
 
-    def cavity(self, side: str) -> CavityFrame:
+    def cavity(self, side: Side) -> CavityFrame:
         """The frame of one nasal cavity."""
-        if side not in SIDES:
-            raise EndoNavError(f"side must be 'left' or 'right', got {side!r}")
+        check_side(side, "side")
         if side not in self.cavities:
             raise EndoNavError(f"this head has no {side} nasal cavity; it has: {', '.join(self.cavities) or 'none'}")
         return self.cavities[side]
 
-    def in_cavity(self, side: str) -> tuple[StructureNode, ...]:
+    def in_cavity(self, side: Side) -> tuple[StructureNode, ...]:
         """Nodes expressed in one cavity frame (sided ones of that side and the shared ones)."""
         return tuple(n for n in self.structures if n.side == side)
 
-    def has(self, structure: str, side: str | None = None) -> bool:
+    def has(self, structure: str, side: Side | None = None) -> bool:
         try:
             self.structure(structure, side)
         except EndoNavError:
             return False
         return True
 
-    def structure(self, structure: str, side: str | None = None) -> StructureNode:
+    def structure(self, structure: str, side: Side | None = None) -> StructureNode:
         """The node of a structure in a cavity frame.
 
         Parameters
@@ -221,8 +232,7 @@ class SceneGraph:
             if info.sided or len(self.cavities) != 1:
                 raise EndoNavError(f"{info.display} needs a side (which cavity); expected 'left' or 'right'")
             side = next(iter(self.cavities))
-        if side not in SIDES:
-            raise EndoNavError(f"side must be 'left' or 'right', got {side!r}")
+        check_side(side, "side")
         for n in self.structures:
             if n.structure == structure and n.side == side:
                 return n

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import ScopePose
 from endonav.robot.model import RobotSetup, forward_kinematics_mm
 from endonav.robot.timing import JointTrajectory
@@ -47,7 +48,7 @@ class ExecutionLog:
     """
 
     name: str
-    side: str
+    side: Side
     times: np.ndarray
     q: np.ndarray
     qd: np.ndarray
@@ -103,7 +104,7 @@ class ExecutionLog:
 
 
 def execute(setup: RobotSetup, trajectory: JointTrajectory, monitor: SafetyMonitor | None = None, *,
-            rate_hz: float = DEFAULT_RATE_HZ, name: str = "", side: str = "", optics_deg: float = 0.0,
+            rate_hz: float = DEFAULT_RATE_HZ, name: str = "", side: Side = "", optics_deg: float = 0.0,
             ) -> ExecutionLog:
     """Run a joint trajectory kinematically, checking every control step.
 

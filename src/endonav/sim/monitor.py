@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import Endoscope
 from endonav.errors import EndoNavError
 
@@ -121,7 +122,7 @@ class SafetyMonitor:
     limits : SafetyLimits
     """
 
-    def __init__(self, anatomy, side: str, endoscope: Endoscope, q_lower, q_upper, velocity_limit=None,
+    def __init__(self, anatomy, side: Side, endoscope: Endoscope, q_lower, q_upper, velocity_limit=None,
                  joint_names=(), limits: SafetyLimits = SafetyLimits()) -> None:
         if side not in anatomy.nostrils:
             raise EndoNavError(f"the anatomy has no {side} nostril; it has {sorted(anatomy.nostrils)}")

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 from endonav.robot.ik import IKOptions, IKTrajectory, UnreachablePose, solve_trajectory
@@ -91,7 +92,7 @@ class PassResult:
     """
 
     name: str
-    side: str
+    side: Side
     n_poses: int
     n_dense: int
     ik: IKTrajectory
@@ -120,7 +121,7 @@ class PassResult:
         }
 
 
-def run_pass(setup: RobotSetup, anatomy, poses: list[ScopePose], side: str, *, name: str = "",
+def run_pass(setup: RobotSetup, anatomy, poses: list[ScopePose], side: Side, *, name: str = "",
              endoscope: Endoscope | None = None, q_start: np.ndarray | None = None,
              limits: SpeedLimits = SpeedLimits(), safety: SafetyLimits = SafetyLimits(),
              rate_hz: float = DEFAULT_RATE_HZ, ik_options: IKOptions = IKOptions(),

@@ -9,6 +9,7 @@ from typing import Optional
 
 import typer
 
+from endonav.anatomy.ontology import check_side
 from endonav.errors import EndoNavError
 
 
@@ -50,8 +51,8 @@ def register(app: typer.Typer) -> None:
         from endonav.endoscope.scope import Endoscope, check_optics_deg
         from endonav.outputs import check_output_file
 
-        if side is not None and side not in ("left", "right"):
-            raise EndoNavError(f"--side must be 'left' or 'right', got {side!r}")
+        if side is not None:
+            check_side(side, "--side")
         scope = check_optics_deg(scope, "--scope")
         if not margin >= 0:
             raise EndoNavError(f"--margin {margin:g} must be a non-negative number of mm")
@@ -64,7 +65,12 @@ def register(app: typer.Typer) -> None:
         from endonav.anatomy.head import resolve_head  # lazily: heavy
         from endonav.command.interpret import interpret
         from endonav.scene.graph import build_scene_graph
-        from endonav.viewpoint.select import ViewpointConfig, pose_at, prepare_viewpoints, target_viewpoint
+        from endonav.viewpoint.select import (
+            ViewpointConfig,
+            pose_at,
+            prepare_viewpoints,
+            target_viewpoint,
+        )
 
         err = Console(stderr=True)
         t0 = time.perf_counter()

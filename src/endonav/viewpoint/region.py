@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from endonav.anatomy.ontology import Side
 from endonav.scene.buckets import AXES, interval
 
 AXIS_ORDER = tuple(AXES)  # ("EN", "LS", "RF")
@@ -35,7 +36,7 @@ class SearchRegion:
         The buckets it came from.
     """
 
-    side: str
+    side: Side
     center_mm: np.ndarray
     axes: np.ndarray
     lo_mm: np.ndarray

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from endonav.anatomy.ontology import Side
 from endonav.evaluation.samples import sample_mesh_even
 from endonav.evaluation.visibility import observed_batch
 
@@ -47,7 +48,7 @@ class TargetSurface:
 
 
 def target_surface(anatomy, key: str, facing: np.ndarray, n_samples: int = 400, seed: int = 0,
-                   side: str | None = None) -> TargetSurface:
+                   side: Side | None = None) -> TargetSurface:
     """Even samples of a structure's wall surface (about ``n_samples`` of them), cached per anatomy.
 
     With ``side``, only the part of the surface that faces that side's
@@ -64,7 +65,7 @@ def target_surface(anatomy, key: str, facing: np.ndarray, n_samples: int = 400, 
     return TargetSurface(key, pts, nrm, np.asarray(facing, float))
 
 
-def _surface_samples(anatomy, key: str, n_samples: int, seed: int, side: str | None):
+def _surface_samples(anatomy, key: str, n_samples: int, seed: int, side: Side | None):
     """Points (S, 3) and normals (S, 3) of :func:`target_surface` (uncached)."""
     from endonav.errors import EndoNavError
 

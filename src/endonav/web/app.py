@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 from endonav.web import scene3d
@@ -152,7 +153,7 @@ class ExamState:
         Endoscope images rendered so far (the page's frame counter).
     """
 
-    side: str
+    side: Side
     optics_deg: float
     pose: ScopePose
     q: np.ndarray | None = None
@@ -280,7 +281,7 @@ class ViewerApp:
     def scope(self) -> Endoscope:
         return Endoscope(optics_deg=self.state.optics_deg)
 
-    def home(self, side: str, optics_deg: float) -> ScopePose:
+    def home(self, side: Side, optics_deg: float) -> ScopePose:
         """Start pose of a side (just inside the nostril), cached."""
         from endonav.viewpoint.select import ViewpointConfig, home_pose
 
@@ -312,7 +313,7 @@ class ViewerApp:
                                                   scene=self.scene_graph)
         return self._exams[optics_deg]
 
-    def coverage(self, side: str):
+    def coverage(self, side: Side):
         """The coverage map accumulated on one side (created on first use)."""
         if side not in self._coverage:
             from endonav.evaluation.coverage import CoverageMap
@@ -514,7 +515,7 @@ class ViewerApp:
         return self._submit(f"transcribe {name!r}{_from(client_id)}",
                             lambda ctx: self._speech_job(ctx, name, content))
 
-    def request_scope(self, side: str, optics: str, client_id: int | None = None) -> threading.Event | None:
+    def request_scope(self, side: Side, optics: str, client_id: int | None = None) -> threading.Event | None:
         """Withdraw to ``side``'s nostril with the ``optics`` scope ("0°" or "30°"; a job).
 
         Called when the Side or Scope control changes. If the job cannot be queued the
@@ -537,7 +538,7 @@ class ViewerApp:
                 self._scope_jobs += 1
             return done
 
-    def _show_scope_controls(self, side: str, optics: str) -> None:
+    def _show_scope_controls(self, side: Side, optics: str) -> None:
         """Set the Side and Scope controls without treating it as a request (caller holds the scope lock)."""
         self._syncing_controls = True
         try:
@@ -548,8 +549,8 @@ class ViewerApp:
     # ----------------------------------------------------------- jobs (worker thread)
     def _plan_job(self, ctx: JobContext, text: str) -> None:
         from endonav.command.interpret import interpret
-        from endonav.planning.planner import plan_to_pose
         from endonav.exam.run import examination_viewpoint
+        from endonav.planning.planner import plan_to_pose
 
         st, scope = self.state, self.scope
         # nothing of the previous command stays on the page, whatever happens to this one
@@ -667,7 +668,7 @@ class ViewerApp:
         if not result.completed:
             raise EndoNavError(f"pass {pass_name!r} stopped by the safety monitor: {result.log.stop.message()}")
 
-    def _change_scope_job(self, ctx: JobContext, side: str, optics: float) -> None:
+    def _change_scope_job(self, ctx: JobContext, side: Side, optics: float) -> None:
         """Withdraw to ``side``'s nostril with the ``optics``° scope (the values requested, not the controls')."""
         st = self.state
         try:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import ScopePose
 
 #: Length of shaft drawn behind the tip (mm); the rest is outside the patient.
@@ -141,7 +142,7 @@ def add_scope(scene, name: str, pose: ScopePose, rgb=SCOPE_RGB, diameter_mm: flo
 
 
 def add_wall(scene, wall, hidden=HIDDEN_AT_START, opacity: float = WALL_OPACITY,
-             cell_mm: float | None = 1.5, side: str = "front") -> dict[str, object]:
+             cell_mm: float | None = 1.5, side: Side = "front") -> dict[str, object]:
     """Draw each structure of the labelled wall; returns key → mesh handle.
 
     ``cell_mm`` is the display decimation (see :func:`cluster_decimate`; None: full resolution);
