@@ -48,7 +48,7 @@ misses); two batches of it were written blind, after the parser, and scored
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from endonav.anatomy.ontology import STRUCTURES, other_side
 from endonav.command.lexicon import (
@@ -62,13 +62,20 @@ from endonav.command.lexicon import (
 )
 from endonav.command.objective import Objective, Region
 from endonav.command.region import predict_region
-from endonav.command.validate import CommandRejected, SceneView, check_target, reject, scene_view
+from endonav.command.validate import (
+    CommandRejected,
+    SceneView,
+    check_target,
+    reject,
+    scene_view,
+)
 from endonav.scene.buckets import DIRECTIONS
 
 _TISSUE = frozenset(n for n, info in STRUCTURES.items() if info.kind == "tissue")
 _BREAKS = frozenset({";", ","})
 # Direction words that are also parts of the cavity to inspect ("including the floor, septum and roof").
-_PART_NOUNS = frozenset({"floor", "roof", "ceiling", "bottom", "top", "lateral wall", "side wall", "lateral nasal wall"})
+_PART_NOUNS = frozenset({"floor", "roof", "ceiling", "bottom", "top", "lateral wall", "side wall",
+                         "lateral nasal wall"})
 _AXIS_OF = {d: (axis, d) for d, (axis, _) in DIRECTIONS.items()}
 _DIRECTION_ENDS = {"septum": "septal", "nasopharynx": "nasopharynx"}
 _AMOUNT_LIKE = frozenset({"further", "farther", "deeper", "more"})
@@ -390,6 +397,176 @@ def _structure_objective(name: str, side: str | None, bias, view: SceneView, tex
                      region=predict_region(view.location(name, side), bias), source="rules", text=text)
 
 
+def _clause_targets(clause: list[Match | Token]) -> tuple[list[Match | Token], list[int], list[int]]:
+    """The targets of one clause: the indices of its structures, or of its directions (never both).
+
+    Returns
+    -------
+    clause : list of Match or Token
+        As given, except a structure said as a move ("more to the septum") is now a direction.
+    structs, dirs : list of int
+        Indices into ``clause``; at most one of the two is non-empty.
+    """
+    cats = [_cat(it) for it in clause]
+    structs = [k for k, it in enumerate(clause) if _cat(it) == "structure"]
+    dirs = [k for k, it in enumerate(clause) if _cat(it) == "direction"]
+    specific = [k for k in structs if clause[k].lexeme.value != "nasal_cavity"]
+    if specific or dirs:
+        structs = specific if specific else [k for k in structs if not dirs]
+    if structs and not dirs and "magnitude" in cats and "view" not in cats and all(
+            clause[k].lexeme.value in _DIRECTION_ENDS for k in structs):
+        # "a little more to the septum": a move toward it, not an inspection of it.
+        clause = [Match(it.start, it.end, Lexeme("direction", _DIRECTION_ENDS[it.lexeme.value]), it.raw)
+                  if k in structs else it for k, it in enumerate(clause)]
+        dirs, structs = structs, []
+    if len(dirs) > 1:
+        # "look up further", "pull back further": "further" is how much, not a second direction.
+        dirs = [k for k in dirs if clause[k].raw.lower() not in _AMOUNT_LIKE] or dirs[:1]
+    if structs and dirs:
+        # "withdraw from the nasopharynx" moves; "look up at the middle turbinate" inspects.
+        away = [k for k, it in enumerate(clause) if _cat(it) == "away"]
+        if away and any(d < away[0] < s for d in dirs for s in structs):
+            structs = []
+        else:
+            dirs = []
+    return clause, structs, dirs
+
+
+def _structure_objectives(clause: list, structs: list[int], carried: str | None, view: SceneView,
+                          said: str) -> list[Objective]:
+    """One objective per structure named (once each) and per side it is meant on ("both sides": two)."""
+    out: list[Objective] = []
+    seen: set = set()
+    for k in structs:
+        lex = clause[k].lexeme
+        if (lex.value, lex.bias) in seen:  # "overview of the nasal cavity": one target
+            continue
+        seen.add((lex.value, lex.bias))
+        side_item = _nearest(clause, k, "side")
+        for s in _resolve_side(side_item.lexeme.value if side_item else None, carried):
+            out.append(_structure_objective(lex.value, s, lex.bias, view, said))
+    return out
+
+
+def _direction_objectives(clause: list, dirs: list[int], carried: str | None, said: str) -> list[Objective]:
+    """One objective per direction (a repeat in a row counts once), each with its nearest magnitude and side."""
+    out: list[Objective] = []
+    last_dir = None
+    for k in dirs:
+        direction = clause[k].lexeme.value
+        if direction == last_dir:
+            continue
+        last_dir = direction
+        mag_item = _nearest(clause, k, "magnitude")
+        implied = dict(clause[k].lexeme.bias).get("magnitude")  # "take the scope out": all the way
+        magnitude = mag_item.lexeme.value if mag_item else (implied or "moderately")
+        side_item = _nearest(clause, k, "side")
+        s = _resolve_side(side_item.lexeme.value if side_item else None, carried)[0]
+        out.append(Objective(kind="direction", structure=None, side=s, direction=direction,
+                             magnitude=magnitude, region=Region.center(), source="rules", text=said))
+    return out
+
+
+@dataclass
+class _Reading:
+    """What the clauses of one command have given so far (mutable bookkeeping inside one call).
+
+    Attributes
+    ----------
+    carried : str or None
+        The side a clause that names none is meant on.
+    objectives : list of Objective
+        In the order spoken.
+    last_targets : list of (str, tuple)
+        ``(structure, bias)`` of the last clause that named structures ("... and then the left" repeats them).
+    pending_side_only : str or None
+        A side named on its own since the last objective (an overview of that cavity, when nothing follows).
+    unknown_words, chatter, ambiguous : list of str
+        Words not understood in requests and in small talk; ambiguous words ("the turbinate").
+    """
+
+    carried: str | None
+    objectives: list = field(default_factory=list)
+    last_targets: list = field(default_factory=list)
+    pending_side_only: str | None = None
+    unknown_words: list = field(default_factory=list)
+    chatter: list = field(default_factory=list)
+    ambiguous: list = field(default_factory=list)
+
+
+def _read_side_clause(clause: list, cats: list, is_last: bool, reading: _Reading, view: SceneView,
+                      said: str) -> bool:
+    """A clause that names a side but no target: switch the carried side; True if the clause was one."""
+    sides_here = [it for it in clause if _cat(it) == "side"]
+    if not sides_here:
+        return False
+    if "motion" in cats and not {"switch", "side_noun"} & set(cats) and all(
+            it.raw.lower() in ("left", "right", "l", "r", "lt", "rt") for it in sides_here):
+        raise reject("ambiguous", f"'{sides_here[-1].raw}' names a nasal side, not a direction; to move "
+                     "the view say 'toward the septum' or 'toward the lateral wall', to change side say "
+                     f"'switch to the {sides_here[-1].lexeme.value} side'", view)
+    new = _resolve_side(sides_here[-1].lexeme.value, reading.carried)
+    reading.carried = new[0]
+    if reading.last_targets and not {"switch", "side_noun", "motion"} & set(cats) and is_last:
+        # "the nasopharynx from the right and then the left": the same target(s) on that side.
+        reading.objectives += [_structure_objective(name, s_new, bias, view, said)
+                               for name, bias in reading.last_targets for s_new in new]
+        reading.pending_side_only = None
+    else:
+        reading.pending_side_only = reading.carried
+    return True
+
+
+def _note_unread(clause: list, cats: list, reading: _Reading, view: SceneView) -> None:
+    """A clause with no target and no side: keep its ambiguous or unknown words for the verdict."""
+    if "ambiguous" in cats:
+        reading.ambiguous.append(next(it for it in clause if _cat(it) == "ambiguous").lexeme.value)
+        return
+    if any(_cat(it) == "side_noun" and it.lexeme.value == "nostril" for it in clause):
+        raise reject("not_a_target", "the nostril is where the endoscope enters, not an inspection target; "
+                     "say 'switch to the left/right side' or 'withdraw toward the nostril'", view)
+    unknown = [it.raw for it in clause if isinstance(it, Token) and it.word is None]
+    if {"view", "motion"} & set(cats):
+        # "look at the banana" asks for something; "that's good" is chatter.
+        reading.unknown_words += unknown
+    else:
+        reading.chatter += unknown
+
+
+def _read_clause(clause: list[Match | Token], is_last: bool, reading: _Reading, view: SceneView, said: str) -> None:
+    """Steps 5–6 for one clause: its objectives, or the side it switches to, or what it leaves unread."""
+    cats = [_cat(it) for it in clause]
+    clause, structs, dirs = _clause_targets(clause)
+    produced = (_structure_objectives(clause, structs, reading.carried, view, said)
+                + _direction_objectives(clause, dirs, reading.carried, said))
+    if produced:
+        reading.last_targets = [(clause[k].lexeme.value, clause[k].lexeme.bias) for k in structs]
+        reading.objectives.extend(produced)
+        reading.carried = produced[-1].side or reading.carried
+        reading.pending_side_only = None
+    elif not _read_side_clause(clause, cats, is_last, reading, view, said):
+        _note_unread(clause, cats, reading, view)
+
+
+def _verdict(reading: _Reading, clauses: list, view: SceneView, said: str) -> list[Objective]:
+    """The objectives of the whole command, or the rejection that explains why there are none."""
+    if reading.ambiguous:
+        raise reject("ambiguous", AMBIGUOUS_HINTS[reading.ambiguous[0]], view)
+    if reading.unknown_words:
+        raise reject("meaningless", f"did not understand {' '.join(repr(w) for w in reading.unknown_words[:4])}",
+                     view)
+    objectives = reading.objectives
+    if reading.pending_side_only is not None and (not objectives or clauses and _cat_side_only(clauses[-1])):
+        # "switch to the right side" on its own: an overview of that cavity.
+        objectives.append(_structure_objective("nasal_cavity", reading.pending_side_only, (), view, said))
+    if not objectives and reading.chatter:
+        raise reject("meaningless", f"did not understand {' '.join(repr(w) for w in reading.chatter[:4])}", view)
+    if not objectives:
+        raise reject("meaningless", f"no structure or direction in {said!r}", view)
+    # "the ET and the torus tubarius" name one target: drop immediate repeats.
+    return [o for k, o in enumerate(objectives) if k == 0 or o != objectives[k - 1]]
+
+
 def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Objective]:
     """Interpret a command offline (module docstring).
 
@@ -417,107 +594,11 @@ def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Obje
     if side is not None and side not in ("left", "right"):
         raise CommandRejected("no_side", f"unknown side {side!r}; expected 'left' or 'right'")
     clauses = _split_clauses(_screened_items(text, view))
-    objectives: list[Objective] = []
-    carried = side
-    unknown_words: list[str] = []
-    chatter: list[str] = []
-    ambiguous: list[str] = []
-    pending_side_only: str | None = None
-    last_targets: list[tuple[str, tuple]] = []
-    for c_idx, clause in enumerate(clauses):
-        cats = [_cat(it) for it in clause]
-        structs = [k for k, it in enumerate(clause) if _cat(it) == "structure"]
-        dirs = [k for k, it in enumerate(clause) if _cat(it) == "direction"]
-        specific = [k for k in structs if clause[k].lexeme.value != "nasal_cavity"]
-        if specific or dirs:
-            structs = specific if specific else [k for k in structs if not dirs]
-        if structs and not dirs and "magnitude" in cats and "view" not in cats and all(
-                clause[k].lexeme.value in _DIRECTION_ENDS for k in structs):
-            # "a little more to the septum": a move toward it, not an inspection of it.
-            clause = [Match(it.start, it.end, Lexeme("direction", _DIRECTION_ENDS[it.lexeme.value]), it.raw)
-                      if k in structs else it for k, it in enumerate(clause)]
-            dirs, structs = structs, []
-        if len(dirs) > 1:
-            # "look up further", "pull back further": "further" is how much, not a second direction.
-            dirs = [k for k in dirs if clause[k].raw.lower() not in _AMOUNT_LIKE] or dirs[:1]
-        if structs and dirs:
-            # "withdraw from the nasopharynx" moves; "look up at the middle turbinate" inspects.
-            away = [k for k, it in enumerate(clause) if _cat(it) == "away"]
-            if away and any(d < away[0] < s for d in dirs for s in structs):
-                structs = []
-            else:
-                dirs = []
-        produced: list[Objective] = []
-        seen: set = set()
-        for k in structs:
-            lex = clause[k].lexeme
-            if (lex.value, lex.bias) in seen:  # "overview of the nasal cavity": one target
-                continue
-            seen.add((lex.value, lex.bias))
-            side_item = _nearest(clause, k, "side")
-            for s in _resolve_side(side_item.lexeme.value if side_item else None, carried):
-                produced.append(_structure_objective(lex.value, s, lex.bias, view, text.strip()))
-        last_dir = None
-        for k in dirs:
-            direction = clause[k].lexeme.value
-            if direction == last_dir:
-                continue
-            last_dir = direction
-            mag_item = _nearest(clause, k, "magnitude")
-            implied = dict(clause[k].lexeme.bias).get("magnitude")  # "take the scope out": all the way
-            magnitude = mag_item.lexeme.value if mag_item else (implied or "moderately")
-            side_item = _nearest(clause, k, "side")
-            s = _resolve_side(side_item.lexeme.value if side_item else None, carried)[0]
-            produced.append(Objective(kind="direction", structure=None, side=s, direction=direction,
-                                      magnitude=magnitude, region=Region.center(), source="rules",
-                                      text=text.strip()))
-        if produced:
-            last_targets = [(clause[k].lexeme.value, clause[k].lexeme.bias) for k in structs]
-            objectives.extend(produced)
-            carried = produced[-1].side or carried
-            pending_side_only = None
-            continue
-        sides_here = [it for it in clause if _cat(it) == "side"]
-        if sides_here and "motion" in cats and not {"switch", "side_noun"} & set(cats) and all(
-                it.raw.lower() in ("left", "right", "l", "r", "lt", "rt") for it in sides_here):
-            raise reject("ambiguous", f"'{sides_here[-1].raw}' names a nasal side, not a direction; to move "
-                         "the view say 'toward the septum' or 'toward the lateral wall', to change side say "
-                         f"'switch to the {sides_here[-1].lexeme.value} side'", view)
-        if sides_here:
-            new = _resolve_side(sides_here[-1].lexeme.value, carried)
-            carried = new[0]
-            if last_targets and not {"switch", "side_noun", "motion"} & set(cats) and c_idx == len(clauses) - 1:
-                # "the nasopharynx from the right and then the left": the same target(s) on that side.
-                objectives += [_structure_objective(name, s_new, bias, view, text.strip())
-                               for name, bias in last_targets for s_new in new]
-                pending_side_only = None
-                continue
-            pending_side_only = carried
-            continue
-        if "ambiguous" in cats:
-            ambiguous.append(next(it for it in clause if _cat(it) == "ambiguous").lexeme.value)
-            continue
-        if any(_cat(it) == "side_noun" and it.lexeme.value == "nostril" for it in clause):
-            raise reject("not_a_target", "the nostril is where the endoscope enters, not an inspection target; "
-                         "say 'switch to the left/right side' or 'withdraw toward the nostril'", view)
-        if {"view", "motion"} & set(cats):
-            # "look at the banana" asks for something; "that's good" is chatter.
-            unknown_words += [it.raw for it in clause if isinstance(it, Token) and it.word is None]
-        else:
-            chatter += [it.raw for it in clause if isinstance(it, Token) and it.word is None]
-    if ambiguous:
-        raise reject("ambiguous", AMBIGUOUS_HINTS[ambiguous[0]], view)
-    if unknown_words:
-        raise reject("meaningless", f"did not understand {' '.join(repr(w) for w in unknown_words[:4])}", view)
-    if pending_side_only is not None and (not objectives or clauses and _cat_side_only(clauses[-1])):
-        # "switch to the right side" on its own: an overview of that cavity.
-        objectives.append(_structure_objective("nasal_cavity", pending_side_only, (), view, text.strip()))
-    if not objectives and chatter:
-        raise reject("meaningless", f"did not understand {' '.join(repr(w) for w in chatter[:4])}", view)
-    if not objectives:
-        raise reject("meaningless", f"no structure or direction in {text.strip()!r}", view)
-    # "the ET and the torus tubarius" name one target: drop immediate repeats.
-    return [o for k, o in enumerate(objectives) if k == 0 or o != objectives[k - 1]]
+    said = text.strip()
+    reading = _Reading(carried=side)
+    for k, clause in enumerate(clauses):
+        _read_clause(clause, k == len(clauses) - 1, reading, view, said)
+    return _verdict(reading, clauses, view, said)
 
 
 def _cat_side_only(clause) -> bool:

@@ -9,7 +9,6 @@ checked again, as a whole, by the independent safety check.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +20,7 @@ from endonav.planning.planner import Plan, PlannerConfig, plan_to_pose
 from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
 from endonav.planning.smoothing import resample
 from endonav.planning.trajectory import PoseTrajectory
+from endonav.stopwatch import Stopwatch
 
 
 def _straight(a: ScopePose, b: ScopePose, spacing_mm: float, label: str, side: str, scope) -> PoseTrajectory:
@@ -125,8 +125,8 @@ def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope 
     if len(names) != len(viewpoints):
         raise EndoNavError(f"{len(names)} names for {len(viewpoints)} viewpoints")
     d_min = cfg.clearance_mm(scope)
-    t_all = time.perf_counter()
-    times: dict[str, float] = {}
+    watch = Stopwatch()  # the legs' timings are summed into its times, the pass's own stages added
+    times = watch.times
     ent = entry_axis(anatomy, side, scope, d_min)
     traj = _straight(ent.outside, ent.inside, cfg.waypoint_spacing_mm, "entry", side, scope)
     stops = list(zip(names, viewpoints)) + ([("nostril", ent.inside)] if withdraw else [])
@@ -160,10 +160,10 @@ def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope 
     if withdraw:
         traj = traj.concat(_straight(ent.inside, ent.outside, cfg.waypoint_spacing_mm, "exit", side, scope))
     # The joined pass is checked again as a whole (junctions included).
-    t = time.perf_counter()
-    report = check_trajectory(anatomy, side, traj, scope, d_min, max_orientation_step_deg=cfg.max_orientation_step_deg)
-    times["safety"] = time.perf_counter() - t
-    times["total"] = time.perf_counter() - t_all
+    with watch.lap("safety"):  # legs are planned unchecked: no leg has a safety time to add to
+        report = check_trajectory(anatomy, side, traj, scope, d_min,
+                                  max_orientation_step_deg=cfg.max_orientation_step_deg)
+    times["total"] = watch.elapsed()  # the whole pass, replacing the sum of the legs' totals
     if not report.ok:
         raise UnsafePlanError(report, "pass plan")
     return PassPlan(side, tuple(kept), traj, tuple(legs), ent, report, times, tuple(skipped))

@@ -25,8 +25,8 @@ Stages (each timed; see :class:`Plan`):
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import asdict, dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -34,10 +34,15 @@ from endonav.access.clearance import certified_min_sdf, face_clear
 from endonav.access.context import SideContext, side_context
 from endonav.access.freespace import segment_clearance
 from endonav.access.shafts import shaft_proposals_batch
-from endonav.endoscope.frames import ROOF_UP, optics_forward, roll_candidates, rotate_about
+from endonav.endoscope.frames import (
+    ROOF_UP,
+    optics_forward,
+    roll_candidates,
+    rotate_about,
+)
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
-from endonav.planning.astar import plan_tip_path
+from endonav.planning.astar import GraphPath, plan_tip_path
 from endonav.planning.orientation_dp import (
     NoOrientationSequence,
     OrientationChoice,
@@ -47,6 +52,7 @@ from endonav.planning.orientation_dp import (
 from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
 from endonav.planning.smoothing import polyline_length, resample, shortcut_indices
 from endonav.planning.trajectory import PoseTrajectory
+from endonav.stopwatch import Stopwatch
 
 
 @dataclass(frozen=True)
@@ -313,6 +319,317 @@ def _shaft_reachable_path(ctx: SideContext, n_proposals: int, p0: np.ndarray, p1
                        f"(gave up after {max_replans} detours); expected a goal the rigid scope can reach")
 
 
+class _PoseCandidates(NamedTuple):
+    """Orientation candidates per waypoint, as arrays; the start and goal waypoints hold their one pose.
+
+    Attributes
+    ----------
+    shaft_axes, roll_up : list of ndarray, shape (K_i, 3)
+        Shaft axis and roll reference of each candidate at waypoint ``i`` (``N + 1`` waypoints).
+    forward : list of ndarray, shape (K_i, 3)
+        The optical forward directions they give (what the DP compares with the baseline).
+    """
+
+    shaft_axes: list
+    roll_up: list
+    forward: list
+
+
+def _candidate_sets(props: list, start: ScopePose, goal: ScopePose, scope: Endoscope,
+                    cfg: PlannerConfig) -> _PoseCandidates:
+    """Candidate (shaft, roll, view) arrays per waypoint from the interior proposals; start and goal are fixed.
+
+    Parameters
+    ----------
+    props : list of ShaftProposals, length N − 1
+        At the interior waypoints.
+    start, goal : ScopePose
+    scope : Endoscope
+    cfg : PlannerConfig
+        Its ``n_rolls`` for angled optics (a 0° view does not depend on roll: one each).
+    """
+    n_rolls = 1 if scope.optics_deg == 0 else cfg.n_rolls
+    axes, rolls = [start.shaft_axis[None]], [start.roll_up[None]]
+    for p in props:
+        z, r = roll_candidates(p.shaft_axes, n_rolls, None, ROOF_UP)
+        axes.append(z)
+        rolls.append(r)
+    axes.append(goal.shaft_axis[None])
+    rolls.append(goal.roll_up[None])
+    views = [optics_forward(z, r, scope.optics_deg) for z, r in zip(axes, rolls)]
+    views[0], views[-1] = start.forward[None], goal.forward[None]
+    return _PoseCandidates(axes, rolls, views)
+
+
+def _tip_path(ctx: SideContext, n_proposals: int, start: ScopePose, goal: ScopePose,
+              watch: Stopwatch) -> tuple[GraphPath, np.ndarray]:
+    """Stages 2–3: the A* tip path a straight shaft can follow, and the vertices its shortcuts keep.
+
+    Returns
+    -------
+    path : GraphPath
+        A* path; ``path.points_mm`` has shape (M, 3).
+    keep : ndarray of int, shape (K,)
+        Indices into ``path.points_mm`` of the smoothed path's vertices (timed as ``smoothing``).
+    """
+    with watch.lap("astar"):
+        path = _shaft_reachable_path(ctx, n_proposals, start.position_mm, goal.position_mm)
+    with watch.lap("smoothing"):
+        keep = shortcut_indices(ctx.anatomy, path.points_mm, ctx.clearance_mm)
+    return path, keep
+
+
+def _propose_into(ctx: SideContext, cache: dict, keys: list, points: np.ndarray, which: list,
+                  n_proposals: int) -> None:
+    """Shaft proposals at ``points[which]`` (one batch) stored as ``cache[keys[i]]``.
+
+    Parameters
+    ----------
+    points : ndarray, shape (P, 3)
+    keys : list of tuple, length P
+        Rounded positions of ``points``, the cache keys.
+    which : list of int
+        Indices into ``points``; nothing is computed when it is empty.
+    """
+    if which:
+        for i, pr in zip(which, shaft_proposals_batch(ctx.anatomy, ctx.side, points[which], ctx.scope,
+                                                      ctx.clearance_mm, n_proposals)):
+            cache[keys[i]] = pr
+
+
+def _waypoint_proposals(ctx: SideContext, raw: np.ndarray, keep: np.ndarray, cfg: PlannerConfig,
+                        watch: Stopwatch) -> tuple[np.ndarray, np.ndarray, list]:
+    """Stage 4: waypoints along the smoothed tip path and the shaft proposals at each interior one.
+
+    A waypoint without a proposal is first looked at harder (4× denser
+    opening samples). Where one still has none, the shortcut it lies on
+    crosses a region no straight shaft reaches: it is split at its middle A*
+    vertex (A* vertices are known to be reachable) and the path resampled.
+
+    Parameters
+    ----------
+    ctx : SideContext
+    raw : ndarray, shape (M, 3)
+        The A* tip path.
+    keep : ndarray of int, shape (K,)
+        Indices into ``raw`` of the smoothed path's vertices.
+    cfg : PlannerConfig
+    watch : Stopwatch
+        Resampling is timed into it as ``resample``.
+
+    Returns
+    -------
+    smooth : ndarray, shape (K', 3)
+        The smoothed path last resampled.
+    wps : ndarray, shape (N + 1, 3)
+        Waypoints, start to goal.
+    props : list of ShaftProposals, length N − 1
+        At the interior waypoints.
+
+    Raises
+    ------
+    EndoNavError
+        A waypoint between two adjacent A* vertices that no straight shaft reaches.
+    """
+    cache: dict[tuple, object] = {}
+    looked_harder: set[tuple] = set()
+    for _ in range(4 * len(raw)):
+        with watch.lap("resample"):
+            smooth = raw[keep]
+            wps, segs = resample(smooth, cfg.waypoint_spacing_mm, return_segments=True)
+        inner, keys = wps[1:-1], [tuple(np.round(w, 6)) for w in wps[1:-1]]
+        _propose_into(ctx, cache, keys, inner, [i for i, k in enumerate(keys) if k not in cache], cfg.n_proposals)
+        props = [cache[k] for k in keys]
+        missing = [i + 1 for i, p in enumerate(props) if len(p) == 0]
+        if missing:  # first look harder there: 4× denser opening samples
+            retry = [i - 1 for i in missing if keys[i - 1] not in looked_harder]
+            if retry:
+                _propose_into(ctx, cache, keys, inner, retry, 4 * cfg.n_proposals)
+                looked_harder.update(keys[i] for i in retry)
+                props = [cache[k] for k in keys]
+                missing = [i + 1 for i, p in enumerate(props) if len(p) == 0]
+        if not missing:
+            break
+        split = sorted({(int(keep[s]) + int(keep[s + 1])) // 2 for s in set(segs[missing].tolist())
+                        if keep[s + 1] - keep[s] > 1})
+        if not split:
+            p = wps[missing[0]]
+            raise EndoNavError(
+                f"no straight shaft through the {ctx.side} nostril reaches ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm "
+                f"on the way to the goal with clearance {ctx.clearance_mm:.2f} mm; expected a goal the rigid scope "
+                "can reach")
+        keep = _clear_subsequence(ctx.anatomy, raw, np.unique(np.concatenate([keep, split])), ctx.clearance_mm)
+    return smooth, wps, props
+
+
+def _baseline(wps: np.ndarray, start: ScopePose, goal: ScopePose) -> np.ndarray:
+    """Baseline view directions at the waypoints, shape (N + 1, 3): slerped by tip path fraction."""
+    seg = np.linalg.norm(np.diff(wps, axis=0), axis=1)
+    frac = np.concatenate([[0.0], np.cumsum(seg)]) / max(float(seg.sum()), 1e-12)
+    return baseline_directions(start.forward, goal.forward, frac)
+
+
+def _lazy_dp(ctx: SideContext, wps: np.ndarray, cands: _PoseCandidates, start: ScopePose, goal: ScopePose,
+             cfg: PlannerConfig, max_rounds: int = 200) -> tuple[OrientationChoice | None, int]:
+    """The DP with lazily forbidden transitions.
+
+    A chosen transition whose interpolated shaft dips below ``d_min`` is
+    forbidden and the programme re-solved (checked with the proposals' own
+    certified sampler; the independent safety check comes after).
+
+    Parameters
+    ----------
+    wps : ndarray, shape (N + 1, 3)
+    cands : _PoseCandidates
+        At the ``N + 1`` waypoints.
+
+    Returns
+    -------
+    choice : OrientationChoice or None
+        ``None`` when the forbidden transitions leave no sequence.
+    stuck : int
+        Then the waypoint where the last sequence died (``-1`` with a choice).
+    """
+    baseline = _baseline(wps, start, goal)
+    forbidden: dict[int, set] = {}
+    for _ in range(max_rounds):
+        try:
+            choice = select_orientations(cands.forward, baseline, cfg.w_loc, cfg.w_goal, forbidden)
+        except NoOrientationSequence as exc:
+            return None, exc.waypoint
+        bad = _bad_transitions(ctx.anatomy, ctx.side, wps, cands.shaft_axes, choice.indices, ctx.clearance_mm)
+        if not bad:
+            return choice, -1
+        for i in bad:
+            forbidden.setdefault(i, set()).add((int(choice.indices[i - 1]), int(choice.indices[i])))
+    return None, int(bad[0])
+
+
+def _dense_proposals(ctx: SideContext, dense: dict, p_tip: np.ndarray, n_proposals: int):
+    """Shaft proposals at one tip position ``p_tip`` (3,) with 4× the opening samples, cached in ``dense``."""
+    key = tuple(np.round(p_tip, 6))
+    if key not in dense:
+        dense[key] = shaft_proposals_batch(ctx.anatomy, ctx.side, p_tip[None], ctx.scope, ctx.clearance_mm,
+                                           4 * n_proposals)[0]
+    return dense[key]
+
+
+def _refine_motion(ctx: SideContext, wps: np.ndarray, props: list, i: int, dense: dict,
+                   n_proposals: int) -> tuple[np.ndarray, list]:
+    """Refine the motion into waypoint ``i``: a waypoint inserted before it, denser proposals around.
+
+    The waypoint goes between ``i − 1`` and ``i`` at the first of the
+    fractions 0.5, 0.3, 0.7 where a shaft reaches it (the middle of two
+    reachable waypoints need not be reachable itself); the interior
+    neighbours then get the denser proposals where those exist.
+
+    Parameters
+    ----------
+    wps : ndarray, shape (N + 1, 3)
+    props : list of ShaftProposals, length N − 1
+    i : int
+        In ``1 .. N``.
+
+    Returns
+    -------
+    wps : ndarray, shape (N + 1, 3) or (N + 2, 3)
+    props : list of ShaftProposals
+        One per interior waypoint of the new ``wps``.
+    """
+    inserted = False
+    for f in (0.5, 0.3, 0.7):
+        mid = wps[i - 1] + f * (wps[i] - wps[i - 1])
+        pr = _dense_proposals(ctx, dense, mid, n_proposals)
+        if len(pr):
+            wps = np.concatenate([wps[:i], mid[None], wps[i:]])
+            props = list(props[:i - 1]) + [pr] + list(props[i - 1:])
+            inserted = True
+            break
+    inner = list(props)
+    lo, hi = (i - 1, i + 2) if inserted else (i - 1, i + 1)
+    for j in range(max(1, lo), min(len(wps) - 1, hi)):  # interior neighbours, denser
+        pr = _dense_proposals(ctx, dense, wps[j], n_proposals)
+        if len(pr):
+            inner[j - 1] = pr
+    return wps, inner
+
+
+def _choose_orientations(ctx: SideContext, wps: np.ndarray, props: list, cands: _PoseCandidates,
+                         start: ScopePose, goal: ScopePose,
+                         cfg: PlannerConfig) -> tuple[np.ndarray, _PoseCandidates, OrientationChoice]:
+    """Stage 5: one orientation per waypoint (lazy DP), refining the motion where no sequence survives.
+
+    Parameters
+    ----------
+    wps : ndarray, shape (N + 1, 3)
+    props : list of ShaftProposals, length N − 1
+    cands : _PoseCandidates
+        From ``props`` (:func:`_candidate_sets`).
+
+    Returns
+    -------
+    wps : ndarray, shape (N' + 1, 3)
+        With the waypoints refinement inserted.
+    cands : _PoseCandidates
+        At those waypoints.
+    choice : OrientationChoice
+
+    Raises
+    ------
+    EndoNavError
+        No sequence after six refinements.
+    """
+    dense: dict[tuple, object] = {}  # denser proposals by rounded tip position, across refinements
+    for _refine in range(6):
+        choice, stuck = _lazy_dp(ctx, wps, cands, start, goal, cfg)
+        if choice is not None:
+            return wps, cands, choice
+        i = max(1, min(stuck, len(wps) - 1))
+        wps, props = _refine_motion(ctx, wps, props, i, dense, cfg.n_proposals)
+        cands = _candidate_sets(props, start, goal, ctx.scope, cfg)
+    p = wps[i]
+    raise EndoNavError(f"no smooth orientation sequence through the {ctx.side} nostril keeps the shaft clear "
+                       f"near ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm; expected a wider passage")
+
+
+def _finish_poses(wps: np.ndarray, cands: _PoseCandidates, choice: OrientationChoice, start: ScopePose,
+                  goal: ScopePose, scope: Endoscope, cfg: PlannerConfig) -> list[ScopePose]:
+    """The chosen poses, rolls settled, densified where consecutive ones turn more than the step limit allows.
+
+    Parameters
+    ----------
+    wps : ndarray, shape (N + 1, 3)
+    cands : _PoseCandidates
+    choice : OrientationChoice
+        ``choice.indices`` (N + 1,) into ``cands``.
+
+    Returns
+    -------
+    list of ScopePose
+        From exactly ``start`` to exactly ``goal``; at least ``N + 1``.
+    """
+    poses = [ScopePose(wps[i].copy(), cands.shaft_axes[i][k], cands.roll_up[i][k], scope.optics_deg)
+             for i, k in enumerate(choice.indices)]
+    if scope.optics_deg == 0:
+        # Roll does not change a 0° view: carry it over smoothly and end at the goal's roll.
+        axes = np.array([q.shaft_axis for q in poses])
+        rolls = _transport_rolls(axes, start.roll_up, goal.roll_up)
+        poses = [ScopePose(wps[i].copy(), axes[i], rolls[i], scope.optics_deg) for i in range(len(wps))]
+    poses[0], poses[-1] = start, goal
+    if scope.optics_deg != 0:
+        poses = _smooth_rolls(poses, cfg.max_orientation_step_deg)
+    return _densify(poses, 0.8 * cfg.max_orientation_step_deg)
+
+
+def _safety_check(ctx: SideContext, traj: PoseTrajectory, cfg: PlannerConfig) -> SafetyReport:
+    """Stage 6: the independent check; a trajectory that fails it raises :class:`UnsafePlanError`."""
+    report = check_trajectory(ctx.anatomy, ctx.side, traj, ctx.scope, ctx.clearance_mm,
+                              max_orientation_step_deg=cfg.max_orientation_step_deg)
+    if not report.ok:
+        raise UnsafePlanError(report)
+    return report
+
+
 def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: Endoscope | None = None,
                  config: PlannerConfig | None = None, label: str = "to:goal", check: bool = True) -> Plan:
     """Collision-free, nostril-constrained pose trajectory from ``start`` to ``goal``.
@@ -341,168 +658,27 @@ def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: E
     """
     scope = scope or Endoscope(optics_deg=start.optics_deg)
     cfg = config or PlannerConfig()
-    d_min = cfg.clearance_mm(scope)
-    times: dict[str, float] = {}
-    t_all = time.perf_counter()
-
-    t = time.perf_counter()
-    ctx = side_context(anatomy, side, scope, d_min, cfg.grid_step_mm)
-    fs = ctx.free_space
-    times["freespace"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    path = _shaft_reachable_path(ctx, cfg.n_proposals, start.position_mm, goal.position_mm)
-    times["astar"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    raw = path.points_mm
-    keep = shortcut_indices(anatomy, raw, d_min)
-    times["smoothing"] = time.perf_counter() - t
-
-    # Resample and find the orientation proposals at every waypoint; where a
-    # shortcut crosses a region no straight shaft reaches, split it at the
-    # middle A* vertex and try again (A* vertices are known to be reachable).
-    t = time.perf_counter()
-    cache: dict[tuple, object] = {}
-    looked_harder: set[tuple] = set()
-    t_resample = 0.0
-    for _ in range(4 * len(raw)):
-        t0 = time.perf_counter()
-        smooth = raw[keep]
-        wps, segs = resample(smooth, cfg.waypoint_spacing_mm, return_segments=True)
-        t_resample += time.perf_counter() - t0
-        keys = [tuple(np.round(w, 6)) for w in wps[1:-1]]
-        todo = [i for i, k in enumerate(keys) if k not in cache]
-        if todo:
-            for i, pr in zip(todo, shaft_proposals_batch(anatomy, side, wps[1:-1][todo], scope, d_min,
-                                                           cfg.n_proposals)):
-                cache[keys[i]] = pr
-        props = [cache[k] for k in keys]
-        missing = [i + 1 for i, p in enumerate(props) if len(p) == 0]
-        if missing:  # first look harder there: 4× denser opening samples
-            retry = [i - 1 for i in missing if keys[i - 1] not in looked_harder]
-            if retry:
-                for i, pr in zip(retry, shaft_proposals_batch(anatomy, side, wps[1:-1][retry], scope, d_min,
-                                                              4 * cfg.n_proposals)):
-                    cache[keys[i]] = pr
-                    looked_harder.add(keys[i])
-                props = [cache[k] for k in keys]
-                missing = [i + 1 for i, p in enumerate(props) if len(p) == 0]
-        if not missing:
-            break
-        split = sorted({(int(keep[s]) + int(keep[s + 1])) // 2 for s in set(segs[missing].tolist())
-                        if keep[s + 1] - keep[s] > 1})
-        if not split:
-            p = wps[missing[0]]
-            raise EndoNavError(
-                f"no straight shaft through the {side} nostril reaches ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm "
-                f"on the way to the goal with clearance {d_min:.2f} mm; expected a goal the rigid scope can reach")
-        keep = _clear_subsequence(anatomy, raw, np.unique(np.concatenate([keep, split])), d_min)
-    if len(wps) < 2:  # goal at the start position: turn in place
-        wps, props = np.stack([start.position_mm, goal.position_mm]), []
-    smooth_len = polyline_length(smooth)
-    raw_len = path.length_mm
-    n = len(wps)
-    times["resample"] = t_resample
-    times["proposals"] = time.perf_counter() - t - t_resample
-    t = time.perf_counter()
-    n_rolls = 1 if scope.optics_deg == 0 else cfg.n_rolls
-
-    def candidate_sets(props_list):
-        """Candidate (shaft, roll, view) arrays per waypoint; start and goal are fixed."""
-        axes, rolls = [start.shaft_axis[None]], [start.roll_up[None]]
-        for p in props_list:
-            z, r = roll_candidates(p.shaft_axes, n_rolls, None, ROOF_UP)
-            axes.append(z)
-            rolls.append(r)
-        axes.append(goal.shaft_axis[None])
-        rolls.append(goal.roll_up[None])
-        views = [optics_forward(z, r, scope.optics_deg) for z, r in zip(axes, rolls)]
-        views[0], views[-1] = start.forward[None], goal.forward[None]
-        return axes, rolls, views
-
-    cand_axes, cand_rolls, candidates = candidate_sets(props)
-    times["proposals"] += time.perf_counter() - t
-
-    t = time.perf_counter()
-    # Lazy DP: a chosen transition whose interpolated shaft dips below d_min is
-    # forbidden and the programme re-solved (checked with the proposals' own
-    # certified sampler; the independent safety check comes after). Where no
-    # sequence survives, the motion there is refined: a waypoint is inserted
-    # halfway and the neighbours get denser proposals.
-    def baseline_for(w: np.ndarray) -> np.ndarray:
-        seg = np.linalg.norm(np.diff(w, axis=0), axis=1)
-        frac = np.concatenate([[0.0], np.cumsum(seg)]) / max(float(seg.sum()), 1e-12)
-        return baseline_directions(start.forward, goal.forward, frac)
-
-    dense: dict[tuple, object] = {}
-    for _refine in range(6):
-        forbidden: dict[int, set] = {}
-        try:
-            for _ in range(200):
-                choice = select_orientations(candidates, baseline_for(wps), cfg.w_loc, cfg.w_goal, forbidden)
-                bad = _bad_transitions(anatomy, side, wps, cand_axes, choice.indices, d_min)
-                if not bad:
-                    break
-                for i in bad:
-                    forbidden.setdefault(i, set()).add((int(choice.indices[i - 1]), int(choice.indices[i])))
-            else:
-                raise NoOrientationSequence(int(bad[0]))
-            break
-        except NoOrientationSequence as exc:
-            i = max(1, min(exc.waypoint, len(wps) - 1))
-            # A waypoint between the two, at the first of these fractions where a shaft reaches it
-            # (the middle of two reachable waypoints need not be reachable itself).
-            inserted = False
-            for f in (0.5, 0.3, 0.7):
-                mid = wps[i - 1] + f * (wps[i] - wps[i - 1])
-                key = tuple(np.round(mid, 6))
-                if key not in dense:
-                    dense[key] = shaft_proposals_batch(anatomy, side, mid[None], scope, d_min,
-                                                       4 * cfg.n_proposals)[0]
-                if len(dense[key]):
-                    wps = np.concatenate([wps[:i], mid[None], wps[i:]])
-                    props = list(props[:i - 1]) + [dense[key]] + list(props[i - 1:])
-                    inserted = True
-                    break
-            inner = list(props)
-            lo, hi = (i - 1, i + 2) if inserted else (i - 1, i + 1)
-            for j in range(max(1, lo), min(len(wps) - 1, hi)):  # interior neighbours, denser
-                key = tuple(np.round(wps[j], 6))
-                if key not in dense:
-                    dense[key] = shaft_proposals_batch(anatomy, side, wps[j][None], scope, d_min,
-                                                       4 * cfg.n_proposals)[0]
-                if len(dense[key]):
-                    inner[j - 1] = dense[key]
-            props = inner
-            cand_axes, cand_rolls, candidates = candidate_sets(props)
-    else:
-        raise EndoNavError(f"no smooth orientation sequence through the {side} nostril keeps the shaft clear "
-                           f"near ({wps[i][0]:.1f}, {wps[i][1]:.1f}, {wps[i][2]:.1f}) mm; expected a wider passage")
-    n = len(wps)
-    chosen = [ScopePose(wps[i].copy(), cand_axes[i][k], cand_rolls[i][k], scope.optics_deg)
-              for i, k in enumerate(choice.indices)]
-    if scope.optics_deg == 0:
-        # Roll does not change a 0° view: carry it over smoothly and end at the goal's roll.
-        axes = np.array([q.shaft_axis for q in chosen])
-        rolls = _transport_rolls(axes, start.roll_up, goal.roll_up)
-        chosen = [ScopePose(wps[i].copy(), axes[i], rolls[i], scope.optics_deg) for i in range(n)]
-    chosen[0], chosen[-1] = start, goal
-    if scope.optics_deg != 0:
-        chosen = _smooth_rolls(chosen, cfg.max_orientation_step_deg)
-    chosen = _densify(chosen, 0.8 * cfg.max_orientation_step_deg)
-    traj = PoseTrajectory(tuple(chosen), side, scope.optics_deg, (label,) * len(chosen), scope)
-    times["dp"] = time.perf_counter() - t
-
+    watch = Stopwatch()
+    with watch.lap("freespace"):
+        ctx = side_context(anatomy, side, scope, cfg.clearance_mm(scope), cfg.grid_step_mm)
+        fs = ctx.free_space  # built here on first use
+    path, keep = _tip_path(ctx, cfg.n_proposals, start, goal, watch)
+    with watch.lap("proposals"):
+        smooth, wps, props = _waypoint_proposals(ctx, path.points_mm, keep, cfg, watch)
+        if len(wps) < 2:  # goal at the start position: turn in place
+            wps, props = np.stack([start.position_mm, goal.position_mm]), []
+    watch.times["proposals"] -= watch.times["resample"]  # resampling, timed inside, is reported on its own
+    with watch.lap("proposals"):
+        cands = _candidate_sets(props, start, goal, scope, cfg)
+    with watch.lap("dp"):
+        wps, cands, choice = _choose_orientations(ctx, wps, props, cands, start, goal, cfg)
+        poses = _finish_poses(wps, cands, choice, start, goal, scope, cfg)
+        traj = PoseTrajectory(tuple(poses), side, scope.optics_deg, (label,) * len(poses), scope)
     report = None
     if check:
-        t = time.perf_counter()
-        report = check_trajectory(anatomy, side, traj, scope, d_min,
-                                  max_orientation_step_deg=cfg.max_orientation_step_deg)
-        times["safety"] = time.perf_counter() - t
-        if not report.ok:
-            raise UnsafePlanError(report)
-    times["total"] = time.perf_counter() - t_all
-    return Plan(side, wps, traj, raw_len, smooth_len, report, times, choice,
-                np.array([len(c) for c in candidates]),
+        with watch.lap("safety"):
+            report = _safety_check(ctx, traj, cfg)
+    watch.times["total"] = watch.elapsed()
+    return Plan(side, wps, traj, path.length_mm, polyline_length(smooth), report, watch.times, choice,
+                np.array([len(c) for c in cands.forward]),
                 {"free_space": fs.to_json(), "astar": {"expanded": path.expanded, "cost_mm": path.cost_mm}})

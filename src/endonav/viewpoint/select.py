@@ -37,7 +37,6 @@ current one.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -52,8 +51,13 @@ from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.frames import optics_forward, optics_up, roll_candidates
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError, NotVisibleError
+from endonav.stopwatch import Stopwatch
 from endonav.viewpoint.region import SearchRegion, search_region
-from endonav.viewpoint.scoring import score_candidates, target_surface, visible_fractions
+from endonav.viewpoint.scoring import (
+    score_candidates,
+    target_surface,
+    visible_fractions,
+)
 
 MOVE_MM = {"slightly": 5.0, "moderately": 10.0, "considerably": 18.0, "extremely": 28.0}
 """Tip travel along EN of advance/withdraw commands, by magnitude."""
@@ -302,6 +306,7 @@ class _Search:
     nodes: set = field(default_factory=set)
     n_candidates: int = 0
     n_cast: int = 0
+    notes: list = field(default_factory=list)  # how the view was found, for the surgeon
 
 
 def _evaluate(cands: Candidates, target, caster, intrinsics, config: ViewpointConfig, n_cast: int,
@@ -345,79 +350,166 @@ def _evaluate(cands: Candidates, target, caster, intrinsics, config: ViewpointCo
     return True
 
 
+@dataclass(frozen=True)
+class _ViewScorer:
+    """What the candidates of one structure search are scored against (fixed for the call).
+
+    Attributes
+    ----------
+    ctx : SideContext
+        Approach side, scope and clearance ``d_min``.
+    free_space : FreeSpace
+        ``ctx``'s navigation graph; its nodes are the candidate tip positions.
+    up : ndarray, shape (3,)
+        Image up for the roll convention (the cavity's roof).
+    caster : RayCaster
+    target : TargetSurface
+        Surface samples of the structure, those facing the approach side.
+    intrinsics : CameraIntrinsics
+    config : ViewpointConfig
+    """
+
+    ctx: SideContext
+    free_space: object
+    up: np.ndarray
+    caster: object
+    target: object
+    intrinsics: CameraIntrinsics
+    config: ViewpointConfig
+
+    def evaluate(self, nodes: np.ndarray, n_proposals: int, n_cast: int, by_view: bool, search: _Search) -> bool:
+        """Score the candidates at free-space ``nodes`` (M,) into ``search``; True if any is feasible."""
+        cands = candidates_at(self.ctx, nodes, n_proposals, self.up)
+        return _evaluate(cands, self.target, self.caster, self.intrinsics, self.config, n_cast, by_view, search,
+                         self.ctx)
+
+    def evaluate_near(self, centre_mm: np.ndarray, search: _Search) -> bool:
+        """Every node within ``refine_radius_mm`` of ``centre_mm`` (3,), with twice the shaft proposals."""
+        cfg = self.config
+        idx = np.asarray(self.free_space.kdtree.query_ball_point(centre_mm, cfg.refine_radius_mm), dtype=int)
+        return self.evaluate(idx, 2 * cfg.n_proposals, cfg.n_visibility, False, search)
+
+
+def _search_grown_region(scorer: _ViewScorer, base: SearchRegion, search: _Search) -> tuple[SearchRegion, np.ndarray]:
+    """Stages 1–4: the lattice of ``B``, grown by ``grow_steps_mm`` until it holds a feasible view.
+
+    Returns
+    -------
+    region : SearchRegion
+        The region last searched.
+    seen : ndarray of int, shape (M,)
+        Free-space nodes already evaluated (a grown region re-scores only its new positions).
+    """
+    cfg = scorer.config
+    region = base
+    seen = np.zeros(0, dtype=int)
+    for grow in cfg.grow_steps_mm:
+        region = base.grown(grow) if grow else base
+        nodes = _thin(_lattice_nodes(scorer.free_space, region, cfg.position_step_mm), cfg.max_positions)
+        nodes = np.setdiff1d(nodes, seen)
+        seen = np.union1d(seen, nodes)
+        if scorer.evaluate(nodes, cfg.n_proposals, cfg.n_visibility, False, search):
+            if grow:
+                search.notes.append(f"search region grown by {grow:g} mm to find a feasible view")
+            break
+    return region, seen
+
+
+def _search_whole_airway(scorer: _ViewScorer, cavity, seen: np.ndarray, search: _Search) -> SearchRegion:
+    """Stage 5: the coarse lattice of the whole reachable airway, ranked by how much of the target is in view.
+
+    Returns
+    -------
+    SearchRegion
+        The unbounded region around the cavity that was searched.
+    """
+    cfg = scorer.config
+    region = SearchRegion(scorer.ctx.side, cavity.center_mm, cavity.axes, np.full(3, -np.inf), np.full(3, np.inf),
+                          {"EN": "any", "LS": "any", "RF": "any"})
+    nodes = np.setdiff1d(_airway_lattice(scorer.free_space, cfg.fallback_step_mm), seen)
+    if scorer.evaluate(nodes, cfg.n_proposals, cfg.n_visibility_fallback, True, search):
+        search.notes.append("no good view in the predicted region; searched the whole airway")
+    return region
+
+
+def _near_miss_centres(search: _Search, done: list, cfg: ViewpointConfig) -> list:
+    """Tip positions (3,) of the best infeasible views, at most :data:`NEAR_MISSES`, spread apart, not yet done."""
+    centres = []
+    for v, p in sorted(search.near, key=lambda t: -t[0]):
+        if v < cfg.min_visible_fraction - NEAR_MISS_SLACK or len(centres) == NEAR_MISSES:
+            break
+        if all(np.linalg.norm(p - c) > 0.5 * cfg.refine_radius_mm for c in centres + done):
+            centres.append(p)
+    return centres
+
+
+def _climb_near_misses(scorer: _ViewScorer, search: _Search) -> None:
+    """Nothing reached the threshold on the coarse lattice: search densely around the near misses.
+
+    Up to :data:`NEAR_MISS_ROUNDS` rounds, each around the best views of the previous one.
+    """
+    done: list = []
+    for _ in range(NEAR_MISS_ROUNDS):
+        centres = _near_miss_centres(search, done, scorer.config)
+        if not centres:
+            break
+        for c in centres:
+            scorer.evaluate_near(c, search)
+        done += centres
+        if search.best is not None:
+            search.notes.append("found by a dense search around the best views of the coarse search")
+            break
+
+
+def _not_visible(structure: str, side: str, d_min: float, cfg: ViewpointConfig, search: _Search) -> NotVisibleError:
+    """The error for a target no feasible pose sees well, naming the best fraction found."""
+    return NotVisibleError(
+        f"the {structure.replace('_', ' ')} ({side}) cannot be seen well from any feasible pose: no "
+        f"pose through the {side} nostril with {d_min:.2f} mm clearance sees "
+        f"{100 * cfg.min_visible_fraction:.0f}% of it (best found: "
+        f"{100 * max([v for v, _ in search.near], default=0.0):.1f}%)")
+
+
+def _certified_viewpoint(ctx: SideContext, objective, search: _Search, region: SearchRegion,
+                         watch: Stopwatch) -> Viewpoint:
+    """Stage 7: the winner, re-certified (clearance along the shaft, nostril passage), as a :class:`Viewpoint`."""
+    s, s_align, s_framing, vis, pose, _ = search.best
+    phi = certify_pose(ctx.anatomy, ctx.side, pose, ctx.scope, ctx.clearance_mm)
+    return Viewpoint(pose, objective.to_json(), s, s_align, s_framing, vis, len(search.nodes),
+                     search.n_candidates, region.to_json(), phi, watch.elapsed(), tuple(search.notes),
+                     search.n_cast)
+
+
 def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: ViewpointConfig,
                         intrinsics: CameraIntrinsics) -> Viewpoint:
-    """Best feasible pose for a structure objective (see module docstring)."""
-    t0 = time.perf_counter()
+    """Best feasible pose for a structure objective (see module docstring).
+
+    Raises
+    ------
+    NotVisibleError
+        No feasible pose sees ``min_visible_fraction`` of the target.
+    """
+    watch = Stopwatch()
     side = objective.side
     node = scene.structure(objective.structure, side)
     cavity = scene.cavity(side)
-    key = structure_key(objective.structure, side)
-    target = target_surface(anatomy, key, node.facing_vector, side=side)
-    d_min = config.clearance_mm(scope)
-    ctx = side_context(anatomy, side, scope, d_min)
+    target = target_surface(anatomy, structure_key(objective.structure, side), node.facing_vector, side=side)
+    ctx = side_context(anatomy, side, scope, config.clearance_mm(scope))
     fs = ctx.free_space
     up = cavity.direction("roof")  # image up toward the roof of this cavity
-    caster = caster_for(anatomy)
-    base = search_region(objective.region.to_json(), cavity)
-    notes = []
+    scorer = _ViewScorer(ctx, fs, up, caster_for(anatomy), target, intrinsics, config)
     search = _Search()
-    region = base
-    seen = np.zeros(0, dtype=int)
-    for grow in config.grow_steps_mm:
-        region = base.grown(grow) if grow else base
-        nodes = _thin(_lattice_nodes(fs, region, config.position_step_mm), config.max_positions)
-        nodes = np.setdiff1d(nodes, seen)  # a grown region re-scores only its new positions
-        seen = np.union1d(seen, nodes)
-        cands = candidates_at(ctx, nodes, config.n_proposals, up)
-        if _evaluate(cands, target, caster, intrinsics, config, config.n_visibility, False, search, ctx):
-            if grow:
-                notes.append(f"search region grown by {grow:g} mm to find a feasible view")
-            break
-    if search.best is None:
-        # The predicted region holds no good view: search the whole reachable airway.
-        region = SearchRegion(side, cavity.center_mm, cavity.axes, np.full(3, -np.inf), np.full(3, np.inf),
-                              {"EN": "any", "LS": "any", "RF": "any"})
-        nodes = np.setdiff1d(_airway_lattice(fs, config.fallback_step_mm), seen)
-        cands = candidates_at(ctx, nodes, config.n_proposals, up)
-        if _evaluate(cands, target, caster, intrinsics, config, config.n_visibility_fallback, True, search, ctx):
-            notes.append("no good view in the predicted region; searched the whole airway")
+    region, seen = _search_grown_region(scorer, search_region(objective.region.to_json(), cavity), search)
+    if search.best is None:  # the predicted region holds no good view
+        region = _search_whole_airway(scorer, cavity, seen, search)
     if search.best is None and config.refine_radius_mm > 0:
-        # Nothing reached the threshold on the coarse lattice: climb densely from the near misses.
-        done: list = []
-        for _ in range(NEAR_MISS_ROUNDS):
-            centres = []
-            for v, p in sorted(search.near, key=lambda t: -t[0]):
-                if v < config.min_visible_fraction - NEAR_MISS_SLACK or len(centres) == NEAR_MISSES:
-                    break
-                if all(np.linalg.norm(p - c) > 0.5 * config.refine_radius_mm for c in centres + done):
-                    centres.append(p)
-            if not centres:
-                break
-            for c in centres:
-                idx = np.asarray(fs.kdtree.query_ball_point(c, config.refine_radius_mm), dtype=int)
-                cands = candidates_at(ctx, idx, 2 * config.n_proposals, up)
-                _evaluate(cands, target, caster, intrinsics, config, config.n_visibility, False, search, ctx)
-            done += centres
-            if search.best is not None:
-                notes.append("found by a dense search around the best views of the coarse search")
-                break
+        _climb_near_misses(scorer, search)
     if search.best is None:
-        raise NotVisibleError(
-            f"the {node.structure.replace('_', ' ')} ({side}) cannot be seen well from any feasible pose: no "
-            f"pose through the {side} nostril with {d_min:.2f} mm clearance sees "
-            f"{100 * config.min_visible_fraction:.0f}% of it (best found: "
-            f"{100 * max([v for v, _ in search.near], default=0.0):.1f}%)")
+        raise _not_visible(node.structure, side, ctx.clearance_mm, config, search)
     if config.refine_radius_mm > 0:
-        # Second round: every node near the winner, with a denser fan of shafts through the nostril.
-        near = fs.kdtree.query_ball_point(search.best[4].position_mm, config.refine_radius_mm)
-        cands = candidates_at(ctx, np.asarray(near, dtype=int), 2 * config.n_proposals, up)
-        _evaluate(cands, target, caster, intrinsics, config, config.n_visibility, False, search, ctx)
-    s, s_align, s_framing, vis, pose, _ = search.best
-    phi = certify_pose(anatomy, side, pose, scope, d_min)
-    return Viewpoint(pose, objective.to_json(), s, s_align, s_framing, vis, len(search.nodes),
-                     search.n_candidates, region.to_json(), phi, time.perf_counter() - t0, tuple(notes),
-                     search.n_cast)
+        # Stage 6: every node near the winner, with a denser fan of shafts through the nostril.
+        scorer.evaluate_near(search.best[4].position_mm, search)
+    return _certified_viewpoint(ctx, objective, search, region, watch)
 
 
 def prepare_viewpoints(anatomy, side: str, scope: Endoscope | None = None,
@@ -433,13 +525,13 @@ def prepare_viewpoints(anatomy, side: str, scope: Endoscope | None = None,
     float
         Seconds it took.
     """
-    t0 = time.perf_counter()
+    watch = Stopwatch()
     scope = scope or Endoscope()
     config = config or ViewpointConfig()
     ctx = side_context(anatomy, side, scope, config.clearance_mm(scope))
     ctx.node_shafts(_airway_lattice(ctx.free_space, config.fallback_step_mm), config.n_proposals)
     caster_for(anatomy)
-    return time.perf_counter() - t0
+    return watch.elapsed()
 
 
 # -------------------------------------------------------- direction objectives
@@ -480,7 +572,7 @@ def pose_at(anatomy, scene, side: str, p_tip_mm, scope: Endoscope | None = None,
 def direction_viewpoint(anatomy, scene, objective, scope: Endoscope, config: ViewpointConfig,
                         current: ScopePose | None) -> Viewpoint:
     """Pose for a directional objective relative to the current pose (see module docstring)."""
-    t0 = time.perf_counter()
+    watch = Stopwatch()
     side = objective.side
     if side is None:
         raise EndoNavError("a direction command needs a side; pass --side left or right")
@@ -548,7 +640,7 @@ def direction_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
     region = {"from_mm": p0.tolist(), "direction": objective.direction, "magnitude": mag,
               "moved_mm": float(np.linalg.norm(pose.position_mm - p0))}
     return Viewpoint(pose, objective.to_json(), nan, float(pose.forward @ want), nan, nan, n_positions,
-                     len(cands), region, phi, time.perf_counter() - t0, tuple(notes))
+                     len(cands), region, phi, watch.elapsed(), tuple(notes))
 
 
 def target_viewpoint(anatomy, scene, objective, scope: Endoscope | None = None, current: ScopePose | None = None,
