@@ -414,32 +414,20 @@ class Examination:
     # ----------------------------------------------------------- one pass
     def plan_pass(self, side: Side, exam_pass):
         """Interpret, choose viewpoints and plan one pass; returns (objectives, viewpoints, plan, seconds)."""
-        from endonav.command.interpret import interpret
-        from endonav.planning.pass_plan import plan_pass
-        from endonav.viewpoint.select import ViewpointConfig, home_pose
+        from endonav.planning.command_pass import CommandFailed, plan_commands
 
         t0 = time.perf_counter()
-        objectives, viewpoints, poses, pose_names, extra_idx = [], [], [], [], []
-        current = home_pose(self.anatomy, side, self.scope, ViewpointConfig())
-        for cmd in exam_pass.commands:
-            try:
-                objs = interpret(cmd, self.scene, side=side)
-                for obj in objs:
-                    vp = examination_viewpoint(self.anatomy, self.scene, obj, self.scope, current, self.config,
-                                               self.intrinsics)
-                    objectives.append(obj)
-                    viewpoints.append(vp)
-                    name = cmd if len(objs) == 1 else f"{cmd} [{obj.describe()}]"
-                    extras = self.extra_views(side, obj, vp.pose)
-                    extra_idx += range(len(poses) + 1, len(poses) + 1 + len(extras))
-                    poses += [vp.pose, *extras]
-                    pose_names += [name] + [f"{name} (view {j})" for j in range(2, len(extras) + 2)]
-                    current = poses[-1]  # the next command starts where this inspection ended
-            except EndoNavError as exc:
-                raise EndoNavError(f"pass {exam_pass.name!r} ({side}): command {cmd!r}: {exc}") from None
-        # An extra view no leg can reach is left out (it only adds coverage); a viewpoint never is.
-        plan = plan_pass(self.anatomy, side, poses, self.scope, names=pose_names, optional=extra_idx)
-        return objectives, viewpoints, plan, time.perf_counter() - t0
+        try:
+            done = plan_commands(
+                self.anatomy, self.scene, exam_pass.commands, self.scope, side,
+                choose_viewpoint=lambda obj, current: examination_viewpoint(
+                    self.anatomy, self.scene, obj, self.scope, current, self.config, self.intrinsics),
+                extra_views=lambda obj, pose: self.extra_views(side, obj, pose),
+                # a command with several objectives names each stop by the command and the objective
+                stop_name=lambda cmd, obj, objs: cmd if len(objs) == 1 else f"{cmd} [{obj.describe()}]")
+        except CommandFailed as exc:
+            raise EndoNavError(f"pass {exam_pass.name!r} ({side}): {exc}") from None
+        return list(done.objectives), list(done.viewpoints), done.plan, time.perf_counter() - t0
 
     def extra_views(self, side: Side, objective, first):
         """Next-best views that complete the inspection of a structure (see :mod:`endonav.exam.inspection`)."""

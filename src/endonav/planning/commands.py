@@ -48,15 +48,6 @@ def _read_pass_file(path: str) -> list[str]:
     return lines
 
 
-def _objective_name(obj, k: int) -> str:
-    d = obj.to_json() if hasattr(obj, "to_json") else dict(obj)
-    if d.get("kind") == "structure" and d.get("structure"):
-        return d["structure"] + (f"_{d['side']}" if d.get("side") else "")
-    if d.get("direction"):
-        return f"{d['direction']}_{d.get('magnitude', '')}".rstrip("_")
-    return f"objective{k}"
-
-
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to the endonav CLI."""
 
@@ -126,51 +117,36 @@ def register(app: typer.Typer) -> None:
             vps = [look_at_goal(anatomy, use_side, goal_mm, target, scope, d_min)]
             names = ["goal"]
             timings["viewpoint"] = time.perf_counter() - t
-            withdraw = False
+            t = time.perf_counter()
+            cpu = time.process_time()
+            with err.status("planning ..."):
+                pp = plan_pass(anatomy, use_side, vps, scope, cfg, names=names, withdraw=False)
+            timings["planning"] = time.perf_counter() - t
+            timings["planning_cpu"] = time.process_time() - cpu
         else:
-            from endonav.command.interpret import interpret
+            from endonav.planning.command_pass import CommandFailed, plan_commands
             from endonav.scene.graph import build_scene_graph
-            from endonav.viewpoint.select import (
-                ViewpointConfig,
-                home_pose,
-                target_viewpoint,
-            )
+            from endonav.viewpoint.select import ViewpointConfig
 
             commands = [command] if command is not None else _read_pass_file(pass_file)
             t = time.perf_counter()
             with err.status("building the scene graph ..."):
                 scene = build_scene_graph(anatomy)
             timings["scene"] = time.perf_counter() - t
-            t = time.perf_counter()
-            objectives = []
-            for text in commands:
-                objectives += interpret(text, scene, side)
-            timings["interpret"] = time.perf_counter() - t
-            sides = {o.side for o in objectives if getattr(o, "side", None)}
-            if side is None and len(sides) > 1:
-                raise EndoNavError("the commands name both sides; one pass goes through one nostril: give --side")
-            use_side = side or (sides.pop() if sides else "left")
-            vcfg = ViewpointConfig(margin_mm=margin)
-            t = time.perf_counter()
-            current = home_pose(anatomy, use_side, scope, vcfg)
-            vps, names = [], []
-            with err.status("choosing viewpoints ..."):
-                for k, obj in enumerate(objectives, start=1):
-                    vp = target_viewpoint(anatomy, scene, obj, scope, current, vcfg)
-                    vps.append(vp.pose)
-                    names.append(_objective_name(obj, k))
-                    objectives_json.append(obj.to_json())
-                    viewpoints_json.append(vp.to_json())
-                    current = vp.pose
-            timings["viewpoint"] = time.perf_counter() - t
-            withdraw = pass_file is not None
+            cpu = time.process_time()
+            try:
+                with err.status("interpreting, choosing viewpoints and planning ..."):
+                    done = plan_commands(anatomy, scene, commands, scope, side, config=cfg,
+                                         viewpoint_config=ViewpointConfig(margin_mm=margin),
+                                         withdraw=pass_file is not None)
+            except CommandFailed as exc:
+                raise exc.reason from None  # the stage's own message, as the user's command gave it
+            pp, use_side = done.plan, done.side
+            objectives_json = [o.to_json() for o in done.objectives]
+            viewpoints_json = [v.to_json() for v in done.viewpoints]
+            timings.update({k: done.timings_s[k] for k in ("interpret", "viewpoint", "planning")})
+            timings["planning_cpu"] = time.process_time() - cpu
 
-        t = time.perf_counter()
-        cpu = time.process_time()
-        with err.status("planning ..."):
-            pp = plan_pass(anatomy, use_side, vps, scope, cfg, names=names, withdraw=withdraw)
-        timings["planning"] = time.perf_counter() - t
-        timings["planning_cpu"] = time.process_time() - cpu
         if out:
             pp.trajectory.save(out)
 

@@ -93,7 +93,7 @@ class PassPlan:
 
 def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope | None = None,
               config: PlannerConfig | None = None, names: list[str] | None = None,
-              withdraw: bool = True, optional=()) -> PassPlan:
+              withdraw: bool = True, optional=(), start: ScopePose | None = None) -> PassPlan:
     """Plan entry → each viewpoint in order → exit as one checked trajectory.
 
     Parameters
@@ -109,6 +109,10 @@ def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope 
         Indices of viewpoints that may be left out when no leg reaches them,
         or when the next viewpoint cannot be reached from them (an
         examination's extra views); the plan lists them in ``skipped``.
+    start : ScopePose, optional
+        Where the scope is. None: outside the face, so the pass begins with the
+        straight entry stretch; a pose inside the nose (the viewer's scope, already
+        in) begins the first leg there.
 
     Raises
     ------
@@ -128,13 +132,18 @@ def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope 
     watch = Stopwatch()  # the legs' timings are summed into its times, the pass's own stages added
     times = watch.times
     ent = entry_axis(anatomy, side, scope, d_min)
-    traj = _straight(ent.outside, ent.inside, cfg.waypoint_spacing_mm, "entry", side, scope)
+    if start is None:
+        traj = _straight(ent.outside, ent.inside, cfg.waypoint_spacing_mm, "entry", side, scope)
+        begin = ent.inside
+    else:
+        traj = PoseTrajectory((start,), side, scope.optics_deg, ("start",), scope)
+        begin = start
     stops = list(zip(names, viewpoints)) + ([("nostril", ent.inside)] if withdraw else [])
     optional = set(optional)
     skipped, done = [], []  # done: (stop index, leg) in visiting order
     for i_stop, (name, vp) in enumerate(stops):
         while True:
-            current = stops[done[-1][0]][1] if done else ent.inside
+            current = stops[done[-1][0]][1] if done else begin
             try:
                 leg = plan_to_pose(anatomy, side, current, vp, scope, cfg, label=f"to:{name}", check=False)
             except UnsafePlanError:

@@ -130,7 +130,7 @@ class Plan:
     trajectory: PoseTrajectory
     raw_length_mm: float
     smoothed_length_mm: float
-    safety: SafetyReport
+    safety: SafetyReport | None
     timings_s: dict
     choice: OrientationChoice
     n_candidates: np.ndarray

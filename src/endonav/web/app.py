@@ -548,9 +548,8 @@ class ViewerApp:
 
     # ----------------------------------------------------------- jobs (worker thread)
     def _plan_job(self, ctx: JobContext, text: str) -> None:
-        from endonav.command.interpret import interpret
         from endonav.exam.run import examination_viewpoint
-        from endonav.planning.planner import plan_to_pose
+        from endonav.planning.command_pass import CommandFailed, plan_commands
 
         st, scope = self.state, self.scope
         # nothing of the previous command stays on the page, whatever happens to this one
@@ -558,33 +557,38 @@ class ViewerApp:
         self.gui_result.content = f"**Command**: {md_text(text)} (interpreting)"
         st.command = text
         ctx.progress("interpreting", 0.05)
+        objectives: tuple = ()
+
+        def interpreted(objs: tuple) -> None:
+            nonlocal objectives
+            objectives = objs
+            self.gui_result.content = objective_markdown(objs)
+            ctx.progress(f"choosing the viewpoint for '{objs[0].describe()}'", 0.1)
+
+        def chosen(viewpoints: tuple) -> None:
+            self.gui_viewpoint.content = viewpoint_markdown(viewpoints)
+            n = len(viewpoints)
+            ctx.progress(f"viewpoint {n} of {len(objectives)} chosen", 0.1 + 0.7 * n / len(objectives))
+
         try:
-            objectives = interpret(text, self.scene_graph, side=st.side)
-        except EndoNavError as exc:
-            self.gui_result.content = rejection_markdown(str(exc))
-            raise
-        self.gui_result.content = objective_markdown(objectives)
-        viewpoints, poses, current = [], [st.pose], st.pose
-        length_mm, safety = 0.0, None
-        try:
-            for i, obj in enumerate(objectives):
-                ctx.progress(f"choosing the viewpoint for '{obj.describe()}'", 0.1 + 0.8 * i / len(objectives))
-                # like the examination: a view that meets the stage's threshold, else the best there is
-                vp = examination_viewpoint(self.anatomy, self.scene_graph, obj, scope, current, self.exam_config)
-                viewpoints.append(vp)
-                self.gui_viewpoint.content = viewpoint_markdown(viewpoints)
-                ctx.progress(f"planning the path to viewpoint {i + 1}", 0.1 + 0.8 * (i + 0.6) / len(objectives))
-                plan = plan_to_pose(self.anatomy, st.side, current, vp.pose, scope)
-                poses.extend(plan.poses[1:])
-                length_mm += plan.path_length_mm
-                safety = plan.safety
-                current = vp.pose
+            # the same chain as the examination and `endonav plan`, from where the scope is now
+            done = plan_commands(
+                self.anatomy, self.scene_graph, [text], scope, st.side, start=st.pose, withdraw=False,
+                choose_viewpoint=lambda obj, current: examination_viewpoint(
+                    self.anatomy, self.scene_graph, obj, scope, current, self.exam_config),
+                on_objectives=interpreted, on_viewpoint=chosen)
+        except CommandFailed as exc:
+            self._forget_plan()
+            self.gui_result.content = (rejection_markdown(str(exc.reason)) if exc.stage == "interpret"
+                                       else not_planned_markdown(str(exc.reason), exc.objectives))
+            raise exc.reason from None
         except EndoNavError as exc:
             self._forget_plan()
             self.gui_result.content = not_planned_markdown(str(exc), objectives)
             raise
+        poses = list(done.plan.trajectory.poses)
         self._set_planned(poses)
-        self._show_plan(poses, length_mm, safety)
+        self._show_plan(poses, done.plan.path_length_mm, done.plan.safety)
         ctx.progress(f"planned {len(poses)} poses; press Execute", 1.0)
 
     def _execute_job(self, ctx: JobContext, serial: int | None = None) -> None:
