@@ -18,8 +18,9 @@ import trimesh
 
 import endonav.anatomy.headdir as headdir
 from endonav.anatomy.headdir import head_dir_problem, is_head_dir, load_head, save_head
-from endonav.cli.main import main
 from endonav.errors import EndoNavError
+from tests.cli_checks import one_line_error
+from tests.cli_checks import run_cli as run
 
 from . import synthetic as S
 
@@ -36,19 +37,6 @@ def seg(tmp_path_factory, synth):
     nib.save(nib.Nifti1Image(synth.labels, synth.affine), str(d / "seg.nii.gz"))
     (d / "map.json").write_text(json.dumps({str(e.id): e.key for e in synth.label_table}))
     return d / "seg.nii.gz", d / "map.json"
-
-
-def run(capsys, *argv):
-    rc = main([str(a) for a in argv])
-    out = capsys.readouterr()
-    return rc, out.out, out.err
-
-
-def one_line_error(rc, err, *fragments):
-    assert rc == 2, err
-    assert err.startswith("error:") and err.count("\n") == 1 and "Traceback" not in err, err
-    for f in fragments:
-        assert f in err, err
 
 
 def tree(root):

@@ -6,22 +6,9 @@ import json
 
 import pytest
 
-from endonav.cli.main import main
 from endonav.errors import EndoNavError
 from endonav.exam.tracked_exam import check_tracked_out
-
-
-def run_cli(capsys, *argv):
-    rc = main([str(a) for a in argv])
-    out = capsys.readouterr()
-    return rc, out.out, out.err
-
-
-def one_line_error(rc, err, *fragments):
-    assert rc == 2, err
-    assert err.startswith("error:") and err.count("\n") == 1 and "Traceback" not in err, err
-    for f in fragments:
-        assert f in err, err
+from tests.cli_checks import one_line_error, run_cli
 
 
 @pytest.fixture

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import yaml
 
-from endonav.cli.main import main
 from endonav.errors import EndoNavError
 from endonav.exam.protocol import load_protocol
 from endonav.exam.run import ExamConfig, Examination, check_exam_out
 from endonav.exam.state import exam_files, remove_exam_files
+from tests.cli_checks import one_line_error, run_cli
 
 FAST = ExamConfig(upper_bound=False, save_frames=0)
 PASSES = [("first", ["inspect the choana"]), ("second", ["inspect the nasopharynx"])]
@@ -53,19 +53,6 @@ def examination(demo_head, out, tmp_path, warnings=None, sides=("left",)):
     proto = load_protocol(write_protocol(tmp_path / "p.yaml"))
     return Examination(demo_head, "demo", out, sides, proto, config=FAST,
                        warn=None if warnings is None else warnings.append)
-
-
-def run_cli(capsys, *argv):
-    rc = main([str(a) for a in argv])
-    out = capsys.readouterr()
-    return rc, out.out, out.err
-
-
-def one_line_error(rc, err, *fragments):
-    assert rc == 2, err
-    assert err.startswith("error:") and err.count("\n") == 1 and "Traceback" not in err, err
-    for f in fragments:
-        assert f in err, err
 
 
 def finished_exam(out):
