@@ -431,61 +431,282 @@ class _Side:
     mm_region: np.ndarray  # bool: where air is middle meatus
 
 
-def _build_side(g: _Design, side: Side, np_front: np.ndarray) -> _Side:
-    p = g.p
-    i_side = 0 if side == "left" else 1
-    s = _SIDE_SIGN[side]
-    v = g.voxel_mm
-    xs = np.flatnonzero(s * g.x >= -10.0)
-    xs = slice(int(xs.min()), int(xs.max()) + 1)
-    ell = (s * g.x[xs])[:, None, None].astype(np.float32)  # lateral distance from the midline
-    Xw = g.x[xs][:, None, None].astype(np.float32)
+@dataclass
+class _Walls:
+    """One side's walls along depth (mm; lateral positions are distances from the midline).
 
-    # --- septal surface (lateral coordinate of this side's septal mucosa), (ny, nz)
-    sept = (s * g.deviation + g.half_thickness).astype(np.float32)
+    The arrays are depth profiles: shape (ny,) over the grid, or (by,) once cropped to the side's block.
+
+    Attributes
+    ----------
+    W_lo : ndarray
+        Lower lateral wall: piriform aperture, nasal valve, the inferior turbinate's attachment, the choana.
+    W_mt : ndarray
+        Lateral wall of the middle meatus (never outside ``W_lo``).
+    ell_m : ndarray
+        Medial surface of the middle turbinate (the lateral side of the olfactory cleft).
+    z_mt_top : ndarray
+        Height of the middle turbinate's skull-base attachment.
+    sept_it : ndarray
+        Septal surface at its widest over the inferior turbinate's height band.
+    d_it1 : float
+        Depth of the inferior turbinate's tail (it ends 3 mm or more before the choana).
+    """
+
+    W_lo: np.ndarray
+    W_mt: np.ndarray
+    ell_m: np.ndarray
+    z_mt_top: np.ndarray
+    sept_it: np.ndarray
+    d_it1: float
+
+    def cropped(self, ysl: slice) -> _Walls:
+        """The same walls on the depth slice ``ysl`` of the grid."""
+        return _Walls(self.W_lo[ysl], self.W_mt[ysl], self.ell_m[ysl], self.z_mt_top[ysl], self.sept_it[ysl],
+                      self.d_it1)
+
+
+@dataclass
+class _SideBlock:
+    """The block of the grid that can hold one nasal cavity, with its coordinates, septum and walls.
+
+    The block, shape (bx, by, bz), is much smaller than the volume: every 3-D field of a side is evaluated
+    on it only. The 3-D coordinates are float32 and broadcast to the block shape.
+
+    Attributes
+    ----------
+    xs : tuple of slice
+        The block's (x, y, z) slices of the grid.
+    x, y, d, z : ndarray, shapes (bx,), (by,), (by,), (bz,)
+        Block coordinates (float64, mm): world x, world y, depth ``d = −y`` and height.
+    ell, X : ndarray, shape (bx, 1, 1)
+        Lateral distance from the midline (``s·x``; s = −1 left, +1 right) and world x.
+    Y, D : ndarray, shape (1, by, 1)
+        World y and depth.
+    Z : ndarray, shape (1, 1, bz)
+        Height above the nasal floor.
+    sept : ndarray of float32, shape (by, bz)
+        Lateral position (like ``ell``) of this side's septal mucosa.
+    roof : ndarray, shape (by,)
+        Height of the cavity roof.
+    walls : _Walls
+        The side's wall profiles on the block, shape (by,).
+    """
+
+    xs: tuple
+    x: np.ndarray
+    y: np.ndarray
+    d: np.ndarray
+    z: np.ndarray
+    ell: np.ndarray
+    X: np.ndarray
+    Y: np.ndarray
+    D: np.ndarray
+    Z: np.ndarray
+    sept: np.ndarray
+    roof: np.ndarray
+    walls: _Walls
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(bx, by, bz)."""
+        return len(self.x), len(self.d), len(self.z)
+
+
+@dataclass(frozen=True)
+class _ITSweep:
+    """The inferior turbinate's cross-section swept along depth; each array has shape (by,).
+
+    Attributes
+    ----------
+    t : ndarray
+        Position along the turbinate: 0 at its head, 1 at its tail (outside [0, 1] beyond them).
+    env : ndarray
+        Envelope in [0, 1] that rounds the head and the tail; 0 outside the turbinate.
+    width : ndarray
+        Transverse width, mm (at least 1e-3).
+    half_height : ndarray
+        Vertical semi-axis, mm (at least 1e-3).
+    """
+
+    t: np.ndarray
+    env: np.ndarray
+    width: np.ndarray
+    half_height: np.ndarray
+
+
+def _it_band(p: PhantomParams) -> tuple[float, float]:
+    """Height band (bottom, top) of the inferior turbinate above the nasal floor, mm."""
+    return p.it_center_height_mm - 0.5 * p.it_height_mm, p.it_center_height_mm + 0.5 * p.it_height_mm
+
+
+def _mt_curl(z, z_top, z_bottom: float, curl_mm: float = 1.6):
+    """Lateral offset of the middle turbinate lamina: 0 at its attachment, ``curl_mm`` at its free edge."""
+    u = np.clip((z_top - z) / np.maximum(z_top - z_bottom, 1.0), 0.0, 1.0)
+    return (curl_mm * u * u).astype(np.float32)
+
+
+def _septal_surface(g: _Design, side: Side) -> np.ndarray:
+    """This side's septal mucosa: the deviated mid-surface plus the half-thickness, seen from the side.
+
+    Returns
+    -------
+    ndarray of float32, shape (ny, nz)
+        Lateral position ``s·x`` of the surface (mm; s = −1 left, +1 right): a bow into this side raises it.
+    """
+    s = _SIDE_SIGN[side]
+    return (s * g.deviation + g.half_thickness).astype(np.float32)
+
+
+def _wall_profiles(g: _Design, side: Side, sept: np.ndarray) -> _Walls:
+    """The side's lateral wall and middle turbinate along depth, kept clear of the septum.
+
+    Parameters
+    ----------
+    g : _Design
+    side : {"left", "right"}
+    sept : ndarray of float32, shape (ny, nz)
+        The septal surface (:func:`_septal_surface`).
+
+    Returns
+    -------
+    _Walls
+        Profiles of shape (ny,) over the whole grid depth (cropped later: the smoothing needs the full range).
+    """
+    p = g.p
+    # The septum's widest reach over each turbinate's height band bounds that turbinate.
+    it_bottom, it_top = _it_band(p)
     mt_z = (g.z >= p.mt_bottom_mm - 1.0) & (g.z <= p.mt_bottom_mm + 14.0)
-    it_top = p.it_center_height_mm + 0.5 * p.it_height_mm
-    it_z = (g.z >= p.it_center_height_mm - 0.5 * p.it_height_mm) & (g.z <= it_top)
+    it_z = (g.z >= it_bottom) & (g.z <= it_top)
     sept_mt = sept[:, mt_z].max(axis=1)
     sept_it = sept[:, it_z].max(axis=1)
+    W_lo, d_it1 = _lower_lateral_wall(g, side, sept_it)
+    ell_m, W_mt, z_mt_top = _middle_turbinate_walls(g, side, sept_mt, W_lo)
+    return _Walls(W_lo, W_mt, ell_m, z_mt_top, sept_it, d_it1)
 
-    # --- 1-D profiles along depth
-    d = g.d
-    ch_w = _choana_width(g)
-    ell_ch = p.septum_half_thickness_mm + ch_w
+
+def _lower_lateral_wall(g: _Design, side: Side, sept_it: np.ndarray) -> tuple[np.ndarray, float]:
+    """The lower lateral wall: piriform aperture → nasal valve → inferior turbinate attachment → choana.
+
+    Parameters
+    ----------
+    g : _Design
+    side : {"left", "right"}
+    sept_it : ndarray of float32, shape (ny,)
+        Septal surface at its widest over the inferior turbinate's height band.
+
+    Returns
+    -------
+    W_lo : ndarray, shape (ny,)
+        Distance of the wall from the midline, mm.
+    d_it1 : float
+        Depth of the inferior turbinate's tail.
+    """
+    p = g.p
+    i_side = 0 if side == "left" else 1
+    ell_ch = p.septum_half_thickness_mm + _choana_width(g)
     d_it1 = min(g.d_it0 + p.it_length_mm, g.d_choana - 3.0)
     in_it_range = (g.d >= g.d_it0) & (g.d <= d_it1)
     # On the convex side of a deviation the lateral wall gives way so the turbinate keeps >= 9 mm width.
     W_it = max(p.lateral_wall_mm[i_side], float(sept_it[in_it_range].max()) + 1.8 + 9.6)
     ap = p.aperture_half_width_mm[i_side]
-    d_it1 = min(g.d_it0 + p.it_length_mm, g.d_choana - 3.0)
-    W_lo = _profile(d, [(-5.0, ap - 3.0), (g.d_valve - 1.0, ap - 1.5), (g.d_valve + 4.0, ap),
-                        (g.d_it0 + 7.0, W_it), (d_it1 - 8.0, W_it), (g.d_choana - 2.0, ell_ch),
-                        (g.d_choana + 10.0, ell_ch)], 3.0, v)
-    ell_m = np.maximum(p.septum_half_thickness_mm + p.cleft_width_mm, sept_mt + 2.0)  # MT medial surface
+    W_lo = _profile(g.d, [(-5.0, ap - 3.0), (g.d_valve - 1.0, ap - 1.5), (g.d_valve + 4.0, ap),
+                          (g.d_it0 + 7.0, W_it), (d_it1 - 8.0, W_it), (g.d_choana - 2.0, ell_ch),
+                          (g.d_choana + 10.0, ell_ch)], 3.0, g.voxel_mm)
+    return W_lo, d_it1
+
+
+def _middle_turbinate_walls(g: _Design, side: Side, sept_mt: np.ndarray,
+                            W_lo: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The middle turbinate's medial surface and attachment height, and the middle meatus's lateral wall.
+
+    Parameters
+    ----------
+    g : _Design
+    side : {"left", "right"}
+    sept_mt : ndarray of float32, shape (ny,)
+        Septal surface at its widest over the middle turbinate's height band.
+    W_lo : ndarray, shape (ny,)
+        The lower lateral wall (:func:`_lower_lateral_wall`).
+
+    Returns
+    -------
+    ell_m, W_mt, z_mt_top : ndarray, shape (ny,) each
+        Medial surface of the turbinate and lateral wall of the meatus (from the midline), and the height of
+        the turbinate's skull-base attachment, mm.
+    """
+    p = g.p
+    i_side = 0 if side == "left" else 1
+    v = g.voxel_mm
+    # Medial surface: the cleft width from a straight septum, and at least 2 mm from a bowed one.
+    ell_m = np.maximum(p.septum_half_thickness_mm + p.cleft_width_mm, sept_mt + 2.0)
     ell_m = ndimage.gaussian_filter1d(ell_m, 2.0 / v, mode="nearest")
-    t_mt = (d - g.d_mt0) / (g.d_mt1 - g.d_mt0)
+    t_mt = (g.d - g.d_mt0) / (g.d_mt1 - g.d_mt0)
     gap = np.interp(t_mt, [1 / 6, 0.5, 5 / 6], [gg * p.mm_gap_scale[i_side] for gg in MM_GAPS_MM])
     gap = np.clip(gap, 2.1, 4.6)
     W_mt = np.minimum(ell_m + p.mt_thickness_mm + gap, W_lo)
     mt_h = np.interp(t_mt, [1 / 6, 0.5, 5 / 6], [hh * p.mt_height_scale for hh in MT_HEIGHTS_MM])
     # The labelled turbinate reaches ~1 mm into its skull-base attachment: heights are its full extent.
     z_mt_top = ndimage.gaussian_filter1d(p.mt_bottom_mm + mt_h - 0.8, 1.0 / v, mode="nearest")
-    z_tr = it_top - 1.5  # the lateral wall meets the inferior turbinate's upper edge (its attachment)
+    return ell_m, W_mt, z_mt_top
 
-    # Work on the block that can hold this cavity (much smaller than the volume).
+
+def _side_block(g: _Design, side: Side, sept: np.ndarray, walls: _Walls) -> _SideBlock:
+    """Crop the grid, the septal surface, the roof and the wall profiles to the block that can hold this cavity.
+
+    Parameters
+    ----------
+    g : _Design
+    side : {"left", "right"}
+    sept : ndarray of float32, shape (ny, nz)
+        The septal surface (:func:`_septal_surface`).
+    walls : _Walls
+        The wall profiles over the whole grid depth, shape (ny,).
+
+    Returns
+    -------
+    _SideBlock
+        From in front of the nostril to just behind the choana, floor to roof, and up to 10 mm past the midline.
+    """
+    p = g.p
+    s = _SIDE_SIGN[side]
+    xi = np.flatnonzero(s * g.x >= -10.0)  # past the midline too: a septum bowed away widens this cavity
+    xsl = slice(int(xi.min()), int(xi.max()) + 1)
     ysl = _block((-4.0, g.d_choana + 1.0), g.d)
     zsl = _block((-3.0, p.cavity_height_mm + 4.0), g.z)
-    d, zv, yv = g.d[ysl], g.z[zsl], g.y[ysl]
-    W_lo, W_mt, ell_m, z_mt_top, sept_it = (a[ysl] for a in (W_lo, W_mt, ell_m, z_mt_top, sept_it))
-    t_mt = (d - g.d_mt0) / (g.d_mt1 - g.d_mt0)
-    sept = np.ascontiguousarray(sept[ysl][:, zsl])
-    roof = g.roof[ysl]
-    D = d[None, :, None].astype(np.float32)
-    Z = zv[None, None, :].astype(np.float32)
-    Y = yv[None, :, None].astype(np.float32)
-    W_lo3, W_mt3, ell_m3 = (a[None, :, None].astype(np.float32) for a in (W_lo, W_mt, ell_m))
-    z_top3 = z_mt_top[None, :, None].astype(np.float32)
+    x, y, d, z = g.x[xsl], g.y[ysl], g.d[ysl], g.z[zsl]
+    return _SideBlock(
+        xs=(xsl, ysl, zsl), x=x, y=y, d=d, z=z,
+        ell=(s * x)[:, None, None].astype(np.float32),
+        X=x[:, None, None].astype(np.float32),
+        Y=y[None, :, None].astype(np.float32),
+        D=d[None, :, None].astype(np.float32),
+        Z=z[None, None, :].astype(np.float32),
+        sept=np.ascontiguousarray(sept[ysl][:, zsl]),
+        roof=g.roof[ysl],
+        walls=walls.cropped(ysl),
+    )
+
+
+def _cavity_field(g: _Design, b: _SideBlock) -> np.ndarray:
+    """Implicit function of the nasal cavity proper: floor, lateral wall, roof, nasal valve, choana and septum.
+
+    Parameters
+    ----------
+    g : _Design
+    b : _SideBlock
+
+    Returns
+    -------
+    ndarray of float32, shape (bx, by, bz)
+        Negative inside the cavity (about the distance to its wall, mm, near the wall).
+    """
+    p, w = g.p, b.walls
+    D, Z, ell = b.D, b.Z, b.ell
+    W_lo3, W_mt3, ell_m3 = (a[None, :, None].astype(np.float32) for a in (w.W_lo, w.W_mt, w.ell_m))
+    z_top3 = w.z_mt_top[None, :, None].astype(np.float32)
+    t_mt = (b.d - g.d_mt0) / (g.d_mt1 - g.d_mt0)
+    z_tr = _it_band(p)[1] - 1.5  # the lateral wall meets the inferior turbinate's upper edge (its attachment)
     # Lateral wall: wide at the floor, stepping in at the middle meatus, then the olfactory cleft.
     # The middle turbinate's lamina curls laterally towards its free edge, and the middle meatus with it.
     curl3 = _mt_curl(Z, z_top3, p.mt_bottom_mm)
@@ -500,22 +721,57 @@ def _build_side(g: _Design, side: Side, np_front: np.ndarray) -> _Side:
     # The lower lateral wall bulges (maxillary wall) above a well-rounded inferior meatus floor.
     ell_lat = ell_lat + 1.2 * np.exp(-0.5 * ((Z - 9.0) / 5.0) ** 2)
     f = _smax(-Z, ell - ell_lat, 5.0)
-    f = _smax(f, Z - roof[None, :, None].astype(np.float32), 2.0)
+    f = _smax(f, Z - b.roof[None, :, None].astype(np.float32), 2.0)
     f = _smax(f, np.float32(g.d_valve) - D, 2.5)
     f = np.maximum(f, D - np.float32(g.d_choana))
-    f = np.maximum(f, sept[None] - ell)  # septum: sharp medial wall
-    cavity = f < 0
-    # The floor passage aims at the centroid of this side's choana (cavity and the front of the nasopharynx).
-    ch_mask = (cavity | np_front[xs, ysl, zsl]) & (D >= np.float32(g.d_choana - 4.0))
-    ch_idx = np.argwhere(ch_mask)
-    ch_c = np.array([g.x[xs][ch_idx[:, 0]].mean(), yv[ch_idx[:, 1]].mean(), zv[ch_idx[:, 2]].mean()])
+    f = np.maximum(f, b.sept[None] - ell)  # septum: sharp medial wall
+    return f
 
-    # --- vestibule: oblique elliptic cylinder from the nostril towards the choana
+
+def _choana_centroid(g: _Design, b: _SideBlock, cavity: np.ndarray, np_front: np.ndarray) -> np.ndarray:
+    """Centroid of this side's choana: its air (cavity and the front of the nasopharynx) in the last 4 mm.
+
+    Parameters
+    ----------
+    g : _Design
+    b : _SideBlock
+    cavity : ndarray of bool, shape (bx, by, bz)
+    np_front : ndarray of bool, shape (nx, ny, nz)
+        This side's part of the nasopharynx shape in front of the choana.
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        World position, mm.
+    """
+    ch_mask = (cavity | np_front[b.xs]) & (b.D >= np.float32(g.d_choana - 4.0))
+    ch_idx = np.argwhere(ch_mask)
+    return np.array([b.x[ch_idx[:, 0]].mean(), b.y[ch_idx[:, 1]].mean(), b.z[ch_idx[:, 2]].mean()])
+
+
+def _vestibule_field(g: _Design, side: Side, b: _SideBlock, choana_c: np.ndarray) -> tuple[np.ndarray, slice]:
+    """Implicit function of the vestibule: an oblique elliptic cylinder from the nostril towards the choana.
+
+    Parameters
+    ----------
+    g : _Design
+    side : {"left", "right"}
+    b : _SideBlock
+    choana_c : ndarray, shape (3,)
+        Centroid of this side's choana (world mm): the cylinder's axis aims at it.
+
+    Returns
+    -------
+    fv : ndarray, shape (bx, bv, bz)
+        Negative inside the vestibule, on the depth slice ``vb`` of the block.
+    vb : slice
+        The block's depth slice that holds the vestibule (3 mm in front of the nostrils to 6 mm behind the valve).
+    """
     c, u_ax, v_ax, a_w, a_h = _nostril_geometry(g, side)
-    axis = (ch_c - c) / np.linalg.norm(ch_c - c)
+    axis = (choana_c - c) / np.linalg.norm(choana_c - c)
     n = g.face_normal
-    vb = _block((-3.0, g.d_valve + 6.0), d)
-    Yb, Zb, Xb = Y[:, vb], Z, Xw
+    vb = _block((-3.0, g.d_valve + 6.0), b.d)
+    Yb, Zb, Xb = b.Y[:, vb], b.Z, b.X
     depth = -((Xb - c[0]) * n[0] + (Yb - c[1]) * n[1] + (Zb - c[2]) * n[2])  # behind the face plane
     along = depth / float(-(axis @ n))
     qx = Xb - (c[0] + along * axis[0])
@@ -526,26 +782,63 @@ def _build_side(g: _Design, side: Side, np_front: np.ndarray) -> _Side:
     flare = 1.0 + 0.025 * np.clip(depth - 3.0, 0.0, None)  # the vestibule widens a little behind the rim
     fv = _ellipse_f(qu, qv, a_w * flare, a_h * flare)
     fv = np.maximum(fv, -depth - 1.5)  # pokes 1.5 mm out of the face (into the exterior)
-    fv = np.maximum(fv, D[:, vb] - np.float32(g.d_valve + 5.0))
-    fv = np.maximum(fv, sept[None, vb] - ell)
+    fv = np.maximum(fv, b.D[:, vb] - np.float32(g.d_valve + 5.0))
+    fv = np.maximum(fv, b.sept[None, vb] - b.ell)
+    return fv, vb
+
+
+def _join_at_nasal_valve(b: _SideBlock, f: np.ndarray, cavity: np.ndarray, fv: np.ndarray,
+                         vb: slice) -> np.ndarray:
+    """The side's air: cavity and vestibule, joined smoothly at the nasal valve.
+
+    Parameters
+    ----------
+    b : _SideBlock
+    f : ndarray of float32, shape (bx, by, bz)
+        The cavity's implicit function (:func:`_cavity_field`); ``cavity`` is ``f < 0``.
+    cavity : ndarray of bool, shape (bx, by, bz)
+    fv : ndarray, shape (bx, bv, bz)
+        The vestibule's implicit function on the depth slice ``vb`` (:func:`_vestibule_field`).
+    vb : slice
+
+    Returns
+    -------
+    ndarray of bool, shape (bx, by, bz)
+    """
     vest = np.zeros_like(cavity)
     vest[:, vb] = fv < 0
-    # Smoothly join vestibule and cavity (valve).
+    # A smooth union (smooth minimum) fills the crease where they meet; the septum stays a sharp wall, and only
+    # voxels within 2 mm of either shape are added.
     join = np.minimum(f[:, vb], fv)
     k = 2.0
     h = np.clip(0.5 + 0.5 * (fv - f[:, vb]) / k, 0.0, 1.0)
     smooth_union = fv + (f[:, vb] - fv) * h - k * h * (1.0 - h)
-    smooth_union = np.maximum(smooth_union, sept[None, vb] - ell)
+    smooth_union = np.maximum(smooth_union, b.sept[None, vb] - b.ell)
     air = cavity | vest
     air[:, vb] |= (smooth_union < 0) & (join < 2.0)
+    return air
 
-    p0, p1 = c, ch_c  # floor passage kept clear of turbinates
 
-    # --- inferior turbinate: a scroll swept along depth
-    it_len = d_it1 - g.d_it0
-    t_it = (d - g.d_it0) / it_len
+def _it_sweep(g: _Design, side: Side, b: _SideBlock) -> _ITSweep:
+    """The inferior turbinate's width and height along depth: bulbous head, tapering tail.
+
+    Parameters
+    ----------
+    g : _Design
+    side : {"left", "right"}
+    b : _SideBlock
+
+    Returns
+    -------
+    _ITSweep
+        Profiles of shape (by,) on the block's depths.
+    """
+    p, w = g.p, b.walls
+    i_side = 0 if side == "left" else 1
+    it_len = w.d_it1 - g.d_it0
+    t_it = (b.d - g.d_it0) / it_len
     w_it = np.interp(t_it, [1 / 6, 0.5, 5 / 6], [ww * p.it_hypertrophy[i_side] for ww in IT_WIDTHS_MM])
-    w_it = np.minimum(w_it, W_lo - (sept_it + 1.8))
+    w_it = np.minimum(w_it, w.W_lo - (w.sept_it + 1.8))  # a common meatus of >= 1.8 mm to the septum
     env = np.ones_like(t_it)
     head = t_it < 0.12
     env[head] = np.sqrt(np.clip(1.0 - (1.0 - t_it[head] / 0.12) ** 2, 0.0, 1.0))
@@ -555,14 +848,37 @@ def _build_side(g: _Design, side: Side, np_front: np.ndarray) -> _Side:
     w_eff = np.maximum(w_it * env, 1e-3)
     # Bulbous head, tapering tail.
     b_eff = np.maximum(0.5 * p.it_height_mm * (1.06 - 0.3 * np.clip(t_it, 0, 1)) * np.sqrt(env), 1e-3)
-    ib = _block((g.d_it0 - 1.0, d_it1 + 1.0), d)
+    return _ITSweep(t_it, env, w_eff, b_eff)
+
+
+def _inferior_turbinate(g: _Design, b: _SideBlock, sweep: _ITSweep,
+                        passage: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """The inferior turbinate: a leaning scroll swept along depth, grooved clear of the floor passage.
+
+    Parameters
+    ----------
+    g : _Design
+    b : _SideBlock
+    sweep : _ITSweep
+        Its cross-section along depth (:func:`_it_sweep`).
+    passage : (ndarray, ndarray), shapes (3,) and (3,)
+        The floor passage's ends (world mm): nostril centre and choana centroid.
+
+    Returns
+    -------
+    ndarray of bool, shape (bx, by, bz)
+        Turbinate tissue (also where it lies in the wall).
+    """
+    p, w = g.p, b.walls
+    p0, p1 = passage
+    ib = _block((g.d_it0 - 1.0, w.d_it1 + 1.0), b.d)
     zc = p.it_center_height_mm
-    kb = _block((zc - 0.5 * p.it_height_mm - 2.0, zc + 0.5 * p.it_height_mm + 4.0), zv)  # room for the lean
-    Wb = W_lo[ib][None, :, None]
-    wb = w_eff[ib][None, :, None]
-    bb = b_eff[ib][None, :, None]
-    El = ell
-    Zk = Z[:, :, kb]
+    kb = _block((zc - 0.5 * p.it_height_mm - 2.0, zc + 0.5 * p.it_height_mm + 4.0), b.z)  # room for the lean
+    Wb = w.W_lo[ib][None, :, None]
+    wb = sweep.width[ib][None, :, None]
+    bb = sweep.half_height[ib][None, :, None]
+    El = b.ell
+    Zk = b.Z[:, :, kb]
     a_body = 0.5 * wb + 1.5
     # The scroll leans on its lateral attachment: the free medial part hangs lower, so its upper
     # surface slopes down medially instead of a flat shelf under the middle turbinate. The lean is
@@ -574,50 +890,108 @@ def _build_side(g: _Design, side: Side, np_front: np.ndarray) -> _Side:
     # The inferior meatus pocket under the lateral half: the lower edge curls laterally over it.
     pocket = _ellipse_f(El - (Wb + 0.5), Zk - (zc - 0.55 * bb), 0.35 * wb, 0.4 * bb)
     it_f = np.maximum(body, -pocket)
-    live = env[ib][None, :, None] > 0
+    live = sweep.env[ib][None, :, None] > 0
     it_block = (it_f < 0) & live
-    passage = _segment_distance(Xw, Y[:, ib], Zk, p0, p1)
-    it_block &= passage > FLOOR_PASSAGE_RADIUS_MM
-    it_full = np.zeros_like(cavity)
+    clearance = _segment_distance(b.X, b.Y[:, ib], Zk, p0, p1)
+    it_block &= clearance > FLOOR_PASSAGE_RADIUS_MM
+    it_full = np.zeros(b.shape, dtype=bool)
     it_full[:, ib, kb] = it_block
+    return it_full
 
-    # --- middle turbinate: lamina hanging from the skull base, rounded lower edge curling laterally
-    mb = _block((g.d_mt0 - 1.0, g.d_mt1 + 1.0), d)
-    kz = _block((p.mt_bottom_mm - 1.0, float(z_mt_top.max()) + 3.0), zv)
-    Dm = D[:, mb]
-    Zm = Z[:, :, kz]
-    lm = ell_m[mb][None, :, None]
+
+def _middle_turbinate(g: _Design, b: _SideBlock) -> np.ndarray:
+    """The middle turbinate: a lamina hanging from the skull base, its rounded lower edge curling laterally.
+
+    Parameters
+    ----------
+    g : _Design
+    b : _SideBlock
+
+    Returns
+    -------
+    ndarray of bool, shape (bx, by, bz)
+        Turbinate tissue (also where it lies in the wall).
+    """
+    p, w = g.p, b.walls
+    mb = _block((g.d_mt0 - 1.0, g.d_mt1 + 1.0), b.d)
+    kz = _block((p.mt_bottom_mm - 1.0, float(w.z_mt_top.max()) + 3.0), b.z)
+    Dm = b.D[:, mb]
+    Zm = b.Z[:, :, kz]
+    ell = b.ell
+    lm = w.ell_m[mb][None, :, None]
     th = p.mt_thickness_mm
     zb = p.mt_bottom_mm
-    ztop = z_mt_top[mb][None, :, None]
+    ztop = w.z_mt_top[mb][None, :, None]
     lm = lm + _mt_curl(Zm, ztop, zb)
     plate = np.maximum(np.maximum(lm - ell, ell - (lm + th)), np.maximum(zb + 2.0 - Zm, Zm - (ztop + 1.0)))
     bulb = _ellipse_f(ell - (lm + 0.55 * th), Zm - (zb + 2.2), 0.62 * th, 2.2)
     mt_f = np.minimum(plate, bulb)
     ends = _smax(np.float32(g.d_mt0) - Dm, Dm - np.float32(g.d_mt1), 1.0)
     mt_f = np.maximum(mt_f, _smax(ends, zb - Zm, 3.5))  # rounded head and tail
-    mt_full = np.zeros_like(cavity)
+    mt_full = np.zeros(b.shape, dtype=bool)
     mt_full[:, mb, kz] = mt_f < 0
+    return mt_full
 
-    near = f < 0.6  # labelled tissue: in the cavity or its first 0.6 mm of wall
-    it_lab = it_full & near
-    mt_lab = mt_full & (f < 0.6)
-    air &= ~(it_full | mt_full)
 
-    # --- meatus regions
-    ell_it_med = (W_lo - w_eff)[None, :, None]
-    in_it = ((t_it >= 0) & (t_it <= 1))[None, :, None]
-    im_region = in_it & (ell >= ell_it_med + 0.5) & (Z <= zc)
+def _inferior_meatus(g: _Design, b: _SideBlock, sweep: _ITSweep) -> np.ndarray:
+    """Where the side's air is inferior meatus: lateral to the turbinate's medial edge and below its axis.
+
+    Returns
+    -------
+    ndarray of bool, shape (bx, by, bz)
+    """
+    zc = g.p.it_center_height_mm
+    ell_it_med = (b.walls.W_lo - sweep.width)[None, :, None]
+    in_it = ((sweep.t >= 0) & (sweep.t <= 1))[None, :, None]
+    return in_it & (b.ell >= ell_it_med + 0.5) & (b.Z <= zc)
+
+
+def _middle_meatus(g: _Design, b: _SideBlock) -> np.ndarray:
+    """Where the side's air is middle meatus: lateral to the middle turbinate, above the inferior one.
+
+    Returns
+    -------
+    ndarray of bool, shape (bx, by, bz)
+    """
+    ell_m3 = b.walls.ell_m[None, :, None].astype(np.float32)
+    z_top3 = b.walls.z_mt_top[None, :, None].astype(np.float32)
     # The middle meatus and its entrance (atrium) just in front of the turbinate head.
-    in_mt = ((d >= g.d_mt0 - 5.0) & (d <= g.d_mt1 + 0.5))[None, :, None]
-    mm_region = in_mt & (ell >= ell_m3) & (Z >= it_top + 1.0) & (Z <= z_top3 + 2.0)
-    return _Side((xs, ysl, zsl), air, it_lab, mt_lab, im_region, mm_region)
+    in_mt = ((b.d >= g.d_mt0 - 5.0) & (b.d <= g.d_mt1 + 0.5))[None, :, None]
+    return in_mt & (b.ell >= ell_m3) & (b.Z >= _it_band(g.p)[1] + 1.0) & (b.Z <= z_top3 + 2.0)
 
 
-def _mt_curl(z, z_top, z_bottom: float, curl_mm: float = 1.6):
-    """Lateral offset of the middle turbinate lamina: 0 at its attachment, ``curl_mm`` at its free edge."""
-    u = np.clip((z_top - z) / np.maximum(z_top - z_bottom, 1.0), 0.0, 1.0)
-    return (curl_mm * u * u).astype(np.float32)
+def _build_side(g: _Design, side: Side, np_front: np.ndarray) -> _Side:
+    """Build one nasal side: vestibule, nasal valve, cavity, turbinates and meatus, back to its choana.
+
+    Parameters
+    ----------
+    g : _Design
+        The head's design quantities on its grid of shape (nx, ny, nz).
+    side : {"left", "right"}
+    np_front : ndarray of bool, shape (nx, ny, nz)
+        This side's part of the nasopharynx shape in front of the choana (the cavity opens into it).
+
+    Returns
+    -------
+    _Side
+        The side's air, labelled turbinate tissue and meatus regions on its block of the grid.
+    """
+    sept = _septal_surface(g, side)
+    b = _side_block(g, side, sept, _wall_profiles(g, side, sept))
+    # The cavity comes first: the vestibule and the floor passage aim at the centroid of its choana.
+    f = _cavity_field(g, b)
+    cavity = f < 0
+    choana_c = _choana_centroid(g, b, cavity, np_front)
+    fv, vb = _vestibule_field(g, side, b, choana_c)
+    air = _join_at_nasal_valve(b, f, cavity, fv, vb)
+    # The turbinates hang from the lateral wall, clear of the floor passage from the nostril centre to the choana.
+    passage = (_nostril_geometry(g, side)[0], choana_c)
+    it_sweep = _it_sweep(g, side, b)
+    it_full = _inferior_turbinate(g, b, it_sweep, passage)
+    mt_full = _middle_turbinate(g, b)
+    air &= ~(it_full | mt_full)
+    near = f < 0.6  # labelled tissue: in the cavity or its first 0.6 mm of wall
+    return _Side(b.xs, air, it_full & near, mt_full & near, _inferior_meatus(g, b, it_sweep), _middle_meatus(g, b))
 
 
 def _nasopharynx(g: _Design):
@@ -660,6 +1034,184 @@ def _nasopharynx(g: _Design):
     return air_full, et
 
 
+def _split_nasopharynx(g: _Design, np_air: np.ndarray) -> tuple[np.ndarray, dict[Side, np.ndarray]]:
+    """Cut the nasopharynx shape at the choanae: in front of them each part joins its own side only.
+
+    The septum reaches back to the choanae, so in front of them the shape is also cut along the septum.
+
+    Parameters
+    ----------
+    g : _Design
+    np_air : ndarray of bool, shape (nx, ny, nz)
+        The nasopharynx shape (:func:`_nasopharynx`).
+
+    Returns
+    -------
+    np_air : ndarray of bool, shape (nx, ny, nz)
+        The nasopharynx proper, behind the choanae.
+    np_front : dict of side -> ndarray of bool, shape (nx, ny, nz)
+        Each side's part in front of the choanae.
+    """
+    X = g.x[:, None, None]
+    D = g.d[None, :, None]
+    mid = g.deviation[None]
+    ahead = D < g.d_choana
+    sept_band = np.abs(X - mid) <= g.half_thickness[None]
+    np_air = np_air & ~(ahead & sept_band)
+    front = np_air & ahead
+    np_front = {"left": front & (X < mid), "right": front & (X >= mid)}
+    return np_air & ~ahead, np_front
+
+
+def _face_front(g: _Design) -> np.ndarray:
+    """The exterior: the slab of outside air in front of the face plane (the same for every x).
+
+    Returns
+    -------
+    ndarray of bool, shape (ny, nz)
+    """
+    fp, fn = g.face_point, g.face_normal
+    front = ((g.y[:, None] - fp[1]) * fn[1] + (g.z[None, :] - fp[2]) * fn[2]) > 0
+    # Cap the slab where it would thin out against the front of the volume (keeps it >= 10 mm deep).
+    z_cap = fp[2] + (g.y[-1] - 10.0 - fp[1]) * fn[1] / -fn[2]
+    front &= g.z[None, :] <= z_cap
+    return front
+
+
+def _reachable_air(exterior: np.ndarray, np_air: np.ndarray, sides: dict[Side, _Side],
+                   air_side: dict[Side, np.ndarray], front: np.ndarray) -> np.ndarray:
+    """All air that is connected to the outside: pockets not reachable from it become tissue.
+
+    Parameters
+    ----------
+    exterior : ndarray of bool, shape (nx, ny, nz)
+    np_air : ndarray of bool, shape (nx, ny, nz)
+        The nasopharynx behind the choanae.
+    sides : dict of side -> _Side
+    air_side : dict of side -> ndarray of bool
+        Each side's airway behind the face, on its block ``sides[side].xs``.
+    front : ndarray of bool, shape (ny, nz)
+        The exterior slab (:func:`_face_front`).
+
+    Returns
+    -------
+    ndarray of bool, shape (nx, ny, nz)
+    """
+    any_air = exterior | np_air
+    for side, sd in sides.items():
+        any_air[sd.xs] |= air_side[side]
+    # Connected with 6-connectivity (the strict one) to the exterior at the front of the volume.
+    comp, _ = ndimage.label(any_air)
+    outside_ids = np.unique(comp[:, -1, :][front[-1][None].repeat(any_air.shape[0], 0)])
+    outside_ids = outside_ids[outside_ids > 0]
+    return any_air if len(np.unique(comp)) - 1 == len(outside_ids) else np.isin(comp, outside_ids)
+
+
+def _septum(g: _Design, front: np.ndarray) -> np.ndarray:
+    """The septum: its mid-surface ± half-thickness (+1 mm of wall), floor to roof, nostrils to choanae.
+
+    Returns
+    -------
+    ndarray of bool, shape (nx, ny, nz)
+    """
+    X = g.x[:, None, None]
+    D = g.d[None, :, None]
+    Z = g.z[None, None, :]
+    mid = g.deviation[None]
+    return (np.abs(X - mid) <= g.half_thickness[None] + 1.0) & (D <= g.d_choana + 0.5) \
+        & (Z >= -1.5) & (Z <= g.roof[None, :, None] + 1.0) & ~front[None]
+
+
+def _paint_tissue(g: _Design, labels: np.ndarray, sides: dict[Side, _Side], et: dict[Side, np.ndarray],
+                  front: np.ndarray) -> None:
+    """Label the tissue structures: turbinates, Eustachian tubes, then the septum where nothing else is.
+
+    Parameters
+    ----------
+    g : _Design
+    labels : ndarray of int16, shape (nx, ny, nz)
+        The label volume, written in place.
+    sides : dict of side -> _Side
+    et : dict of side -> ndarray of bool, shape (nx, ny, nz)
+        Eustachian tube tissue (:func:`_nasopharynx`).
+    front : ndarray of bool, shape (ny, nz)
+        The exterior slab (:func:`_face_front`).
+    """
+    for side, sd in sides.items():
+        sub = labels[sd.xs]
+        sub[sd.it] = _ID[("inferior_turbinate", side)]
+        sub[sd.mt] = _ID[("middle_turbinate", side)]
+        labels[et[side]] = _ID[("eustachian_tube", side)]
+    labels[_septum(g, front) & (labels == 0)] = _ID[("septum", None)]
+
+
+def _paint_air(g: _Design, labels: np.ndarray, sides: dict[Side, _Side], air_side: dict[Side, np.ndarray],
+               np_air: np.ndarray, exterior: np.ndarray, keep: np.ndarray) -> None:
+    """Label the air structures reachable from outside, over any tissue.
+
+    Each side's airway is nostril in front of the nasal valve, choana in its last 4 mm, meatus in the meatus
+    regions and nasal cavity elsewhere.
+
+    Parameters
+    ----------
+    g : _Design
+    labels : ndarray of int16, shape (nx, ny, nz)
+        The label volume, written in place.
+    sides : dict of side -> _Side
+    air_side : dict of side -> ndarray of bool
+        Each side's airway behind the face, on its block ``sides[side].xs``.
+    np_air, exterior, keep : ndarray of bool, shape (nx, ny, nz)
+        Nasopharynx behind the choanae, exterior, and the air reachable from outside (:func:`_reachable_air`).
+    """
+    X = g.x[:, None, None]
+    D = g.d[None, :, None]
+    labels[keep & np_air] = _ID[("nasopharynx", None)]
+    for side, sd in sides.items():
+        blk = sd.xs
+        a = air_side[side] & keep[blk]
+        Db = D[:, blk[1]]
+        lab = np.full(a.shape, _ID[("nasal_cavity", side)], dtype=np.int16)
+        lab[sd.im_region] = _ID[("inferior_meatus", side)]
+        lab[sd.mm_region] = _ID[("middle_meatus", side)]
+        lab[np.broadcast_to(Db >= g.d_choana - 4.0, a.shape)] = _ID[("choana", side)]
+        lab[np.broadcast_to(Db < g.d_valve, a.shape)] = _ID[("nostril", side)]
+        sub = labels[blk]
+        sub[a] = lab[a]
+    ext = exterior & keep
+    labels[ext & (X < 0)] = _ID[("exterior", "left")]
+    labels[ext & (X >= 0)] = _ID[("exterior", "right")]
+
+
+def _affine(g: _Design) -> np.ndarray:
+    """Voxel index → world RAS mm of the phantom grid, shape (4, 4)."""
+    affine = np.diag([g.voxel_mm, g.voxel_mm, g.voxel_mm, 1.0])
+    affine[:3, 3] = [g.x[0], g.y[0], g.z[0]]
+    return affine
+
+
+def _nostril(g: _Design, side: Side) -> Nostril:
+    """One nostril opening: centre, the face's outward normal and a 32-point elliptic rim."""
+    c, u, vv, a_w, a_h = _nostril_geometry(g, side)
+    th = np.linspace(0.0, 2.0 * np.pi, 32, endpoint=False)
+    outline = c + (a_w * np.cos(th))[:, None] * u + (a_h * np.sin(th))[:, None] * vv
+    return Nostril(side, c, g.face_normal.copy(), outline)
+
+
+def _structure_boxes(labels: np.ndarray, seed: int) -> list:
+    """Bounding slices of every label id (index id − 1), checking that every structure is present.
+
+    Raises
+    ------
+    RuntimeError
+        If a structure has no voxel: a construction bug, never a user mistake.
+    """
+    boxes = ndimage.find_objects(labels, max_label=max(e.id for e in LABEL_TABLE))
+    missing = [e.key for e in LABEL_TABLE if boxes[e.id - 1] is None]
+    if missing:
+        raise RuntimeError(f"phantom seed {seed} lacks {missing}")
+    return boxes
+
+
 def generate_phantom(seed: int = 0, params: PhantomParams | None = None, voxel_mm: float = 0.5) -> Anatomy:
     """Generate a seeded sinonasal phantom head.
 
@@ -682,87 +1234,23 @@ def generate_phantom(seed: int = 0, params: PhantomParams | None = None, voxel_m
         raise EndoNavError(f"phantom voxel size must be within 0.1–1.0 mm, got {voxel_mm}")
     p = params if params is not None else PhantomParams.sample(seed)
     g = _design(p, float(voxel_mm))
-    nx, ny, nz = len(g.x), len(g.y), len(g.z)
-    labels = np.zeros((nx, ny, nz), dtype=np.int16)
-    X = g.x[:, None, None]
-    D = g.d[None, :, None]
-    Z = g.z[None, None, :]
-
+    # Airways: the nasopharynx, cut at the choanae, and the two nasal sides that open into it.
     np_air, et = _nasopharynx(g)
-    # The nasopharynx shape in front of the choana joins its own side only (the septum reaches the choana).
-    mid = g.deviation[None]
-    ahead = D < g.d_choana
-    sept_band = np.abs(X - mid) <= g.half_thickness[None]
-    np_air &= ~(ahead & sept_band)
-    np_front = np_air & ahead
-    np_front_side = {"left": np_front & (X < mid), "right": np_front & (X >= mid)}
-    np_air &= ~ahead
-    sides = {side: _build_side(g, side, np_front_side[side]) for side in ("left", "right")}
+    np_air, np_front = _split_nasopharynx(g, np_air)
+    sides = {side: _build_side(g, side, np_front[side]) for side in ("left", "right")}
+    # Outside air in front of the face; each side's airway (cavity, vestibule, front of the nasopharynx) behind it.
+    front = _face_front(g)
+    exterior = np.broadcast_to(front[None], (len(g.x), len(g.y), len(g.z)))
+    air_side = {side: (sd.air | np_front[side][sd.xs]) & ~exterior[sd.xs] for side, sd in sides.items()}
+    keep = _reachable_air(exterior, np_air, sides, air_side, front)
+    # Tissue structures first (only where not air), then the air structures over them.
+    labels = np.zeros(exterior.shape, dtype=np.int16)
+    _paint_tissue(g, labels, sides, et, front)
+    _paint_air(g, labels, sides, air_side, np_air, exterior, keep)
 
-    # Exterior: in front of the face plane.
-    fp, fn = g.face_point, g.face_normal
-    front = ((g.y[:, None] - fp[1]) * fn[1] + (g.z[None, :] - fp[2]) * fn[2]) > 0  # (ny, nz)
-    # Cap the slab where it would thin out against the front of the volume (keeps it >= 10 mm deep).
-    z_cap = fp[2] + (g.y[-1] - 10.0 - fp[1]) * fn[1] / -fn[2]
-    front &= g.z[None, :] <= z_cap
-    exterior = np.broadcast_to(front[None], (nx, ny, nz))
-
-    # Side airways (cavity, vestibule, front of the nasopharynx), behind the face.
-    air_side = {}
-    for side, sd in sides.items():
-        blk = sd.xs
-        a = sd.air | np_front_side[side][blk]
-        air_side[side] = a & ~exterior[blk]
-    any_air = exterior | np_air
-    for side, sd in sides.items():
-        any_air[sd.xs] |= air_side[side]
-    # Air pockets not reachable from outside become tissue (6-connectivity, the strict one).
-    comp, _ = ndimage.label(any_air)
-    outside_ids = np.unique(comp[:, -1, :][front[-1][None].repeat(nx, 0)])
-    outside_ids = outside_ids[outside_ids > 0]
-    keep = any_air if len(np.unique(comp)) - 1 == len(outside_ids) else np.isin(comp, outside_ids)
-
-    # --- labels: tissue structures first (only where not air), then air structures
-    for side, sd in sides.items():
-        sub = labels[sd.xs]
-        sub[sd.it] = _ID[("inferior_turbinate", side)]
-        sub[sd.mt] = _ID[("middle_turbinate", side)]
-        labels[et[side]] = _ID[("eustachian_tube", side)]
-    septum = (np.abs(X - mid) <= g.half_thickness[None] + 1.0) & (D <= g.d_choana + 0.5) \
-        & (Z >= -1.5) & (Z <= g.roof[None, :, None] + 1.0) & ~front[None]
-    labels[septum & (labels == 0)] = _ID[("septum", None)]
-
-    labels[keep & np_air] = _ID[("nasopharynx", None)]
-    for side, sd in sides.items():
-        blk = sd.xs
-        a = air_side[side] & keep[blk]
-        Db = D[:, blk[1]]
-        lab = np.full(a.shape, _ID[("nasal_cavity", side)], dtype=np.int16)
-        lab[sd.im_region] = _ID[("inferior_meatus", side)]
-        lab[sd.mm_region] = _ID[("middle_meatus", side)]
-        lab[np.broadcast_to(Db >= g.d_choana - 4.0, a.shape)] = _ID[("choana", side)]
-        lab[np.broadcast_to(Db < g.d_valve, a.shape)] = _ID[("nostril", side)]
-        sub = labels[blk]
-        sub[a] = lab[a]
-    ext = exterior & keep
-    labels[ext & (X < 0)] = _ID[("exterior", "left")]
-    labels[ext & (X >= 0)] = _ID[("exterior", "right")]
-
-    affine = np.diag([g.voxel_mm, g.voxel_mm, g.voxel_mm, 1.0])
-    affine[:3, 3] = [g.x[0], g.y[0], g.z[0]]
-
-    nostrils = {}
-    for side in ("left", "right"):
-        c, u, vv, a_w, a_h = _nostril_geometry(g, side)
-        th = np.linspace(0.0, 2.0 * np.pi, 32, endpoint=False)
-        outline = c + (a_w * np.cos(th))[:, None] * u + (a_h * np.sin(th))[:, None] * vv
-        nostrils[side] = Nostril(side, c, g.face_normal.copy(), outline)
-
-    boxes = ndimage.find_objects(labels, max_label=max(e.id for e in LABEL_TABLE))
-    missing = [e.key for e in LABEL_TABLE if boxes[e.id - 1] is None]
-    if missing:  # a construction bug, never a user mistake
-        raise RuntimeError(f"phantom seed {seed} lacks {missing}")
+    affine = _affine(g)
+    nostrils = {side: _nostril(g, side) for side in ("left", "right")}
+    boxes = _structure_boxes(labels, seed)
     meshes = label_meshes(labels, affine, LABEL_TABLE, boxes=boxes)
     source = {"kind": "phantom", "seed": int(seed), "params": p.to_json(), "voxel_mm": float(voxel_mm)}
     return Anatomy(labels, affine, LABEL_TABLE, nostrils, meshes, source)
-
