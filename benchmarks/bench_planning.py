@@ -136,7 +136,7 @@ def rigid_fraction(anatomy, side, scope, d_min, pts) -> float:
     from endonav.planning.smoothing import resample
 
     w = resample(pts, 1.0)
-    props = shaft_proposals_batch(anatomy, side, w, scope, d_min, 128)
+    props = shaft_proposals_batch(side_context(anatomy, side, scope, d_min), w, 128)
     return float(np.mean([len(p) > 0 for p in props]))
 
 
@@ -200,7 +200,7 @@ def main() -> None:
         ts = []
         for _ in range(3):
             c0 = time.process_time()
-            props = shaft_proposals_batch(anatomy, "right", wps, scope, d_min, n_max)
+            props = shaft_proposals_batch(side_context(anatomy, "right", scope, d_min), wps, n_max)
             ts.append(time.process_time() - c0)
         print(f"orientation proposals, {len(wps)} waypoints, n_max {n_max}: {1000 * min(ts):.0f} ms CPU "
               f"({1000 * min(ts) / len(wps):.2f} ms per waypoint, {np.mean([len(p) for p in props]):.1f} proposals each)")

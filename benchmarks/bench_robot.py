@@ -20,6 +20,8 @@ import time
 
 import numpy as np
 
+from endonav.access.context import side_context
+
 
 def _timed(fn, repeat=1):
     walls, cpus, out = [], [], None
@@ -62,7 +64,7 @@ def main() -> None:
         for s, goal in (("left", (-7.0, -70.0, 12.0)), ("right", (7.0, -70.0, 12.0))):
             try:
                 scope = Endoscope()
-                ent = entry_axis(head, s, scope, PlannerConfig().clearance_mm(scope))
+                ent = entry_axis(side_context(head, s, scope, PlannerConfig().clearance_mm(scope)))
                 goal_pose = scope.pose(goal, np.asarray(goal) - ent.inside.position_mm)
                 pp = plan_pass(head, s, [goal_pose], scope, names=["choana"])
                 passes[f"planner pass to choana {s}"] = (s, list(pp.trajectory.poses))

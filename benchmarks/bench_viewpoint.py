@@ -83,7 +83,8 @@ def exhaustive(head: str, structure: str, n_shafts: int = 64, optics_deg: float 
             for j in range(0, len(idx), 400):
                 sel = idx[j:j + 400]
                 vis, _ = visible_fractions(caster, c.positions_mm[sel], R[sel], target, K)
-                _, safe = shaft_clearance(anatomy, side, c.positions_mm[sel], c.shaft_axes[sel], scope, d_min)
+                ctx = side_context(anatomy, side, scope, d_min)
+                _, safe = shaft_clearance(ctx, c.positions_mm[sel], c.shaft_axes[sel])
                 vis = np.where(safe, vis, 0.0)
                 k = int(np.argmax(vis))
                 if vis[k] > best:

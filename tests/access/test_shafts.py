@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from endonav.access.context import side_context
 from endonav.access.freespace import free_space
 from endonav.access.shafts import (
     orientation_proposals,
@@ -49,7 +50,7 @@ def test_every_proposal_passes_independent_checks(head, tips, side):
     nos = head.nostrils[side]
     caster = RayCaster({"wall": head.wall.mesh})
     n_props = 0
-    for p, props in zip(tips[side], shaft_proposals_batch(head, side, tips[side], SCOPE, D_MIN)):
+    for p, props in zip(tips[side], shaft_proposals_batch(side_context(head, side, SCOPE, D_MIN), tips[side])):
         for a, q in zip(props.shaft_axes, props.crossing_mm):
             n_props += 1
             assert abs(np.linalg.norm(a) - 1) < 1e-9
@@ -68,16 +69,17 @@ def test_every_proposal_passes_independent_checks(head, tips, side):
 
 def test_tip_without_clearance_or_on_the_other_side_has_no_proposals(head):
     left = head.nostrils["left"].center_mm
-    assert len(shaft_proposals(head, "left", [0.0, left[1] - 30, left[2]], SCOPE, D_MIN)) == 0  # in the septum
+    in_septum = [0.0, left[1] - 30, left[2]]
+    assert len(shaft_proposals(side_context(head, "left", SCOPE, D_MIN), in_septum)) == 0
     right_tip = free_space(head, "right", D_MIN).nodes_mm
     right_tip = right_tip[np.argmax((right_tip - head.nostrils["right"].center_mm) @ -head.nostrils["right"].normal
                                     * (np.abs(right_tip[:, 0] - 8) < 6))]
-    assert len(shaft_proposals(head, "left", right_tip, SCOPE, D_MIN)) == 0
+    assert len(shaft_proposals(side_context(head, "left", SCOPE, D_MIN), right_tip)) == 0
 
 
 def test_tip_outside_the_nostril_lies_on_the_axis(head):
     nos = head.nostrils["left"]
-    props = shaft_proposals(head, "left", nos.center_mm + 3 * nos.normal, SCOPE, D_MIN)
+    props = shaft_proposals(side_context(head, "left", SCOPE, D_MIN), nos.center_mm + 3 * nos.normal)
     assert props.source == "outside" and len(props) == 1
     assert np.allclose(props.shaft_axes[0], -nos.normal)
 
@@ -89,7 +91,7 @@ def test_tips_outside_the_nostril_keep_clearance_to_the_opening(head, side):
     nodes = free_space(head, side, D_MIN).nodes_mm
     out = nodes[(nodes - nos.center_mm) @ nos.normal >= 0]
     out = out[np.random.default_rng(2).choice(len(out), min(400, len(out)), replace=False)]
-    props = shaft_proposals_batch(head, side, out, SCOPE, D_MIN)
+    props = shaft_proposals_batch(side_context(head, side, SCOPE, D_MIN), out)
     kept = 0
     for p, pr in zip(out, props):
         assert pr.source in ("outside", "none")
@@ -104,15 +106,15 @@ def test_tips_outside_the_nostril_keep_clearance_to_the_opening(head, side):
 
 def test_batch_equals_single(head, tips):
     p = tips["left"][:5]
-    batch = shaft_proposals_batch(head, "left", p, SCOPE, D_MIN)
+    batch = shaft_proposals_batch(side_context(head, "left", SCOPE, D_MIN), p)
     for q, b in zip(p, batch):
-        s = shaft_proposals(head, "left", q, SCOPE, D_MIN)
+        s = shaft_proposals(side_context(head, "left", SCOPE, D_MIN), q)
         assert np.allclose(s.shaft_axes, b.shaft_axes)
 
 
 def test_roll_image_up_and_continuity(head, tips):
     p = tips["left"][0]
-    poses = orientation_proposals(head, "left", p, SCOPE, D_MIN)
+    poses = orientation_proposals(side_context(head, "left", SCOPE, D_MIN), p)
     up = np.array([0.0, 0.0, 1.0])
     for pose in poses:
         z = pose.shaft_axis
@@ -120,7 +122,7 @@ def test_roll_image_up_and_continuity(head, tips):
         proj = up - (up @ z) * z
         assert pose.roll_up @ up == pytest.approx(np.linalg.norm(proj))  # as close to the roof as possible
     prev = np.array([1.0, 0.0, 0.0])
-    cont = orientation_proposals(head, "left", p, SCOPE, D_MIN, prev_roll_up=prev)
+    cont = orientation_proposals(side_context(head, "left", SCOPE, D_MIN), p, prev_roll_up=prev)
     for pose in cont:
         assert np.allclose(pose.roll_up, roll_for(pose.shaft_axis, prev))
         assert pose.roll_up @ prev > 0
@@ -129,8 +131,9 @@ def test_roll_image_up_and_continuity(head, tips):
 def test_angled_scope_enumerates_rolls(head, tips):
     sc30 = Endoscope(optics_deg=30.0)
     # The first spread tip that has a shaft through the nostril (some deep ones have none).
-    p, shafts = next((t, s) for t in tips["left"] if len(s := shaft_proposals(head, "left", t, sc30, D_MIN)))
-    poses = orientation_proposals(head, "left", p, sc30, D_MIN)
+    ctx30 = side_context(head, "left", sc30, D_MIN)
+    p, shafts = next((t, s) for t in tips["left"] if len(s := shaft_proposals(ctx30, t)))
+    poses = orientation_proposals(side_context(head, "left", sc30, D_MIN), p)
     assert len(poses) == 6 * len(shafts)
     f = np.array([q.forward for q in poses[:6]])
     assert np.allclose(np.degrees(np.arccos(np.clip(f @ shafts.shaft_axes[0], -1, 1))), 30.0)
@@ -143,8 +146,8 @@ def test_backward_camera_route_agrees_with_the_geometric_one(head, tips):
     nos = head.nostrils["left"]
     agree = 0
     for p in tips["left"][:8]:
-        cam = camera_shaft_proposals(head, "left", p, SCOPE, D_MIN)
-        geo = shaft_proposals(head, "left", p, SCOPE, D_MIN)
+        cam = camera_shaft_proposals(side_context(head, "left", SCOPE, D_MIN), p)
+        geo = shaft_proposals(side_context(head, "left", SCOPE, D_MIN), p)
         for a, q in zip(cam.shaft_axes, cam.crossing_mm):
             assert nos.contains(q[None], SCOPE.radius_mm - 1e-6)[0]
             s = np.linspace(0, 1, int(np.linalg.norm(p - q) / 0.1) + 2)
@@ -165,7 +168,7 @@ def test_shafts_whose_outer_part_lies_on_the_face_are_not_proposed(head, side):
     near = near[np.random.default_rng(3).choice(len(near), min(60, len(near)), replace=False)]
     q_all = opening_samples(head, side, SCOPE.radius_mm)
     on_face = 0
-    for p, props in zip(near, shaft_proposals_batch(head, side, near, SCOPE, D_MIN)):
+    for p, props in zip(near, shaft_proposals_batch(side_context(head, side, SCOPE, D_MIN), near)):
         proposed = {tuple(np.round(q, 6)) for q in props.crossing_mm}
         for q in q_all:
             a = (p - q) / np.linalg.norm(p - q)
@@ -196,4 +199,4 @@ def test_outer_shaft_leaving_the_volume_is_judged_inside_it_only(head):
     clear = np.array([_outer_min_sdf(head, q, a, length_mm=20.0, step_mm=0.05) >= D_MIN + 0.1
                       for q, a in zip(p, axes)])
     assert clear.sum() > 50
-    assert face_clear(head, "left", p[clear], axes[clear], D_MIN).all()
+    assert face_clear(side_context(head, "left", SCOPE, D_MIN), p[clear], axes[clear]).all()

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from endonav.access.context import side_context
 from endonav.access.entry import entry_axis
 from endonav.endoscope.scope import Endoscope
 from endonav.errors import EndoNavError
@@ -19,7 +20,7 @@ def goal(tube, scope0):
 
 
 def test_plan_reaches_goal_safely(tube, scope0, goal):
-    ent = entry_axis(tube, "left", scope0, D_MIN)
+    ent = entry_axis(side_context(tube, "left", scope0, D_MIN))
     plan = plan_to_pose(tube, "left", ent.inside, goal, scope0)
     poses = plan.poses
     assert np.allclose(poses[0].position_mm, ent.inside.position_mm)
@@ -38,7 +39,7 @@ def test_plan_reaches_goal_safely(tube, scope0, goal):
 def test_angled_scope_plan(tube):
     sc = Endoscope(optics_deg=30.0)
     g = look_at_goal(tube, "left", [-6.0, -35.0, 12.0], [-14.0, -15.0, 2.0], sc, D_MIN)
-    ent = entry_axis(tube, "left", sc, D_MIN)
+    ent = entry_axis(side_context(tube, "left", sc, D_MIN))
     plan = plan_to_pose(tube, "left", ent.inside, g, sc)
     assert plan.safety.ok and max(plan.n_candidates[1:-1]) > 1
     assert np.allclose(plan.poses[-1].forward, g.forward)
@@ -66,7 +67,7 @@ def test_pass_plan_enters_and_exits_on_the_nostril_axis(tube, scope0, goal):
 
 
 def test_unreachable_goal_is_a_clear_error(tube, scope0):
-    ent = entry_axis(tube, "left", scope0, D_MIN)
+    ent = entry_axis(side_context(tube, "left", scope0, D_MIN))
     right = look_at_goal(tube, "right", [6.0, -20.0, 3.0], [14.0, -20.0, 2.0], scope0, D_MIN)
     with pytest.raises(EndoNavError, match="not reachable from the left nostril"):
         plan_to_pose(tube, "left", ent.inside, right, scope0)
@@ -127,7 +128,7 @@ def test_a_plan_failing_the_safety_check_is_never_returned(tube, scope0, goal, m
 
     monkeypatch.setattr(planner, "shaft_proposals_batch", buggy)
     monkeypatch.setattr(planner, "_bad_transitions", lambda *a, **k: [])  # and its own motion check misses it
-    ent = entry_axis(tube, "left", scope0, D_MIN)
+    ent = entry_axis(side_context(tube, "left", scope0, D_MIN))
     with pytest.raises(UnsafePlanError) as err:
         plan_to_pose(tube, "left", ent.inside, goal, scope0)
     assert not err.value.report.ok and "safety check" in str(err.value)
@@ -135,7 +136,7 @@ def test_a_plan_failing_the_safety_check_is_never_returned(tube, scope0, goal, m
 
 def test_sides_are_treated_alike_on_a_mirrored_head(tube, scope0, goal):
     mirror = tube.mirrored()
-    ent = entry_axis(tube, "left", scope0, D_MIN)
+    ent = entry_axis(side_context(tube, "left", scope0, D_MIN))
     flip = np.array([-1.0, 1.0, 1.0])
     from endonav.endoscope.scope import ScopePose
 

@@ -13,12 +13,15 @@ viewpoint certification all use these functions; the independent safety check
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from endonav.anatomy.ontology import Side
-from endonav.endoscope.scope import Endoscope, ScopePose
+from endonav.endoscope.scope import ScopePose
 from endonav.errors import InternalCheckError
+
+if TYPE_CHECKING:
+    from endonav.access.context import SideContext
 
 __all__ = ["FACE_CHECK_MM", "certified_min_sdf", "certify_pose", "face_clear", "shaft_clearance"]
 
@@ -74,17 +77,23 @@ def certified_min_sdf(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm:
     return out, ok
 
 
-def face_clear(anatomy, side: Side, crossing_mm: np.ndarray, shaft_axes: np.ndarray, clearance_mm: float,
+def face_clear(ctx: SideContext, crossing_mm: np.ndarray, shaft_axes: np.ndarray, slack_mm: float = 0.0,
                length_mm: float = FACE_CHECK_MM) -> np.ndarray:
-    """Whether the shaft outside the nostril plane keeps ``clearance_mm`` from the face.
+    """Whether the shaft outside the nostril plane keeps ``ctx.clearance_mm`` from the face.
 
     Parameters
     ----------
+    ctx : SideContext
+        The anatomy, the nostril the shaft leaves through and the clearance it keeps.
     crossing_mm : ndarray, shape (M, 3)
         Where each shaft leaves the nose (its nostril-plane crossing, or the
         tip itself when the tip is outside).
     shaft_axes : ndarray, shape (M, 3)
         Unit distal axes (nostril → tip); the outer shaft runs along ``−axis``.
+    slack_mm : float
+        Judged against ``clearance_mm − slack_mm`` (a re-check's rounding allowance).
+    length_mm : float
+        Length of outer shaft judged.
 
     Returns
     -------
@@ -93,29 +102,31 @@ def face_clear(anatomy, side: Side, crossing_mm: np.ndarray, shaft_axes: np.ndar
         reads as tissue and cannot be judged). The segment stops where it
         leaves the volume (away from the head).
     """
+    anatomy = ctx.anatomy
     a = np.atleast_2d(np.asarray(crossing_mm, dtype=float))
-    if not len(a) or not anatomy.has("exterior", side):
+    if not len(a) or not anatomy.has("exterior", ctx.side):
         return np.ones(len(a), dtype=bool)
     d = -np.atleast_2d(np.asarray(shaft_axes, dtype=float))
     lo, hi = anatomy.bounds_mm()
     with np.errstate(divide="ignore", invalid="ignore"):  # slab exit of each ray from the volume
         t_hi = np.where(d > 1e-12, (hi - a) / d, np.where(d < -1e-12, (lo - a) / d, np.inf)).min(axis=1)
     t = np.clip(t_hi, 0.0, length_mm)
-    return certified_min_sdf(anatomy, a, a + t[:, None] * d, clearance_mm)[1]
+    return certified_min_sdf(anatomy, a, a + t[:, None] * d, ctx.clearance_mm - slack_mm)[1]
 
 
-def shaft_clearance(anatomy, side: Side, positions_mm: np.ndarray, shaft_axes: np.ndarray, scope: Endoscope,
-                    clearance_mm: float) -> tuple[np.ndarray, np.ndarray]:
+def shaft_clearance(ctx: SideContext, positions_mm: np.ndarray,
+                    shaft_axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Independent re-check of poses: clearance along the shaft and passage through the nostril opening.
 
     The shaft is followed from the tip back to where it crosses the nostril
     plane (a tip outside the nose: its foot on the plane); the whole segment
-    must keep ``φ ≥ clearance_mm``, the crossing must lie inside the
+    must keep ``φ ≥ ctx.clearance_mm``, the crossing must lie inside the
     opening shrunk by the scope radius, and the outer shaft must keep
-    ``clearance_mm`` from the face (:func:`face_clear`).
+    that clearance from the face (:func:`face_clear`).
 
     Parameters
     ----------
+    ctx : SideContext
     positions_mm, shaft_axes : ndarray, shape (K, 3)
 
     Returns
@@ -124,7 +135,7 @@ def shaft_clearance(anatomy, side: Side, positions_mm: np.ndarray, shaft_axes: n
         Smallest SDF along each shaft segment.
     ok : ndarray of bool, shape (K,)
     """
-    nostril = anatomy.nostrils[side]
+    anatomy, nostril = ctx.anatomy, ctx.anatomy.nostrils[ctx.side]
     p = np.atleast_2d(positions_mm)
     z = np.atleast_2d(shaft_axes)
     h = (p - nostril.center_mm) @ nostril.normal  # < 0: tip inside the nose
@@ -132,13 +143,13 @@ def shaft_clearance(anatomy, side: Side, positions_mm: np.ndarray, shaft_axes: n
     through = (h < 0) & (zn < -1e-9)
     s = np.where(through, h / np.where(through, zn, -1.0), 0.0)
     q = np.where(through[:, None], p - s[:, None] * z, p - np.maximum(h, 0.0)[:, None] * nostril.normal)
-    phi, ok = certified_min_sdf(anatomy, p, q, clearance_mm - 1e-6)
-    ok &= nostril.contains(q, scope.radius_mm) & ((h >= 0) | through)
-    ok &= face_clear(anatomy, side, np.where(through[:, None], q, p), z, clearance_mm - 1e-6)
+    phi, ok = certified_min_sdf(anatomy, p, q, ctx.clearance_mm - 1e-6)
+    ok &= nostril.contains(q, ctx.scope.radius_mm) & ((h >= 0) | through)
+    ok &= face_clear(ctx, np.where(through[:, None], q, p), z, slack_mm=1e-6)
     return phi, ok
 
 
-def certify_pose(anatomy, side: Side, pose: ScopePose, scope: Endoscope, clearance_mm: float) -> float:
+def certify_pose(ctx: SideContext, pose: ScopePose) -> float:
     """:func:`shaft_clearance` of one pose; raises rather than return an unsafe pose.
 
     Raises
@@ -146,8 +157,8 @@ def certify_pose(anatomy, side: Side, pose: ScopePose, scope: Endoscope, clearan
     InternalCheckError
         When the shaft lacks clearance or misses the nostril opening (a bug: never expected).
     """
-    phi, ok = shaft_clearance(anatomy, side, pose.position_mm[None], pose.shaft_axis[None], scope, clearance_mm)
+    phi, ok = shaft_clearance(ctx, pose.position_mm[None], pose.shaft_axis[None])
     if not ok[0]:
-        raise InternalCheckError(f"the chosen {side} pose's shaft has {phi[0]:.2f} mm clearance "
-                           f"(needs {clearance_mm:.2f}) or misses the nostril opening; no pose is given")
+        raise InternalCheckError(f"the chosen {ctx.side} pose's shaft has {phi[0]:.2f} mm clearance "
+                                 f"(needs {ctx.clearance_mm:.2f}) or misses the nostril opening; no pose is given")
     return float(phi[0])

@@ -4,7 +4,9 @@ What the viewpoint stage and the planner learn about where the scope can be
 (the free-space graph, which nodes a straight shaft through the nostril
 reaches, the shafts at each node) depends only on the anatomy, the side, the
 scope's radius and the clearance ``d_min``. A :class:`SideContext` names that
-bundle once, so functions take one argument instead of four, and it holds
+bundle once, so the kernel's functions (shaft proposals, shaft and face
+clearance, pose certification, the entry axis) and the stages' internal steps
+take one argument instead of four, and it holds
 those caches on the anatomy (:meth:`Anatomy.derived`): they live and die with
 the anatomy, and no module keeps state of its own.
 
@@ -91,8 +93,7 @@ class SideContext:
         status = self.shaft_status
         unknown = nodes[status[nodes] == 0]
         if len(unknown):
-            props = shaft_proposals_batch(self.anatomy, self.side, self.free_space.nodes_mm[unknown], self.scope,
-                                          self.clearance_mm, n_proposals)
+            props = shaft_proposals_batch(self, self.free_space.nodes_mm[unknown], n_proposals)
             status[unknown] = np.where([len(p) > 0 for p in props], 1, -1)
 
     def node_shafts(self, nodes, n_proposals: int) -> list[np.ndarray]:
@@ -113,8 +114,7 @@ class SideContext:
         nodes = [int(n) for n in nodes]
         todo = sorted({n for n in nodes if n not in per})
         if todo:
-            props = shaft_proposals_batch(self.anatomy, self.side, self.free_space.nodes_mm[todo], self.scope,
-                                          self.clearance_mm, n_proposals)
+            props = shaft_proposals_batch(self, self.free_space.nodes_mm[todo], n_proposals)
             for n, pr in zip(todo, props):
                 per[n] = pr.shaft_axes
                 if len(pr):  # what is known is shared with the planner's lazy reachability

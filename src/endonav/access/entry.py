@@ -8,14 +8,17 @@ searches from the same inside pose.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from endonav.access.freespace import segment_clearance
-from endonav.anatomy.ontology import Side
 from endonav.endoscope.frames import ROOF_UP, roll_for
-from endonav.endoscope.scope import Endoscope, ScopePose
+from endonav.endoscope.scope import ScopePose
 from endonav.errors import EndoNavError
+
+if TYPE_CHECKING:
+    from endonav.access.context import SideContext
 
 __all__ = ["EntryAxis", "entry_axis"]
 
@@ -39,18 +42,27 @@ class EntryAxis:
         return {"outside": self.outside.to_json(), "inside": self.inside.to_json()}
 
 
-def entry_axis(anatomy, side: Side, scope: Endoscope, clearance_mm: float, outside_mm: float = 10.0,
-               inside_mm: float = 3.0, up=ROOF_UP) -> EntryAxis:
+def entry_axis(ctx: SideContext, outside_mm: float = 10.0, inside_mm: float = 3.0, up=ROOF_UP) -> EntryAxis:
     """Entry start (outside the nostril) and entry end (inside it) on the nostril axis.
 
     Each distance is reduced (in 0.5 mm steps, to at least 0.5 mm) until the
-    axis segment from it to the opening centre keeps ``φ ≥ clearance_mm``.
+    axis segment from it to the opening centre keeps ``φ ≥ ctx.clearance_mm``.
+
+    Parameters
+    ----------
+    ctx : SideContext
+        The anatomy, the nostril, the scope (its optics for the poses) and the clearance.
+    outside_mm, inside_mm : float
+        Longest distance of the entry start outside, and of its end inside, the opening.
+    up : array_like, shape (3,)
+        The anatomy's up for the image-up roll.
 
     Raises
     ------
     EndoNavError
         When the scope cannot pass the nostril on its axis.
     """
+    anatomy, side, scope, clearance_mm = ctx.anatomy, ctx.side, ctx.scope, ctx.clearance_mm
     if side not in anatomy.nostrils:
         raise EndoNavError(f"this anatomy has no {side} nostril; it has: {', '.join(anatomy.nostrils) or 'none'}")
     nos = anatomy.nostrils[side]

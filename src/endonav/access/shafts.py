@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -53,6 +54,9 @@ from endonav.anatomy.ontology import Side
 from endonav.endoscope.frames import ROOF_UP, roll_candidates
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
+
+if TYPE_CHECKING:
+    from endonav.access.context import SideContext
 
 
 @dataclass(frozen=True)
@@ -142,12 +146,14 @@ def _opening_samples(nostril, margin_mm: float, n_max: int, periphery: bool) -> 
     return pts[inside] if inside.any() else c[None]
 
 
-def shaft_proposals_batch(anatomy, side: Side, p_tips_mm: np.ndarray, scope: Endoscope, clearance_mm: float,
-                          n_max: int = 64, max_tilt_deg: float = 80.0) -> list[ShaftProposals]:
+def shaft_proposals_batch(ctx: SideContext, p_tips_mm: np.ndarray, n_max: int = 64,
+                          max_tilt_deg: float = 80.0) -> list[ShaftProposals]:
     """:func:`shaft_proposals` for many tip positions with one ray cast and one SDF batch.
 
     Parameters
     ----------
+    ctx : SideContext
+        Anatomy, side, scope and clearance ``d_min``.
     p_tips_mm : ndarray, shape (N, 3)
     max_tilt_deg : float
         Largest angle between the shaft and the inward nostril axis (the face
@@ -157,6 +163,7 @@ def shaft_proposals_batch(anatomy, side: Side, p_tips_mm: np.ndarray, scope: End
     -------
     list of ShaftProposals, length N
     """
+    anatomy, side, scope, clearance_mm = ctx.anatomy, ctx.side, ctx.scope, ctx.clearance_mm
     if side not in anatomy.nostrils:
         raise EndoNavError(f"this anatomy has no {side} nostril; it has: {', '.join(anatomy.nostrils) or 'none'}")
     nostril = anatomy.nostrils[side]
@@ -180,7 +187,7 @@ def shaft_proposals_batch(anatomy, side: Side, p_tips_mm: np.ndarray, scope: End
         Q = P[outside] - heights[outside, None] * nostril.normal
         passes = nostril.contains(Q, scope.radius_mm)
         mins, ok = certified_min_sdf(anatomy, P[outside], Q, clearance_mm)
-        ok &= face_clear(anatomy, side, P[outside], np.repeat(inward[None], len(outside), 0), clearance_mm)
+        ok &= face_clear(ctx, P[outside], np.repeat(inward[None], len(outside), 0))
         for i, q, m, good in zip(outside, Q, mins, passes & ok):
             results[i] = (ShaftProposals(P[i].copy(), inward[None].copy(), q[None], np.array([m]), "outside", 1)
                           if good else _none(i, 1))
@@ -210,7 +217,7 @@ def shaft_proposals_batch(anatomy, side: Side, p_tips_mm: np.ndarray, scope: End
             visible[np.flatnonzero(keep)] = vis
         cand = np.flatnonzero(visible)
         mins, ok = certified_min_sdf(anatomy, T[tip_i[cand]], q_f[cand], clearance_mm)
-        ok[ok] = face_clear(anatomy, side, q_f[cand[ok]], axes_f[cand[ok]], clearance_mm)
+        ok[ok] = face_clear(ctx, q_f[cand[ok]], axes_f[cand[ok]])
         good = cand[ok]
         return tip_i, axes_f, q_f, visible, good, dict(zip(cand[ok].tolist(), mins[ok].tolist()))
 
@@ -238,8 +245,8 @@ def shaft_proposals_batch(anatomy, side: Side, p_tips_mm: np.ndarray, scope: End
     return results  # type: ignore[return-value]
 
 
-def camera_shaft_proposals(anatomy, side: Side, p_tip_mm, scope: Endoscope, clearance_mm: float,
-                           n_max: int = 64, fov_deg: float = 150.0, resolution: int = 48) -> ShaftProposals:
+def camera_shaft_proposals(ctx: SideContext, p_tip_mm, n_max: int = 64, fov_deg: float = 150.0,
+                           resolution: int = 48) -> ShaftProposals:
     """The paper's route: back-project the backward depth camera's view of the nostril.
 
     The fisheye camera at the tip (:func:`endonav.camera.backward.backward_view`)
@@ -250,42 +257,38 @@ def camera_shaft_proposals(anatomy, side: Side, p_tip_mm, scope: Endoscope, clea
     periphery-plane fallback of :func:`shaft_proposals` is used. Slower than
     the batched geometric route (one image per tip), so the planner uses that.
     """
+    anatomy, side, scope, clearance_mm = ctx.anatomy, ctx.side, ctx.scope, ctx.clearance_mm
     from endonav.camera.backward import backward_view
 
     p = np.asarray(p_tip_mm, dtype=float).reshape(3)
     nostril = anatomy.nostrils[side]
     if float(anatomy.sdf_at(p[None])[0]) < clearance_mm or (p - nostril.center_mm) @ nostril.normal >= 0:
-        return shaft_proposals(anatomy, side, p, scope, clearance_mm, n_max)
+        return shaft_proposals(ctx, p, n_max)
     view = backward_view(anatomy, p, nostril, fov_deg=fov_deg, resolution=resolution, margin_mm=scope.radius_mm)
     axes, q = view.shaft_axes(), view.crossings_mm()
     if len(axes) == 0:
-        return shaft_proposals(anatomy, side, p, scope, clearance_mm, n_max)
+        return shaft_proposals(ctx, p, n_max)
     if len(axes) > n_max:
         keep = np.linspace(0, len(axes) - 1, n_max).round().astype(int)
         axes, q = axes[keep], q[keep]
     mins, ok = certified_min_sdf(anatomy, np.repeat(p[None], len(q), 0), q, clearance_mm)
-    ok &= face_clear(anatomy, side, q, axes, clearance_mm)
+    ok &= face_clear(ctx, q, axes)
     return ShaftProposals(p.copy(), axes[ok], q[ok], mins[ok], "camera" if ok.any() else "none", len(q))
 
 
-def shaft_proposals(anatomy, side: Side, p_tip_mm, scope: Endoscope, clearance_mm: float,
-                    n_max: int = 64, max_tilt_deg: float = 80.0) -> ShaftProposals:
+def shaft_proposals(ctx: SideContext, p_tip_mm, n_max: int = 64, max_tilt_deg: float = 80.0) -> ShaftProposals:
     """Feasible shaft axes through the ``side`` nostril for a tip at ``p_tip_mm``.
 
     Parameters
     ----------
-    anatomy : Anatomy
-    side : {"left", "right"}
+    ctx : SideContext
+        The anatomy, the nostril (side), the scope (its radius shrinks the opening) and ``d_min``,
+        the SDF required along the whole shaft inside the anatomy.
     p_tip_mm : array_like, shape (3,)
-    scope : Endoscope
-        Its radius shrinks the nostril opening.
-    clearance_mm : float
-        ``d_min``: SDF required along the whole shaft inside the anatomy.
     n_max : int
         About how many opening points to test (the most proposals returned).
     """
-    return shaft_proposals_batch(anatomy, side, np.asarray(p_tip_mm, dtype=float).reshape(1, 3), scope,
-                                 clearance_mm, n_max, max_tilt_deg)[0]
+    return shaft_proposals_batch(ctx, np.asarray(p_tip_mm, dtype=float).reshape(1, 3), n_max, max_tilt_deg)[0]
 
 
 def poses_from_shafts(props: ShaftProposals, scope: Endoscope, prev_roll_up=None, up=ROOF_UP,
@@ -297,8 +300,7 @@ def poses_from_shafts(props: ShaftProposals, scope: Endoscope, prev_roll_up=None
     return [ScopePose(props.p_tip_mm.copy(), z, r, scope.optics_deg) for z, r in zip(axes, rolls)]
 
 
-def orientation_proposals(anatomy, side: Side, p_tip_mm, scope: Endoscope, clearance_mm: float,
-                          n_max: int = 64, prev_roll_up=None, up=ROOF_UP,
+def orientation_proposals(ctx: SideContext, p_tip_mm, n_max: int = 64, prev_roll_up=None, up=ROOF_UP,
                           n_rolls: int | None = None) -> list[ScopePose]:
     """Feasible scope poses at a tip position: shaft through the nostril with clearance, roll resolved.
 
@@ -316,5 +318,6 @@ def orientation_proposals(anatomy, side: Side, p_tip_mm, scope: Endoscope, clear
     list of ScopePose
         Empty when no straight shaft through the nostril reaches the tip with clearance.
     """
-    props = shaft_proposals(anatomy, side, p_tip_mm, scope, clearance_mm, n_max)
+    scope = ctx.scope
+    props = shaft_proposals(ctx, p_tip_mm, n_max)
     return poses_from_shafts(props, scope, prev_roll_up, up, n_rolls)

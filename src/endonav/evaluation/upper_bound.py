@@ -25,6 +25,7 @@ def _shaft_lattice(anatomy, side: Side, scope, step_mm: float, n_proposals: int,
     The shafts through the nostril at a tip do not depend on the caller, so
     the lattice is built once per head, side and setting and then filtered.
     """
+    from endonav.access.context import side_context
     from endonav.access.freespace import free_space
     from endonav.access.shafts import shaft_proposals_batch
 
@@ -40,7 +41,7 @@ def _shaft_lattice(anatomy, side: Side, scope, step_mm: float, n_proposals: int,
             return np.zeros((0, 3)), []
         _, first = np.unique(np.floor(nodes / step_mm).astype(np.int64), axis=0, return_index=True)
         positions = nodes[np.sort(first)]
-        return positions, shaft_proposals_batch(anatomy, side, positions, scope, d_min, n_proposals)
+        return positions, shaft_proposals_batch(side_context(anatomy, side, scope, d_min), positions, n_proposals)
 
     # held by the anatomy; the key is also how the poses made from these shafts are found again
     return key, *anatomy.derived(key, build)

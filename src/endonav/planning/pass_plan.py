@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from endonav.access.context import side_context
 from endonav.access.entry import EntryAxis, entry_axis
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
@@ -131,7 +132,7 @@ def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope 
     d_min = cfg.clearance_mm(scope)
     watch = Stopwatch()  # the legs' timings are summed into its times, the pass's own stages added
     times = watch.times
-    ent = entry_axis(anatomy, side, scope, d_min)
+    ent = entry_axis(side_context(anatomy, side, scope, d_min))
     if start is None:
         traj = _straight(ent.outside, ent.inside, cfg.waypoint_spacing_mm, "entry", side, scope)
         begin = ent.inside

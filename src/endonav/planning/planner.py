@@ -264,10 +264,11 @@ def _clear_subsequence(anatomy, raw: np.ndarray, keep: np.ndarray, d_min: float)
     return keep
 
 
-def _bad_transitions(anatomy, side: str, wps: np.ndarray, cand_axes: list, indices: np.ndarray, d_min: float,
+def _bad_transitions(ctx: SideContext, wps: np.ndarray, cand_axes: list, indices: np.ndarray,
                      n_sub: int = 5) -> list[int]:
     """Waypoints ``i`` whose motion from ``i − 1`` (tip lerp, shaft slerp) lets the shaft lose clearance."""
-    nos = anatomy.nostrils[side]
+    anatomy, d_min = ctx.anatomy, ctx.clearance_mm
+    nos = anatomy.nostrils[ctx.side]
     A = np.array([cand_axes[i][k] for i, k in enumerate(indices)])
     t = np.arange(1, n_sub) / n_sub
     P0, P1, A0, A1 = wps[:-1], wps[1:], A[:-1], A[1:]
@@ -285,7 +286,7 @@ def _bad_transitions(anatomy, side: str, wps: np.ndarray, cand_axes: list, indic
     inside = (h < 0) & (an < -1e-9)
     # Where the shaft leaves the nose (the tip itself when it is outside); the outer shaft must miss the face.
     Q = T - np.where(inside, h / np.where(inside, an, -1.0), 0.0)[:, None] * X
-    ok = face_clear(anatomy, side, Q, X, d_min)
+    ok = face_clear(ctx, Q, X)
     if inside.any():
         ok[inside] &= certified_min_sdf(anatomy, T[inside], Q[inside], d_min)[1]
     return sorted(set(owner[~ok].tolist()))
@@ -392,8 +393,7 @@ def _propose_into(ctx: SideContext, cache: dict, keys: list, points: np.ndarray,
         Indices into ``points``; nothing is computed when it is empty.
     """
     if which:
-        for i, pr in zip(which, shaft_proposals_batch(ctx.anatomy, ctx.side, points[which], ctx.scope,
-                                                      ctx.clearance_mm, n_proposals)):
+        for i, pr in zip(which, shaft_proposals_batch(ctx, points[which], n_proposals)):
             cache[keys[i]] = pr
 
 
@@ -497,7 +497,7 @@ def _lazy_dp(ctx: SideContext, wps: np.ndarray, cands: _PoseCandidates, start: S
             choice = select_orientations(cands.forward, baseline, cfg.w_loc, cfg.w_goal, forbidden)
         except NoOrientationSequence as exc:
             return None, exc.waypoint
-        bad = _bad_transitions(ctx.anatomy, ctx.side, wps, cands.shaft_axes, choice.indices, ctx.clearance_mm)
+        bad = _bad_transitions(ctx, wps, cands.shaft_axes, choice.indices)
         if not bad:
             return choice, -1
         for i in bad:
@@ -509,8 +509,7 @@ def _dense_proposals(ctx: SideContext, dense: dict, p_tip: np.ndarray, n_proposa
     """Shaft proposals at one tip position ``p_tip`` (3,) with 4× the opening samples, cached in ``dense``."""
     key = tuple(np.round(p_tip, 6))
     if key not in dense:
-        dense[key] = shaft_proposals_batch(ctx.anatomy, ctx.side, p_tip[None], ctx.scope, ctx.clearance_mm,
-                                           4 * n_proposals)[0]
+        dense[key] = shaft_proposals_batch(ctx, p_tip[None], 4 * n_proposals)[0]
     return dense[key]
 
 

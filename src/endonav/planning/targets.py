@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from endonav.access.context import side_context
 from endonav.access.shafts import orientation_proposals
 from endonav.anatomy.ontology import Side
 from endonav.endoscope.frames import ROOF_UP
@@ -68,7 +69,7 @@ def look_at_goal(anatomy, side: Side, p_tip_mm, look_at_mm, scope: Endoscope, cl
         When no straight shaft through the nostril reaches the tip with clearance.
     """
     p = np.asarray(p_tip_mm, dtype=float).reshape(3)
-    poses = orientation_proposals(anatomy, side, p, scope, clearance_mm, n_max, None, up)
+    poses = orientation_proposals(side_context(anatomy, side, scope, clearance_mm), p, n_max, None, up)
     if not poses:
         raise EndoNavError(
             f"no straight shaft through the {side} nostril reaches ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm "
@@ -113,7 +114,7 @@ def standin_goal(anatomy, side: Side, key: str, scope: Endoscope, clearance_mm: 
         _, idx = tree.query(p, k=min(len(roomy), max(64, 4 * k0)))
         idx = np.atleast_1d(idx)[k0:]
         cands = np.concatenate([np.array(first).reshape(-1, 3), fs.nodes_mm[roomy[idx]]])
-        props = shaft_proposals_batch(anatomy, side, cands, scope, clearance_mm, n_max)
+        props = shaft_proposals_batch(side_context(anatomy, side, scope, clearance_mm), cands, n_max)
         for q, pr in zip(cands, props):
             if len(pr):  # the proposals at q are known: pose them instead of asking again
                 return _most_facing(poses_from_shafts(pr, scope, None, ROOF_UP), q, c)

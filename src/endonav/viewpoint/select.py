@@ -336,8 +336,7 @@ def _evaluate(cands: Candidates, target, caster, intrinsics, config: ViewpointCo
     search.near += [(float(vis[j]), cands.positions_mm[order[j]]) for j in top]
     good = np.flatnonzero(vis >= config.min_visible_fraction)
     if len(good):
-        _, safe = shaft_clearance(ctx.anatomy, ctx.side, cands.positions_mm[order[good]],
-                                  cands.shaft_axes[order[good]], ctx.scope, ctx.clearance_mm)
+        _, safe = shaft_clearance(ctx, cands.positions_mm[order[good]], cands.shaft_axes[order[good]])
         good = good[safe]
     if not len(good):
         return False
@@ -474,7 +473,7 @@ def _certified_viewpoint(ctx: SideContext, objective, search: _Search, region: S
                          watch: Stopwatch) -> Viewpoint:
     """Stage 7: the winner, re-certified (clearance along the shaft, nostril passage), as a :class:`Viewpoint`."""
     s, s_align, s_framing, vis, pose, _ = search.best
-    phi = certify_pose(ctx.anatomy, ctx.side, pose, ctx.scope, ctx.clearance_mm)
+    phi = certify_pose(ctx, pose)
     return Viewpoint(pose, objective.to_json(), s, s_align, s_framing, vis, len(search.nodes),
                      search.n_candidates, region.to_json(), phi, watch.elapsed(), tuple(search.notes),
                      search.n_cast)
@@ -537,7 +536,7 @@ def prepare_viewpoints(anatomy, side: str, scope: Endoscope | None = None,
 # -------------------------------------------------------- direction objectives
 def home_pose(anatomy, side: str, scope: Endoscope, config: ViewpointConfig) -> ScopePose:
     """The pose just inside the nostril on its axis, where a pass starts."""
-    return entry_axis(anatomy, side, scope, config.clearance_mm(scope)).inside
+    return entry_axis(side_context(anatomy, side, scope, config.clearance_mm(scope))).inside
 
 
 def pose_at(anatomy, scene, side: str, p_tip_mm, scope: Endoscope | None = None,
@@ -605,7 +604,7 @@ def direction_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
         off = np.linalg.norm((pos - p0) - depth[:, None] * want, axis=1)
         # Reach the new depth along EN, stay on the line, keep looking the same way.
         cost = np.abs(depth - move) + 0.3 * off - 4.0 * (fwd @ f0)
-        _, safe = shaft_clearance(anatomy, side, pos, cands.shaft_axes, scope, d_min)
+        _, safe = shaft_clearance(ctx, pos, cands.shaft_axes)
         if not safe.any():
             raise EndoNavError(f"the tip cannot move {mag} toward the {objective.direction} from "
                                f"({p0[0]:.1f}, {p0[1]:.1f}, {p0[2]:.1f}) mm with {d_min:.2f} mm clearance")
@@ -620,7 +619,7 @@ def direction_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
             if not len(c):
                 continue
             gain = c.forward @ want
-            _, safe = shaft_clearance(anatomy, side, c.positions_mm, c.shaft_axes, scope, d_min)
+            _, safe = shaft_clearance(ctx, c.positions_mm, c.shaft_axes)
             if not safe.any():
                 continue
             gain = np.where(safe, gain, -np.inf)
@@ -635,7 +634,7 @@ def direction_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
         if cands.forward[i] @ want <= f0 @ want:
             notes.append(f"the view cannot turn further toward the {objective.direction} from here")
     pose = cands.pose(i)
-    phi = certify_pose(anatomy, side, pose, scope, d_min)
+    phi = certify_pose(ctx, pose)
     nan = float("nan")
     region = {"from_mm": p0.tolist(), "direction": objective.direction, "magnitude": mag,
               "moved_mm": float(np.linalg.norm(pose.position_mm - p0))}
