@@ -9,7 +9,9 @@ the same questions, answered here once:
   through the opening reach a tip with clearance) and the poses they give;
 * :mod:`~endonav.access.clearance` — certified clearance of the whole shaft, the face outside the nostril,
   and the certification of a chosen pose;
-* :mod:`~endonav.access.entry` — the straight entry and exit stretch on the nostril axis.
+* :mod:`~endonav.access.entry` — the straight entry and exit stretch on the nostril axis;
+* :mod:`~endonav.access.context` — :class:`SideContext`, the (anatomy, side, scope, clearance) bundle the
+  kernel's functions take, holding what they learn on the anatomy.
 
 The frame math these use (rotation about an axis, optics tilt, roll) is in
 :mod:`endonav.endoscope.frames`. The independent safety check and the
@@ -17,9 +19,10 @@ execution monitor deliberately share none of this code.
 """
 
 __all__ = [
-    "FACE_CHECK_MM", "EntryAxis", "FreeSpace", "ShaftProposals", "build_free_space", "certified_min_sdf",
-    "certify_pose", "entry_axis", "face_clear", "free_space", "orientation_proposals", "poses_from_shafts",
-    "project_to_graph", "segment_clearance", "shaft_clearance", "shaft_proposals", "shaft_proposals_batch",
+    "FACE_CHECK_MM", "EntryAxis", "FreeSpace", "ShaftProposals", "SideContext", "build_free_space",
+    "certified_min_sdf", "certify_pose", "entry_axis", "face_clear", "free_space", "node_shafts",
+    "orientation_proposals", "poses_from_shafts", "probe_nodes", "project_to_graph", "segment_clearance",
+    "shaft_clearance", "shaft_proposals", "shaft_proposals_batch", "side_context",
 ]
 
 from endonav.access.clearance import FACE_CHECK_MM as FACE_CHECK_MM
@@ -34,8 +37,12 @@ from endonav.access.freespace import build_free_space as build_free_space
 from endonav.access.freespace import free_space as free_space
 from endonav.access.freespace import project_to_graph as project_to_graph
 from endonav.access.freespace import segment_clearance as segment_clearance
+from endonav.access.context import SideContext as SideContext
+from endonav.access.context import side_context as side_context
 from endonav.access.shafts import ShaftProposals as ShaftProposals
+from endonav.access.shafts import node_shafts as node_shafts
 from endonav.access.shafts import orientation_proposals as orientation_proposals
 from endonav.access.shafts import poses_from_shafts as poses_from_shafts
+from endonav.access.shafts import probe_nodes as probe_nodes
 from endonav.access.shafts import shaft_proposals as shaft_proposals
 from endonav.access.shafts import shaft_proposals_batch as shaft_proposals_batch

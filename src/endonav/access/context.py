@@ -22,7 +22,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from endonav.access.freespace import FreeSpace, free_space
-from endonav.access.shafts import shaft_proposals_batch
 from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import Endoscope
 
@@ -77,49 +76,15 @@ class SideContext:
     def shaft_status(self) -> np.ndarray:
         """Per free-space node: 0 unknown, 1 a straight shaft reaches it, −1 none does, shape (N,).
 
-        Filled lazily by :meth:`probe_nodes` and :meth:`node_shafts`; the planner blocks the −1 nodes.
+        Filled lazily by :func:`~endonav.access.shafts.probe_nodes` and
+        :func:`~endonav.access.shafts.node_shafts`; the planner blocks the −1 nodes.
         """
         return self._shafts.status
 
-    def probe_nodes(self, nodes: np.ndarray, n_proposals: int) -> None:
-        """Find out, for the nodes not yet known, whether any straight shaft through the nostril reaches them.
-
-        Parameters
-        ----------
-        nodes : ndarray of int, shape (M,)
-        n_proposals : int
-            Opening points tested per node.
-        """
-        status = self.shaft_status
-        unknown = nodes[status[nodes] == 0]
-        if len(unknown):
-            props = shaft_proposals_batch(self, self.free_space.nodes_mm[unknown], n_proposals)
-            status[unknown] = np.where([len(p) > 0 for p in props], 1, -1)
-
-    def node_shafts(self, nodes, n_proposals: int) -> list[np.ndarray]:
-        """Feasible shaft axes at free-space nodes, computed once per node.
-
-        Parameters
-        ----------
-        nodes : array_like of int, shape (M,)
-        n_proposals : int
-            Opening points tested per node.
-
-        Returns
-        -------
-        list of ndarray, each shape (K_i, 3)
-        """
-        cache = self._shafts
-        per = cache.axes.setdefault(int(n_proposals), {})
-        nodes = [int(n) for n in nodes]
-        todo = sorted({n for n in nodes if n not in per})
-        if todo:
-            props = shaft_proposals_batch(self, self.free_space.nodes_mm[todo], n_proposals)
-            for n, pr in zip(todo, props):
-                per[n] = pr.shaft_axes
-                if len(pr):  # what is known is shared with the planner's lazy reachability
-                    cache.status[n] = 1
-        return [per[n] for n in nodes]
+    @property
+    def shaft_axes_cache(self) -> dict[int, dict[int, np.ndarray]]:
+        """``n_proposals → node → shaft axes (K, 3)`` found so far (filled by :func:`~endonav.access.shafts.node_shafts`)."""
+        return self._shafts.axes
 
 
 def side_context(anatomy, side: Side, scope: Endoscope, clearance_mm: float, grid_step_mm: float = 1.0) -> SideContext:

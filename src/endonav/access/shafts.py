@@ -45,18 +45,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from endonav.access.clearance import certified_min_sdf, face_clear
+from endonav.access.context import SideContext
 from endonav.anatomy.ontology import Side
 from endonav.endoscope.frames import ROOF_UP, roll_candidates
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 
-if TYPE_CHECKING:
-    from endonav.access.context import SideContext
 
 
 @dataclass(frozen=True)
@@ -321,3 +319,49 @@ def orientation_proposals(ctx: SideContext, p_tip_mm, n_max: int = 64, prev_roll
     scope = ctx.scope
     props = shaft_proposals(ctx, p_tip_mm, n_max)
     return poses_from_shafts(props, scope, prev_roll_up, up, n_rolls)
+
+
+def probe_nodes(ctx: SideContext, nodes: np.ndarray, n_proposals: int) -> None:
+    """Find out, for the free-space nodes not yet known, whether any straight shaft through the nostril reaches them.
+
+    The answers go into ``ctx.shaft_status`` (1 reached, −1 not).
+
+    Parameters
+    ----------
+    ctx : SideContext
+    nodes : ndarray of int, shape (M,)
+    n_proposals : int
+        Opening points tested per node.
+    """
+    status = ctx.shaft_status
+    unknown = nodes[status[nodes] == 0]
+    if len(unknown):
+        props = shaft_proposals_batch(ctx, ctx.free_space.nodes_mm[unknown], n_proposals)
+        status[unknown] = np.where([len(p) > 0 for p in props], 1, -1)
+
+
+def node_shafts(ctx: SideContext, nodes, n_proposals: int) -> list[np.ndarray]:
+    """Feasible shaft axes at free-space nodes, computed once per node and kept in the context.
+
+    Parameters
+    ----------
+    ctx : SideContext
+    nodes : array_like of int, shape (M,)
+    n_proposals : int
+        Opening points tested per node.
+
+    Returns
+    -------
+    list of ndarray, each shape (K_i, 3)
+    """
+    per = ctx.shaft_axes_cache.setdefault(int(n_proposals), {})
+    nodes = [int(n) for n in nodes]
+    todo = sorted({n for n in nodes if n not in per})
+    if todo:
+        props = shaft_proposals_batch(ctx, ctx.free_space.nodes_mm[todo], n_proposals)
+        status = ctx.shaft_status
+        for n, pr in zip(todo, props):
+            per[n] = pr.shaft_axes
+            if len(pr):  # what is known is shared with the planner's lazy reachability
+                status[n] = 1
+    return [per[n] for n in nodes]

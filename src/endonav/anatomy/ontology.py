@@ -136,7 +136,7 @@ def structure_info(name: str) -> StructureInfo:
         ) from None
 
 
-def structure_key(structure: str, side: str | None) -> str:
+def structure_key(structure: str, side: Side | None) -> str:
     """Key of a structure instance: ``<structure>_<side>`` when sided, else ``<structure>``.
 
     Raises

@@ -50,7 +50,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
-from endonav.anatomy.ontology import STRUCTURES, other_side
+from endonav.anatomy.ontology import STRUCTURES, Side, other_side
 from endonav.command.lexicon import (
     AMBIGUOUS_HINTS,
     Lexeme,
@@ -390,7 +390,7 @@ def _resolve_side(word: str | None, carried: str | None) -> list[str | None]:
     return [word]
 
 
-def _structure_objective(name: str, side: str | None, bias, view: SceneView, text: str) -> Objective:
+def _structure_objective(name: str, side: Side | None, bias, view: SceneView, text: str) -> Objective:
     """A validated structure objective with its predicted region."""
     check_target(name, side, view)
     return Objective(kind="structure", structure=name, side=side, direction=None, magnitude="center",
@@ -567,7 +567,7 @@ def _verdict(reading: _Reading, clauses: list, view: SceneView, said: str) -> li
     return [o for k, o in enumerate(objectives) if k == 0 or o != objectives[k - 1]]
 
 
-def interpret_rules(text: str, scene=None, side: str | None = None) -> list[Objective]:
+def interpret_rules(text: str, scene=None, side: Side | None = None) -> list[Objective]:
     """Interpret a command offline (module docstring).
 
     Parameters

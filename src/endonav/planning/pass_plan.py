@@ -15,6 +15,7 @@ import numpy as np
 
 from endonav.access.context import side_context
 from endonav.access.entry import EntryAxis, entry_axis
+from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 from endonav.planning.planner import Plan, PlannerConfig, plan_to_pose
@@ -24,7 +25,7 @@ from endonav.planning.trajectory import PoseTrajectory
 from endonav.stopwatch import Stopwatch
 
 
-def _straight(a: ScopePose, b: ScopePose, spacing_mm: float, label: str, side: str, scope) -> PoseTrajectory:
+def _straight(a: ScopePose, b: ScopePose, spacing_mm: float, label: str, side: Side, scope) -> PoseTrajectory:
     pts = resample(np.stack([a.position_mm, b.position_mm]), spacing_mm)
     poses = tuple(ScopePose(p.copy(), a.shaft_axis.copy(), a.roll_up.copy(), a.optics_deg) for p in pts)
     return PoseTrajectory(poses, side, scope.optics_deg, (label,) * len(poses), scope)
@@ -53,7 +54,7 @@ class PassPlan:
         none could go on from them).
     """
 
-    side: str
+    side: Side
     names: tuple[str, ...]
     trajectory: PoseTrajectory
     legs: tuple[Plan, ...]
@@ -92,7 +93,7 @@ class PassPlan:
         return d
 
 
-def plan_pass(anatomy, side: str, viewpoints: list[ScopePose], scope: Endoscope | None = None,
+def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope | None = None,
               config: PlannerConfig | None = None, names: list[str] | None = None,
               withdraw: bool = True, optional=(), start: ScopePose | None = None) -> PassPlan:
     """Plan entry → each viewpoint in order → exit as one checked trajectory.

@@ -33,7 +33,8 @@ import numpy as np
 from endonav.access.clearance import certified_min_sdf, face_clear
 from endonav.access.context import SideContext, side_context
 from endonav.access.freespace import segment_clearance
-from endonav.access.shafts import shaft_proposals_batch
+from endonav.anatomy.ontology import Side
+from endonav.access.shafts import probe_nodes, shaft_proposals_batch
 from endonav.endoscope.frames import (
     ROOF_UP,
     optics_forward,
@@ -125,7 +126,7 @@ class Plan:
         Orientation candidates per waypoint.
     """
 
-    side: str
+    side: Side
     waypoints_mm: np.ndarray
     trajectory: PoseTrajectory
     raw_length_mm: float
@@ -305,7 +306,7 @@ def _shaft_reachable_path(ctx: SideContext, n_proposals: int, p0: np.ndarray, p1
     status = ctx.shaft_status
 
     def probe(nodes: np.ndarray) -> None:
-        ctx.probe_nodes(nodes, n_proposals)
+        probe_nodes(ctx, nodes, n_proposals)
 
     for _ in range(max_replans):
         path = plan_tip_path(anatomy, fs, p0, p1, blocked=status < 0)
@@ -629,7 +630,7 @@ def _safety_check(ctx: SideContext, traj: PoseTrajectory, cfg: PlannerConfig) ->
     return report
 
 
-def plan_to_pose(anatomy, side: str, start: ScopePose, goal: ScopePose, scope: Endoscope | None = None,
+def plan_to_pose(anatomy, side: Side, start: ScopePose, goal: ScopePose, scope: Endoscope | None = None,
                  config: PlannerConfig | None = None, label: str = "to:goal", check: bool = True) -> Plan:
     """Collision-free, nostril-constrained pose trajectory from ``start`` to ``goal``.
 

@@ -51,7 +51,7 @@ def span_phrase(span: tuple[float, float]) -> str:
     return f"extends from {a} to {b}"
 
 
-def structure_sentence(structure: str, side: Side | None, cavity_side: str, location: dict[str, float],
+def structure_sentence(structure: str, side: Side | None, cavity_side: Side, location: dict[str, float],
                        facing: str, span: tuple[float, float]) -> str:
     """The paper-style sentence describing one structure in one cavity frame."""
     name = structure_name(structure, side)

@@ -45,7 +45,8 @@ from endonav.access.clearance import certify_pose, shaft_clearance
 from endonav.access.context import SideContext, side_context
 from endonav.access.entry import entry_axis
 from endonav.access.freespace import project_to_graph
-from endonav.anatomy.ontology import structure_key
+from endonav.access.shafts import node_shafts
+from endonav.anatomy.ontology import Side, structure_key
 from endonav.camera.rays import caster_for
 from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.frames import optics_forward, optics_up, roll_candidates
@@ -261,7 +262,7 @@ def candidates_at(ctx: SideContext, nodes: np.ndarray, n_proposals: int, up: np.
     nodes = np.asarray(nodes, dtype=int)
     nostril = ctx.anatomy.nostrils[ctx.side]
     nodes = nodes[(fs.nodes_mm[nodes] - nostril.center_mm) @ nostril.normal < 0]
-    axes = ctx.node_shafts(nodes, n_proposals)
+    axes = node_shafts(ctx, nodes, n_proposals)
     counts = np.array([len(a) for a in axes], dtype=int)
     if not counts.sum():
         e = np.zeros((0, 3))
@@ -460,7 +461,7 @@ def _climb_near_misses(scorer: _ViewScorer, search: _Search) -> None:
             break
 
 
-def _not_visible(structure: str, side: str, d_min: float, cfg: ViewpointConfig, search: _Search) -> NotVisibleError:
+def _not_visible(structure: str, side: Side, d_min: float, cfg: ViewpointConfig, search: _Search) -> NotVisibleError:
     """The error for a target no feasible pose sees well, naming the best fraction found."""
     return NotVisibleError(
         f"the {structure.replace('_', ' ')} ({side}) cannot be seen well from any feasible pose: no "
@@ -511,7 +512,7 @@ def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
     return _certified_viewpoint(ctx, objective, search, region, watch)
 
 
-def prepare_viewpoints(anatomy, side: str, scope: Endoscope | None = None,
+def prepare_viewpoints(anatomy, side: Side, scope: Endoscope | None = None,
                        config: ViewpointConfig | None = None) -> float:
     """The per-head, per-side precomputation: free space and the shafts of the whole-airway lattice.
 
@@ -528,18 +529,18 @@ def prepare_viewpoints(anatomy, side: str, scope: Endoscope | None = None,
     scope = scope or Endoscope()
     config = config or ViewpointConfig()
     ctx = side_context(anatomy, side, scope, config.clearance_mm(scope))
-    ctx.node_shafts(_airway_lattice(ctx.free_space, config.fallback_step_mm), config.n_proposals)
+    node_shafts(ctx, _airway_lattice(ctx.free_space, config.fallback_step_mm), config.n_proposals)
     caster_for(anatomy)
     return watch.elapsed()
 
 
 # -------------------------------------------------------- direction objectives
-def home_pose(anatomy, side: str, scope: Endoscope, config: ViewpointConfig) -> ScopePose:
+def home_pose(anatomy, side: Side, scope: Endoscope, config: ViewpointConfig) -> ScopePose:
     """The pose just inside the nostril on its axis, where a pass starts."""
     return entry_axis(side_context(anatomy, side, scope, config.clearance_mm(scope))).inside
 
 
-def pose_at(anatomy, scene, side: str, p_tip_mm, scope: Endoscope | None = None,
+def pose_at(anatomy, scene, side: Side, p_tip_mm, scope: Endoscope | None = None,
             config: ViewpointConfig | None = None, prev_roll_up=None) -> ScopePose:
     """A feasible pose with the tip at (the free-space node nearest) ``p_tip_mm``.
 
