@@ -293,11 +293,20 @@ def test_server_stays_responsive_while_a_pass_executes(browser, viewer):
         print(report)
         assert still_running, "the execution ended before the reloads did: they were not measured during it"
         assert wire_s < 2.0, f"the server took {wire_s:.2f} s to serve a reload during execution"
+        # Judged against the idle reload on the same machine: the browser's software WebGL and the running
+        # pass share two cores, so some slowdown is expected, while a server blocked by the execution would
+        # keep the page away for the rest of the pass (tens of seconds). How fast a reload is, absolutely,
+        # is measured by benchmarks/bench_web.py, not here.
+        idle_s = statistics.median(r["total_s"] for r in idle)
         busy_s = statistics.median(r["total_s"] for r in busy)
-        assert busy_s < 2.0, (f"a browser reload during execution took {busy_s:.2f} s (median of 3 reloads, until "
-                              f"the GUI and the 3-D wall were back); expected under 2 s")
-        freeze_s = max(r["freeze_s"] for r in idle + busy)
-        assert freeze_s < 1.0, f"a reloaded page froze for {freeze_s:.1f} s after it came back (expected under 1 s)"
+        assert busy_s < max(2.0, 2.0 * idle_s), (
+            f"a browser reload during execution took {busy_s:.2f} s (median of 3 reloads, until the GUI and the "
+            f"3-D wall were back); expected under twice the idle reload ({idle_s:.2f} s)")
+        idle_freeze_s = max(r["freeze_s"] for r in idle)
+        freeze_s = max(r["freeze_s"] for r in busy)
+        assert freeze_s < max(1.0, 2.0 * idle_freeze_s), (
+            f"a page reloaded during execution froze for {freeze_s:.2f} s after it came back; expected under "
+            f"twice the idle reload's longest frame gap ({idle_freeze_s:.2f} s)")
         assert viewer.runner.wait_idle(60)
         assert viewer.runner.status.error is None, viewer.runner.status.error
     finally:
