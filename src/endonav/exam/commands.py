@@ -1,4 +1,5 @@
-"""CLI commands of the examination stage: ``exam``, ``report``, ``demo`` (the main job), ``compare`` and ``import-tracked``."""
+"""CLI commands of the examination stage: ``exam``, ``report``, ``demo`` (the main job), ``compare``,
+``import-tracked``."""
 
 from __future__ import annotations
 
@@ -208,10 +209,10 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Register a tracked manual examination to the anatomy and evaluate its coverage (for compare)."""
         from endonav.anatomy.commands import load_head_for_cli
+        from endonav.anatomy.ontology import check_side
         from endonav.exam.tracked_exam import check_tracked_out, write_tracked_exam
 
-        if side not in ("left", "right"):
-            raise EndoNavError(f"--side {side!r}: expected left or right")
+        check_side(side, "--side")
         if fps <= 0:
             raise EndoNavError(f"--fps must be > 0, got {fps:g}")
         check_tracked_out(out, "--out")  # before loading the head and registering

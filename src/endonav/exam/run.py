@@ -55,7 +55,7 @@ from endonav.exam.protocol import Protocol, load_protocol
 from endonav.exam.state import (
     EXAM_FILE,
     check_resumable,
-    foreign_entries,
+    refuse_foreign,
     remove_exam_files,
     validate_exam,
 )
@@ -166,12 +166,7 @@ def check_exam_out(out_dir, resume: bool = False, fresh: bool = False, option: s
         if not path.is_file():
             raise EndoNavError(f"{option} {out}: {path} is not a file; choose a new or empty {option}")
         if resume:  # a damaged or mismatched file is reported now, not after the head is loaded
-            state = _read_state(path)
-            if head is not None and state["head"] != head:
-                raise EndoNavError(f"{path} is an examination of head {state['head']!r}, not {head!r}; "
-                                   "expected the same --head to resume")
-            if protocol is not None:
-                check_resumable(state, path, [p.name for p in protocol.passes], hint=_START_OVER)
+            _check_continuable(_read_state(path), path, head, protocol)
         elif not fresh:
             try:
                 done = "finished" if json.loads(path.read_text()).get("complete") else "unfinished"
@@ -180,15 +175,31 @@ def check_exam_out(out_dir, resume: bool = False, fresh: bool = False, option: s
             raise EndoNavError(f"{option} {out} already holds an examination ({done}, {path.name}); use --resume "
                                f"to continue it or --fresh to replace it, or choose another {option}")
     else:
-        foreign = foreign_entries(out)
-        if foreign:
-            shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
-            raise EndoNavError(f"{option} {out} is not empty ({shown}) and holds no examination ({EXAM_FILE}); "
-                               f"choose a new or empty {option}")
+        refuse_foreign(out, option)
     return out
 
 
 _START_OVER = "use --fresh to start over"
+
+
+def _check_continuable(state: dict, path: Path, head: str | None, protocol: Protocol | None,
+                       fingerprint: str | None = None) -> None:
+    """Refuse to resume an examination of another head, anatomy or protocol, or whose passes do not fit it.
+
+    ``fingerprint`` is the anatomy's (:attr:`Anatomy.fingerprint`) once it is loaded; None before.
+    """
+    if head is not None and state["head"] != head:
+        raise EndoNavError(f"{path} is an examination of head {state['head']!r}, not {head!r}; "
+                           "expected the same --head to resume")
+    if fingerprint is not None and state.get("anatomy", fingerprint) != fingerprint:
+        raise EndoNavError(f"{path} was run on a different anatomy than head {head!r} is now (its "
+                           f"segmentation or the phantom changed); {_START_OVER}")
+    if protocol is None:
+        return
+    names = [p.name for p in protocol.passes]
+    if state.get("protocol") is not None and [p["name"] for p in state["protocol"]["passes"]] != names:
+        raise EndoNavError(f"{path} was run with another protocol; expected the same --protocol to resume")
+    check_resumable(state, path, names, hint=_START_OVER)
 
 
 def _read_state(path: Path) -> dict:
@@ -334,18 +345,8 @@ class Examination:
         """The ``exam.json`` to continue (validated) when resuming and there is one, else a fresh state."""
         path = self.out / EXAM_FILE
         if resume and path.is_file():
-            hint = _START_OVER
             state = _read_state(path)
-            if state.get("head") != self.head:
-                raise EndoNavError(f"{path} is an examination of head {state.get('head')!r}, not {self.head!r}; "
-                                   "expected the same --head to resume")
-            if state.get("anatomy", self.anatomy.fingerprint) != self.anatomy.fingerprint:
-                raise EndoNavError(f"{path} was run on a different anatomy than head {self.head!r} is now (its "
-                                   f"segmentation or the phantom changed); {hint}")
-            if state.get("protocol") is not None and [p["name"] for p in state["protocol"]["passes"]] != \
-                    [p.name for p in self.protocol.passes]:
-                raise EndoNavError(f"{path} was run with another protocol; expected the same --protocol to resume")
-            check_resumable(state, path, [p.name for p in self.protocol.passes], hint=hint)
+            _check_continuable(state, path, self.head, self.protocol, self.anatomy.fingerprint)
             return state
         return self._fresh_state()
 

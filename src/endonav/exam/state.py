@@ -15,10 +15,11 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Optional
 
 from pydantic import BaseModel, ConfigDict, StrictBool, ValidationError
 
+from endonav.anatomy.ontology import SIDES, Side
 from endonav.errors import EndoNavError
 
 EXAM_FILE = "exam.json"
@@ -26,7 +27,7 @@ EXAM_FILE = "exam.json"
 # Files endonav writes at the top of an examination folder (run, report, tracked import).
 TOP_FILES = (EXAM_FILE, EXAM_FILE + ".tmp", "report.md", "report.html", "coverage_heatmap.png",
              "trajectories_left.png", "trajectories_right.png", "registration.json")
-SIDE_DIRS = ("left", "right")
+SIDE_DIRS = SIDES
 # ... in each side folder
 SIDE_FILES = ("coverage.npz", "upper_bound.npz", "camera_poses.npy")
 # ... and in each of its pass_<k> folders
@@ -83,7 +84,7 @@ class ExamFile(_Record):
     protocol: Optional[ProtocolRecord] = None
     scope: Optional[dict] = None
     config: Optional[dict] = None
-    sides: dict[Literal["left", "right"], SideEntry]
+    sides: dict[Side, SideEntry]
     complete: StrictBool = False
     robot_base: Optional[dict] = None
     registration: Optional[dict] = None
@@ -210,5 +211,20 @@ def foreign_entries(out_dir) -> list[str]:
     return sorted(p.name for p in out.iterdir() if p.name not in TOP_FILES + SIDE_DIRS)
 
 
+def refuse_foreign(out_dir, option: str = "--out") -> None:
+    """Refuse a folder without ``exam.json`` that holds anything an examination does not write.
+
+    Raises
+    ------
+    EndoNavError
+        Naming the first few of the user's entries, and the option to change.
+    """
+    foreign = foreign_entries(out_dir)
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        raise EndoNavError(f"{option} {out_dir} is not empty ({shown}) and holds no examination ({EXAM_FILE}); "
+                           f"choose a new or empty {option}")
+
+
 __all__ = ["EXAM_FILE", "ExamFile", "validate_exam", "check_resumable", "exam_files", "remove_exam_files",
-           "foreign_entries"]
+           "foreign_entries", "refuse_foreign"]

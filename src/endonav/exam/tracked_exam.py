@@ -14,7 +14,7 @@ from endonav.errors import EndoNavError
 from endonav.evaluation.coverage import CoverageMap
 from endonav.evaluation.tracked import import_tracked
 from endonav.exam.run import ExamConfig, _atomic_write_json, _by_structure, side_samples
-from endonav.exam.state import EXAM_FILE, foreign_entries, remove_exam_files
+from endonav.exam.state import EXAM_FILE, refuse_foreign, remove_exam_files
 
 
 def check_tracked_out(out_dir, option: str = "--out") -> Path:
@@ -41,10 +41,7 @@ def check_tracked_out(out_dir, option: str = "--out") -> Path:
                                f"({path.name}); an import replaces only an earlier import: choose a new or empty "
                                f"{option}")
     else:
-        foreign = foreign_entries(out)
-        if foreign:
-            raise EndoNavError(f"{option} {out} is not empty ({', '.join(foreign[:3])}) and holds no examination; "
-                               f"choose a new or empty {option}")
+        refuse_foreign(out, option)
     return out
 
 

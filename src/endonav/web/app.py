@@ -20,7 +20,9 @@ escaped with :func:`~endonav.web.text.md_text`: viser renders markdown with
 raw HTML. Who may connect at all is :mod:`endonav.web.guard`'s business.
 
 Planning a command moves nothing: it interprets the words, picks the target
-viewpoint from the *current* pose and plans a path there (``plan_to_pose``).
+viewpoint from the *current* pose and plans a path there
+(:func:`~endonav.planning.command_pass.plan_commands`, the chain the
+examination and ``endonav plan`` use too).
 Executing runs the plan on the simulated robot (IK → timing → monitored
 execution) and then streams the executed tip frames to the page at
 ``stream_hz`` (simulated time × ``playback_speed``), rendering the endoscope
