@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 import os
 import zlib
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -133,6 +134,19 @@ def _first_line(exc: BaseException) -> str:
     return str(exc).splitlines()[0] if str(exc).strip() else type(exc).__name__
 
 
+@contextmanager
+def _reading(path: Path):
+    """Turn what a volume reader raises on a bad file into one line naming it (our own errors pass)."""
+    try:
+        yield
+    except EndoNavError:
+        raise
+    except _read_errors() as exc:
+        raise EndoNavError(f"cannot read {path}: file is truncated or corrupt ({_first_line(exc)})") from None
+    except MemoryError:  # under the limit, but more than this machine has
+        raise EndoNavError(f"cannot read {path}: not enough memory for its voxels; {_TOO_LARGE_HINT}") from None
+
+
 def read_nifti(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """Voxels and affine of a NIfTI file, the size checked from the header before the data are read.
 
@@ -154,17 +168,11 @@ def read_nifti(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     import nibabel as nib
 
     path = Path(path)
-    try:
+    with _reading(path):
         img = nib.load(str(path))  # reads the header only; the voxels stay on disk
         check_voxel_count(img.shape, f"label volume {path}", _TOO_LARGE_HINT)
         data = np.asanyarray(img.dataobj)
         affine = np.asarray(img.affine, dtype=float)
-    except EndoNavError:
-        raise
-    except _read_errors() as exc:
-        raise EndoNavError(f"cannot read {path}: file is truncated or corrupt ({_first_line(exc)})") from None
-    except MemoryError:  # under the limit, but more than this machine has
-        raise EndoNavError(f"cannot read {path}: not enough memory for its voxels; {_TOO_LARGE_HINT}") from None
     return data, affine
 
 
@@ -179,19 +187,13 @@ def read_nrrd(path: str | Path) -> tuple[np.ndarray, dict]:
     import nrrd
 
     path = Path(path)
-    try:
+    with _reading(path):
         header = nrrd.read_header(str(path))
         sizes = header.get("sizes")
         if sizes is None:
             raise EndoNavError(f"cannot read {path}: file is corrupt (its header has no 'sizes')")
         check_voxel_count(np.atleast_1d(sizes), f"label volume {path}", _TOO_LARGE_HINT)
         data, header = nrrd.read(str(path), index_order="F")
-    except EndoNavError:
-        raise
-    except _read_errors() as exc:
-        raise EndoNavError(f"cannot read {path}: file is truncated or corrupt ({_first_line(exc)})") from None
-    except MemoryError:
-        raise EndoNavError(f"cannot read {path}: not enough memory for its voxels; {_TOO_LARGE_HINT}") from None
     return data, header
 
 
