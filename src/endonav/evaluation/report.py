@@ -94,6 +94,25 @@ def timing_rows(exam: dict) -> tuple[list[str], list[list[str]]]:
     return header, rows
 
 
+def arm_rows(exam: dict) -> tuple[list[str], list[list[str]]]:
+    """Per planned pass, how the arm holds it: the planned joint path's distance to the joint limits,
+    its manipulability and where the path's start configuration came from; the base placement first."""
+    header = ["Side", "Pass", "Min joint margin (% of range)", "Min manipulability", "Start configuration"]
+    rows = []
+    base = exam.get("robot_base")
+    if base:
+        rows.append(["–", f"base: {base.get('description', '?')} ({exam.get('arm', 'panda')})",
+                     _fmt(100 * base["min_margin"], 1) if base.get("min_margin") is not None else "–",
+                     _fmt(base.get("min_manipulability"), 4), "(representative poses)"])
+    for s, d in exam.get("sides", {}).items():
+        for p in d.get("passes", []):
+            j = p.get("joints")
+            if j:
+                rows.append([s, p["name"], _fmt(100 * j["min_joint_margin"], 1), _fmt(j["min_manipulability"], 4),
+                             j.get("start", "–")])
+    return header, rows
+
+
 def contact_rows(exam: dict) -> tuple[list[str], list[list[str]]]:
     """Per executed pass, the scope's contact with the mucosa as the execution monitor measured it."""
     header = ["Side", "Pass", "Max indentation (mm)", "Contact length (mm)", "Peak force (N)",
@@ -151,7 +170,7 @@ def write_report(out_dir: Path, exam: dict, pictures: dict[str, Path] | None = N
     passes = passes_rows(exam)
     sections = ([("Passes", passes)] if passes[1] else []) + [
         ("Coverage by structure (%)", coverage_rows(exam)), ("Planning and execution", timing_rows(exam)),
-        ("Contact during execution", contact_rows(exam))]
+        ("Contact during execution", contact_rows(exam)), ("The arm", arm_rows(exam))]
     note = undone_summary(exam)
     if agreements:
         sections.append(("Agreement with the reference examination (%)", agreement_rows(agreements)))

@@ -22,7 +22,8 @@ def _sides(text: str) -> tuple[str, ...]:
 
 
 def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], scope: float, resume: bool,
-                 labelmap: Optional[str] = None, upper_bound: bool = True, fresh: bool = False) -> dict:
+                 labelmap: Optional[str] = None, upper_bound: bool = True, fresh: bool = False,
+                 arm: str = "auto") -> dict:
     """The body of ``endonav exam`` (also used by ``endonav demo``).
 
     Everything the user gave is checked before the head is loaded: the sides,
@@ -42,6 +43,9 @@ def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], sco
 
     side_list = _sides(sides)
     endoscope = scope_from_spec(scope, "--scope")
+    from endonav.robot.model import arm_for
+
+    arm_for(arm, endoscope.optics_deg)  # a bad --arm before any work
     proto = load_protocol(protocol)
     check_exam_out(out, resume, fresh, head=head, protocol=proto)
     anatomy = load_head_for_cli(head, labelmap)
@@ -63,7 +67,7 @@ def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], sco
             bar.console.print(f"warning: {msg}", markup=False, highlight=False, soft_wrap=True)
 
         exam = Examination(anatomy, head, out, side_list, proto, endoscope, ExamConfig(upper_bound=upper_bound),
-                           say, warn=warn)
+                           say, warn=warn, arm=arm)
         state = exam.run(resume=resume, fresh=fresh)
         bar.update(task, completed=steps, description="writing the report")
         md, html = make_report(out, anatomy)
@@ -74,13 +78,21 @@ def _print_summary(state: dict, out: Path) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from endonav.evaluation.report import contact_rows, coverage_rows, passes_rows, timing_rows, undone_summary
+    from endonav.evaluation.report import (
+        arm_rows,
+        contact_rows,
+        coverage_rows,
+        passes_rows,
+        timing_rows,
+        undone_summary,
+    )
 
     console = Console(width=140)
     for title, (header, rows) in (("Passes", passes_rows(state)),
                                   ("Coverage by structure (%)", coverage_rows(state)),
                                   ("Planning and execution", timing_rows(state)),
-                                  ("Contact during execution", contact_rows(state))):
+                                  ("Contact during execution", contact_rows(state)),
+                                  ("The arm", arm_rows(state))):
         t = Table(title=title)
         for h in header:
             t.add_column(h)
@@ -133,13 +145,15 @@ def register(app: typer.Typer) -> None:
         labelmap: Optional[str] = typer.Option(None, "--labelmap", help="Label map for a label-volume --head."),
         no_upper_bound: bool = typer.Option(False, "--no-upper-bound", help="Skip the visibility upper bound."),
         json_out: bool = typer.Option(False, "--json", help="Print exam.json instead of tables."),
+        arm: str = typer.Option("auto", "--arm", help="Robot: panda (bare arm), panda+roll (with a motorized "
+                                "scope-roll adapter on the flange) or auto (the adapter for angled optics)."),
     ) -> None:
         """Run the structured three-pass examination: interpret, plan, execute, evaluate, report.
 
         A pass the head, scope or robot cannot serve is recorded as refused or failed and the
         examination goes on; the exit code is then 1 (0: every pass done, 2: a mistake in the options).
         """
-        state = run_exam_cli(head, out, sides, protocol, scope, resume, labelmap, not no_upper_bound, fresh)
+        state = run_exam_cli(head, out, sides, protocol, scope, resume, labelmap, not no_upper_bound, fresh, arm)
         if json_out:
             print(json.dumps(state, indent=1))
         else:

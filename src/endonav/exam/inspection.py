@@ -47,7 +47,7 @@ def candidate_poses(anatomy, side: Side, scope, up=None, around_mm=None, radius_
 
 
 def extra_views(anatomy, side: Side, target, first: ScopePose, scope, caster, intrinsics, n_extra: int = 2,
-                min_gain: float = 0.01, radius_mm: float = 22.0, up=None) -> list[ScopePose]:
+                min_gain: float = 0.01, radius_mm: float = 22.0, up=None, reachable=None) -> list[ScopePose]:
     """Up to ``n_extra`` poses that add the most unseen target surface to the view from ``first``.
 
     Parameters
@@ -58,6 +58,8 @@ def extra_views(anatomy, side: Side, target, first: ScopePose, scope, caster, in
         The target viewpoint.
     min_gain : float
         Stop when the best pose adds less than this fraction of the samples.
+    reachable : callable, optional
+        ``ScopePose -> bool``: a pose the arm cannot hold is passed over for the next best.
     """
     if n_extra <= 0:
         return []
@@ -79,13 +81,17 @@ def extra_views(anatomy, side: Side, target, first: ScopePose, scope, caster, in
     vis = unoccluded_in_view(caster, pts[unseen], T[useful], in_view[useful])
     got = np.zeros(len(unseen), dtype=bool)
     chosen = []
-    for _ in range(n_extra):
-        gain = (vis & ~got).sum(1)
+    held = np.ones(len(useful), dtype=bool)  # not yet found out of the arm's reach
+    while len(chosen) < n_extra:
+        gain = np.where(held, (vis & ~got).sum(1), -1)
         if not len(gain):
             break
         i = int(np.argmax(gain))
         if gain[i] < need:
             break
+        if reachable is not None and not reachable(cands[int(useful[i])]):
+            held[i] = False
+            continue
         chosen.append(cands[int(useful[i])])
         got |= vis[i]
     # A short tour from the viewpoint: nearest next.

@@ -109,6 +109,10 @@ class ExamConfig:
     extra_view_min_gain : float
         An extra view is added only while it shows at least this fraction
         of the structure that the views before it did not.
+    arm_in_planning : bool
+        Plan with the arm: viewpoints and extra views the arm can hold, legs it
+        can follow, the joint trajectory solved in planning and executed as
+        planned (False: the arm meets the plan only at execution, as before).
     """
 
     sample_spacing_mm: float = 1.0
@@ -121,6 +125,7 @@ class ExamConfig:
     min_visible_fraction: float = 0.05
     extra_views: int = 8
     extra_view_min_gain: float = 0.01
+    arm_in_planning: bool = True
 
 
 def side_keys(side: Side, structures=REPORTED) -> list[str]:
@@ -244,12 +249,14 @@ def _record_coverage(entry: dict, coverage: CoverageMap) -> None:
     entry["soft_coverage"] = _by_structure(coverage.soft_coverage())
 
 
-def examination_viewpoint(anatomy, scene, objective, scope, current, config: ExamConfig, intrinsics=None):
+def examination_viewpoint(anatomy, scene, objective, scope, current, config: ExamConfig, intrinsics=None,
+                          reachable=None):
     """The viewpoint an examination (or the web viewer) takes for an objective.
 
     One that sees ``config.preferred_visible_fraction`` of the target (the
     viewpoint stage's own threshold) where any feasible pose does; else the
-    best view there is, down to ``config.min_visible_fraction``.
+    best view there is, down to ``config.min_visible_fraction``. With
+    ``reachable`` (``ScopePose -> bool``), only poses the arm holds.
 
     Returns
     -------
@@ -260,7 +267,7 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
     for fraction in (config.preferred_visible_fraction, config.min_visible_fraction):
         try:
             return target_viewpoint(anatomy, scene, objective, scope, current,
-                                    ViewpointConfig(min_visible_fraction=fraction), intrinsics)
+                                    ViewpointConfig(min_visible_fraction=fraction), intrinsics, reachable)
         except NotVisibleError:
             if fraction == config.min_visible_fraction:
                 raise
@@ -336,12 +343,18 @@ class Examination:
     warn : callable(str), optional
         Receives warnings (a side re-run because its saved coverage is missing);
         default: ``warning: ...`` lines on stderr.
+    safety : SafetyModel, optional
+        Default :data:`~endonav.anatomy.contact.DEFAULT_SAFETY`.
+    arm : {"auto", "panda", "panda+roll"}
+        The robot (:func:`~endonav.robot.model.arm_for`): ``auto`` mounts an angled
+        scope on the roll adapter and a 0° scope on the bare arm.
     """
 
     def __init__(self, anatomy, head: str, out_dir: Path, sides=("left", "right"), protocol: Protocol | None = None,
                  scope: Endoscope | None = None, config: ExamConfig | None = None,
                  progress: Callable[[str], None] | None = None, scene=None,
-                 warn: Callable[[str], None] | None = None, safety: SafetyModel | None = None):
+                 warn: Callable[[str], None] | None = None, safety: SafetyModel | None = None,
+                 arm: str = "auto", robot=None):
         from endonav.access.tissue import tissue_view
         from endonav.scene.graph import build_scene_graph
 
@@ -359,13 +372,17 @@ class Examination:
                 raise EndoNavError(f"this head has no {s} nostril to examine through")
         self.protocol = protocol or load_protocol()
         self.scope = scope or Endoscope()
+        from endonav.robot.model import arm_for
+
+        self.arm_name = arm_for(arm, self.scope.optics_deg)
         self.config = config or ExamConfig()
         self.say = progress or (lambda msg: None)
         self.warn = warn or (lambda msg: print(f"warning: {msg}", file=sys.stderr))
         self.intrinsics = CameraIntrinsics.default()
         self.scene = scene if scene is not None else build_scene_graph(anatomy)
         self.caster = caster_for(anatomy)
-        self._setup = None
+        self._setup, self._given_robot = None, robot
+        self._arms = {}  # side -> ArmReach: the arm's answers, cached per side
         from endonav.outputs import check_output_dir
 
         check_output_dir(self.out, "--out")
@@ -378,7 +395,8 @@ class Examination:
     def _fresh_state(self) -> dict:
         return {"head": self.head, "anatomy": self.anatomy.fingerprint, "protocol": self.protocol.to_json(),
                 "scope": {"diameter_mm": self.scope.diameter_mm, "optics_deg": self.scope.optics_deg},
-                "config": self.config.__dict__, "safety": self.safety.to_json(), "sides": {}, "complete": False}
+                "config": self.config.__dict__, "safety": self.safety.to_json(), "arm": self.arm_name, "sides": {},
+                "complete": False}
 
     def load_state(self, resume: bool) -> dict:
         """The ``exam.json`` to continue (validated) when resuming and there is one, else a fresh state."""
@@ -407,14 +425,31 @@ class Examination:
 
     def robot(self):
         if self._setup is None:
-            from endonav.robot.model import load_robot
+            from endonav.robot.model import load_arm
             from endonav.robot.placement import place_base
 
-            self.say("placing the robot base")
-            setup = load_robot(endoscope=self.scope)
-            self._setup, self.placement = place_base(setup, self.anatomy, sides=self.sides)
+            if self._given_robot is not None:  # kept where it is: evaluated for the report, not moved
+                given = self._given_robot
+                self.arm_name = given.arm
+                self._setup, self.placement = place_base(given, self.anatomy, sides=self.sides,
+                                                         world_T_base_mm=given.world_T_base_mm)
+            else:
+                self.say(f"placing the robot base ({self.arm_name})")
+                setup = load_arm(self.arm_name, endoscope=self.scope)
+                self._setup, self.placement = place_base(setup, self.anatomy, sides=self.sides)
             self.say(f"robot base: {self.placement.description}")
         return self._setup
+
+    def arm(self, side: Side):
+        """The placed arm as planning asks it (one :class:`~endonav.robot.reach.ArmReach` per side), or None
+        when ``config.arm_in_planning`` is off."""
+        if not self.config.arm_in_planning:
+            return None
+        if side not in self._arms:
+            from endonav.robot.reach import arm_reach
+
+            self._arms[side] = arm_reach(self.robot())
+        return self._arms[side]
 
     def prepare(self, side: Side) -> float:
         """Once-per-head work for one side, before its passes; returns the seconds it took.
@@ -449,6 +484,7 @@ class Examination:
 
         hard_distance(self.anatomy)  # the independent check's tissue fields, once per head like the SDF
         nearest_tissue_label(self.anatomy)
+        self.arm(side)  # the base is placed once, before any pass is planned with the arm
         try:  # the side and the scope were checked already: what fails here is the anatomy's narrowness
             prepare_viewpoints(self.plan_anatomy, side, self.scope, ViewpointConfig())
             home_pose(self.plan_anatomy, side, self.scope, ViewpointConfig())
@@ -472,8 +508,12 @@ class Examination:
         return time.perf_counter() - t0
 
     # ----------------------------------------------------------- one pass
-    def plan_pass(self, side: Side, exam_pass):
+    def plan_pass(self, side: Side, exam_pass, q_start=None):
         """Interpret, choose viewpoints and plan one pass; returns (objectives, viewpoints, plan, seconds).
+
+        With the arm in planning (``config.arm_in_planning``), viewpoints and extra
+        views are ones the arm holds, each leg one it can follow from ``q_start``
+        (where the arm is), and the plan carries the joint trajectory.
 
         Raises
         ------
@@ -482,21 +522,27 @@ class Examination:
         PassInfeasible
             The pass cannot be served: a structure it names is not in this head (stage
             ``"interpret"``), no feasible viewpoint (``"viewpoint"``), no leg reaches one
-            (``"planning"``), or the joined pass fails the independent safety check (``"safety"``).
+            (``"planning"``), the arm cannot follow a leg to an objective (``"reach"``), or
+            the joined pass fails the independent safety check (``"safety"``).
         """
         from endonav.planning.command_pass import CommandFailed, plan_commands
+        from endonav.planning.pass_plan import ArmCannotFollow
         from endonav.planning.safety import UnsafePlanError
 
         where = f"pass {exam_pass.name!r} ({side})"
+        arm = self.arm(side)
+        reachable = arm.reachable if arm is not None else None
         t0 = time.perf_counter()
         try:
             done = plan_commands(
                 self.plan_anatomy, self.scene, exam_pass.commands, self.scope, side,
                 choose_viewpoint=lambda obj, current: examination_viewpoint(
-                    self.plan_anatomy, self.scene, obj, self.scope, current, self.config, self.intrinsics),
-                extra_views=lambda obj, pose: self.extra_views(side, obj, pose),
+                    self.plan_anatomy, self.scene, obj, self.scope, current, self.config, self.intrinsics,
+                    reachable),
+                extra_views=lambda obj, pose: self.extra_views(side, obj, pose, reachable),
                 # a command with several objectives names each stop by the command and the objective
-                stop_name=lambda cmd, obj, objs: cmd if len(objs) == 1 else f"{cmd} [{obj.describe()}]")
+                stop_name=lambda cmd, obj, objs: cmd if len(objs) == 1 else f"{cmd} [{obj.describe()}]",
+                arm=arm, q_start=q_start)
         except CommandFailed as exc:
             if exc.stage == "interpret" and getattr(exc.reason, "category", None) != "not_in_head":
                 raise EndoNavError(f"{where}: {exc}") from None  # the protocol's words: the user's to correct
@@ -507,13 +553,15 @@ class Examination:
             raise PassInfeasible(f"{where}: {reason}", exc.stage, reason) from None
         except PassInfeasible as exc:
             raise PassInfeasible(f"{where}: {exc.reason}", exc.stage, exc.reason) from None
+        except ArmCannotFollow as exc:  # the arm's limits at this base placement, not the user's mistake
+            raise PassInfeasible(f"{where}: {exc}", "reach", str(exc)) from None
         except UnsafePlanError as exc:
             raise PassInfeasible(f"{where}: {exc}", "safety", str(exc)) from None
         except EndoNavError as exc:  # the side is given and the options were checked: the anatomy's limits
             raise PassInfeasible(f"{where}: {exc}", "planning", str(exc)) from None
         return list(done.objectives), list(done.viewpoints), done.plan, time.perf_counter() - t0
 
-    def extra_views(self, side: Side, objective, first):
+    def extra_views(self, side: Side, objective, first, reachable=None):
         """Next-best views that complete the inspection of a structure (see :mod:`endonav.exam.inspection`)."""
         if objective.kind != "structure" or self.config.extra_views <= 0:
             return []
@@ -525,7 +573,8 @@ class Examination:
         target = target_surface(self.anatomy, structure_key(objective.structure, side), node.facing_vector)
         up = -self.scene.cavity(side).axis("RF")
         return extra_views(self.plan_anatomy, side, target, first, self.scope, self.caster, self.intrinsics,
-                           n_extra=self.config.extra_views, min_gain=self.config.extra_view_min_gain, up=up)
+                           n_extra=self.config.extra_views, min_gain=self.config.extra_view_min_gain, up=up,
+                           reachable=reachable)
 
     def run_pass(self, side: Side, k: int, exam_pass, coverage: CoverageMap, q_start):
         """Plan, execute and observe pass ``k`` (1-based); returns (pass record, last joint state).
@@ -548,7 +597,7 @@ class Examination:
         record = {"name": exam_pass.name, "commands": list(exam_pass.commands), "status": "done"}
         t0 = time.perf_counter()
         try:
-            objectives, viewpoints, plan, planning_s = self.plan_pass(side, exam_pass)
+            objectives, viewpoints, plan, planning_s = self.plan_pass(side, exam_pass, q_start)
         except PassInfeasible as exc:
             record["planning_s"] = round(time.perf_counter() - t0, 3)  # the time it took to find out
             return _left_undone(record, "refused", exc), None
@@ -563,14 +612,18 @@ class Examination:
             "path_length_mm": round(float(plan.path_length_mm), 2), "n_poses": len(plan.trajectory),
             "ik_time_s": None, "n_frames": 0,
             "safety": {k: v for k, v in s.to_json().items() if k in _PLAN_SAFETY_KEYS},
-            "viewpoints": [{"objective": o.describe(), "visible_fraction": v.visible_fraction, "score": v.score}
+            "viewpoints": [{"objective": o.describe(), "visible_fraction": v.visible_fraction, "score": v.score,
+                            **({"notes": list(v.notes)} if v.notes else {})}
                            for o, v in zip(objectives, viewpoints)],
             "skipped_views": [name for name, _ in plan.skipped],
         })
+        if plan.joints is not None:  # how close the planned joint path comes to the limits, and how dexterous
+            record["joints"] = plan.joints.to_json()
         self.say(f"{side} pass {k}: executing ({len(plan.trajectory)} poses)")
         try:
             result = run_pass(self.robot(), self.anatomy, list(plan.trajectory.poses), side, name=exam_pass.name,
-                              endoscope=self.scope, q_start=q_start, safety_model=self.safety)
+                              endoscope=self.scope, q_start=q_start, safety_model=self.safety,
+                              joint_path=plan.joints)
         except PassInfeasible as exc:
             return _left_undone(record, "failed", exc), None
         except EndoNavError as exc:  # e.g. no timing within the joint limits: the robot's limit, not the user's
@@ -657,6 +710,8 @@ class Examination:
                     entry["preparation_s"] = round(self.prepare(side), 3)
                 except PassInfeasible as exc:
                     unprepared = exc
+                if getattr(self, "placement", None) is not None:  # placed once, before the first pass
+                    state["robot_base"] = self.placement.to_json()
             for k, exam_pass in enumerate(self.protocol.passes, start=1):
                 if k <= done:
                     earlier = entry["passes"][k - 1]
@@ -700,6 +755,7 @@ class Examination:
         state["complete"] = True
         if getattr(self, "placement", None) is not None:
             state["robot_base"] = self.placement.to_json()
+            state["arm"] = self.arm_name
         _atomic_write_json(path, state)
         return state
 

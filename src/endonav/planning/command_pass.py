@@ -126,7 +126,7 @@ def plan_commands(anatomy, scene, commands: Sequence[str], scope: Endoscope, sid
                   extra_views: ExtraViews | None = None, stop_name: StopName | None = None,
                   config: PlannerConfig | None = None, viewpoint_config: ViewpointConfig | None = None,
                   withdraw: bool = True, on_objectives: Callable[[tuple], None] | None = None,
-                  on_viewpoint: Callable[[tuple], None] | None = None) -> CommandPass:
+                  on_viewpoint: Callable[[tuple], None] | None = None, arm=None, q_start=None) -> CommandPass:
     """Interpret commands, choose each objective's viewpoint and plan the pass through them.
 
     Parameters
@@ -158,6 +158,12 @@ def plan_commands(anatomy, scene, commands: Sequence[str], scope: Endoscope, sid
     on_objectives, on_viewpoint : callable, optional
         Told the interpreted objectives (once) and the viewpoints so far (after each), for
         progress shown while the pass is planned.
+    arm : ArmReach, optional
+        The placed robot: the legs are planned so it can follow them and the plan
+        carries the joint trajectory (see :func:`~endonav.planning.pass_plan.plan_pass`);
+        choosing reachable viewpoints is ``choose_viewpoint``'s part.
+    q_start : ndarray, optional
+        With ``arm``: where the arm is.
 
     Returns
     -------
@@ -188,7 +194,7 @@ def plan_commands(anatomy, scene, commands: Sequence[str], scope: Endoscope, sid
             anatomy, side, scope, vcfg, interpreted, start, choose_viewpoint, extra_views, stop_name, on_viewpoint)
     with watch.lap("planning"):
         plan = plan_pass(anatomy, side, poses, scope, config, names=names, withdraw=withdraw,
-                         optional=optional, start=start)
+                         optional=optional, start=start, arm=arm, q_start=q_start)
     watch.times["total"] = watch.elapsed()
     return CommandPass(side, objectives, tuple(viewpoints), plan, watch.times)
 

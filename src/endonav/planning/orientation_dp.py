@@ -92,7 +92,8 @@ def sequence_cost(candidates: list[np.ndarray], baseline: np.ndarray, indices, w
 
 
 def select_orientations(candidates: list[np.ndarray], baseline: np.ndarray, w_loc: float = 1.0,
-                        w_goal: float = 1.0, forbidden: dict | None = None) -> OrientationChoice:
+                        w_goal: float = 1.0, forbidden: dict | None = None,
+                        excluded: dict | None = None) -> OrientationChoice:
     """Exact minimizer of ``C`` over one candidate index per waypoint.
 
     Parameters
@@ -107,6 +108,9 @@ def select_orientations(candidates: list[np.ndarray], baseline: np.ndarray, w_lo
     forbidden : dict of int -> iterable of (int, int), optional
         Transitions ``(k_{i−1}, k_i)`` into waypoint ``i`` that are not allowed
         (e.g. the shaft would sweep through tissue between the two poses).
+    excluded : dict of int -> iterable of int, optional
+        Candidates ``k_i`` at waypoint ``i`` that may not be chosen at all (e.g. the arm
+        cannot hold that pose).
 
     Raises
     ------
@@ -122,6 +126,10 @@ def select_orientations(candidates: list[np.ndarray], baseline: np.ndarray, w_lo
         if len(c) == 0:
             raise EndoNavError(f"waypoint {i} has no feasible scope orientation through the nostril")
     unary = [w_goal * angle_between(baseline[i], candidates[i])[0] ** 2 for i in range(n)]
+    for i, ks in (excluded or {}).items():
+        unary[i][list(ks)] = np.inf
+    if not np.isfinite(unary[0]).any():
+        raise NoOrientationSequence(0)
     cost = unary[0].copy()
     back: list[np.ndarray] = []
     for i in range(1, n):

@@ -18,7 +18,7 @@ from endonav.access.entry import EntryAxis, entry_axis
 from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
-from endonav.planning.planner import Plan, PlannerConfig, plan_to_pose
+from endonav.planning.planner import Plan, PlannerConfig, plan_to_pose, rerolled
 from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
 from endonav.planning.smoothing import resample
 from endonav.planning.trajectory import PoseTrajectory
@@ -51,7 +51,10 @@ class PassPlan:
     timings_s : dict
     skipped : tuple of (str, str)
         Optional viewpoints left out, with why (no leg could reach them, or
-        none could go on from them).
+        none could go on from them, or the arm could not follow the leg).
+    joints : JointPath or None
+        Planned with an arm: the joint trajectory that realises ``trajectory``
+        (what execution runs; every pose reached, the limits kept at a margin).
     """
 
     side: Side
@@ -62,6 +65,7 @@ class PassPlan:
     safety: SafetyReport
     timings_s: dict
     skipped: tuple = ()
+    joints: object = None
 
     @property
     def path_length_mm(self) -> float:
@@ -88,14 +92,63 @@ class PassPlan:
             "timings_s": {k: round(float(v), 5) for k, v in self.timings_s.items()},
             "trajectory": self.trajectory.to_json(),
         }
+        if self.joints is not None:
+            d["joints"] = self.joints.to_json()
         if with_legs:
             d["legs"] = [{k: v for k, v in leg.to_json().items() if k != "trajectory"} for leg in self.legs]
         return d
 
 
+class ArmCannotFollow(EndoNavError):
+    """The arm cannot hold the poses of a pass's start or one of its legs (whichever way it rolls)."""
+
+
+def _arm_leg(arm, joints, leg: Plan, name: str, watch: Stopwatch, replan) -> tuple[Plan, object]:
+    """``leg`` (or the same leg rolled the other way round, or planned again) with the joint path continued.
+
+    The shortest roll is tried first; where the arm cannot follow it, or follows it
+    with less than ``arm.options.good_margin`` left to a joint limit, the leg rolling a
+    full turn either way is tried and the one with the largest margin kept. Where no
+    roll of it can be followed, ``replan()`` plans the leg again with every chosen
+    waypoint pose one the arm holds (cold IK, :func:`plan_to_pose` ``strict_arm``), and
+    its rolls are tried the same way.
+
+    Raises
+    ------
+    ArmCannotFollow
+        No roll of either leg is reachable.
+    """
+    from endonav.robot.reach import UnreachablePose, extend_path
+
+    best, why = None, None
+    for attempt in range(2):
+        if attempt == 1:
+            try:
+                leg = replan()
+            except EndoNavError as exc:
+                raise ArmCannotFollow(f"the arm cannot follow any leg to {name}: with every waypoint pose one "
+                                      f"it holds, {exc}") from None
+        with watch.lap("reach"):
+            for turns in (0, 1, -1):
+                cand = leg if turns == 0 else rerolled(leg, turns)
+                try:
+                    path, margin = extend_path(arm, joints, list(cand.trajectory.poses))
+                except UnreachablePose as exc:
+                    why = why or exc
+                    continue
+                if best is None or margin > best[2]:
+                    best = (cand, path, margin)
+                if margin >= arm.options.good_margin:
+                    break
+        if best is not None:
+            return best[0], best[1]
+    raise ArmCannotFollow(f"the arm cannot follow the leg to {name}: its pose {why.index} {why.reason}")
+
+
 def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope | None = None,
               config: PlannerConfig | None = None, names: list[str] | None = None,
-              withdraw: bool = True, optional=(), start: ScopePose | None = None) -> PassPlan:
+              withdraw: bool = True, optional=(), start: ScopePose | None = None,
+              arm=None, q_start=None) -> PassPlan:
     """Plan entry → each viewpoint in order → exit as one checked trajectory.
 
     Parameters
@@ -115,14 +168,25 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
         Where the scope is. None: outside the face, so the pass begins with the
         straight entry stretch; a pose inside the nose (the viewer's scope, already
         in) begins the first leg there.
+    arm : ArmReach, optional
+        The placed robot (:func:`endonav.robot.reach.arm_reach`): every leg is
+        followed by sequential IK as it is planned, rolled the other way round
+        where the shortest roll winds a joint into its limit; a leg the arm cannot
+        follow is treated as a leg that cannot be planned (an optional view is left
+        out). The plan then carries its joint trajectory (``joints``).
+    q_start : ndarray, optional
+        With ``arm``: where the arm is (tried first as the start configuration).
 
     Raises
     ------
     EndoNavError
-        When an objective is unreachable (the message names it).
+        When an objective is unreachable (the message names it); :class:`ArmCannotFollow`
+        when the arm cannot hold the start or a leg to an objective.
     UnsafePlanError
         When the joined trajectory fails the safety check.
     """
+    from endonav.robot.reach import UnreachablePose, extend_path
+
     scope = scope or Endoscope(optics_deg=viewpoints[0].optics_deg if viewpoints else 0.0)
     cfg = config or PlannerConfig()
     if not viewpoints:
@@ -140,14 +204,27 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
     else:
         traj = PoseTrajectory((start,), side, scope.optics_deg, ("start",), scope)
         begin = start
+    joints = None
+    if arm is not None:
+        with watch.lap("reach"):
+            try:
+                joints, _ = extend_path(arm, None, list(traj.poses), q_start)
+            except UnreachablePose as exc:
+                raise ArmCannotFollow(f"the arm cannot hold the {'entry' if start is None else 'start'} pose "
+                                      f"{exc.index}: {exc.reason}") from None
     stops = list(zip(names, viewpoints)) + ([("nostril", ent.inside)] if withdraw else [])
     optional = set(optional)
-    skipped, done = [], []  # done: (stop index, leg) in visiting order
+    skipped, done = [], []  # done: (stop index, leg, joint path after it) in visiting order
     for i_stop, (name, vp) in enumerate(stops):
         while True:
             current = stops[done[-1][0]][1] if done else begin
+            before = done[-1][2] if done else joints
             try:
-                leg = plan_to_pose(anatomy, side, current, vp, scope, cfg, label=f"to:{name}", check=False)
+                leg = plan_to_pose(anatomy, side, current, vp, scope, cfg, label=f"to:{name}", check=False, arm=arm)
+                after = None
+                if arm is not None:
+                    leg, after = _arm_leg(arm, before, leg, name, watch, lambda c=current, v=vp, n=name: plan_to_pose(
+                        anatomy, side, c, v, scope, cfg, label=f"to:{n}", check=False, arm=arm, strict_arm=True))
             except UnsafePlanError:
                 raise
             except EndoNavError as exc:  # say which objective failed
@@ -156,20 +233,34 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
                     break
                 if done and done[-1][0] in optional:
                     # An extra view from which the next objective cannot be reached is left out instead.
-                    j, _ = done.pop()
+                    j, _, _ = done.pop()
                     skipped.append((stops[j][0], f"no leg from it reaches {name}: {exc}"))
                     continue
+                if isinstance(exc, ArmCannotFollow):
+                    raise
                 raise EndoNavError(f"cannot reach {name}: {exc}") from None
             for k, v in leg.timings_s.items():
                 times[k] = times.get(k, 0.0) + v
-            done.append((i_stop, leg))
+            done.append((i_stop, leg, after))
             break
-    legs = [leg for _, leg in done]
-    kept = [stops[i][0] for i, _ in done if i < len(names)]
+    legs = [leg for _, leg, _ in done]
+    if arm is not None and done:
+        joints = done[-1][2]
+    kept = [stops[i][0] for i, _, _ in done if i < len(names)]
     for leg in legs:
         traj = traj.concat(leg.trajectory)
     if withdraw:
-        traj = traj.concat(_straight(ent.inside, ent.outside, cfg.waypoint_spacing_mm, "exit", side, scope))
+        out = _straight(ent.inside, ent.outside, cfg.waypoint_spacing_mm, "exit", side, scope)
+        traj = traj.concat(out)
+        if arm is not None:
+            with watch.lap("reach"):
+                try:
+                    joints, _ = extend_path(arm, joints, list(out.poses))
+                except UnreachablePose as exc:
+                    raise ArmCannotFollow(f"the arm cannot withdraw the scope: exit pose {exc.index} "
+                                          f"{exc.reason}") from None
+    if joints is not None and int(joints.source_index.max()) + 1 != len(traj):  # a bug, not the user's
+        raise RuntimeError(f"joint path of {int(joints.source_index.max()) + 1} poses for {len(traj)} planned")
     # The joined pass is checked again as a whole (junctions included).
     with watch.lap("safety"):  # legs are planned unchecked: no leg has a safety time to add to
         report = check_trajectory(anatomy, side, traj, scope, d_min,
@@ -177,4 +268,4 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
     times["total"] = watch.elapsed()  # the whole pass, replacing the sum of the legs' totals
     if not report.ok:
         raise UnsafePlanError(report, "pass plan")
-    return PassPlan(side, tuple(kept), traj, tuple(legs), ent, report, times, tuple(skipped))
+    return PassPlan(side, tuple(kept), traj, tuple(legs), ent, report, times, tuple(skipped), joints)

@@ -25,6 +25,7 @@ Stages (each timed; see :class:`Plan`):
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import asdict, dataclass, field
 from typing import NamedTuple
 
@@ -136,6 +137,9 @@ class Plan:
     choice: OrientationChoice
     n_candidates: np.ndarray
     extra: dict = field(default_factory=dict)
+    # What the poses were finished from (waypoints, candidates, start, goal, scope, config, label):
+    # :func:`rerolled` rebuilds them rolling the other way round without planning again.
+    roll_basis: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def path_length_mm(self) -> float:
@@ -161,9 +165,11 @@ class Plan:
         }
 
 
-def _transport_rolls(axes: np.ndarray, roll0: np.ndarray, roll_goal: np.ndarray, twist: bool = True) -> np.ndarray:
+def _transport_rolls(axes: np.ndarray, roll0: np.ndarray, roll_goal: np.ndarray, twist: bool = True,
+                     turns: int = 0) -> np.ndarray:
     """Roll references along a sequence of shaft axes: carried over with the least twist, then
-    the residual twist at the end spread evenly so the last roll equals ``roll_goal``."""
+    the residual twist at the end (plus ``turns`` full turns) spread evenly so the last roll
+    equals ``roll_goal``."""
     n = len(axes)
     rolls = np.zeros_like(axes)
     r = roll0 - (roll0 @ axes[0]) * axes[0]
@@ -181,7 +187,7 @@ def _transport_rolls(axes: np.ndarray, roll0: np.ndarray, roll_goal: np.ndarray,
     z = axes[-1]
     g = roll_goal - (roll_goal @ z) * z
     g /= np.linalg.norm(g)
-    twist = math.atan2(float(np.cross(rolls[-1], g) @ z), float(rolls[-1] @ g))
+    twist = math.atan2(float(np.cross(rolls[-1], g) @ z), float(rolls[-1] @ g)) + 2 * math.pi * turns
     if n > 1:
         for i in range(1, n):
             rolls[i] = rotate_about(rolls[i], axes[i], twist * i / (n - 1))
@@ -197,13 +203,15 @@ def _rotation_deg(a: ScopePose, b: ScopePose) -> float:
     return math.degrees(math.acos(float(np.clip((np.trace(R) - 1) / 2, -1, 1))))
 
 
-def _smooth_rolls(poses: list[ScopePose], max_step_deg: float) -> list[ScopePose]:
+def _smooth_rolls(poses: list[ScopePose], max_step_deg: float, turns: int = 0) -> list[ScopePose]:
     """Smooth the roll of an angled scope's poses (shafts and ends kept).
 
     Roll does not move the shaft, so it can be changed freely for comfort: the
     roll angle relative to a twist-free reference carried along the shafts is
     unwrapped and Laplacian-smoothed with pinned ends until no step exceeds
     half ``max_step_deg`` (the limit of repeated smoothing is the even spread).
+    ``turns`` full turns are added to the end's angle: the same end pose reached
+    rolling the other way round (what unwinds an arm whose roll joint is near a limit).
     """
     n = len(poses)
     if n < 3:
@@ -214,6 +222,9 @@ def _smooth_rolls(poses: list[ScopePose], max_step_deg: float) -> list[ScopePose
     ang = np.array([math.atan2(float(np.cross(ref[i], q.roll_up) @ axes[i]), float(ref[i] @ q.roll_up))
                     for i, q in enumerate(poses)])
     ang = np.unwrap(ang)
+    if turns:
+        ang[-1] += 2 * math.pi * turns
+        ang[1:-1] = np.interp(np.arange(1, n - 1), [0, n - 1], [ang[0], ang[-1]])
     lim = math.radians(0.5 * max_step_deg)
     for _ in range(2000):
         if np.abs(np.diff(ang)).max() <= lim:
@@ -338,7 +349,7 @@ class _PoseCandidates(NamedTuple):
 
 
 def _candidate_sets(props: list, start: ScopePose, goal: ScopePose, scope: Endoscope,
-                    cfg: PlannerConfig) -> _PoseCandidates:
+                    cfg: PlannerConfig, arm=None, wps: np.ndarray | None = None) -> _PoseCandidates:
     """Candidate (shaft, roll, view) arrays per waypoint from the interior proposals; start and goal are fixed.
 
     Parameters
@@ -349,11 +360,20 @@ def _candidate_sets(props: list, start: ScopePose, goal: ScopePose, scope: Endos
     scope : Endoscope
     cfg : PlannerConfig
         Its ``n_rolls`` for angled optics (a 0° view does not depend on roll: one each).
+    arm : ArmReach, optional
+        Candidates whose flange the arm cannot reach are left out (kept where that would
+        leave a waypoint with none: the arm's IK along the path then says no).
+    wps : ndarray, shape (N + 1, 3), optional
+        The waypoints (needed with ``arm``).
     """
     n_rolls = 1 if scope.optics_deg == 0 else cfg.n_rolls
     axes, rolls = [start.shaft_axis[None]], [start.roll_up[None]]
-    for p in props:
+    for i, p in enumerate(props, start=1):
         z, r = roll_candidates(p.shaft_axes, n_rolls, None, ROOF_UP)
+        if arm is not None and len(z):
+            held = arm.flange_within_reach(np.broadcast_to(wps[i], z.shape), z, r)
+            if held.any():
+                z, r = z[held], r[held]
         axes.append(z)
         rolls.append(r)
     axes.append(goal.shaft_axis[None])
@@ -471,7 +491,7 @@ def _baseline(wps: np.ndarray, start: ScopePose, goal: ScopePose) -> np.ndarray:
 
 
 def _lazy_dp(ctx: SideContext, wps: np.ndarray, cands: _PoseCandidates, start: ScopePose, goal: ScopePose,
-             cfg: PlannerConfig, max_rounds: int = 200) -> tuple[OrientationChoice | None, int]:
+             cfg: PlannerConfig, max_rounds: int = 200, holds=None) -> tuple[OrientationChoice | None, int]:
     """The DP with lazily forbidden transitions.
 
     A chosen transition whose interpolated shaft dips below ``d_min`` is
@@ -483,6 +503,9 @@ def _lazy_dp(ctx: SideContext, wps: np.ndarray, cands: _PoseCandidates, start: S
     wps : ndarray, shape (N + 1, 3)
     cands : _PoseCandidates
         At the ``N + 1`` waypoints.
+    holds : callable, optional
+        ``ScopePose -> bool``: whether the arm holds a pose; a chosen interior pose it
+        does not hold is excluded and the programme re-solved, like a forbidden transition.
 
     Returns
     -------
@@ -493,17 +516,26 @@ def _lazy_dp(ctx: SideContext, wps: np.ndarray, cands: _PoseCandidates, start: S
     """
     baseline = _baseline(wps, start, goal)
     forbidden: dict[int, set] = {}
+    excluded: dict[int, set] = {}
     for _ in range(max_rounds):
         try:
-            choice = select_orientations(cands.forward, baseline, cfg.w_loc, cfg.w_goal, forbidden)
+            choice = select_orientations(cands.forward, baseline, cfg.w_loc, cfg.w_goal, forbidden, excluded)
         except NoOrientationSequence as exc:
             return None, exc.waypoint
         bad = _bad_transitions(ctx, wps, cands.shaft_axes, choice.indices)
+        if not bad and holds is not None:
+            held = [holds(ScopePose(wps[i], cands.shaft_axes[i][k], cands.roll_up[i][k], ctx.scope.optics_deg))
+                    for i, k in enumerate(choice.indices[1:-1], start=1)]
+            for i, ok in enumerate(held, start=1):
+                if not ok:
+                    excluded.setdefault(i, set()).add(int(choice.indices[i]))
+            if not all(held):
+                continue
         if not bad:
             return choice, -1
         for i in bad:
             forbidden.setdefault(i, set()).add((int(choice.indices[i - 1]), int(choice.indices[i])))
-    return None, int(bad[0])
+    return None, int(bad[0]) if bad else 1
 
 
 def _dense_proposals(ctx: SideContext, dense: dict, p_tip: np.ndarray, n_proposals: int):
@@ -555,8 +587,8 @@ def _refine_motion(ctx: SideContext, wps: np.ndarray, props: list, i: int, dense
 
 
 def _choose_orientations(ctx: SideContext, wps: np.ndarray, props: list, cands: _PoseCandidates,
-                         start: ScopePose, goal: ScopePose,
-                         cfg: PlannerConfig) -> tuple[np.ndarray, _PoseCandidates, OrientationChoice]:
+                         start: ScopePose, goal: ScopePose, cfg: PlannerConfig, arm=None,
+                         strict_arm: bool = False) -> tuple[np.ndarray, _PoseCandidates, OrientationChoice]:
     """Stage 5: one orientation per waypoint (lazy DP), refining the motion where no sequence survives.
 
     Parameters
@@ -580,20 +612,25 @@ def _choose_orientations(ctx: SideContext, wps: np.ndarray, props: list, cands: 
         No sequence after six refinements.
     """
     dense: dict[tuple, object] = {}  # denser proposals by rounded tip position, across refinements
+    holds = arm.reachable if (arm is not None and strict_arm) else None
     for _refine in range(6):
-        choice, stuck = _lazy_dp(ctx, wps, cands, start, goal, cfg)
+        choice, stuck = _lazy_dp(ctx, wps, cands, start, goal, cfg, holds=holds)
         if choice is not None:
             return wps, cands, choice
         i = max(1, min(stuck, len(wps) - 1))
         wps, props = _refine_motion(ctx, wps, props, i, dense, cfg.n_proposals)
-        cands = _candidate_sets(props, start, goal, ctx.scope, cfg)
+        cands = _candidate_sets(props, start, goal, ctx.scope, cfg, arm, wps)
     p = wps[i]
+    if holds is not None:
+        raise EndoNavError(f"no smooth orientation sequence through the {ctx.side} nostril that the arm can hold "
+                           f"keeps the shaft clear near ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm; expected a "
+                           "base placement from which the arm reaches the way there")
     raise EndoNavError(f"no smooth orientation sequence through the {ctx.side} nostril keeps the shaft clear "
                        f"near ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm; expected a wider passage")
 
 
 def _finish_poses(wps: np.ndarray, cands: _PoseCandidates, choice: OrientationChoice, start: ScopePose,
-                  goal: ScopePose, scope: Endoscope, cfg: PlannerConfig) -> list[ScopePose]:
+                  goal: ScopePose, scope: Endoscope, cfg: PlannerConfig, roll_turns: int = 0) -> list[ScopePose]:
     """The chosen poses, rolls settled, densified where consecutive ones turn more than the step limit allows.
 
     Parameters
@@ -602,6 +639,8 @@ def _finish_poses(wps: np.ndarray, cands: _PoseCandidates, choice: OrientationCh
     cands : _PoseCandidates
     choice : OrientationChoice
         ``choice.indices`` (N + 1,) into ``cands``.
+    roll_turns : int
+        Full turns of roll added on the way (the arm's choice: which way round to roll).
 
     Returns
     -------
@@ -613,11 +652,11 @@ def _finish_poses(wps: np.ndarray, cands: _PoseCandidates, choice: OrientationCh
     if scope.optics_deg == 0:
         # Roll does not change a 0° view: carry it over smoothly and end at the goal's roll.
         axes = np.array([q.shaft_axis for q in poses])
-        rolls = _transport_rolls(axes, start.roll_up, goal.roll_up)
+        rolls = _transport_rolls(axes, start.roll_up, goal.roll_up, turns=roll_turns)
         poses = [ScopePose(wps[i].copy(), axes[i], rolls[i], scope.optics_deg) for i in range(len(wps))]
     poses[0], poses[-1] = start, goal
     if scope.optics_deg != 0:
-        poses = _smooth_rolls(poses, cfg.max_orientation_step_deg)
+        poses = _smooth_rolls(poses, cfg.max_orientation_step_deg, roll_turns)
     return _densify(poses, 0.8 * cfg.max_orientation_step_deg)
 
 
@@ -631,7 +670,8 @@ def _safety_check(ctx: SideContext, traj: PoseTrajectory, cfg: PlannerConfig) ->
 
 
 def plan_to_pose(anatomy, side: Side, start: ScopePose, goal: ScopePose, scope: Endoscope | None = None,
-                 config: PlannerConfig | None = None, label: str = "to:goal", check: bool = True) -> Plan:
+                 config: PlannerConfig | None = None, label: str = "to:goal", check: bool = True,
+                 roll_turns: int = 0, arm=None, strict_arm: bool = False) -> Plan:
     """Collision-free, nostril-constrained pose trajectory from ``start`` to ``goal``.
 
     Parameters
@@ -648,6 +688,16 @@ def plan_to_pose(anatomy, side: Side, start: ScopePose, goal: ScopePose, scope: 
     check : bool
         Run the safety check (``False`` only for callers that check the
         joined trajectory themselves, as :func:`plan_pass` does; ``safety`` is then ``None``).
+    roll_turns : int
+        Full turns of roll added on the way (default none: the shortest way round); the
+        arm-aware pass planner asks for ±1 where the shortest way winds a joint into its limit.
+    arm : ArmReach, optional
+        Orientation candidates whose flange is beyond the arm's reach are left out
+        (:meth:`~endonav.robot.reach.ArmReach.flange_within_reach`).
+    strict_arm : bool
+        With ``arm``: every chosen waypoint pose is one the arm holds (cold IK per
+        chosen pose, cached; what the pass planner asks for when the arm could not
+        follow the leg planned without it).
 
     Raises
     ------
@@ -669,10 +719,10 @@ def plan_to_pose(anatomy, side: Side, start: ScopePose, goal: ScopePose, scope: 
             wps, props = np.stack([start.position_mm, goal.position_mm]), []
     watch.times["proposals"] -= watch.times["resample"]  # resampling, timed inside, is reported on its own
     with watch.lap("proposals"):
-        cands = _candidate_sets(props, start, goal, scope, cfg)
+        cands = _candidate_sets(props, start, goal, scope, cfg, arm, wps)
     with watch.lap("dp"):
-        wps, cands, choice = _choose_orientations(ctx, wps, props, cands, start, goal, cfg)
-        poses = _finish_poses(wps, cands, choice, start, goal, scope, cfg)
+        wps, cands, choice = _choose_orientations(ctx, wps, props, cands, start, goal, cfg, arm, strict_arm)
+        poses = _finish_poses(wps, cands, choice, start, goal, scope, cfg, roll_turns)
         traj = PoseTrajectory(tuple(poses), side, scope.optics_deg, (label,) * len(poses), scope)
     report = None
     if check:
@@ -681,4 +731,28 @@ def plan_to_pose(anatomy, side: Side, start: ScopePose, goal: ScopePose, scope: 
     watch.times["total"] = watch.elapsed()
     return Plan(side, wps, traj, path.length_mm, polyline_length(smooth), report, watch.times, choice,
                 np.array([len(c) for c in cands.forward]),
-                {"free_space": fs.to_json(), "astar": {"expanded": path.expanded, "cost_mm": path.cost_mm}})
+                {"free_space": fs.to_json(), "astar": {"expanded": path.expanded, "cost_mm": path.cost_mm},
+                 **({"roll_turns": roll_turns} if roll_turns else {})},
+                (wps, cands, start, goal, scope, cfg, label))
+
+
+def rerolled(plan: Plan, turns: int) -> Plan:
+    """The same leg (tip path, shafts) rolling ``turns`` more full turns on the way; unchecked.
+
+    A roll of a full turn ends in the same pose, so which way round the scope
+    rolls is free: the arm takes the way that keeps its joints inside their
+    limits (:func:`endonav.planning.pass_plan.plan_pass` with an arm).
+
+    Raises
+    ------
+    EndoNavError
+        ``plan`` was not made by :func:`plan_to_pose` (nothing to rebuild from).
+    """
+    if plan.roll_basis is None:
+        raise EndoNavError("this plan cannot be rolled the other way: it was not made by plan_to_pose")
+    wps, cands, start, goal, scope, cfg, label = plan.roll_basis
+    poses = _finish_poses(wps, cands, plan.choice, start, goal, scope, cfg, turns)
+    traj = PoseTrajectory(tuple(poses), plan.side, scope.optics_deg, (label,) * len(poses), scope)
+    extra = {k: v for k, v in plan.extra.items() if k != "roll_turns"}
+    return dataclasses.replace(plan, trajectory=traj, safety=None,
+                               extra={**extra, **({"roll_turns": turns} if turns else {})})

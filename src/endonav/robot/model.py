@@ -15,6 +15,14 @@ and variable names carry the unit (``p_tip_mm``, ``p_m``).
   axis, the tip ``holder_offset + working_length`` in front of the flange.
 * The model gets an extra operational frame ``scope_tip`` at the tip, so IK
   and FK act on the tip directly.
+
+Arms
+----
+:data:`ARMS` names what :func:`load_arm` offers: the bare Panda (7 joints) and
+the Panda with a motorized scope-roll adapter (``load_robot(roll_adapter=True)``,
+:func:`roll_adapter_urdf`): an 8th revolute joint ``scope_roll`` on the flange,
+coaxial with the shaft, so the image can turn without winding the Panda's
+joint 7 against its limit. The scope is then mounted on ``scope_roll_link``.
 """
 
 from __future__ import annotations
@@ -44,6 +52,34 @@ DEFAULT_ACCELERATION_LIMIT = 5.0
 #: Default distance between the flange and where the scope's working length begins (holder + camera head).
 DEFAULT_HOLDER_OFFSET_MM = 50.0
 
+# ----------------------------------------------------------- scope-roll adapter
+#: Link and revolute joint the scope-roll adapter adds at the flange (:func:`roll_adapter_urdf`).
+ROLL_LINK = "scope_roll_link"
+ROLL_JOINT = "scope_roll"
+#: Design values of the motorized scope-roll adapter. ASSUMPTIONS, not a datasheet: endoscope holders
+#: commonly turn the scope about its own axis with a motor of their own, and these are plausible
+#: values for such a unit, chosen here, not measured on a product.
+#:
+#: * position limits ±180°: a full turn of travel, so any image rotation is reachable from mid-range
+#:   (0) without winding the camera cable more than half a turn either way;
+#: * velocity 1.5 rad/s (~86°/s): a small geared motor turning a light scope, about the Panda's
+#:   wrist speed (2.61 rad/s) derated;
+#: * acceleration 5 rad/s^2: conservative, the same as ``DEFAULT_ACCELERATION_LIMIT`` for unknown joints;
+#: * effort 2 N·m: plenty for the scope and camera head plus the friction of a seal or the nostril;
+#: * the adapter's moving part: 0.3 kg, a 30 mm radius disc on the shaft axis (inertia only
+#:   matters for dynamics; the kinematics, and so IK, ignore it).
+ROLL_ADAPTER_LIMITS = {
+    "lower_deg": -180.0,
+    "upper_deg": 180.0,
+    "velocity_rad_s": 1.5,
+    "acceleration_rad_s2": 5.0,
+    "effort_nm": 2.0,
+    "mass_kg": 0.3,
+    "radius_m": 0.03,
+}
+#: Arms :func:`load_arm` offers: the bare Panda and the Panda with the scope-roll adapter.
+ARMS = ("panda", "panda+roll")
+
 
 def panda_urdf_path() -> Path:
     """Path of the Franka Panda URDF shipped by the ``example-robot-data`` package."""
@@ -57,6 +93,72 @@ def panda_urdf_path() -> Path:
         if str(f).endswith("panda_description/urdf/panda.urdf"):
             return Path(f.locate())
     raise EndoNavError("example-robot-data does not ship panda_description/urdf/panda.urdf; pass a URDF")
+
+
+def roll_adapter_urdf(base_urdf_text: str, parent_link: str = PANDA_FLANGE,
+                      lower_deg: float = ROLL_ADAPTER_LIMITS["lower_deg"],
+                      upper_deg: float = ROLL_ADAPTER_LIMITS["upper_deg"],
+                      velocity_rad_s: float = ROLL_ADAPTER_LIMITS["velocity_rad_s"],
+                      effort: float = ROLL_ADAPTER_LIMITS["effort_nm"]) -> str:
+    """A URDF with a motorized scope-roll adapter added on ``parent_link``.
+
+    Appends (before ``</robot>``) a link ``scope_roll_link`` and a revolute
+    joint ``scope_roll`` from ``parent_link`` to it: axis z, origin at the
+    parent's frame, i.e. coaxial with the scope shaft (which runs along the
+    flange z axis). Mount the scope on ``scope_roll_link``. The limits default
+    to :data:`ROLL_ADAPTER_LIMITS` (assumed design values).
+
+    Parameters
+    ----------
+    base_urdf_text : str
+        The arm's URDF as text.
+    parent_link : str
+        The link the adapter is bolted to (the flange).
+    lower_deg, upper_deg : float
+        Position limits of the roll joint (degrees).
+    velocity_rad_s, effort : float
+        Velocity (rad/s) and effort (N·m) limits of the roll joint.
+
+    Returns
+    -------
+    str
+        The new URDF text.
+    """
+    import re
+
+    if not (np.isfinite(lower_deg) and np.isfinite(upper_deg) and lower_deg < upper_deg):
+        raise EndoNavError(f"roll adapter limits must satisfy lower < upper, got {lower_deg}..{upper_deg} deg")
+    if not (velocity_rad_s > 0 and effort > 0):
+        raise EndoNavError(f"roll adapter velocity and effort must be positive, got {velocity_rad_s}, {effort}")
+    end = base_urdf_text.rfind("</robot>")
+    if end < 0:
+        raise EndoNavError("URDF text has no </robot>; expected a robot description")
+    if not re.search(r"<link\s+name\s*=\s*[\"']" + re.escape(parent_link) + r"[\"']", base_urdf_text):
+        raise EndoNavError(f"URDF has no link {parent_link!r} to mount the roll adapter on")
+    if re.search(r"name\s*=\s*[\"'](" + ROLL_LINK + "|" + ROLL_JOINT + r")[\"']", base_urdf_text):
+        raise EndoNavError(f"URDF already has a {ROLL_LINK!r} or {ROLL_JOINT!r}")
+    m, r = ROLL_ADAPTER_LIMITS["mass_kg"], ROLL_ADAPTER_LIMITS["radius_m"]
+    izz, ixx = 0.5 * m * r * r, 0.25 * m * r * r  # thin disc about the shaft axis (an assumption)
+    limit = (f'effort="{float(effort)!r}" lower="{float(np.deg2rad(lower_deg))!r}" '
+             f'upper="{float(np.deg2rad(upper_deg))!r}" velocity="{float(velocity_rad_s)!r}"')
+    adapter = f"""
+    <!-- Motorized scope-roll adapter (endonav): turns the scope about its shaft axis, the flange z axis. -->
+    <link name="{ROLL_LINK}">
+        <inertial>
+            <origin rpy="0 0 0" xyz="0 0 0"/>
+            <mass value="{m!r}"/>
+            <inertia ixx="{ixx!r}" ixy="0" ixz="0" iyy="{ixx!r}" iyz="0" izz="{izz!r}"/>
+        </inertial>
+    </link>
+    <joint name="{ROLL_JOINT}" type="revolute">
+        <parent link="{parent_link}"/>
+        <child link="{ROLL_LINK}"/>
+        <origin rpy="0 0 0" xyz="0 0 0"/>
+        <axis xyz="0 0 1"/>
+        <limit {limit}/>
+    </joint>
+"""
+    return base_urdf_text[:end] + adapter + base_urdf_text[end:]
 
 
 def default_flange_T_tip_m(endoscope: Endoscope = Endoscope(),
@@ -92,6 +194,9 @@ class RobotSetup:
         The scope that is mounted.
     kinematic_cache : dict
         Values computed from the kinematic model alone (see :func:`~endonav.robot.ik.flange_reach_m`).
+    arm : str
+        Name of the arm variant, one of :data:`ARMS` for the Panda (``"panda"``,
+        ``"panda+roll"``), the URDF's file stem otherwise.
     """
 
     model: pin.Model
@@ -105,6 +210,7 @@ class RobotSetup:
     # Values that depend only on the kinematic model (the flange reach): shared by the copies
     # ``with_base`` makes, since they share the model, and gone with them.
     kinematic_cache: dict = field(default_factory=dict, repr=False)
+    arm: str = "panda"
 
     # ------------------------------------------------------------- properties
     @property
@@ -133,6 +239,7 @@ class RobotSetup:
 
     def to_json(self) -> dict:
         return {
+            "arm": self.arm,
             "urdf": self.urdf,
             "flange_frame": self.flange_frame,
             "flange_T_tip_m": np.round(self.flange_T_tip_m, 9).tolist(),
@@ -159,7 +266,7 @@ def _rigid(T, what: str) -> np.ndarray:
 def load_robot(urdf: str | Path | None = None, flange_frame: str | None = None, *,
                flange_T_tip_m: np.ndarray | None = None, world_T_base_mm: np.ndarray | None = None,
                endoscope: Endoscope = Endoscope(), holder_offset_mm: float = DEFAULT_HOLDER_OFFSET_MM,
-               acceleration_limit: np.ndarray | float | None = None) -> RobotSetup:
+               acceleration_limit: np.ndarray | float | None = None, roll_adapter: bool = False) -> RobotSetup:
     """Load an arm from a URDF and mount the endoscope at its flange.
 
     Parameters
@@ -178,6 +285,12 @@ def load_robot(urdf: str | Path | None = None, flange_frame: str | None = None, 
     acceleration_limit : array or float, optional
         Joint acceleration limits; default Franka's datasheet for the Panda,
         ``DEFAULT_ACCELERATION_LIMIT`` otherwise.
+    roll_adapter : bool
+        Add the motorized scope-roll adapter (:func:`roll_adapter_urdf`) on
+        the flange: one more revolute joint ``scope_roll`` (last in ``q``,
+        0 in ``q_home``), coaxial with the shaft. The flange frame becomes
+        ``scope_roll_link`` and the scope is mounted on it (``flange_frame``
+        then names the link the adapter is bolted to).
 
     Joints that do not move the flange (e.g. the Panda's fingers) are locked
     at their neutral position with ``pinocchio.buildReducedModel``.
@@ -194,6 +307,15 @@ def load_robot(urdf: str | Path | None = None, flange_frame: str | None = None, 
     if flange is None or not full.existFrame(flange):
         names = [f.name for f in full.frames][-8:]
         raise EndoNavError(f"flange frame {flange!r} is not in {path.name}; expected one of e.g. {names}")
+    arm = "panda" if is_panda else path.stem
+    nq_arm = None  # joints of the arm without the adapter
+    if roll_adapter:
+        nq_arm = _arm_joint_count(full, flange)
+        try:
+            full = pin.buildModelFromXML(roll_adapter_urdf(path.read_text(), flange))
+        except (RuntimeError, ValueError) as exc:
+            raise EndoNavError(f"cannot add the roll adapter to {path}: {str(exc).splitlines()[0]}") from None
+        flange, arm = ROLL_LINK, arm + "+roll"
 
     # Lock every joint that is not an ancestor of the flange (grippers, fingers).
     fid = full.getFrameId(flange)
@@ -212,6 +334,9 @@ def load_robot(urdf: str | Path | None = None, flange_frame: str | None = None, 
     model.addFrame(pin.Frame(TIP_FRAME, f.parentJoint, model.getFrameId(flange), tip_placement,
                              pin.FrameType.OP_FRAME))
 
+    if roll_adapter:
+        return _with_roll_adapter(model, flange, mount, world_T_base_mm, acceleration_limit, path, endoscope,
+                                  is_panda, nq_arm, arm)
     if acceleration_limit is None:
         acc = PANDA_ACCELERATION_LIMITS.copy() if (is_panda and model.nv == 7) else \
             np.full(model.nv, DEFAULT_ACCELERATION_LIMIT)
@@ -223,7 +348,64 @@ def load_robot(urdf: str | Path | None = None, flange_frame: str | None = None, 
         lo, hi = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
         q_home = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0)
     base = np.eye(4) if world_T_base_mm is None else _rigid(world_T_base_mm, "world_T_base")
-    return RobotSetup(model, flange, mount, base, acc, q_home, str(path), endoscope)
+    return RobotSetup(model, flange, mount, base, acc, q_home, str(path), endoscope, arm=arm)
+
+
+def _arm_joint_count(model: pin.Model, frame: str) -> int:
+    """Configuration size of the joints driving ``frame`` (its ancestors)."""
+    nq, j = 0, model.frames[model.getFrameId(frame)].parentJoint
+    while j > 0:
+        nq, j = nq + model.joints[j].nq, model.parents[j]
+    return nq
+
+
+def _with_roll_adapter(model: pin.Model, flange: str, mount: np.ndarray, world_T_base_mm, acceleration_limit,
+                       path: Path, endoscope: Endoscope, is_panda: bool, nq_arm: int, arm: str) -> RobotSetup:
+    """The :class:`RobotSetup` of an arm whose reduced model ends in the ``scope_roll`` joint."""
+    if model.names[model.njoints - 1] != ROLL_JOINT or model.nq != nq_arm + 1:  # pragma: no cover - guard
+        raise EndoNavError(f"roll adapter joint is not the last joint of {path.name}; cannot order q")
+    roll_acc = ROLL_ADAPTER_LIMITS["acceleration_rad_s2"]
+    if acceleration_limit is None:
+        arm_acc = PANDA_ACCELERATION_LIMITS if (is_panda and nq_arm == 7) else \
+            np.full(nq_arm, DEFAULT_ACCELERATION_LIMIT)
+        acc = np.append(arm_acc, roll_acc)
+    else:
+        acc = np.broadcast_to(np.asarray(acceleration_limit, dtype=float), (model.nv,)).copy()
+    if is_panda and nq_arm == 7:
+        q_home = np.append(PANDA_READY, 0.0)
+    else:
+        lo, hi = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
+        q_home = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), 0.0)
+    base = np.eye(4) if world_T_base_mm is None else _rigid(world_T_base_mm, "world_T_base")
+    return RobotSetup(model, flange, mount, base, acc, q_home, f"{path} + scope roll adapter", endoscope,
+                      arm=arm)
+
+
+def arm_for(name: str, optics_deg: float = 0.0) -> str:
+    """The arm an ``--arm`` value names: ``"auto"`` is the roll adapter for angled optics
+    (their view turns with the roll, which the adapter gives without winding the wrist), the
+    bare arm for 0°.
+
+    Raises
+    ------
+    EndoNavError
+        Neither ``auto`` nor one of :data:`ARMS`.
+    """
+    if name == "auto":
+        return "panda+roll" if optics_deg else "panda"
+    if name not in ARMS:
+        raise EndoNavError(f"unknown arm {name!r}; expected auto or one of {', '.join(ARMS)}")
+    return name
+
+
+def load_arm(name: str, **kw) -> RobotSetup:
+    """One of the offered arms by name (:data:`ARMS`): ``"panda"`` or ``"panda+roll"``.
+
+    Keyword arguments go to :func:`load_robot` (mount, base, endoscope, ...).
+    """
+    if name not in ARMS:
+        raise EndoNavError(f"unknown arm {name!r}; expected one of {', '.join(ARMS)}")
+    return load_robot(roll_adapter=(name == "panda+roll"), **kw)
 
 
 # ------------------------------------------------------------- the mm/m boundary

@@ -6,9 +6,14 @@ each with the base's z axis pointing "up" in the room (the patient's anterior
 for a supine patient) and its x axis facing the nose. Each candidate is scored
 on representative scope poses of both nostrils: the shaft through the nostril
 centre pointing posteriorly, tilted ±30° left/right and up/down, tip outside
-and at two depths, and rolled ±45° at depth; solved by sequential IK as the
-examination would. The best candidate reaches every pose with the largest
-smallest joint-limit margin.
+and at two depths, and rolled ±45° at depth (for angled optics on to ±150°);
+solved by sequential IK as the examination would. The best candidate reaches
+every pose; among those, the one with the largest smallest joint-limit margin
+up to :data:`COMFORTABLE_MARGIN`, then the largest smallest manipulability.
+
+The placement is chosen once for the examination (both sides, its scope); the
+passes are then planned with the arm at that base (:mod:`endonav.robot.reach`)
+and each pass reports the margin and manipulability its planned joint path keeps.
 """
 
 from __future__ import annotations
@@ -53,6 +58,8 @@ class BasePlacement:
         All poses reached with at least the required margin.
     candidates : int
         How many base poses were evaluated (0 for a user-given base).
+    min_manipulability : float
+        Smallest manipulability (:func:`~endonav.robot.reach.manipulability`) over the reached poses.
     """
 
     world_T_base_mm: np.ndarray
@@ -62,11 +69,12 @@ class BasePlacement:
     min_margin: float
     ok: bool
     candidates: int = 0
+    min_manipulability: float = float("nan")
 
     def to_json(self) -> dict:
         return {"world_T_base_mm": np.round(self.world_T_base_mm, 6).tolist(), "description": self.description,
                 "reached": self.reached, "total": self.total, "min_margin": self.min_margin, "ok": self.ok,
-                "candidates": self.candidates}
+                "candidates": self.candidates, "min_manipulability": round(self.min_manipulability, 6)}
 
 
 def _rotate(v, axis, angle_deg):
@@ -78,7 +86,8 @@ def representative_poses(anatomy, side: Side, optics_deg: float = 0.0) -> list[S
 
     The shaft passes the nostril centre, pointing posteriorly (−normal), and
     tilted ±30° about the vertical and lateral axes; tips 10 mm outside and
-    40 / 80 mm inside; rolls ±45° at depth.
+    40 / 80 mm inside; rolls ±45° at depth. An angled scope's view turns with its
+    roll, so for angled optics the rolls at depth go on to ±90° and ±150°.
     """
     n = anatomy.nostrils[side]
     c, inward = n.center_mm, -n.normal
@@ -97,6 +106,9 @@ def representative_poses(anatomy, side: Side, optics_deg: float = 0.0) -> list[S
     add(inward, 80.0)
     add(inward, 80.0, 45.0)
     add(inward, 80.0, -45.0)
+    if optics_deg:
+        for roll in (90.0, 150.0, -90.0, -150.0):
+            add(inward, 80.0, roll)
     for axis in (up, lateral):
         for tilt in (30.0, -30.0):
             d = _rotate(inward, axis, tilt)
@@ -109,8 +121,8 @@ def representative_poses(anatomy, side: Side, optics_deg: float = 0.0) -> list[S
 
 def evaluate_base(setup: RobotSetup, poses: list[ScopePose], options: IKOptions = IKOptions(),
                   max_substep_mm: float = 10.0, max_substep_deg: float = 10.0,
-                  max_failures: int | None = None) -> tuple[int, float]:
-    """Poses reached (sequentially, warm-started) and the smallest joint margin over them.
+                  max_failures: int | None = None) -> tuple[int, float, float]:
+    """Poses reached (sequentially, warm-started), the smallest joint margin and manipulability over them.
 
     Stops early (returning what it has) after ``max_failures`` unreachable poses.
     """
@@ -118,7 +130,9 @@ def evaluate_base(setup: RobotSetup, poses: list[ScopePose], options: IKOptions 
     targets = [world_pose_to_base_m(setup, p) for p in poses]
     shoulder, reach = flange_reach_m(setup)
     tip_T_flange = tip_T_flange_m(setup)
-    reached, margin, q, prev = 0, 1.0, None, None
+    from endonav.robot.reach import manipulability
+
+    reached, margin, manip, q, prev = 0, 1.0, np.inf, None, None
     for i, target in enumerate(targets):
         r = None
         if np.linalg.norm((target * tip_T_flange).translation - shoulder) > 0.98 * reach:
@@ -135,10 +149,16 @@ def evaluate_base(setup: RobotSetup, poses: list[ScopePose], options: IKOptions 
         if r.converged:
             reached += 1
             margin = min(margin, joint_margin(setup, r.q))
+            manip = min(manip, manipulability(setup, r.q, data))
             q, prev = r.q, target
         elif max_failures is not None and (i + 1 - reached) > max_failures:
             break
-    return reached, margin
+    return reached, margin, (manip if reached else 0.0)
+
+
+#: Joint-limit margins above this (fraction of range) are all comfortable: between bases that keep it,
+#: the larger manipulability (the farther from a singularity) decides.
+COMFORTABLE_MARGIN = 0.2
 
 
 def _base_frame(origin_mm, up, toward_mm):
@@ -203,18 +223,18 @@ def place_base(setup: RobotSetup, anatomy, *, sides=("left", "right"), patient_p
     poses = [p for side in sides for p in representative_poses(anatomy, side, setup.endoscope.optics_deg)]
     if world_T_base_mm is not None:
         s = setup.with_base(world_T_base_mm)
-        reached, margin = evaluate_base(s, poses, options)
+        reached, margin, manip = evaluate_base(s, poses, options)
         return s, BasePlacement(s.world_T_base_mm, "given by the user", reached, len(poses), margin,
-                                reached == len(poses) and margin >= min_margin, 0)
+                                reached == len(poses) and margin >= min_margin, 0, manip)
     best = None
     candidates = candidate_bases(anatomy, patient_position)
     for T, where in candidates:
         s = setup.with_base(T)
         allowed = None if best is None else len(poses) - best[0][0]
-        reached, margin = evaluate_base(s, poses, options, max_failures=allowed)
-        key = (reached, margin)
+        reached, margin, manip = evaluate_base(s, poses, options, max_failures=allowed)
+        key = (reached, min(margin, COMFORTABLE_MARGIN), manip)
         if best is None or key > best[0]:
-            best = (key, s, where)
-    (reached, margin), s, where = best
+            best = (key, s, where, margin)
+    (reached, _, manip), s, where, margin = best
     return s, BasePlacement(s.world_T_base_mm, where, reached, len(poses), margin,
-                            reached == len(poses) and margin >= min_margin, len(candidates))
+                            reached == len(poses) and margin >= min_margin, len(candidates), manip)

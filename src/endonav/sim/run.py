@@ -22,55 +22,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 from endonav.anatomy.contact import SafetyModel
 from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError, PassInfeasible
 from endonav.robot.ik import IKOptions, IKTrajectory, UnreachablePose, solve_trajectory
-from endonav.robot.model import RobotSetup, load_robot, orthonormal
+from endonav.robot.model import RobotSetup, load_robot
 from endonav.robot.placement import BasePlacement, place_base
+from endonav.robot.reach import DENSIFY_DEG, DENSIFY_MM, JointPath, densify  # noqa: F401  (densify: re-exported)
 from endonav.robot.timing import JointTrajectory, SpeedLimits, time_parameterize
 from endonav.robot.trajectory import load_plan
 from endonav.sim.execute import DEFAULT_RATE_HZ, ExecutionLog, execute
 from endonav.sim.monitor import SafetyLimits, SafetyMonitor
-
-#: Pose trajectories are densified to at most this tip step / rotation step before IK.
-DENSIFY_MM, DENSIFY_DEG = 1.0, 1.0
-
-
-def densify(poses: list[ScopePose], max_step_mm: float = DENSIFY_MM,
-            max_step_deg: float = DENSIFY_DEG) -> tuple[list[ScopePose], np.ndarray]:
-    """Insert poses so consecutive ones differ by at most ``max_step_mm`` / ``max_step_deg``.
-
-    Tip positions are interpolated linearly and orientations by slerp, so the
-    shaft pivots smoothly between planned poses.
-
-    Returns
-    -------
-    poses : list of ScopePose
-    source_index : ndarray of int, shape (M,)
-        For each dense pose, the planned pose it ends at (the planned poses
-        themselves are kept).
-    """
-    out, src = [poses[0]], [0]
-    for i in range(1, len(poses)):
-        a, b = poses[i - 1], poses[i]
-        Ra, Rb = a.world_T_tip[:3, :3], b.world_T_tip[:3, :3]
-        w = pin.log3(orthonormal(Ra.T @ Rb))
-        n = int(np.ceil(max(np.linalg.norm(b.position_mm - a.position_mm) / max_step_mm,
-                            np.rad2deg(np.linalg.norm(w)) / max_step_deg, 1.0)))
-        for k in range(1, n):
-            t = k / n
-            R = Ra @ pin.exp3(w * t)
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = R, (1 - t) * a.position_mm + t * b.position_mm
-            out.append(ScopePose.from_matrix(T, b.optics_deg))
-            src.append(i)
-        out.append(b)
-        src.append(i)
-    return out, np.array(src)
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,7 +102,7 @@ def run_pass(setup: RobotSetup, anatomy, poses: list[ScopePose], side: Side, *, 
              limits: SpeedLimits = SpeedLimits(), safety: SafetyLimits = SafetyLimits(),
              rate_hz: float = DEFAULT_RATE_HZ, ik_options: IKOptions = IKOptions(),
              observe_fps: float | None = None, intrinsics=None, frames_dir=None,
-             safety_model: SafetyModel | None = None) -> PassResult:
+             safety_model: SafetyModel | None = None, joint_path: JointPath | None = None) -> PassResult:
     """IK, time parameterization, monitored execution and (optionally) observation of one pass.
 
     Parameters
@@ -158,6 +122,9 @@ def run_pass(setup: RobotSetup, anatomy, poses: list[ScopePose], side: Side, *, 
         Monitor in tissue mode with these limits (default: the model of a tissue
         view, ``anatomy.tissue_of``, else none); the result then carries the
         contact statistics and the model.
+    joint_path : JointPath, optional
+        The joint trajectory planning found for these poses
+        (:func:`endonav.robot.reach.follow_poses`): executed as planned, no IK here.
 
     Raises
     ------
@@ -170,14 +137,20 @@ def run_pass(setup: RobotSetup, anatomy, poses: list[ScopePose], side: Side, *, 
     # built first: it checks the side has a nostril before any IK is spent on the pass
     monitor = SafetyMonitor(anatomy, side, scope, setup.q_lower, setup.q_upper, setup.velocity_limit,
                             setup.joint_names, safety, safety_model=safety_model)
-    dense, src = densify(list(poses))
     t0 = time.perf_counter()
-    try:
-        ik = solve_trajectory(setup, dense, q_start, ik_options)
-    except UnreachablePose as exc:  # name the planned pose, not the dense one
-        reason = f"planned pose {src[exc.index]} {exc.reason}"
-        raise PassInfeasible(f"{name or side + ' pass'}: {reason}", "ik", reason) from None
-    ik_time = time.perf_counter() - t0
+    if joint_path is not None:  # planning solved it already, with its own margin from the limits
+        if int(joint_path.source_index.max()) + 1 != len(poses):
+            raise EndoNavError(f"the joint path is of {int(joint_path.source_index.max()) + 1} planned poses, "
+                               f"not {len(poses)}; expected the path planned for these poses")
+        dense, ik, ik_time = list(joint_path.poses), joint_path.ik, joint_path.time_s
+    else:
+        dense, src = densify(list(poses))
+        try:
+            ik = solve_trajectory(setup, dense, q_start, ik_options)
+        except UnreachablePose as exc:  # name the planned pose, not the dense one
+            reason = f"planned pose {src[exc.index]} {exc.reason}"
+            raise PassInfeasible(f"{name or side + ' pass'}: {reason}", "ik", reason) from None
+        ik_time = time.perf_counter() - t0
     nostril = monitor.nostril
     traj = time_parameterize(setup, ik.q, limits, rate_hz,
                              inside=lambda p_mm: (p_mm - nostril.center_mm) @ nostril.normal < 0)

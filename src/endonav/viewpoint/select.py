@@ -78,6 +78,8 @@ RANK_SLACK = 0.08
 
 NEAR_MISSES = 3
 """How many of the best infeasible views a failed coarse search refines around."""
+MAX_REACH_ASKED = 8
+"""Per batch of candidates, how many of the best views the arm is asked about (cold IK each, cached)."""
 
 NEAR_MISS_ROUNDS = 3
 """Rounds of that dense search (each around the best views of the previous one)."""
@@ -312,6 +314,8 @@ class _Search:
     n_candidates: int = 0
     n_cast: int = 0
     notes: list = field(default_factory=list)  # how the view was found, for the surgeon
+    reachable: object = None  # (ScopePose) -> bool: whether the arm holds a pose; None: not asked
+    out_of_reach: int = 0  # better views the arm cannot hold, passed over
 
 
 def _evaluate(cands: Candidates, target, caster, intrinsics, config: ViewpointConfig, n_cast: int,
@@ -346,6 +350,17 @@ def _evaluate(cands: Candidates, target, caster, intrinsics, config: ViewpointCo
     if not len(good):
         return False
     s = 0.5 * s_align[order] + 0.5 * s_framing
+    if search.reachable is not None:
+        # Only a view better than the best so far can change the choice: ask the arm about those, best first.
+        good = good[np.argsort(-s[good])]
+        better = good[s[good] > search.best[0]] if search.best is not None else good
+        for j in better[:MAX_REACH_ASKED]:
+            if search.reachable(cands.pose(int(order[j]))):
+                break
+            search.out_of_reach += 1
+        else:
+            return search.best is not None
+        good = np.array([j])
     j = int(good[np.argmax(s[good])])
     i = int(order[j])
     if search.best is None or s[j] > search.best[0]:
@@ -499,7 +514,8 @@ def _not_visible(structure: str, side: Side, d_min: float, cfg: ViewpointConfig,
         f"the {structure.replace('_', ' ')} ({side}) cannot be seen well from any feasible pose: no "
         f"pose through the {side} nostril with {d_min:.2f} mm clearance sees "
         f"{100 * cfg.min_visible_fraction:.0f}% of it (best found: "
-        f"{100 * max([v for v, _ in search.near], default=0.0):.1f}%)")
+        f"{100 * max([v for v, _ in search.near], default=0.0):.1f}%"
+        + (f"; {search.out_of_reach} views that do are out of the arm's reach)" if search.out_of_reach else ")"))
 
 
 def _certified_viewpoint(ctx: SideContext, objective, search: _Search, region: SearchRegion,
@@ -513,8 +529,12 @@ def _certified_viewpoint(ctx: SideContext, objective, search: _Search, region: S
 
 
 def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: ViewpointConfig,
-                        intrinsics: CameraIntrinsics) -> Viewpoint:
+                        intrinsics: CameraIntrinsics, reachable=None) -> Viewpoint:
     """Best feasible pose for a structure objective (see module docstring).
+
+    ``reachable`` (``ScopePose -> bool``), when given, is asked about the views in
+    score order: the best view the arm holds is taken, and the notes say how many
+    better ones it could not.
 
     Raises
     ------
@@ -530,7 +550,7 @@ def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
     fs = ctx.free_space
     up = cavity.direction("roof")  # image up toward the roof of this cavity
     scorer = _ViewScorer(ctx, fs, up, caster_for(anatomy), target, intrinsics, config)
-    search = _Search()
+    search = _Search(reachable=reachable)
     base = search_region(objective.region.to_json(), cavity)
     region, seen = _search_grown_region(scorer, base, search)
     if search.best is None:  # the predicted region holds no good view
@@ -546,6 +566,9 @@ def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
     if config.refine_radius_mm > 0:
         # Stage 6: every node near the winner, with a denser fan of shafts through the nostril.
         scorer.evaluate_near(search.best[4].position_mm, search)
+    if search.out_of_reach:
+        search.notes.append(f"{search.out_of_reach} better view{'s' if search.out_of_reach > 1 else ''} "
+                            "out of the arm's reach passed over: the best view the arm holds is taken")
     return _certified_viewpoint(ctx, objective, search, region, watch)
 
 
@@ -606,9 +629,26 @@ def pose_at(anatomy, scene, side: Side, p_tip_mm, scope: Endoscope | None = None
     return first.pose(int(np.argmax(first.shaft_axes @ mean)))
 
 
+def _first_reachable(cands, cost: np.ndarray, reachable, notes: list) -> int:
+    """Index of the lowest-``cost`` candidate the arm holds (``reachable`` None: the lowest), or -1."""
+    order = np.argsort(cost)
+    order = order[np.isfinite(cost[order])]
+    if reachable is None or not len(order):
+        return int(order[0]) if len(order) else -1
+    for n, i in enumerate(order[:4 * MAX_REACH_ASKED]):
+        if reachable(cands.pose(int(i))):
+            if n:
+                notes.append(f"{n} better pose{'s' if n > 1 else ''} out of the arm's reach passed over")
+            return int(i)
+    return -1
+
+
 def direction_viewpoint(anatomy, scene, objective, scope: Endoscope, config: ViewpointConfig,
-                        current: ScopePose | None) -> Viewpoint:
-    """Pose for a directional objective relative to the current pose (see module docstring)."""
+                        current: ScopePose | None, reachable=None) -> Viewpoint:
+    """Pose for a directional objective relative to the current pose (see module docstring).
+
+    ``reachable`` (``ScopePose -> bool``), when given: the best pose the arm holds.
+    """
     watch = Stopwatch()
     side = objective.side
     if side is None:
@@ -646,7 +686,10 @@ def direction_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
         if not safe.any():
             raise EndoNavError(f"the tip cannot move {mag} toward the {objective.direction} from "
                                f"({p0[0]:.1f}, {p0[1]:.1f}, {p0[2]:.1f}) mm with {d_min:.2f} mm clearance")
-        i = int(np.argmin(np.where(safe, cost, np.inf)))
+        i = _first_reachable(cands, np.where(safe, cost, np.inf), reachable, notes)
+        if i < 0:
+            raise EndoNavError(f"the tip cannot move {mag} toward the {objective.direction} from "
+                               f"({p0[0]:.1f}, {p0[1]:.1f}, {p0[2]:.1f}) mm in a pose the arm can hold")
         n_positions = len(np.unique(cands.node))
     else:
         i, cands, n_positions = None, None, 0
@@ -662,7 +705,9 @@ def direction_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
                 continue
             gain = np.where(safe, gain, -np.inf)
             # Point the requested way; barely move the tip to do it.
-            j = int(np.argmax(gain - 0.01 * np.linalg.norm(c.positions_mm - p0, axis=1)))
+            j = _first_reachable(c, -(gain - 0.01 * np.linalg.norm(c.positions_mm - p0, axis=1)), reachable, notes)
+            if j < 0:
+                continue
             i, cands, n_positions = j, c, len(np.unique(c.node))
             if gain[j] - f0 @ want >= MIN_TURN and gain[j] > 0:
                 break
@@ -681,7 +726,8 @@ def direction_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
 
 
 def target_viewpoint(anatomy, scene, objective, scope: Endoscope | None = None, current: ScopePose | None = None,
-                     config: ViewpointConfig | None = None, intrinsics: CameraIntrinsics | None = None) -> Viewpoint:
+                     config: ViewpointConfig | None = None, intrinsics: CameraIntrinsics | None = None,
+                     reachable=None) -> Viewpoint:
     """The viewpoint for one validated objective.
 
     Parameters
@@ -698,6 +744,10 @@ def target_viewpoint(anatomy, scene, objective, scope: Endoscope | None = None, 
     config : ViewpointConfig, optional
     intrinsics : CameraIntrinsics, optional
         Default the scope's camera (:attr:`Endoscope.intrinsics`, its field of view).
+    reachable : callable, optional
+        ``ScopePose -> bool``: whether the arm holds a pose (e.g.
+        :meth:`endonav.robot.reach.ArmReach.reachable`); the best pose it holds is
+        taken and the viewpoint's notes say what was passed over. None: not asked.
 
     Raises
     ------
@@ -708,8 +758,8 @@ def target_viewpoint(anatomy, scene, objective, scope: Endoscope | None = None, 
     config = config or ViewpointConfig()
     intrinsics = intrinsics or scope.intrinsics
     if objective.kind == "structure":
-        return structure_viewpoint(anatomy, scene, objective, scope, config, intrinsics)
-    return direction_viewpoint(anatomy, scene, objective, scope, config, current)
+        return structure_viewpoint(anatomy, scene, objective, scope, config, intrinsics, reachable)
+    return direction_viewpoint(anatomy, scene, objective, scope, config, current, reachable)
 
 
 __all__ = ["Candidates", "Viewpoint", "ViewpointConfig", "candidates_at", "home_pose", "pose_at",

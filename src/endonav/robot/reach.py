@@ -1,0 +1,412 @@
+"""Can the arm hold these poses? Reachability for the planner, warm-started and cached per side.
+
+The planner chooses viewpoints, shaft orientations and rolls from the anatomy
+alone; whether the arm can hold them depends on its joint limits, its base
+placement and the scope mount. This module answers that question with the
+same solver execution uses, so that a plan handed to execution carries the
+joint trajectory that realises it:
+
+* :func:`reach_pose` — one pose, cold (multi-start) IK, cached by pose: used
+  to rank viewpoints and next-best views (a pose the arm cannot hold at all is
+  replaced by the best one it can);
+* :func:`follow_poses` — a whole pass: the poses densified as execution
+  densifies them, then sequential IK warm-started from the previous solution,
+  from several start configurations (the scope is outside the face at the
+  start of a pass, where the arm may change configuration freely); the start
+  whose path keeps the largest joint-limit margin wins. A pose that no start
+  reaches raises :class:`UnreachablePose` naming the *planned* pose.
+
+Planned configurations keep :attr:`ReachOptions.limit_margin_rad` from every
+joint limit, wider than execution's own clamp, so execution of the planned
+joint trajectory never presses against a limit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from endonav.endoscope.scope import ScopePose
+from endonav.errors import EndoNavError
+from endonav.robot.ik import (
+    IKOptions,
+    flange_reach_m,
+    IKResult,
+    IKTrajectory,
+    UnreachablePose,
+    joint_margin,
+    solve_ik,
+    solve_ik_cold,
+    substeps,
+)
+from endonav.robot.model import RobotSetup, orthonormal, world_pose_to_base_m
+
+__all__ = ["ArmReach", "JointPath", "ReachOptions", "UnreachablePose", "arm_reach", "densify", "extend_path", "follow_poses",
+           "manipulability", "reach_pose"]
+
+#: Pose trajectories are densified to at most this tip step / rotation step before IK.
+DENSIFY_MM, DENSIFY_DEG = 1.0, 1.0
+
+
+def densify(poses: list[ScopePose], max_step_mm: float = DENSIFY_MM,
+            max_step_deg: float = DENSIFY_DEG) -> tuple[list[ScopePose], np.ndarray]:
+    """Insert poses so consecutive ones differ by at most ``max_step_mm`` / ``max_step_deg``.
+
+    Tip positions are interpolated linearly and orientations by slerp, so the
+    shaft pivots smoothly between planned poses.
+
+    Returns
+    -------
+    poses : list of ScopePose
+    source_index : ndarray of int, shape (M,)
+        For each dense pose, the planned pose it ends at (the planned poses
+        themselves are kept).
+    """
+    out, src = [poses[0]], [0]
+    for i in range(1, len(poses)):
+        a, b = poses[i - 1], poses[i]
+        Ra, Rb = a.world_T_tip[:3, :3], b.world_T_tip[:3, :3]
+        w = pin.log3(orthonormal(Ra.T @ Rb))
+        n = int(np.ceil(max(np.linalg.norm(b.position_mm - a.position_mm) / max_step_mm,
+                            np.rad2deg(np.linalg.norm(w)) / max_step_deg, 1.0)))
+        for k in range(1, n):
+            t = k / n
+            R = Ra @ pin.exp3(w * t)
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = R, (1 - t) * a.position_mm + t * b.position_mm
+            out.append(ScopePose.from_matrix(T, b.optics_deg))
+            src.append(i)
+        out.append(b)
+        src.append(i)
+    return out, np.array(src)
+
+
+@dataclass(frozen=True)
+class ReachOptions:
+    """How hard reachability is looked for, and how far from the limits planned configurations stay.
+
+    Attributes
+    ----------
+    limit_margin_rad : float
+        Planned configurations stay this far inside every joint limit (execution
+        clamps at ``IKOptions.limit_margin_rad``, 0.02 rad, so planning's is wider).
+    n_starts : int
+        Start configurations tried for a pass (the previous pass's end, then cold
+        solutions of the first pose with the largest margins).
+    good_margin : float
+        A pass path whose smallest joint-limit margin (fraction of each joint's
+        range) is at least this is taken without trying the other starts.
+    """
+
+    limit_margin_rad: float = 0.05
+    n_starts: int = 3
+    good_margin: float = 0.05
+
+    def ik_options(self) -> IKOptions:
+        return IKOptions(limit_margin_rad=self.limit_margin_rad)
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass(eq=False)
+class ArmReach:
+    """The arm as the planner asks it: a placed robot, options, and the answers so far.
+
+    One per examination side (created by :func:`arm_reach`); the caches make the
+    repeated questions of one side (the same viewpoint asked by the viewpoint
+    stage and the planner, extra views around it) cost one solve.
+
+    Attributes
+    ----------
+    setup : RobotSetup
+        The arm, its base placed.
+    options : ReachOptions
+    poses : dict
+        Cold IK results by rounded pose (:func:`reach_pose`).
+    asked, refused : int
+        Poses asked and found out of reach (for the report).
+    """
+
+    setup: RobotSetup
+    options: ReachOptions = field(default_factory=ReachOptions)
+    poses: dict = field(default_factory=dict, repr=False)
+    asked: int = 0
+    refused: int = 0
+
+    def __post_init__(self) -> None:
+        self.data = self.setup.model.createData()
+
+    def reachable(self, pose: ScopePose) -> bool:
+        """True when the arm holds ``pose`` with the planning margin (cold IK, cached)."""
+        return reach_pose(self, pose).converged
+
+    def flange_within_reach(self, p_tip_mm: np.ndarray, shaft_axes: np.ndarray, roll_up: np.ndarray) -> np.ndarray:
+        """Whether the flange of each tip pose lies inside the arm's reach sphere (a necessary condition).
+
+        The flange of a pose is the mount undone (``world_T_tip · tip_T_flange``); it must lie
+        within the largest flange distance from the shoulder seen over random configurations
+        (:func:`~endonav.robot.ik.flange_reach_m`, a lower bound of the true reach, so the test
+        is conservative). Cheap and vectorized: the planner filters every orientation candidate
+        with it; the joint limits are then judged by IK along the chosen path.
+
+        Parameters
+        ----------
+        p_tip_mm, shaft_axes, roll_up : ndarray, shape (K, 3)
+            Tip positions (world mm), shaft axes and roll references (unit).
+
+        Returns
+        -------
+        ndarray of bool, shape (K,)
+        """
+        shoulder_m, reach_m = flange_reach_m(self.setup)
+        W = self.setup.world_T_base_mm
+        shoulder_w = W[:3, :3] @ (1000.0 * shoulder_m) + W[:3, 3]
+        t_m = np.linalg.inv(self.setup.flange_T_tip_m)[:3, 3]  # the flange origin in the tip frame (m)
+        z = np.asarray(shaft_axes, dtype=float)
+        y = -np.asarray(roll_up, dtype=float)
+        x = np.cross(y, z)
+        flange_w = np.asarray(p_tip_mm, dtype=float) + 1000.0 * (t_m[0] * x + t_m[1] * y + t_m[2] * z)
+        return np.linalg.norm(flange_w - shoulder_w, axis=1) <= 1000.0 * reach_m
+
+    def to_json(self) -> dict:
+        return {"options": self.options.to_json(), "asked": self.asked, "refused": self.refused}
+
+
+def arm_reach(setup: RobotSetup, options: ReachOptions | None = None) -> ArmReach:
+    """A fresh :class:`ArmReach` for ``setup``."""
+    return ArmReach(setup, options or ReachOptions())
+
+
+def _pose_key(pose: ScopePose) -> tuple:
+    return tuple(np.round(pose.world_T_tip[:3, :].ravel(), 6))
+
+
+def reach_pose(reach: ArmReach, pose: ScopePose) -> IKResult:
+    """Cold IK of one pose with the planning margin (cached by pose); ``converged`` says whether it is held."""
+    key = _pose_key(pose)
+    if key not in reach.poses:
+        r = solve_ik_cold(reach.setup, world_pose_to_base_m(reach.setup, pose), reach.options.ik_options(),
+                          reach.data)
+        reach.poses[key] = r
+        reach.asked += 1
+        reach.refused += int(not r.converged)
+    return reach.poses[key]
+
+
+def manipulability(setup: RobotSetup, q: np.ndarray, data: pin.Data | None = None) -> float:
+    """Yoshikawa's manipulability ``sqrt(det(J Jᵀ))`` of the tip at ``q`` (6-D, base-frame Jacobian)."""
+    data = data or setup.model.createData()
+    J = pin.computeFrameJacobian(setup.model, data, np.asarray(q, dtype=float), setup.tip_frame_id,
+                                 pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
+
+
+@dataclass(frozen=True, eq=False)
+class JointPath:
+    """The joint trajectory that realises a planned pose trajectory (what execution runs).
+
+    Attributes
+    ----------
+    poses : tuple of ScopePose
+        The planned poses densified (what IK solved), length M.
+    source_index : ndarray of int, shape (M,)
+        For each dense pose, the planned pose it ends at.
+    ik : IKTrajectory
+        One configuration per dense pose.
+    min_margin : float
+        Smallest joint-limit margin along it (fraction of each joint's range).
+    min_manipulability : float
+        Smallest manipulability along it (:func:`manipulability`).
+    start : str
+        Which start configuration it came from (``"previous pass"``, ``"cold k"``).
+    time_s : float
+        Wall time spent finding it (all starts tried).
+    """
+
+    poses: tuple
+    source_index: np.ndarray
+    ik: IKTrajectory
+    min_margin: float
+    min_manipulability: float
+    start: str
+    time_s: float = 0.0
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.ik.q
+
+    def margins(self, setup: RobotSetup) -> np.ndarray:
+        """Joint-limit margin at each planned pose's configuration, shape (N,)."""
+        rng = setup.q_upper - setup.q_lower
+        m = np.min(np.minimum(self.q - setup.q_lower, setup.q_upper - self.q) / rng, axis=1)
+        out = np.full(int(self.source_index.max()) + 1, np.inf)
+        np.minimum.at(out, self.source_index, m)
+        return out
+
+    def to_json(self) -> dict:
+        return {"n_dense": len(self.poses), "min_joint_margin": round(self.min_margin, 4),
+                "min_manipulability": round(self.min_manipulability, 6), "start": self.start,
+                "time_s": round(self.time_s, 4), "max_joint_step_rad": self.ik.max_joint_step()}
+
+
+def _follow_from(setup: RobotSetup, targets: list, q0: np.ndarray, options: IKOptions, data: pin.Data,
+                 stop_below: float) -> tuple[int, list, float]:
+    """Sequential IK from ``q0``: (poses reached, [(q, iterations, error mm, error deg)], smallest margin).
+
+    Stops early at the first pose not reached, or once the margin falls below ``stop_below``
+    (a start that is already worse than one tried before).
+    """
+    r = solve_ik(setup, targets[0], q0, options, data)
+    if not r.converged:
+        return 0, [], -1.0
+    sols, margin = [(r.q, r.iterations, r.error_mm, r.error_deg)], joint_margin(setup, r.q)
+    for i in range(1, len(targets)):
+        q, spent = sols[-1][0], 0
+        for sub in substeps(targets[i - 1], targets[i], options.max_substep_mm, options.max_substep_deg):
+            r = solve_ik(setup, sub, q, options, data)
+            q, spent = r.q, spent + r.iterations
+        if not r.converged:
+            return i, sols, margin
+        sols.append((q, spent, r.error_mm, r.error_deg))
+        margin = min(margin, joint_margin(setup, q))
+        if margin < stop_below:
+            return i + 1, sols, margin
+    return len(targets), sols, margin
+
+
+def follow_poses(reach: ArmReach, poses: list[ScopePose], q_start: np.ndarray | None = None) -> JointPath:
+    """The joint trajectory of a pass: densified poses, sequential IK from the best start.
+
+    Parameters
+    ----------
+    reach : ArmReach
+    poses : list of ScopePose
+        The planned poses (world mm); the first outside the face, where the arm may
+        change configuration (or the viewer's current pose with ``q_start`` its joints).
+    q_start : ndarray, shape (nq,), optional
+        Where the arm is: tried first.
+
+    Returns
+    -------
+    JointPath
+
+    Raises
+    ------
+    UnreachablePose
+        No start reaches every pose; ``index`` is the first planned pose the best
+        start missed.
+    """
+    import time
+
+    if not poses:
+        raise EndoNavError("pose trajectory is empty; expected at least one pose")
+    t0 = time.perf_counter()
+    setup, opts = reach.setup, reach.options
+    ik_opts = opts.ik_options()
+    dense, src = densify(list(poses))
+    targets = [world_pose_to_base_m(setup, p) for p in dense]
+    starts: list[tuple[str, np.ndarray]] = []
+    if q_start is not None:
+        starts.append(("previous pass", np.asarray(q_start, dtype=float)))
+    # Cold starts: distinct solutions of the first pose (different redundancy), largest margin first.
+    rng = np.random.default_rng(0)
+    lo, hi = setup.q_lower + opts.limit_margin_rad, setup.q_upper - opts.limit_margin_rad
+    cold = []
+    first = solve_ik_cold(setup, targets[0], ik_opts, reach.data)
+    if first.converged:
+        cold.append(first.q)
+    for _ in range(4 * opts.n_starts):
+        if len(cold) >= opts.n_starts:
+            break
+        r = solve_ik(setup, targets[0], lo + rng.random(len(lo)) * (hi - lo), ik_opts, reach.data)
+        if r.converged and all(np.abs(r.q - c).max() > 0.3 for c in cold):
+            cold.append(r.q)
+    cold.sort(key=lambda q: -joint_margin(setup, q))
+    starts += [(f"cold {k}", q) for k, q in enumerate(cold)]
+    best = None  # (reached, margin, qs, name)
+    for name, q0 in starts:
+        floor = best[1] if best is not None and best[0] == len(targets) else -np.inf
+        n, qs, margin = _follow_from(setup, targets, q0, ik_opts, reach.data, floor)
+        if best is None or (n, margin) > (best[0], best[1]):
+            best = (n, margin, qs, name)
+        if n == len(targets) and margin >= opts.good_margin:
+            break
+    if best is None:  # no configuration holds even the first pose
+        raise UnreachablePose(0, f"is out of the arm's reach (no IK solution keeps the joint limits "
+                                 f"{opts.limit_margin_rad:.2f} rad away)")
+    n, margin, qs, name = best
+    if n < len(targets):
+        last = qs[-1][0] if qs else setup.q_home
+        r = solve_ik(setup, targets[n], last, ik_opts, reach.data)
+        raise UnreachablePose(int(src[n]), f"is out of the arm's reach from every start configuration tried "
+                                           f"(residual {r.error_mm:.2f} mm, {r.error_deg:.2f}°; joint limits "
+                                           f"kept {opts.limit_margin_rad:.2f} rad away)")
+    q = np.array([s[0] for s in qs])
+    manip = min(manipulability(setup, qi, reach.data) for qi in q[:: max(1, len(q) // 50)])
+    ik = IKTrajectory(q, np.array([s[1] for s in qs]), np.array([s[2] for s in qs]), np.array([s[3] for s in qs]))
+    return JointPath(tuple(dense), src, ik, float(margin), manip, name, time.perf_counter() - t0)
+
+
+def _margins(setup: RobotSetup, q: np.ndarray) -> np.ndarray:
+    """Joint-limit margin (fraction of each joint's range) of configurations ``q`` (M, nq), shape (M,)."""
+    rng = setup.q_upper - setup.q_lower
+    return np.min(np.minimum(q - setup.q_lower, setup.q_upper - q) / rng, axis=1)
+
+
+def extend_path(reach: ArmReach, path: JointPath | None, poses: list[ScopePose],
+                q_start: np.ndarray | None = None) -> tuple[JointPath, float]:
+    """``path`` continued along ``poses`` (sequential IK from its last configuration), or a new path.
+
+    ``poses[0]`` is dropped when its tip is where ``path`` ends, as
+    :meth:`PoseTrajectory.concat` drops it, so the result is the joint path of the
+    joined trajectory.
+
+    Parameters
+    ----------
+    path : JointPath or None
+        None: the first stretch of a pass, solved by :func:`follow_poses` (start chosen there).
+    poses : list of ScopePose
+    q_start : ndarray, optional
+        With ``path`` None: where the arm is.
+
+    Returns
+    -------
+    path : JointPath
+        Over the joined planned poses.
+    margin : float
+        Smallest joint-limit margin of the new stretch alone.
+
+    Raises
+    ------
+    UnreachablePose
+        ``index`` into ``poses``.
+    """
+    import time
+
+    if path is None:
+        new = follow_poses(reach, poses, q_start)
+        return new, new.min_margin
+    t0 = time.perf_counter()
+    setup, ik_opts = reach.setup, reach.options.ik_options()
+    last = path.poses[-1]
+    skip = 1 if np.allclose(poses[0].position_mm, last.position_mm) else 0
+    dense, src = densify([last, *poses[skip:]])
+    targets = [world_pose_to_base_m(setup, p) for p in dense]
+    n, sols, _ = _follow_from(setup, targets, path.q[-1], ik_opts, reach.data, -np.inf)
+    if n < len(targets):
+        raise UnreachablePose(int(src[n]) - 1 + skip, "is out of the arm's reach along the path (joint limits "
+                                                      f"kept {reach.options.limit_margin_rad:.2f} rad away)")
+    q = np.array([s[0] for s in sols[1:]])
+    margin = float(_margins(setup, q).min()) if len(q) else np.inf
+    ik = IKTrajectory(np.concatenate([path.q, q]), np.concatenate([path.ik.iterations, [s[1] for s in sols[1:]]]),
+                      np.concatenate([path.ik.error_mm, [s[2] for s in sols[1:]]]),
+                      np.concatenate([path.ik.error_deg, [s[3] for s in sols[1:]]]))
+    offset = int(path.source_index.max())
+    manip = min([path.min_manipulability] + [manipulability(setup, qi, reach.data) for qi in q[:: max(1, len(q) // 20)]])
+    joined = JointPath(path.poses + tuple(dense[1:]), np.concatenate([path.source_index, offset + src[1:]]), ik,
+                       min(path.min_margin, margin), manip, path.start, path.time_s + time.perf_counter() - t0)
+    return joined, margin
