@@ -34,7 +34,7 @@ from endonav.exam.run import ExamConfig, Examination
 from endonav.exam.state import pass_status
 
 sys.path.insert(0, str(Path(__file__).parent))
-from bench_exam import machine  # noqa: E402  (one machine description for every benchmark)
+from bench_exam import machine
 
 
 def _seeds(text: str) -> list[int]:
@@ -65,8 +65,13 @@ def summarize(states: list[dict]) -> dict:
     margins = np.array([p["joints"]["min_joint_margin"] for p in passes if p.get("joints")])
     manip = np.array([p["joints"]["min_manipulability"] for p in passes if p.get("joints")])
     cov = {k: [side["coverage"].get(k, 0.0) for s in states for side in s["sides"].values()] for k in EVALUATED}
+    contact = [p["contact"] for p in passes if p.get("contact")]
     return {"passes": len(passes), "status": status, "stages": stages, "planning": planning, "margins": margins,
-            "manip": manip, "coverage": cov,
+            "manip": manip, "coverage": cov, "executed": len(contact),
+            "max_indentation": max((c["max_indentation_mm"] for c in contact), default=float("nan")),
+            "min_hard": min((c["min_hard_clearance_mm"] for c in contact if c.get("min_hard_clearance_mm") is not None),
+                            default=float("nan")),
+            "peak_force": max((c["peak_force_n"] for c in contact), default=float("nan")),
             "ik_failures": sum(1 for p in passes if p.get("stage") == "ik"),
             "reasons": [(p["name"], p.get("stage"), p.get("reason", "")) for p in passes
                         if pass_status(p) != "done"]}
@@ -101,7 +106,8 @@ def main(argv=None) -> int:
                       f"({time.perf_counter() - t:.0f} s)", flush=True)
     header = ["Scope", "Arm", "Planning", "Passes", "Done", "Refused", "Failed", "IK failures at execution",
               "Refused/failed by stage", "Planning s/pass (median, max)", "Min joint margin % (min, median)",
-              "Min manipulability (min)"]
+              "Min manipulability (min)", "Executed passes", "Max indentation (mm)", "Min hard clearance (mm)",
+              "Peak force (N)"]
     rows = []
     for (scope, mode), states in results.items():
         s = summarize(states)
@@ -112,7 +118,8 @@ def main(argv=None) -> int:
                      str(s["ik_failures"]), stages,
                      f"{_q(s['planning'], 0.5)}, {_q(s['planning'], 1.0)}",
                      f"{100 * s['margins'].min():.1f}, {100 * np.median(s['margins']):.1f}" if len(s["margins"])
-                     else "–", f"{s['manip'].min():.4f}" if len(s["manip"]) else "–"])
+                     else "–", f"{s['manip'].min():.4f}" if len(s["manip"]) else "–", str(s["executed"]),
+                     f"{s['max_indentation']:.2f}", f"{s['min_hard']:.2f}", f"{s['peak_force']:.2f}"])
     table = markdown_table(header, rows)
     cov_header = ["Scope", "Planning", *EVALUATED]
     cov_rows = [[scope, "with the arm" if mode else "arm at execution only",

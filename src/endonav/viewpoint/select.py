@@ -80,6 +80,9 @@ NEAR_MISSES = 3
 """How many of the best infeasible views a failed coarse search refines around."""
 MAX_REACH_ASKED = 8
 """Per batch of candidates, how many of the best views the arm is asked about (cold IK each, cached)."""
+CONTACT_PENALTY_PER_MM = 0.1
+"""Score (0–1) a view loses per mm it may press the mucosa: a contact-free view wins unless the
+pressing one scores 0.1 higher per mm (the score's spread between good views is about that)."""
 
 NEAR_MISS_ROUNDS = 3
 """Rounds of that dense search (each around the best views of the previous one)."""
@@ -344,12 +347,16 @@ def _evaluate(cands: Candidates, target, caster, intrinsics, config: ViewpointCo
     top = np.argsort(-vis)[:NEAR_MISSES]
     search.near += [(float(vis[j]), cands.positions_mm[order[j]]) for j in top]
     good = np.flatnonzero(vis >= config.min_visible_fraction)
+    pressing = np.zeros(len(order))
     if len(good):
-        _, safe = shaft_clearance(ctx, cands.positions_mm[order[good]], cands.shaft_axes[order[good]])
+        clearance, safe = shaft_clearance(ctx, cands.positions_mm[order[good]], cands.shaft_axes[order[good]])
+        pressing[good] = contact_estimate_mm(ctx, clearance)
         good = good[safe]
     if not len(good):
         return False
-    s = 0.5 * s_align[order] + 0.5 * s_framing
+    # Views are ranked by score less a contact penalty: among views nearly as good, one that does not press.
+    s_view = 0.5 * s_align[order] + 0.5 * s_framing
+    s = s_view - CONTACT_PENALTY_PER_MM * pressing
     if search.reachable is not None:
         # Only a view better than the best so far can change the choice: ask the arm about those, best first.
         good = good[np.argsort(-s[good])]
@@ -365,8 +372,26 @@ def _evaluate(cands: Candidates, target, caster, intrinsics, config: ViewpointCo
     i = int(order[j])
     if search.best is None or s[j] > search.best[0]:
         search.best = (float(s[j]), float(s_align[i]), float(s_framing[j]), float(vis[j]), cands.pose(i),
-                       int(cands.node[i]))
+                       int(cands.node[i]), float(s_view[j]), float(pressing[j]))
     return True
+
+
+def contact_estimate_mm(ctx: SideContext, clearance_mm: np.ndarray) -> np.ndarray:
+    """How far a shaft whose smallest planning-field value is ``clearance_mm`` (K,) may press into mucosa, (K,).
+
+    On a tissue view (:func:`endonav.access.tissue.tissue_view`) the field is ψ + margin − slack with
+    ψ = min(φ + max_indentation, φ_hard − hard_clearance): where ψ comes from the air side the shaft
+    surface indents by ``r + max_indentation + margin − slack − clearance`` (bounded below by 0); where
+    the hard layer bounds ψ this over-estimates it (the safe side for a preference). Zero on an anatomy
+    without a safety model (clearance is then kept from every wall).
+    """
+    tissue = getattr(ctx.anatomy, "tissue_of", None)
+    if tissue is None:
+        return np.zeros(len(clearance_mm))
+    from endonav.access.tissue import PLANNER_MARGIN_MM
+
+    free_at = ctx.scope.radius_mm + tissue[1].max_indentation_mm + PLANNER_MARGIN_MM - 0.1
+    return np.clip(free_at - np.asarray(clearance_mm, dtype=float), 0.0, tissue[1].max_indentation_mm)
 
 
 @dataclass(frozen=True)
@@ -521,7 +546,10 @@ def _not_visible(structure: str, side: Side, d_min: float, cfg: ViewpointConfig,
 def _certified_viewpoint(ctx: SideContext, objective, search: _Search, region: SearchRegion,
                          watch: Stopwatch) -> Viewpoint:
     """Stage 7: the winner, re-certified (clearance along the shaft, nostril passage), as a :class:`Viewpoint`."""
-    s, s_align, s_framing, vis, pose, _ = search.best
+    _, s_align, s_framing, vis, pose, _, s, pressing = search.best
+    if pressing > 0.05:
+        search.notes.append(f"this view may press the mucosa by about {pressing:.1f} mm (within the safety "
+                            "model): no contact-free view scored as well")
     phi = certify_pose(ctx, pose)
     return Viewpoint(pose, objective.to_json(), s, s_align, s_framing, vis, len(search.nodes),
                      search.n_candidates, region.to_json(), phi, watch.elapsed(), tuple(search.notes),
