@@ -63,8 +63,11 @@ class SideContext:
 
     @property
     def free_space(self) -> FreeSpace:
-        """The side's navigation graph for ``clearance_mm`` (built once per anatomy, side, clearance, step)."""
-        return free_space(self.anatomy, self.side, self.clearance_mm, self.grid_step_mm)
+        """The side's navigation graph for ``clearance_mm`` (built once per anatomy, side, clearance, step).
+
+        On a tissue view its edge costs weigh the indentation of a tip of the scope's radius.
+        """
+        return free_space(self.anatomy, self.side, self.clearance_mm, self.grid_step_mm, self.scope.radius_mm)
 
     @property
     def _shafts(self) -> _NodeShafts:

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from endonav.access.freespace import segment_clearance
+from endonav.access.freespace import narrowest_note, segment_clearance
 from endonav.endoscope.frames import ROOF_UP, roll_for
 from endonav.endoscope.scope import ScopePose
 from endonav.errors import EndoNavError
@@ -76,9 +76,10 @@ def entry_axis(ctx: SideContext, outside_mm: float = 10.0, inside_mm: float = 3.
             if segment_clearance(anatomy, c[None], (c + direction * d)[None], min(step, 0.5 * d))[0] >= clearance_mm:
                 return d
             d -= 0.5
+        why = narrowest_note(anatomy, side, clearance_mm, scope.radius_mm, ctx.grid_step_mm)
         raise EndoNavError(
             f"the scope (clearance {clearance_mm:.2f} mm) cannot pass the {side} nostril along its axis; "
-            "expected a thinner scope or a smaller margin")
+            f"expected a thinner scope or a smaller margin{why}")
 
     d_out = longest(n, outside_mm)
     d_in = longest(-n, inside_mm)

@@ -21,9 +21,9 @@ orientation step and the upper bound all plan under the model unchanged; the
 view remembers ``tissue_of = (anatomy, model)`` so the independent safety
 check and the execution monitor measure the real indentation and hard
 clearance on the real anatomy with their own code. Where the scope stays
-clear of mucosa ψ exceeds the SDF by ``max_indentation_mm``. (Not yet here: a
-path cost for the indentation, so that a contact-free corridor wins where one
-exists; today the planner only keeps every pose within the limits.)
+clear of mucosa ψ exceeds the SDF by ``max_indentation_mm``. On a view the
+free-space graph's edge costs add the real indentation of a tip at their ends
+(:mod:`endonav.access.freespace`), so a contact-free corridor wins where one exists.
 """
 
 from __future__ import annotations

@@ -1,9 +1,22 @@
-"""A* over the free-space graph, with the Euclidean distance as heuristic.
+"""A* over the free-space graph: Euclidean heuristic, or the exact cost-to-goal on a tissue view.
 
-The heuristic is admissible and consistent (edge weights are Euclidean
-lengths), so the first time the goal is popped its cost is the shortest
-graph distance; :func:`graph_distance` (scipy's Dijkstra) is the reference
-the tests compare against.
+The edges cost :attr:`FreeSpace.cost_graph`: their Euclidean lengths on a
+plain anatomy, and on a planner's tissue view the lengths weighted by the
+indentation of their end nodes, ``ℓ · (1 + w·δ̄)`` with ``w``
+:data:`~endonav.access.freespace.INDENTATION_COST_PER_MM` (see
+:mod:`endonav.access.freespace`), so a contact-free corridor wins where one
+exists. No edge costs less than its length, which is at least the Euclidean
+distance between its ends, so the Euclidean heuristic stays admissible and
+consistent; on a plain anatomy it is the heuristic. On a tissue view it
+ignores the contact term, and A* with it expanded some 20× more nodes than
+without that term (19 k against 0.9 k, demo head, 4 mm scope, 20 deep goals),
+so there the heuristic is the exact least cost to the goal on the
+graph without blocked nodes (one scipy Dijkstra per goal, kept on the free
+space for the replans of :mod:`~endonav.planning.planner`): blocking only
+raises costs, so it is admissible, and as a shortest-path distance it is
+consistent. Either way the first time the goal is popped its cost is the
+least graph cost; :func:`graph_distance` (scipy's Dijkstra on the same costs)
+is the reference the tests compare against.
 """
 
 from __future__ import annotations
@@ -29,7 +42,8 @@ class GraphPath:
     points_mm : ndarray, shape (M + 2, 3)
         The exact start, the node positions, the exact goal.
     cost_mm : float
-        Graph length between the projected start and goal nodes.
+        Graph cost between the projected start and goal nodes: the length in mm, plus the
+        indentation term on a tissue view (:attr:`FreeSpace.cost_graph`).
     expanded : int
         Nodes popped by A*.
     """
@@ -50,7 +64,7 @@ class GraphPath:
 
 def astar_nodes(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None = None
                 ) -> tuple[list[int], float, int]:
-    """Shortest node sequence from ``start`` to ``goal`` by A*, avoiding ``blocked`` nodes (bool (N,)).
+    """Least-cost node sequence from ``start`` to ``goal`` by A* on ``fs.cost_graph``, avoiding ``blocked`` (bool (N,)).
 
     Returns
     -------
@@ -64,7 +78,12 @@ def astar_nodes(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None
         When the goal is not connected to the start.
     """
     indptr, indices, weights = fs.adjacency_lists
-    h = np.linalg.norm(fs.nodes_mm - fs.nodes_mm[goal], axis=1).tolist()
+    if fs.edge_cost is None:  # a plain anatomy: costs are lengths, the Euclidean distance is the heuristic
+        h = np.linalg.norm(fs.nodes_mm - fs.nodes_mm[goal], axis=1).tolist()
+        sign = 1.0  # equal priorities: the node nearer the start first (as ever)
+    else:  # a tissue view: the exact least cost to the goal on the unblocked graph (module docstring)
+        h = _cost_to_goal(fs, goal)
+        sign = -1.0  # equal priorities: the node nearer the goal first (dives along one least-cost path)
     inf = float("inf")
     n = fs.n_nodes
     g = [inf] * n
@@ -75,9 +94,10 @@ def astar_nodes(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None
     heap = [(h[start], 0.0, start)]
     expanded = 0
     while heap:
-        _, gu, u = heapq.heappop(heap)
+        _, _, u = heapq.heappop(heap)
         if closed[u]:
             continue
+        gu = g[u]
         closed[u] = 1
         expanded += 1
         if u == goal:
@@ -93,14 +113,27 @@ def astar_nodes(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None
             if gv < g[v]:
                 g[v] = gv
                 parent[v] = u
-                heapq.heappush(heap, (gv + h[v], gv, v))
+                heapq.heappush(heap, (gv + h[v], sign * gv, v))
     raise EndoNavError("the goal is not connected to the start in the free space; "
                        "expected both in the same airway")
 
 
+_COST_TO_GOAL_KEPT = 16  # goals whose cost-to-goal field a free space keeps (a pass replans to a few goals)
+
+
+def _cost_to_goal(fs: FreeSpace, goal: int) -> list:
+    """Least cost from each node to ``goal`` on ``fs.cost_graph``, none blocked (scipy's Dijkstra); kept on ``fs``."""
+    held = fs._cache.setdefault("cost_to_goal", {})
+    if goal not in held:
+        if len(held) >= _COST_TO_GOAL_KEPT:
+            held.pop(next(iter(held)))
+        held[goal] = csgraph.dijkstra(fs.cost_graph, directed=False, indices=goal).tolist()
+    return held[goal]
+
+
 def graph_distance(fs: FreeSpace, start: int, goal: int) -> float:
-    """Shortest graph distance by scipy's Dijkstra (reference for A*)."""
-    return float(csgraph.dijkstra(fs.graph, directed=False, indices=start)[goal])
+    """Least graph cost (``fs.cost_graph``; the length on a plain anatomy) by scipy's Dijkstra (reference for A*)."""
+    return float(csgraph.dijkstra(fs.cost_graph, directed=False, indices=start)[goal])
 
 
 def plan_tip_path(anatomy, fs: FreeSpace, p_start_mm: np.ndarray, p_goal_mm: np.ndarray,
@@ -108,8 +141,9 @@ def plan_tip_path(anatomy, fs: FreeSpace, p_start_mm: np.ndarray, p_goal_mm: np.
     """Collision-free tip path from ``p_start_mm`` to ``p_goal_mm``.
 
     Both ends are projected onto the graph (nearest node reachable by a
-    straight segment with clearance), then A* connects the projections,
-    never entering ``blocked`` nodes (bool (N,), optional).
+    straight segment with clearance), then A* connects the projections by the
+    least-cost path (the shortest on a plain anatomy; on a tissue view the
+    indentation adds to the cost), never entering ``blocked`` nodes (bool (N,), optional).
 
     Raises
     ------
