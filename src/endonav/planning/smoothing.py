@@ -4,6 +4,12 @@ A shortcut replaces a stretch of the polyline by the straight segment between
 its ends, and is taken only when the trilinear SDF sampled along the segment
 at ≤ ¼ voxel stays ≥ ``d_min``. A straight segment is never longer than the
 stretch it replaces (triangle inequality), so smoothing never lengthens a path.
+
+On a tissue view (the planner's anatomy under the safety model) a shortcut must
+also press the mucosa no more than the stretch it replaces: the tip's integrated
+indentation ``∫ max(0, r − φ_real) ds`` along it (``r`` the scope radius, ``φ_real``
+the real anatomy's SDF) may exceed the stretch's by at most
+:data:`PRESSING_TOLERANCE_MM2`, so the contact-avoiding route A* found is kept.
 """
 
 from __future__ import annotations
@@ -19,12 +25,52 @@ def polyline_length(points_mm: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
 
 
-def _farthest_visible(anatomy, pts: np.ndarray, i: int, clearance_mm: float, step_mm: float | None) -> int:
-    """Largest ``j > i`` whose segment ``pts[i] → pts[j]`` keeps clearance (at least ``i + 1``)."""
+#: How much more a shortcut may press the mucosa than the stretch it replaces (mm · mm of travel).
+PRESSING_TOLERANCE_MM2 = 0.25
+
+
+def pressing_integral(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm: float,
+                      step_mm: float | None = None) -> np.ndarray | None:
+    """Integrated tip indentation ``∫ max(0, r − φ_real) ds`` along segments (mm²), shape (M,); None off a tissue view.
+
+    ``r`` is the scope radius, ``clearance_mm`` less the standard planning margin
+    (:data:`endonav.access.tissue.PLANNER_MARGIN_MM`); ``φ_real`` is read on the real anatomy.
+    """
+    tissue = getattr(anatomy, "tissue_of", None)
+    if tissue is None:
+        return None
+    from endonav.access.tissue import PLANNER_MARGIN_MM
+
+    base, radius = tissue[0], clearance_mm - PLANNER_MARGIN_MM
+    a = np.atleast_2d(np.asarray(a_mm, dtype=float))
+    b = np.atleast_2d(np.asarray(b_mm, dtype=float))
+    if len(a) == 0:
+        return np.zeros(0)
+    h = float(step_mm or 0.25 * base.spacing_mm.min())
+    length = np.linalg.norm(b - a, axis=1)
+    n = np.maximum(1, np.ceil(length / h).astype(int))
+    seg = np.repeat(np.arange(len(a)), n)
+    start = np.concatenate([[0], np.cumsum(n)[:-1]])
+    t = (np.arange(len(seg)) - np.repeat(start, n) + 0.5) / np.repeat(n, n)  # midpoints of n pieces
+    depth = np.clip(radius - base.sdf_at(a[seg] + t[:, None] * (b - a)[seg]), 0.0, None)
+    return np.add.reduceat(depth, start) * (length / n)
+
+
+def _farthest_visible(anatomy, pts: np.ndarray, i: int, clearance_mm: float, step_mm: float | None,
+                      pressed: np.ndarray | None = None) -> int:
+    """Largest ``j > i`` whose segment ``pts[i] → pts[j]`` keeps clearance (at least ``i + 1``).
+
+    ``pressed`` (cumulative pressing integral along ``pts``, shape (M,)), on a tissue view: the
+    segment must also press no more than the stretch ``i .. j`` it replaces (within the tolerance).
+    """
     cand = np.arange(i + 2, len(pts))
     if len(cand) == 0:
         return i + 1
-    ok = segment_clearance(anatomy, np.repeat(pts[i][None], len(cand), 0), pts[cand], step_mm) >= clearance_mm
+    a = np.repeat(pts[i][None], len(cand), 0)
+    ok = segment_clearance(anatomy, a, pts[cand], step_mm) >= clearance_mm
+    if pressed is not None and ok.any():
+        short = pressing_integral(anatomy, a[ok], pts[cand[ok]], clearance_mm, step_mm)
+        ok[ok] = short <= pressed[cand[ok]] - pressed[i] + PRESSING_TOLERANCE_MM2
     good = cand[ok]
     return int(good.max()) if len(good) else i + 1
 
@@ -53,9 +99,11 @@ def shortcut_indices(anatomy, points_mm: np.ndarray, clearance_mm: float, step_m
         if len(idx) <= 2:
             break
         sub = pts[idx]
+        pieces = pressing_integral(anatomy, sub[:-1], sub[1:], clearance_mm, step_mm)
+        pressed = None if pieces is None else np.concatenate([[0.0], np.cumsum(pieces)])
         keep = [0]
         while keep[-1] < len(sub) - 1:
-            keep.append(_farthest_visible(anatomy, sub, keep[-1], clearance_mm, step_mm))
+            keep.append(_farthest_visible(anatomy, sub, keep[-1], clearance_mm, step_mm, pressed))
         if len(keep) == len(sub):
             break
         idx = idx[keep]
