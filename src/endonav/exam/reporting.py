@@ -9,7 +9,13 @@ import numpy as np
 
 from endonav.errors import EndoNavError
 from endonav.evaluation.coverage import CoverageMap
-from endonav.evaluation.pictures import coverage_heatmap, frame_strip, trajectory_figure
+from endonav.evaluation.pictures import (
+    contact_map,
+    coverage_heatmap,
+    frame_strip,
+    side_wall_points,
+    trajectory_figure,
+)
 from endonav.evaluation.report import write_report
 
 
@@ -40,8 +46,81 @@ def coverage_maps(exam_dir: Path, exam: dict) -> dict[str, CoverageMap]:
     return out
 
 
+def side_contact(exam_dir: Path, exam: dict, side: str) -> tuple[object, int, int]:
+    """Where the scope pressed on one side, over its passes' saved contact maps.
+
+    Returns
+    -------
+    contact : ContactPoints or None
+        The passes' contact points together (None: no pass saved any).
+    recorded, executed : int
+        Passes with a saved contact map / with a saved execution (a contact map counts only beside
+        its execution).
+    """
+    from endonav.sim.execute import CONTACT_MAP_FILE
+    from endonav.sim.monitor import ContactPoints
+
+    found, executed = [], 0
+    for k, _ in enumerate(exam.get("sides", {}).get(side, {}).get("passes", []), start=1):
+        pdir = Path(exam_dir) / side / f"pass_{k}"
+        if not (pdir / "execution.npz").is_file():  # not executed (a contact map there would be stale)
+            continue
+        executed += 1
+        try:
+            found.append(ContactPoints.load(pdir / CONTACT_MAP_FILE))
+        except (OSError, KeyError, ValueError):
+            continue
+    return (ContactPoints.concatenate(found) if found else None), len(found), executed
+
+
+def contact_pictures(exam_dir: Path, exam: dict, anatomy, maps: dict) -> dict[str, Path]:
+    """One contact map per side with passes (``contact_map_<side>.png``): the wall coloured by indentation.
+
+    The wall is the anatomy's (the side's structures and the shared ones), else
+    the side's coverage samples, else the contact points alone. A side whose
+    passes touched nothing says "no contact".
+    """
+    from endonav.anatomy.contact import DEFAULT_SAFETY
+
+    limit = float((exam.get("safety") or {}).get("max_indentation_mm", DEFAULT_SAFETY.max_indentation_mm))
+    pics = {}
+    for side, d in exam.get("sides", {}).items():
+        if side not in ("left", "right") or not d.get("passes"):
+            continue
+        contact, recorded, executed = side_contact(exam_dir, exam, side)
+        if anatomy is not None:
+            wall = side_wall_points(anatomy, side)
+        elif side in maps:
+            wall = maps[side].samples.points_mm
+        else:
+            wall = np.zeros((0, 3))
+        n = len(d["passes"])
+        if contact is not None and len(contact):
+            names = ", ".join(contact.to_json()["structures"])
+            summary = (f"deepest indentation {contact.max_indentation_mm:.2f} mm (limit {limit:.2f} mm); "
+                       f"{len(contact)} wall points pressed over {recorded} executed pass(es) of {n}; "
+                       f"tissue pressed: {names}")
+            note = "no contact"  # not shown: the wall is coloured
+        elif contact is not None:
+            summary, note = f"no contact over {recorded} executed pass(es) of {n}", "no contact"
+        elif executed:
+            summary, note = "no contact map saved with these passes", "no contact recorded"
+        else:
+            summary, note = "no pass of this side was executed", "no contact (nothing executed)"
+        points = contact.points_mm if contact is not None else np.zeros((0, 3))
+        depth = contact.indentation_mm if contact is not None else np.zeros(0)
+        pics[f"{side} side contact map"] = contact_map(
+            wall, points, depth, side, Path(exam_dir) / f"contact_map_{side}.png", max_indentation_mm=limit,
+            summary=summary, no_contact=note)
+    return pics
+
+
 def make_report(exam_dir: Path, anatomy, agreements: dict | None = None) -> tuple[Path, Path]:
-    """Draw the pictures and write ``report.md`` and ``report.html`` into ``exam_dir``."""
+    """Draw the pictures and write ``report.md`` and ``report.html`` into ``exam_dir``.
+
+    Pictures: each side's trajectories, the coverage heatmaps, beside them each side's contact
+    map (:func:`contact_pictures`), then the passes' endoscope frames.
+    """
     exam_dir = Path(exam_dir)
     exam = read_exam(exam_dir)
     pics: dict[str, Path] = {}
@@ -49,6 +128,7 @@ def make_report(exam_dir: Path, anatomy, agreements: dict | None = None) -> tupl
     if maps:
         pics["Coverage heatmaps"] = coverage_heatmap(maps, exam_dir / "coverage_heatmap.png",
                                                      "Accumulated visualization on the anatomy surface")
+    pics.update(contact_pictures(exam_dir, exam, anatomy, maps))
     for side, d in exam.get("sides", {}).items():
         planned, executed, names = [], [], []
         for k, p in enumerate(d.get("passes", []), start=1):
@@ -67,6 +147,9 @@ def make_report(exam_dir: Path, anatomy, agreements: dict | None = None) -> tupl
         if planned and anatomy is not None:
             pics[f"{side} side trajectories"] = trajectory_figure(anatomy, side, planned, executed, names,
                                                                    exam_dir / f"trajectories_{side}.png")
-    # Trajectories first, then heatmaps, then frames: the order a reader wants.
-    order = sorted(pics, key=lambda c: (0 if "trajector" in c else 1 if "heatmap" in c.lower() else 2, c))
+    # Trajectories first, then heatmaps with the contact maps beside them, then frames: the order a reader wants.
+    def rank(c: str) -> int:
+        return 0 if "trajector" in c else 1 if "heatmap" in c.lower() else 2 if "contact map" in c else 3
+
+    order = sorted(pics, key=lambda c: (rank(c), c))
     return write_report(exam_dir, exam, {c: pics[c] for c in order}, agreements)

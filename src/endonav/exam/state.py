@@ -40,13 +40,14 @@ EXAM_FILE = "exam.json"
 
 # Files endonav writes at the top of an examination folder (run, report, tracked import).
 TOP_FILES = (EXAM_FILE, EXAM_FILE + ".tmp", "report.md", "report.html", "coverage_heatmap.png",
-             "trajectories_left.png", "trajectories_right.png", "registration.json")
+             "trajectories_left.png", "trajectories_right.png", "registration.json", "contact_map_left.png",
+             "contact_map_right.png")
 SIDE_DIRS = SIDES
 # ... in each side folder
 SIDE_FILES = ("coverage.npz", "upper_bound.npz", "camera_poses.npy")
 # ... and in each of its pass_<k> folders
 PASS_FILES = ("plan.json", "execution.npz", "execution.json", "joint_trajectory.json", "camera_poses.npy",
-              "frames_strip.png")
+              "frames_strip.png", "contact_map.npz")
 _PASS_DIR = re.compile(r"pass_\d+")
 _FRAME = re.compile(r"frame_\d+\.png")
 

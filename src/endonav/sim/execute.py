@@ -4,7 +4,9 @@ The simulated arm tracks the commanded joint positions exactly (kinematic
 simulation); what is logged is the robot's own state, and the tip pose is
 computed from it by forward kinematics, not copied from the plan. A
 :class:`~endonav.sim.monitor.SafetyMonitor` checks every step and the run
-stops at the first violation.
+stops at the first violation; a monitor in tissue mode also records where the
+scope pressed the wall (:class:`~endonav.sim.monitor.ContactPoints`), which the
+log keeps and saves beside the run as ``contact_map.npz``.
 """
 
 from __future__ import annotations
@@ -19,7 +21,10 @@ from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import ScopePose
 from endonav.robot.model import RobotSetup, forward_kinematics_mm
 from endonav.robot.timing import JointTrajectory
-from endonav.sim.monitor import SafetyMonitor, SafetyViolation
+from endonav.sim.monitor import ContactPoints, SafetyMonitor, SafetyViolation
+
+#: The file :meth:`ExecutionLog.save` writes the contact points to (with the default stem).
+CONTACT_MAP_FILE = "contact_map.npz"
 
 DEFAULT_RATE_HZ = 100.0
 
@@ -45,6 +50,9 @@ class ExecutionLog:
         Duration of the commanded trajectory.
     stop : SafetyViolation or None
         Why the run stopped early, if it did.
+    contact : ContactPoints or None
+        Where the scope pressed the wall (a monitor in tissue mode; empty when it touched nothing);
+        None when no tissue model watched the run.
     """
 
     name: str
@@ -57,6 +65,7 @@ class ExecutionLog:
     rate_hz: float
     planned_duration_s: float
     stop: SafetyViolation | None = None
+    contact: ContactPoints | None = None
 
     @property
     def completed(self) -> bool:
@@ -90,17 +99,30 @@ class ExecutionLog:
             "max_tip_speed_mm_s": float(v.max()),
             "start_tip_mm": self.p_tip_mm[0].tolist(), "end_tip_mm": self.p_tip_mm[-1].tolist(),
             "stop": self.stop.to_json() if self.stop else None,
+            **({"contact_map": self.contact.to_json()} if self.contact is not None else {}),
         }
 
     def save(self, out_dir: Path | str, stem: str = "execution") -> tuple[Path, Path]:
-        """Write ``<stem>.npz`` (times, q, qd, world_T_tip_mm) and ``<stem>.json`` (summary)."""
+        """Write ``<stem>.npz`` (times, q, qd, world_T_tip_mm) and ``<stem>.json`` (summary).
+
+        With contact points (tissue mode) also :data:`CONTACT_MAP_FILE` (``<stem>_contact_map.npz``
+        for another stem; :meth:`ContactPoints.load` reads it), even when empty: "no contact" is recorded.
+        Returns the two execution files.
+        """
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         npz = out / f"{stem}.npz"
         np.savez_compressed(npz, times=self.times, q=self.q, qd=self.qd, world_T_tip_mm=self.world_T_tip_mm)
         js = out / f"{stem}.json"
         js.write_text(json.dumps(self.to_json(), indent=1))
+        if self.contact is not None:
+            self.contact.save(out / contact_map_name(stem))
         return npz, js
+
+
+def contact_map_name(stem: str = "execution") -> str:
+    """Name of the contact points file :meth:`ExecutionLog.save` writes with ``stem``."""
+    return CONTACT_MAP_FILE if stem == "execution" else f"{stem}_{CONTACT_MAP_FILE}"
 
 
 def execute(setup: RobotSetup, trajectory: JointTrajectory, monitor: SafetyMonitor | None = None, *,
@@ -113,7 +135,8 @@ def execute(setup: RobotSetup, trajectory: JointTrajectory, monitor: SafetyMonit
     setup : RobotSetup
     trajectory : JointTrajectory
     monitor : SafetyMonitor, optional
-        Stops the run at its first violation (the violating step is logged).
+        Stops the run at its first violation (the violating step is logged). In tissue mode the
+        log carries its :meth:`~endonav.sim.monitor.SafetyMonitor.contact_points`.
     rate_hz : float
         Control rate.
 
@@ -141,5 +164,7 @@ def execute(setup: RobotSetup, trajectory: JointTrajectory, monitor: SafetyMonit
                 last = k
                 break
     sl = slice(0, last + 1)
+    # the monitor's contact since its last reset, as its contact_stats (a new monitor: this run's)
+    contact = monitor.contact_points() if monitor is not None and monitor.tissue else None
     return ExecutionLog(name, side, times[sl], q_cmd[sl], qd_cmd[sl], tips[sl], optics_deg, rate_hz,
-                        trajectory.duration, stop)
+                        trajectory.duration, stop, contact)

@@ -47,21 +47,139 @@ deepest indentation, least hard clearance, peak force, tip travel and time
 while any part of the scope indents tissue (a step counts half for each end
 in contact), the longest stretch of shaft in contact and the structures
 touched.
+
+Where the scope presses is kept too (:meth:`SafetyMonitor.contact_points`, a
+:class:`ContactPoints`): the vertices of the airway wall (``anatomy.wall``)
+inside the shaft where it indents tissue, each with the deepest indentation
+there (see :meth:`SafetyMonitor.contact_points`). The execution log carries
+them and saves them as ``contact_map.npz``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from endonav.anatomy.contact import SafetyModel, shaft_contact, tissue_base
+from endonav.anatomy.contact import (
+    SafetyModel,
+    nearest_tissue_label,
+    shaft_contact,
+    structure_name,
+    tissue_base,
+)
 from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import Endoscope
 from endonav.errors import EndoNavError
 
 #: A shaft crossing the nostril plane this close to the nostril centre is treated as inserted.
 NEAR_NOSTRIL_MM = 30.0
+
+#: Pressing shaft samples are merged on a grid of this spacing (mm), keeping the deepest press per cell,
+#: before their footprint on the wall is found (a shaft sliding along a passage presses the same spots
+#: again and again). Finer than the shaft sampling: a footprint moves by less than a cell's diagonal.
+AXIS_CELL_MM = 0.25
+
+#: A sample whose nearest wall vertex is this much farther than the SDF says (mm) has no wall mesh near
+#: (the mesh and the field disagree by less than a voxel elsewhere): it is projected onto the field instead.
+_NO_WALL_MM = 1.0
+
+#: Raw contact samples held before they are merged (bounds the memory).
+_CONTACT_BUFFER = 50_000
+
+
+@dataclass(frozen=True, eq=False)
+class ContactPoints:
+    """Where the scope pressed the wall during a run: wall points with the deepest indentation there.
+
+    One entry per vertex of the airway wall (``anatomy.wall``) the shaft
+    pressed at a checked step (tissue mode; see
+    :meth:`SafetyMonitor.contact_points`). All in world (RAS) mm.
+
+    Attributes
+    ----------
+    points_mm : ndarray, shape (M, 3)
+        The pressed wall point.
+    normals : ndarray, shape (M, 3)
+        Unit wall normal there, pointing into the airway.
+    indentation_mm : ndarray, shape (M,)
+        Deepest indentation of the shaft's surface into the tissue there (> 0); the largest is
+        the monitor's ``max_indentation_mm``.
+    structure_index : ndarray of int, shape (M,)
+        Index into :attr:`structures` of the tissue pressed.
+    structures : tuple of str
+        Structure keys (``"unlabelled tissue"`` for label 0).
+    step : ndarray of int, shape (M,)
+        Control step of the deepest press there.
+    first_step : ndarray of int, shape (M,)
+        Control step the scope first pressed there (presses are merged on an :data:`AXIS_CELL_MM` grid of the
+        shaft axis first, so this is the first press of the merged cell).
+    """
+
+    points_mm: np.ndarray
+    normals: np.ndarray
+    indentation_mm: np.ndarray
+    structure_index: np.ndarray
+    structures: tuple[str, ...]
+    step: np.ndarray
+    first_step: np.ndarray
+
+    #: The arrays of the ``.npz`` (besides ``structures``).
+    ARRAYS = ("points_mm", "normals", "indentation_mm", "structure_index", "step", "first_step")
+
+    @staticmethod
+    def empty() -> ContactPoints:
+        """No contact."""
+        z = np.zeros(0, np.int64)
+        return ContactPoints(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), z, (), z, z.copy())
+
+    def __len__(self) -> int:
+        return len(self.indentation_mm)
+
+    @property
+    def max_indentation_mm(self) -> float:
+        """Deepest indentation of the run (0 without contact)."""
+        return float(self.indentation_mm.max()) if len(self) else 0.0
+
+    @property
+    def structure(self) -> np.ndarray:
+        """Structure key of each point, shape (M,) of str."""
+        return np.array(self.structures, dtype=object)[self.structure_index] if len(self) else np.zeros(0, object)
+
+    def to_json(self) -> dict:
+        """Summary (the points go to the ``.npz``)."""
+        return {"points": len(self), "max_indentation_mm": self.max_indentation_mm,
+                "structures": sorted(set(self.structure.tolist()))}
+
+    def save(self, path: Path | str) -> Path:
+        """Write the points to an ``.npz`` (see :meth:`load`)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, **{k: getattr(self, k) for k in self.ARRAYS},
+                            structures=np.array(self.structures, dtype=str))
+        return path
+
+    @staticmethod
+    def load(path: Path | str) -> ContactPoints:
+        """Read what :meth:`save` wrote."""
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in ContactPoints.ARRAYS}
+            return ContactPoints(**arrays, structures=tuple(str(s) for s in z["structures"]))
+
+    @staticmethod
+    def concatenate(items) -> ContactPoints:
+        """The points of several runs together (no merging: a vertex pressed in two runs appears twice)."""
+        items = [c for c in items if c is not None]
+        if not items:
+            return ContactPoints.empty()
+        names = tuple(sorted({s for c in items for s in c.structures}))
+        where = {s: i for i, s in enumerate(names)}
+        index = [np.array([where[s] for s in c.structures], np.int64)[c.structure_index] if len(c)
+                 else np.zeros(0, np.int64) for c in items]
+        cat = {k: np.concatenate([getattr(c, k) for c in items]) for k in ContactPoints.ARRAYS
+               if k != "structure_index"}
+        return ContactPoints(**cat, structure_index=np.concatenate(index), structures=names)
 
 
 @dataclass(frozen=True)
@@ -211,6 +329,9 @@ class SafetyMonitor:
         self._touched: set[str] = set()
         self._last: tuple[float, np.ndarray, bool] | None = None  # time, tip, in contact at the last checked step
         self._measured = None  # the contact of the step being checked
+        self._raw: list[tuple] = []  # (axis points, indentation, step) of pressing samples, not merged yet
+        self._raw_n = 0
+        self._axis: dict | None = None  # the pressing samples merged so far, one per AXIS_CELL_MM cell
 
     def contact_stats(self) -> dict:
         """Contact over the steps checked so far (tissue mode; plain numbers, JSON-ready).
@@ -238,7 +359,8 @@ class SafetyMonitor:
         touching = contact is not None and contact.max_indentation_mm > 0
         if contact is not None:
             if contact.max_indentation_mm > st["max_indentation_mm"]:
-                i = contact.worst["indentation"]
+                i = int(np.argmax(contact.indentation_mm))  # the deepest sample (worst["indentation"] is the
+                # one furthest beyond its allowance, which a thin mucosa can put elsewhere)
                 st.update(max_indentation_mm=contact.max_indentation_mm, max_indentation_step=step,
                           max_indentation_point_mm=contact.points_mm[i].tolist())
             if contact.min_hard_clearance_mm < st["min_hard_clearance_mm"]:
@@ -249,12 +371,108 @@ class SafetyMonitor:
             self._touched.update(contact.structures_touched)
         if touching:
             st["steps_in_contact"] += 1
+            m = contact.in_contact
+            self._raw.append((contact.points_mm[m], contact.indentation_mm[m], np.full(int(m.sum()), step, np.int64)))
+            self._raw_n += int(m.sum())
+            if self._raw_n > _CONTACT_BUFFER:
+                self._merge_contact()
         if self._last is not None:
             t0, p0, was = self._last
             w = 0.5 * (float(was) + float(touching))  # a step counts half for each end in contact
             st["contact_length_mm"] += w * float(np.linalg.norm(p_tip_mm - p0))
             st["contact_time_s"] += w * max(0.0, time_s - t0)
         self._last = (time_s, p_tip_mm.copy(), touching)
+
+    def contact_points(self) -> ContactPoints:
+        """Where the scope pressed the wall over the steps checked so far (tissue mode; empty otherwise).
+
+        Every shaft sample that indents tissue at a checked step (the step a
+        run stops at included) presses the wall vertices inside its disc: a
+        sample at ``p`` indenting ``δ`` (``r − sdf``, the monitor's measure)
+        gives the wall vertex nearest to it the indentation ``δ`` and every
+        vertex ``v`` farther off ``δ − (|v − p| − d_min)`` where that is
+        positive (a shaft filling a slit presses both of its walls). Each
+        vertex keeps its deepest press, so the largest indentation equals
+        ``contact_stats()["max_indentation_mm"]``; the tissue is the nearest
+        tissue label at the vertex. Samples are first merged on an
+        :data:`AXIS_CELL_MM` grid (the deepest per cell). Sorted by the step
+        the scope first pressed there.
+        """
+        self._merge_contact()
+        a = self._axis
+        if a is None:
+            return ContactPoints.empty()
+        from scipy.spatial import cKDTree
+
+        base = self.anatomy
+        V, N = base.derived(("wall_vertices",), lambda: (np.asarray(base.wall.mesh.vertices, float),
+                                                          np.asarray(base.wall.mesh.vertex_normals, float)))
+        tree = base.derived(("wall_vertex_tree",), lambda: cKDTree(V))
+        P, depth = a["p"], a["depth"]
+        r = self.endoscope.radius_mm
+        near, _ = tree.query(P) if len(V) else (np.full(len(P), np.inf), None)
+        on_mesh = near <= (r - depth) + _NO_WALL_MM  # the field's distance to tissue is r − δ
+        cells = np.flatnonzero(on_mesh)
+        hits = tree.query_ball_point(P[cells], r=near[cells] + depth[cells] + 1e-9) if len(cells) else []
+        counts = np.fromiter((len(h) for h in hits), np.int64, len(hits))
+        c = np.repeat(cells, counts)
+        v = np.concatenate([np.asarray(h, np.int64) for h in hits]) if len(hits) else np.zeros(0, np.int64)
+        dist = np.linalg.norm(V[v] - P[c], axis=1)
+        starts = np.r_[0, np.cumsum(counts)[:-1]]
+        d_min = np.minimum.reduceat(dist, starts) if len(dist) else np.zeros(0)
+        value = depth[c] - (dist - np.repeat(d_min, counts))  # exactly δ at the nearest vertex
+        keep = value > 0
+        points, normals, value, c = V[v[keep]], N[v[keep]], value[keep], c[keep]
+        vertex = v[keep]
+        # per vertex: the deepest press (the earliest of equal ones), and when it was first pressed
+        order = np.lexsort((a["step"][c], -value, vertex))
+        first = order[np.r_[True, vertex[order][1:] != vertex[order][:-1]]] if len(order) else order
+        first_step = np.full(len(V), np.iinfo(np.int64).max)
+        np.minimum.at(first_step, vertex, a["first_step"][c])
+        out = {"p": points[first], "n": normals[first], "d": value[first], "step": a["step"][c[first]],
+               "first": first_step[vertex[first]]}
+        lost = np.flatnonzero(~on_mesh)
+        if len(lost):  # no wall mesh near (should not happen): the nearest point of the field's zero level
+            w, g = self._project(P[lost], r - depth[lost])
+            out = {"p": np.r_[out["p"], w], "n": np.r_[out["n"], g], "d": np.r_[out["d"], depth[lost]],
+                   "step": np.r_[out["step"], a["step"][lost]], "first": np.r_[out["first"], a["first_step"][lost]]}
+        ijk = np.rint(base.world_to_voxel(out["p"])).astype(np.int64)
+        ijk = np.clip(ijk, 0, np.array(base.labels.shape) - 1)
+        labels = nearest_tissue_label(base)[tuple(ijk.T)] if len(ijk) else np.zeros(0, np.int64)
+        lab, index = np.unique(labels, return_inverse=True)
+        names = [structure_name(base, int(i)) for i in lab]
+        structures = tuple(sorted(set(names)))
+        remap = np.array([structures.index(n) for n in names], np.int64)
+        o = np.lexsort((out["step"], out["first"]))
+        return ContactPoints(out["p"][o], out["n"][o], out["d"][o], remap[index.ravel()][o] if len(o) else
+                             np.zeros(0, np.int64), structures, out["step"][o], out["first"][o])
+
+    def _project(self, p: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Points ``p`` at distance ``phi`` from tissue moved onto the SDF's zero level, and the normals there."""
+        g = self.anatomy.sdf_gradient_at(p)
+        w = p - phi[:, None] * g
+        for _ in range(3):  # the gradient at the axis is poor where a lumen is about as wide as the shaft
+            g = self.anatomy.sdf_gradient_at(w)
+            w = w - self.anatomy.sdf_at(w)[:, None] * g
+        return w, g
+
+    def _merge_contact(self) -> None:
+        """Merge the buffered pressing samples into the :data:`AXIS_CELL_MM` cells kept so far."""
+        if not self._raw:
+            return
+        p, depth, step = (np.concatenate(x) for x in zip(*self._raw))
+        self._raw, self._raw_n = [], 0
+        new = {"p": p, "depth": depth, "step": step, "first_step": step.copy()}
+        g = new if self._axis is None else {k: np.concatenate([self._axis[k], new[k]]) for k in new}
+        cell = np.floor(g["p"] / AXIS_CELL_MM).astype(np.int64)
+        _, group = np.unique(cell, axis=0, return_inverse=True)
+        group = group.ravel()
+        order = np.lexsort((g["step"], -g["depth"], group))
+        first = order[np.r_[True, group[order][1:] != group[order][:-1]]]
+        first_step = np.full(int(group.max()) + 1, np.iinfo(np.int64).max)
+        np.minimum.at(first_step, group, g["first_step"])
+        self._axis = {k: v[first] for k, v in g.items()}
+        self._axis["first_step"] = first_step[group[first]]
 
     def _contact_violation(self, step: int, time_s: float, pts: np.ndarray, s_mm: np.ndarray, contact):
         """The first broken contact limit of a measured shaft as a :class:`SafetyViolation`, or None."""

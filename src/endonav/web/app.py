@@ -4,8 +4,9 @@
 simulated examination (side, scope, current pose, robot joints, last plan,
 coverage per side) and a viser server showing it: the labelled airway wall
 with per-structure toggles, the scope (shaft + camera frame), the planned
-path, the live endoscope image, and the controls (command box, Submit /
-Execute, side, 0°/30°/45°/70° scope, protocol pass, coverage heatmap, WAV upload).
+path, the live endoscope image, the wall coloured where the scope presses,
+and the controls (command box, Submit / Execute, side, 0°/30°/45°/70° scope,
+protocol pass, coverage heatmap, contact map, WAV upload).
 
 Every action is a job on one :class:`~endonav.web.session.JobRunner`, so one
 command runs at a time whichever tab sent it; GUI elements are server-wide,
@@ -26,7 +27,10 @@ examination and ``endonav plan`` use too).
 Executing runs the plan on the simulated robot (IK → timing → monitored
 execution) and then streams the executed tip frames to the page at
 ``stream_hz`` (simulated time × ``playback_speed``), rendering the endoscope
-view of each streamed frame.
+view of each streamed frame; the wall points the scope presses (the execution
+monitor's contact points) light up as the playback reaches them, coloured by
+the run's deepest indentation there, and stay until the next run or a change
+of side or scope.
 """
 
 from __future__ import annotations
@@ -102,6 +106,17 @@ def path_markdown(n_poses: int, length_mm: float, safety) -> str:
         if face is not None and face < 1e9:  # 1e9: the anatomy labels no exterior, so the face is not judged
             extra += f" / face {face:.2f} mm"
     return f"**Path**: {n_poses} poses, {length_mm:.1f} mm, {ok}{extra}"
+
+
+def contact_markdown(contact, max_indentation_mm: float) -> str:
+    """The last run's contact: how many wall points were pressed, how deep, which tissue."""
+    if contact is None:
+        return ""
+    if not len(contact):
+        return "**Contact (last run)**: none, the scope touched no tissue"
+    names = ", ".join(md_text(n) for n in contact.to_json()["structures"])
+    return (f"**Contact (last run)**: {len(contact)} wall points pressed, deepest {contact.max_indentation_mm:.2f} mm "
+            f"(limit {max_indentation_mm:.2f} mm); {names}")
 
 
 def pose_markdown(pose: ScopePose, frame: int, t_s: float | None = None) -> str:
@@ -197,6 +212,7 @@ class ViewerApp:
     def __init__(self, anatomy, head: str = "demo", host: str = "127.0.0.1", port: int = 8080,
                  playback_speed: float = 1.0, stream_hz: float = 12.0, protocol=None, verbose: bool = False):
         from endonav.access.tissue import tissue_view
+        from endonav.anatomy.contact import DEFAULT_SAFETY, tissue_base
         from endonav.endoscope.calibration import CameraIntrinsics
         from endonav.exam.protocol import load_protocol
         from endonav.exam.run import ExamConfig
@@ -206,6 +222,10 @@ class ViewerApp:
             raise EndoNavError("playback speed and stream rate must be positive")
         # Plans see the free space of the safety model; execution measures contact on the real head behind it.
         self.anatomy = tissue_view(anatomy)
+        #: the safety model's indentation limit: the top of the contact map's colour scale
+        self.max_indentation_mm = float((tissue_base(self.anatomy)[1] or DEFAULT_SAFETY).max_indentation_mm)
+        #: where the last run pressed the wall (its ContactPoints), drawn while "Contact map" is on
+        self.contact = None
         self.head = head
         self.protocol = protocol or load_protocol()
         #: the examination's settings (visible fraction, coverage sample spacing, frame rate), shared with it
@@ -356,6 +376,8 @@ class ViewerApp:
         self.goal_drawing.visible = False
         self.path_handle = None
         self.coverage_handle = None
+        self.contact_handle = None
+        self._contact_shown = -1  # points of self.contact drawn now (-1: none drawn)
 
     def _show_plan(self, poses: list[ScopePose], length_mm: float, safety) -> None:
         """Show a planned move: its summary text, the tip path and the goal scope."""
@@ -399,6 +421,34 @@ class ViewerApp:
             self.gui_image.image = image
             self.gui_pose.content = pose_markdown(pose, self.state.frame, t_s)
 
+    def _set_contact(self, contact) -> None:
+        """Replace the contact shown (a run's ContactPoints, or None) and draw none of it yet."""
+        self.contact = contact
+        self.gui_contact_text.content = contact_markdown(contact, self.max_indentation_mm)
+        self._contact_shown = -1
+        if self.contact_handle is not None:
+            self.contact_handle.remove()
+            self.contact_handle = None
+
+    def _draw_contact(self, upto_step: int | None = None) -> None:
+        """Colour the wall where the last run pressed (up to ``upto_step`` while it plays back)."""
+        contact = self.contact
+        if contact is None or not self.gui_contact.value:
+            if self.contact_handle is not None:
+                self.contact_handle.visible = False
+            return
+        points, colors = scene3d.contact_cloud(contact, self.max_indentation_mm, upto_step)
+        if len(points) == self._contact_shown and self.contact_handle is not None:
+            self.contact_handle.visible = True
+            return  # nothing new pressed since the last tick
+        self._contact_shown = len(points)
+        if not len(points):
+            if self.contact_handle is not None:
+                self.contact_handle.visible = False
+            return
+        self.contact_handle = self.server.scene.add_point_cloud(
+            "/contact", points, colors, point_size=0.7, precision="float32")
+
     def _draw_coverage(self) -> None:
         if not self.gui_coverage.value:
             if self.coverage_handle is not None:
@@ -441,6 +491,9 @@ class ViewerApp:
         with gui.add_folder("Display"):
             self.gui_coverage = gui.add_checkbox("Coverage heatmap", initial_value=False)
             self.gui_coverage_text = gui.add_markdown("")
+            self.gui_contact = gui.add_checkbox("Contact map", initial_value=True,
+                                                hint="colour the wall where the scope presses, by indentation")
+            self.gui_contact_text = gui.add_markdown("")
             self.gui_opacity = gui.add_slider("Wall opacity", min=0.1, max=1.0, step=0.05, initial_value=scene3d.WALL_OPACITY)
             self.gui_structures_folder = gui.add_folder("Structures", expand_by_default=False)
 
@@ -452,6 +505,7 @@ class ViewerApp:
         self.gui_optics.on_update(lambda e: self.request_scope(self.gui_side.value, self.gui_optics.value,
                                                                e.client_id))
         self.gui_coverage.on_update(lambda _e: self._draw_coverage())
+        self.gui_contact.on_update(lambda _e: self._draw_contact())
         self.gui_opacity.on_update(lambda _e: self._set_opacity(float(self.gui_opacity.value)))
         self.gui_upload.on_upload(lambda e: self.submit_wav(self.gui_upload.value.name,
                                                             self.gui_upload.value.content, e.client_id))
@@ -627,7 +681,9 @@ class ViewerApp:
         setup = self._robot(st.optics_deg).result()
         ctx.progress(f"solving IK and timing {len(poses)} poses", 0.05)
         result = run_pass(setup, self.anatomy, poses, st.side, name=name, endoscope=self.scope, q_start=st.q)
+        self._set_contact(result.log.contact)
         self._stream(ctx, result.log)
+        self._draw_contact()  # all of it, the stop's step included
         ctx.progress("updating coverage", 0.97)
         frames = camera_frames(result.log, self.exam_config.frame_fps)
         self.coverage(st.side).add_views(caster_for(self.anatomy), frames, self.intrinsics)
@@ -644,6 +700,7 @@ class ViewerApp:
             t_sim = min((time.monotonic() - t0) * self.playback_speed, duration)
             k = min(int(np.searchsorted(times, t_sim)), len(times) - 1)
             self._show_pose(ScopePose.from_matrix(log.world_T_tip_mm[k], log.optics_deg), float(times[k]))
+            self._draw_contact(upto_step=k)
             ctx.progress(f"executing: {t_sim:.1f} / {duration:.1f} s", 0.1 + 0.85 * t_sim / max(duration, 1e-9))
             if t_sim >= duration:
                 return
@@ -693,6 +750,7 @@ class ViewerApp:
             st.side, st.optics_deg = side, optics
             st.pose, st.q = home, None
             self._forget_plan()
+            self._set_contact(None)  # the last run's contact was on the other side or with the other scope
             self._robot(optics)
             self._show_pose(st.pose)
             self._draw_coverage()
@@ -738,5 +796,5 @@ def serve(head: str = "demo", host: str = "127.0.0.1", port: int = 8080, **kwarg
 
 
 __all__ = ["ViewerApp", "ExamState", "serve", "objective_markdown", "viewpoint_markdown", "path_markdown",
-           "pose_markdown", "rejection_markdown", "not_planned_markdown", "status_markdown", "tab_markdown",
-           "OPTICS"]
+           "contact_markdown", "pose_markdown", "rejection_markdown", "not_planned_markdown", "status_markdown",
+           "tab_markdown", "OPTICS"]

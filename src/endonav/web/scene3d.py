@@ -1,11 +1,13 @@
-"""What the 3-D view draws: the labelled airway wall, the scope, the path, coverage.
+"""What the 3-D view draws: the labelled airway wall, the scope, the path, coverage, contact.
 
 Everything is in the anatomy's world frame (RAS mm), so viser's scene units
 are millimetres.  The wall is drawn per structure (the air–tissue interface
 the endoscope actually sees, coloured like the endoscope's label overlay) so
 each structure can be toggled on its own.  The scope is *inside* the wall:
 only the wall's airway-facing sides are drawn, so from outside one looks
-through the near side into the cavity.
+through the near side into the cavity.  Where the scope presses, the wall is
+coloured by how deep (:func:`contact_cloud`: the executed run's contact
+points, a little off the wall on its airway side).
 """
 
 from __future__ import annotations
@@ -28,6 +30,12 @@ PATH_RGB = (255, 60, 200)
 #: the airway), so the near side of the cavity is culled and one looks *into* the airway, scope and path
 #: included — a cutaway without translucency, which software WebGL renders several times faster.
 WALL_OPACITY = 1.0
+
+#: Contact points are drawn this far off the wall on its airway side (mm), so the wall does not hide them.
+CONTACT_OFFSET_MM = 0.3
+
+#: Colour map of the contact points (dark violet: a light touch, yellow: the safety model's limit).
+CONTACT_CMAP = "plasma"
 
 #: Structures hidden when the page opens (they hide the cavity from outside).
 HIDDEN_AT_START = ("exterior_left", "exterior_right", "nasal_cavity_left", "nasal_cavity_right")
@@ -107,6 +115,41 @@ def heat_colors(weight: np.ndarray, observed: np.ndarray) -> np.ndarray:
     return out
 
 
+def contact_colors(indentation_mm: np.ndarray, max_indentation_mm: float) -> np.ndarray:
+    """Contact colours: indentation from 0 to ``max_indentation_mm`` (clipped) on :data:`CONTACT_CMAP`, uint8 (N, 3)."""
+    from matplotlib import colormaps
+
+    t = np.clip(np.asarray(indentation_mm, float) / max(float(max_indentation_mm), 1e-9), 0.0, 1.0)
+    return (colormaps[CONTACT_CMAP](t)[:, :3] * 255).round().astype(np.uint8).reshape(-1, 3)
+
+
+def contact_cloud(contact, max_indentation_mm: float, upto_step: int | None = None,
+                  offset_mm: float = CONTACT_OFFSET_MM) -> tuple[np.ndarray, np.ndarray]:
+    """The pressed wall points of a run to draw, and their colours.
+
+    Parameters
+    ----------
+    contact : ContactPoints
+        Where the scope pressed (``ExecutionLog.contact``).
+    max_indentation_mm : float
+        The safety model's limit: the top of the colour scale.
+    upto_step : int, optional
+        Only the points the scope had pressed by this control step (while the run plays back);
+        each is coloured by the deepest press of the run there.
+    offset_mm : float
+        Drawn this far off the wall along its normal (into the airway).
+
+    Returns
+    -------
+    points : ndarray of float32, shape (K, 3)
+    colors : ndarray of uint8, shape (K, 3)
+    """
+    keep = slice(None) if upto_step is None else np.asarray(contact.first_step) <= upto_step
+    p = np.asarray(contact.points_mm, float)[keep] + offset_mm * np.asarray(contact.normals, float)[keep]
+    return p.astype(np.float32).reshape(-1, 3), contact_colors(np.asarray(contact.indentation_mm)[keep],
+                                                                max_indentation_mm)
+
+
 @dataclass
 class ScopeDrawing:
     """Handles of one drawn scope (shaft line + tip/camera frame)."""
@@ -167,4 +210,4 @@ def add_wall(scene, wall, hidden=HIDDEN_AT_START, opacity: float = WALL_OPACITY,
 
 
 __all__ = ["cluster_decimate", "SHAFT_DRAWN_MM", "HIDDEN_AT_START", "ScopeDrawing", "add_scope", "add_wall", "wall_colors",
-           "shaft_segment", "polyline_segments", "heat_colors", "wxyz_of"]
+           "shaft_segment", "polyline_segments", "heat_colors", "contact_colors", "contact_cloud", "wxyz_of"]
