@@ -160,7 +160,11 @@ def _unit(v: np.ndarray, what: str) -> np.ndarray:
 def _frame(y: np.ndarray, z: np.ndarray, origin: np.ndarray) -> np.ndarray:
     """Right-handed 4×4 frame with the given y and z axes (x = y × z) and origin."""
     T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = np.cross(y, z), y, z, origin
+    # x = y × z written out: np.cross costs ~20 µs on 3-vectors, and frames are built per pose along every path
+    T[0, 0] = y[1] * z[2] - y[2] * z[1]
+    T[1, 0] = y[2] * z[0] - y[0] * z[2]
+    T[2, 0] = y[0] * z[1] - y[1] * z[0]
+    T[:3, 1], T[:3, 2], T[:3, 3] = y, z, origin
     return T
 
 

@@ -103,7 +103,7 @@ class ArmCannotFollow(EndoNavError):
     """The arm cannot hold the poses of a pass's start or one of its legs (whichever way it rolls)."""
 
 
-def _arm_leg(arm, joints, leg: Plan, name: str, watch: Stopwatch, replan) -> tuple[Plan, object]:
+def _arm_leg(arm, joints, leg: Plan, name: str, watch: Stopwatch, replan, safe) -> tuple[Plan, object]:
     """``leg`` (or the same leg rolled the other way round, or planned again) with the joint path continued.
 
     The shortest roll is tried first; where the arm cannot follow it, or follows it
@@ -111,7 +111,9 @@ def _arm_leg(arm, joints, leg: Plan, name: str, watch: Stopwatch, replan) -> tup
     full turn either way is tried and the one with the largest margin kept. Where no
     roll of it can be followed, ``replan()`` plans the leg again with every chosen
     waypoint pose one the arm holds (cold IK, :func:`plan_to_pose` ``strict_arm``), and
-    its rolls are tried the same way.
+    its rolls are tried the same way. A leg rolled the other way round is kept only when
+    ``safe(trajectory)`` (the independent check of the leg alone): its frames between the
+    waypoints turn about other axes than the shortest roll's, which the DP did not check.
 
     Raises
     ------
@@ -131,6 +133,8 @@ def _arm_leg(arm, joints, leg: Plan, name: str, watch: Stopwatch, replan) -> tup
         with watch.lap("reach"):
             for turns in (0, 1, -1):
                 cand = leg if turns == 0 else rerolled(leg, turns)
+                if turns and not safe(cand.trajectory):
+                    continue
                 try:
                     path, margin = extend_path(arm, joints, list(cand.trajectory.poses))
                 except UnreachablePose as exc:
@@ -224,7 +228,9 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
                 after = None
                 if arm is not None:
                     leg, after = _arm_leg(arm, before, leg, name, watch, lambda c=current, v=vp, n=name: plan_to_pose(
-                        anatomy, side, c, v, scope, cfg, label=f"to:{n}", check=False, arm=arm, strict_arm=True))
+                        anatomy, side, c, v, scope, cfg, label=f"to:{n}", check=False, arm=arm, strict_arm=True),
+                        lambda t: check_trajectory(anatomy, side, t, scope, d_min,
+                                                   max_orientation_step_deg=cfg.max_orientation_step_deg).ok)
             except UnsafePlanError:
                 raise
             except EndoNavError as exc:  # say which objective failed
