@@ -14,7 +14,6 @@ import time
 import numpy as np
 import pytest
 from scipy import ndimage
-from tests.anatomy.tissue_tube import IDS, KINDS, NOSTRIL_Y, VESTIBULE_END_Y, VESTIBULE_MM, VOXEL_MM, tube_anatomy
 
 from endonav.access.bottleneck import Bottleneck, narrowest_passage
 from endonav.access.context import side_context
@@ -27,6 +26,16 @@ from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError
 from endonav.planning.planner import plan_to_pose
 from endonav.planning.safety import check_trajectory
+from tests.anatomy.tissue_tube import (
+    IDS,
+    KINDS,
+    NOSTRIL_Y,
+    VESTIBULE_END_Y,
+    VESTIBULE_MM,
+    VOXEL_MM,
+    tube_anatomy,
+    voxel_grid,
+)
 
 SCOPE = Endoscope(diameter_mm=4.0, optics_deg=0.0)
 GOAL_TIP = np.array([0.0, -30.0, 0.0])  # on the tube's axis, deep in it
@@ -37,11 +46,7 @@ NECK_Y, NECK_MM, TUBE_MM = -20.0, 0.9, 2.0
 def necked_tube(neck_mm: float = NECK_MM, tube_mm: float = TUBE_MM, neck_y: float = NECK_Y) -> Anatomy:
     """As ``tube_anatomy(tube_mm, 1.5)``, but the cavity narrows to ``neck_mm`` at ``y = neck_y`` (slope 1)."""
     lo, hi = np.array([-6.0, -40.0, -6.0]), np.array([6.0, 30.0, 6.0])
-    shape = np.round((hi - lo) / VOXEL_MM).astype(int) + 1
-    affine = np.diag([VOXEL_MM, VOXEL_MM, VOXEL_MM, 1.0])
-    affine[:3, 3] = lo
-    ii, jj, kk = np.meshgrid(*[np.arange(n) for n in shape], indexing="ij")
-    x, y, z = lo[0] + VOXEL_MM * ii, lo[1] + VOXEL_MM * jj, lo[2] + VOXEL_MM * kk
+    shape, affine, x, y, z = voxel_grid(lo, hi, VOXEL_MM)
     rho = np.hypot(x, z)
     radius = np.minimum(tube_mm, neck_mm + np.abs(y - neck_y))
     labels = np.where(x > 0, IDS[("septum", None)], 0).astype(np.int16)

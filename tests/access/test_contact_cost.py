@@ -23,6 +23,7 @@ from endonav.anatomy.contact import DEFAULT_SAFETY
 from endonav.anatomy.layers import LAYER_AIR, LAYER_HARD, LAYER_MUCOSA, LAYER_OTHER
 from endonav.anatomy.model import Anatomy, LabelEntry, Nostril
 from endonav.planning.astar import astar_nodes, graph_distance, plan_tip_path
+from tests.anatomy.tissue_tube import voxel_grid
 
 VOXEL_MM = 0.25
 NOSTRIL_Y = 0.125  # a voxel face
@@ -44,11 +45,7 @@ KINDS = {"nasal_cavity": "air", "nostril": "air", "exterior": "air"}
 def two_corridor_nose(with_wide: bool = True) -> Anatomy:
     """The two-corridor nose (``with_wide=False``: the narrow corridor only)."""
     lo, hi = np.array([-6.0, -42.0, -6.0]), np.array([15.0, 6.0, 6.0])
-    shape = np.round((hi - lo) / VOXEL_MM).astype(int) + 1
-    affine = np.diag([VOXEL_MM, VOXEL_MM, VOXEL_MM, 1.0])
-    affine[:3, 3] = lo
-    ii, jj, kk = np.meshgrid(*[np.arange(n) for n in shape], indexing="ij")
-    x, y, z = lo[0] + VOXEL_MM * ii, lo[1] + VOXEL_MM * jj, lo[2] + VOXEL_MM * kk
+    shape, affine, x, y, z = voxel_grid(lo, hi, VOXEL_MM)
     x_hi = (WIDE_X if with_wide else 0.0) + CHAMBER_HALF_MM
     in_x, in_z = (x >= -CHAMBER_HALF_MM) & (x <= x_hi), np.abs(z) <= CHAMBER_HALF_MM
     entry = in_x & in_z & (y >= CORRIDOR_Y[1]) & (y <= VESTIBULE_END_Y)

@@ -28,16 +28,19 @@ IDS = {("nasal_cavity", "left"): 1, ("nostril", "left"): 2, ("exterior", "left")
 KINDS = {"nasal_cavity": "air", "nostril": "air", "exterior": "air", "septum": "tissue"}
 
 
+def voxel_grid(lo: np.ndarray, hi: np.ndarray, voxel_mm: float = VOXEL_MM):
+    """A box from ``lo`` to ``hi`` (mm) sampled every ``voxel_mm``: its shape, affine and the x, y, z of each voxel."""
+    shape = np.round((hi - lo) / voxel_mm).astype(int) + 1
+    affine = np.diag([voxel_mm, voxel_mm, voxel_mm, 1.0])
+    affine[:3, 3] = lo
+    ii, jj, kk = np.meshgrid(*[np.arange(n) for n in shape], indexing="ij")
+    return shape, affine, lo[0] + voxel_mm * ii, lo[1] + voxel_mm * jj, lo[2] + voxel_mm * kk
+
+
 @functools.lru_cache(maxsize=8)
 def tube_anatomy(air_mm: float = 1.5, mucosa_mm: float = 1.5, world_T_local: tuple | None = None) -> Anatomy:
     """The tube nose; ``world_T_local`` (a flattened 4×4, hashable) places it rigidly in the world."""
-    lo = np.array([-6.0, -40.0, -6.0])
-    hi = np.array([6.0, 30.0, 6.0])
-    shape = np.round((hi - lo) / VOXEL_MM).astype(int) + 1
-    affine = np.diag([VOXEL_MM, VOXEL_MM, VOXEL_MM, 1.0])
-    affine[:3, 3] = lo
-    ii, jj, kk = np.meshgrid(*[np.arange(n) for n in shape], indexing="ij")
-    x, y, z = lo[0] + VOXEL_MM * ii, lo[1] + VOXEL_MM * jj, lo[2] + VOXEL_MM * kk
+    shape, affine, x, y, z = voxel_grid(np.array([-6.0, -40.0, -6.0]), np.array([6.0, 30.0, 6.0]))
     rho = np.hypot(x, z)
     labels = np.where(x > 0, IDS[("septum", None)], 0).astype(np.int16)
     vestibule = (y > VESTIBULE_END_Y) & (y < NOSTRIL_Y) & (rho <= VESTIBULE_MM)

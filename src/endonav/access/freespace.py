@@ -175,18 +175,40 @@ def segment_clearance(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, step_mm: floa
         Minimum SDF over the samples of each segment (ends included).
     """
     a = np.atleast_2d(np.asarray(a_mm, dtype=float))
-    b = np.atleast_2d(np.asarray(b_mm, dtype=float))
     if len(a) == 0:
         return np.zeros(0)
-    h = float(step_mm or 0.25 * anatomy.spacing_mm.min())
-    length = np.linalg.norm(b - a, axis=1)
-    n = np.maximum(1, np.ceil(length / h).astype(int))
-    seg = np.repeat(np.arange(len(a)), n + 1)
-    start = np.concatenate([[0], np.cumsum(n + 1)[:-1]])
-    t = (np.arange(len(seg)) - np.repeat(start, n + 1)) / np.repeat(n, n + 1)
-    pts = a[seg] + t[:, None] * (b - a)[seg]
-    phi = anatomy.sdf_at(pts)
-    return np.minimum.reduceat(phi, start)  # segments are contiguous runs of samples
+    pts, start, _ = segment_samples(a, b_mm, float(step_mm or 0.25 * anatomy.spacing_mm.min()))
+    return np.minimum.reduceat(anatomy.sdf_at(pts), start)  # segments are contiguous runs of samples
+
+
+def segment_samples(a_mm: np.ndarray, b_mm: np.ndarray, step_mm: float,
+                    midpoints: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points along straight segments, each split into ``n = ceil(length / step)`` equal pieces.
+
+    Parameters
+    ----------
+    a_mm, b_mm : ndarray, shape (M, 3)
+    step_mm : float
+    midpoints : bool
+        False: the ``n + 1`` piece ends (segment ends included); True: the ``n`` piece midpoints.
+
+    Returns
+    -------
+    points : ndarray, shape (S, 3)
+        Each segment's samples as one contiguous run.
+    start : ndarray of int, shape (M,)
+        Where each segment's run begins (for ``np.ufunc.reduceat``).
+    n : ndarray of int, shape (M,)
+        Pieces per segment.
+    """
+    a = np.atleast_2d(np.asarray(a_mm, dtype=float))
+    b = np.atleast_2d(np.asarray(b_mm, dtype=float))
+    n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / step_mm).astype(int))
+    per = n if midpoints else n + 1
+    seg = np.repeat(np.arange(len(a)), per)
+    start = np.concatenate([[0], np.cumsum(per)[:-1]])
+    t = (np.arange(len(seg)) - np.repeat(start, per) + (0.5 if midpoints else 0.0)) / np.repeat(n, per)
+    return a[seg] + t[:, None] * (b - a)[seg], start, n
 
 
 # The 13 "positive" 26-neighbour offsets: each undirected edge is built once.

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from endonav.access.freespace import segment_clearance
+from endonav.access.freespace import segment_clearance, segment_samples
 
 
 def polyline_length(points_mm: np.ndarray) -> float:
@@ -46,14 +46,9 @@ def pressing_integral(anatomy, a_mm: np.ndarray, b_mm: np.ndarray, clearance_mm:
     b = np.atleast_2d(np.asarray(b_mm, dtype=float))
     if len(a) == 0:
         return np.zeros(0)
-    h = float(step_mm or 0.25 * base.spacing_mm.min())
-    length = np.linalg.norm(b - a, axis=1)
-    n = np.maximum(1, np.ceil(length / h).astype(int))
-    seg = np.repeat(np.arange(len(a)), n)
-    start = np.concatenate([[0], np.cumsum(n)[:-1]])
-    t = (np.arange(len(seg)) - np.repeat(start, n) + 0.5) / np.repeat(n, n)  # midpoints of n pieces
-    depth = np.clip(radius - base.sdf_at(a[seg] + t[:, None] * (b - a)[seg]), 0.0, None)
-    return np.add.reduceat(depth, start) * (length / n)
+    pts, start, n = segment_samples(a, b, float(step_mm or 0.25 * base.spacing_mm.min()), midpoints=True)
+    depth = np.clip(radius - base.sdf_at(pts), 0.0, None)
+    return np.add.reduceat(depth, start) * (np.linalg.norm(b - a, axis=1) / n)  # midpoint rule
 
 
 def _farthest_visible(anatomy, pts: np.ndarray, i: int, clearance_mm: float, step_mm: float | None,
