@@ -32,7 +32,12 @@ import copy
 
 import numpy as np
 
-from endonav.anatomy.contact import DEFAULT_SAFETY, SafetyModel, hard_distance, tissue_base
+from endonav.anatomy.contact import (
+    DEFAULT_SAFETY,
+    SafetyModel,
+    hard_distance,
+    tissue_base,
+)
 
 
 def navigable_field(anatomy, model: SafetyModel) -> np.ndarray:
@@ -82,3 +87,22 @@ def tissue_view(anatomy, model: SafetyModel = DEFAULT_SAFETY, slack_mm: float = 
 
     return base.derived(("tissue_view", model, float(slack_mm)), build)
 
+
+
+def contact_estimate_mm(anatomy, radius_mm: float, clearance_mm) -> np.ndarray:
+    """How far a shaft whose smallest planning-field value is ``clearance_mm`` (K,) may press into mucosa, (K,).
+
+    On a tissue view the field is ψ + margin − slack with ψ = min(φ + max_indentation,
+    φ_hard − hard_clearance): where ψ comes from the air side the shaft surface indents by
+    ``r + max_indentation + margin − slack − clearance`` (at least 0); where the hard layer bounds ψ
+    this over-estimates it (the safe side, for a preference between poses). Zero on an anatomy
+    without a safety model (clearance is then kept from every wall). Used to prefer contact-free
+    viewpoints and orientations; the independent check measures the real contact.
+    """
+    clearance = np.asarray(clearance_mm, dtype=float)
+    tissue = getattr(anatomy, "tissue_of", None)
+    if tissue is None:
+        return np.zeros(clearance.shape)
+    max_ind = tissue[1].max_indentation_mm
+    free_at = radius_mm + max_ind + PLANNER_MARGIN_MM - 0.1  # the slack of tissue_view's default
+    return np.clip(free_at - clearance, 0.0, max_ind)

@@ -93,7 +93,7 @@ def sequence_cost(candidates: list[np.ndarray], baseline: np.ndarray, indices, w
 
 def select_orientations(candidates: list[np.ndarray], baseline: np.ndarray, w_loc: float = 1.0,
                         w_goal: float = 1.0, forbidden: dict | None = None,
-                        excluded: dict | None = None) -> OrientationChoice:
+                        excluded: dict | None = None, extra_unary: list | None = None) -> OrientationChoice:
     """Exact minimizer of ``C`` over one candidate index per waypoint.
 
     Parameters
@@ -111,6 +111,8 @@ def select_orientations(candidates: list[np.ndarray], baseline: np.ndarray, w_lo
     excluded : dict of int -> iterable of int, optional
         Candidates ``k_i`` at waypoint ``i`` that may not be chosen at all (e.g. the arm
         cannot hold that pose).
+    extra_unary : list of ndarray, each shape (K_i,), optional
+        A further cost per candidate added to ``C`` (e.g. the mucosa it presses).
 
     Raises
     ------
@@ -126,6 +128,8 @@ def select_orientations(candidates: list[np.ndarray], baseline: np.ndarray, w_lo
         if len(c) == 0:
             raise EndoNavError(f"waypoint {i} has no feasible scope orientation through the nostril")
     unary = [w_goal * angle_between(baseline[i], candidates[i])[0] ** 2 for i in range(n)]
+    if extra_unary is not None:
+        unary = [u + np.asarray(e, dtype=float) for u, e in zip(unary, extra_unary)]
     for i, ks in (excluded or {}).items():
         unary[i][list(ks)] = np.inf
     if not np.isfinite(unary[0]).any():

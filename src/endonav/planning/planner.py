@@ -36,6 +36,7 @@ from endonav.access.context import SideContext, side_context
 from endonav.access.freespace import segment_clearance
 from endonav.anatomy.ontology import Side
 from endonav.access.shafts import probe_nodes, shaft_proposals_batch
+from endonav.access.tissue import contact_estimate_mm
 from endonav.endoscope.frames import (
     ROOF_UP,
     optics_forward,
@@ -73,6 +74,10 @@ class PlannerConfig:
         Nostril opening points tested per waypoint.
     w_loc, w_goal : float
         DP weights: smoothness between waypoints, consistency with the baseline.
+    w_contact : float
+        DP cost per mm a candidate may press the mucosa (on a tissue view): 0.1 is what a
+        deviation of about 25° from the baseline costs, so a contact-free shaft is taken where
+        one points nearly as well.
     max_orientation_step_deg : float
         Largest rotation between consecutive poses the safety check accepts.
     n_rolls : int
@@ -85,6 +90,7 @@ class PlannerConfig:
     n_proposals: int = 32
     w_loc: float = 1.0
     w_goal: float = 0.5
+    w_contact: float = 0.1
     max_orientation_step_deg: float = 15.0
     n_rolls: int = 6
 
@@ -341,19 +347,25 @@ class _PoseCandidates(NamedTuple):
         Shaft axis and roll reference of each candidate at waypoint ``i`` (``N + 1`` waypoints).
     forward : list of ndarray, shape (K_i, 3)
         The optical forward directions they give (what the DP compares with the baseline).
+    pressing : list of ndarray, shape (K_i,)
+        How far each may press the mucosa (mm; :func:`endonav.access.tissue.contact_estimate_mm`),
+        0 off a tissue view and at the fixed start and goal.
     """
 
     shaft_axes: list
     roll_up: list
     forward: list
+    pressing: list
 
 
-def _candidate_sets(props: list, start: ScopePose, goal: ScopePose, scope: Endoscope,
+def _candidate_sets(anatomy, props: list, start: ScopePose, goal: ScopePose, scope: Endoscope,
                     cfg: PlannerConfig, arm=None, wps: np.ndarray | None = None) -> _PoseCandidates:
     """Candidate (shaft, roll, view) arrays per waypoint from the interior proposals; start and goal are fixed.
 
     Parameters
     ----------
+    anatomy : Anatomy
+        The planner's anatomy (on a tissue view, each candidate's pressing is estimated).
     props : list of ShaftProposals, length N − 1
         At the interior waypoints.
     start, goal : ScopePose
@@ -367,20 +379,23 @@ def _candidate_sets(props: list, start: ScopePose, goal: ScopePose, scope: Endos
         The waypoints (needed with ``arm``).
     """
     n_rolls = 1 if scope.optics_deg == 0 else cfg.n_rolls
-    axes, rolls = [start.shaft_axis[None]], [start.roll_up[None]]
+    axes, rolls, pressing = [start.shaft_axis[None]], [start.roll_up[None]], [np.zeros(1)]
     for i, p in enumerate(props, start=1):
         z, r = roll_candidates(p.shaft_axes, n_rolls, None, ROOF_UP)
+        press = np.repeat(contact_estimate_mm(anatomy, scope.radius_mm, p.clearance_mm), n_rolls)
         if arm is not None and len(z):
             held = arm.flange_within_reach(np.broadcast_to(wps[i], z.shape), z, r)
             if held.any():
-                z, r = z[held], r[held]
+                z, r, press = z[held], r[held], press[held]
         axes.append(z)
         rolls.append(r)
+        pressing.append(press)
     axes.append(goal.shaft_axis[None])
     rolls.append(goal.roll_up[None])
+    pressing.append(np.zeros(1))
     views = [optics_forward(z, r, scope.optics_deg) for z, r in zip(axes, rolls)]
     views[0], views[-1] = start.forward[None], goal.forward[None]
-    return _PoseCandidates(axes, rolls, views)
+    return _PoseCandidates(axes, rolls, views, pressing)
 
 
 def _tip_path(ctx: SideContext, n_proposals: int, start: ScopePose, goal: ScopePose,
@@ -519,7 +534,8 @@ def _lazy_dp(ctx: SideContext, wps: np.ndarray, cands: _PoseCandidates, start: S
     excluded: dict[int, set] = {}
     for _ in range(max_rounds):
         try:
-            choice = select_orientations(cands.forward, baseline, cfg.w_loc, cfg.w_goal, forbidden, excluded)
+            choice = select_orientations(cands.forward, baseline, cfg.w_loc, cfg.w_goal, forbidden, excluded,
+                                         [cfg.w_contact * p for p in cands.pressing])
         except NoOrientationSequence as exc:
             return None, exc.waypoint
         bad = _bad_transitions(ctx, wps, cands.shaft_axes, choice.indices)
@@ -619,7 +635,7 @@ def _choose_orientations(ctx: SideContext, wps: np.ndarray, props: list, cands: 
             return wps, cands, choice
         i = max(1, min(stuck, len(wps) - 1))
         wps, props = _refine_motion(ctx, wps, props, i, dense, cfg.n_proposals)
-        cands = _candidate_sets(props, start, goal, ctx.scope, cfg, arm, wps)
+        cands = _candidate_sets(ctx.anatomy, props, start, goal, ctx.scope, cfg, arm, wps)
     p = wps[i]
     if holds is not None:
         raise EndoNavError(f"no smooth orientation sequence through the {ctx.side} nostril that the arm can hold "
@@ -719,7 +735,7 @@ def plan_to_pose(anatomy, side: Side, start: ScopePose, goal: ScopePose, scope: 
             wps, props = np.stack([start.position_mm, goal.position_mm]), []
     watch.times["proposals"] -= watch.times["resample"]  # resampling, timed inside, is reported on its own
     with watch.lap("proposals"):
-        cands = _candidate_sets(props, start, goal, scope, cfg, arm, wps)
+        cands = _candidate_sets(ctx.anatomy, props, start, goal, scope, cfg, arm, wps)
     with watch.lap("dp"):
         wps, cands, choice = _choose_orientations(ctx, wps, props, cands, start, goal, cfg, arm, strict_arm)
         poses = _finish_poses(wps, cands, choice, start, goal, scope, cfg, roll_turns)

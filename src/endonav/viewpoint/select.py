@@ -50,6 +50,7 @@ from endonav.access.context import SideContext, side_context
 from endonav.access.entry import entry_axis
 from endonav.access.freespace import project_to_graph
 from endonav.access.shafts import node_shafts
+from endonav.access.tissue import contact_estimate_mm
 from endonav.anatomy.ontology import Side, structure_key
 from endonav.camera.rays import caster_for
 from endonav.endoscope.calibration import CameraIntrinsics
@@ -194,7 +195,7 @@ class Viewpoint:
     n_ray_cast: int = 0
 
     def to_json(self) -> dict:
-        f = lambda v: None if not np.isfinite(v) else float(v)  # noqa: E731
+        f = lambda v: None if not np.isfinite(v) else float(v)
         return {"pose": self.pose.to_json(), "objective": self.objective, "score": f(self.score),
                 "s_align": f(self.s_align), "s_framing": f(self.s_framing),
                 "visible_fraction": f(self.visible_fraction), "n_positions": self.n_positions,
@@ -240,7 +241,7 @@ class Candidates:
         z, y = self.forward, -self.up
         return np.stack([np.cross(y, z), y, z], axis=2)
 
-    def take(self, idx) -> "Candidates":
+    def take(self, idx) -> Candidates:
         idx = np.asarray(idx, dtype=int)
         return Candidates(self.node[idx], self.positions_mm[idx], self.shaft_axes[idx], self.roll_up[idx],
                           self.optics_deg)
@@ -350,7 +351,7 @@ def _evaluate(cands: Candidates, target, caster, intrinsics, config: ViewpointCo
     pressing = np.zeros(len(order))
     if len(good):
         clearance, safe = shaft_clearance(ctx, cands.positions_mm[order[good]], cands.shaft_axes[order[good]])
-        pressing[good] = contact_estimate_mm(ctx, clearance)
+        pressing[good] = contact_estimate_mm(ctx.anatomy, ctx.scope.radius_mm, clearance)
         good = good[safe]
     if not len(good):
         return False
@@ -374,24 +375,6 @@ def _evaluate(cands: Candidates, target, caster, intrinsics, config: ViewpointCo
         search.best = (float(s[j]), float(s_align[i]), float(s_framing[j]), float(vis[j]), cands.pose(i),
                        int(cands.node[i]), float(s_view[j]), float(pressing[j]))
     return True
-
-
-def contact_estimate_mm(ctx: SideContext, clearance_mm: np.ndarray) -> np.ndarray:
-    """How far a shaft whose smallest planning-field value is ``clearance_mm`` (K,) may press into mucosa, (K,).
-
-    On a tissue view (:func:`endonav.access.tissue.tissue_view`) the field is ψ + margin − slack with
-    ψ = min(φ + max_indentation, φ_hard − hard_clearance): where ψ comes from the air side the shaft
-    surface indents by ``r + max_indentation + margin − slack − clearance`` (bounded below by 0); where
-    the hard layer bounds ψ this over-estimates it (the safe side for a preference). Zero on an anatomy
-    without a safety model (clearance is then kept from every wall).
-    """
-    tissue = getattr(ctx.anatomy, "tissue_of", None)
-    if tissue is None:
-        return np.zeros(len(clearance_mm))
-    from endonav.access.tissue import PLANNER_MARGIN_MM
-
-    free_at = ctx.scope.radius_mm + tissue[1].max_indentation_mm + PLANNER_MARGIN_MM - 0.1
-    return np.clip(free_at - np.asarray(clearance_mm, dtype=float), 0.0, tissue[1].max_indentation_mm)
 
 
 @dataclass(frozen=True)
