@@ -31,6 +31,7 @@ COMMAND_MODULES = (
     "endonav.planning.commands",
     "endonav.sim.commands",
     "endonav.exam.commands",
+    "endonav.study.commands",
     "endonav.web.commands",
 )
 
