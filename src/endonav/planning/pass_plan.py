@@ -99,6 +99,33 @@ class PassPlan:
         return d
 
 
+#: Times a pass whose joined trajectory fails the independent check is planned again without the extra
+#: views on whose legs it failed.
+MAX_CHECK_REPAIRS = 3
+
+
+def _optional_stops_at(report: SafetyReport, ends: list[int], stop_of_leg: list[int], optional: set) -> set[int]:
+    """The optional stops to leave out where the joined pass failed the check (empty: none can help).
+
+    The failing poses are those the report's failure lines name (``near pose N``); the leg holding
+    pose ``N`` is the first whose last pose is at or after it. A failure on an optional stop's leg
+    drops that stop; on an objective's leg, the optional stop it starts from (the leg changes).
+    """
+    import re
+
+    bad = {int(m) for f in report.failures for m in re.findall(r"near pose (\d+)", f)}
+    out = set()
+    for pose in bad:
+        k = next((j for j, e in enumerate(ends) if e >= pose), None)
+        if k is None:  # the exit stretch
+            continue
+        if stop_of_leg[k] in optional:
+            out.add(stop_of_leg[k])
+        elif k > 0 and stop_of_leg[k - 1] in optional:
+            out.add(stop_of_leg[k - 1])
+    return out
+
+
 class ArmCannotFollow(EndoNavError):
     """The arm cannot hold the poses of a pass's start or one of its legs (whichever way it rolls)."""
 
@@ -218,60 +245,85 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
                                       f"{exc.index}: {exc.reason}") from None
     stops = list(zip(names, viewpoints)) + ([("nostril", ent.inside)] if withdraw else [])
     optional = set(optional)
-    skipped, done = [], []  # done: (stop index, leg, joint path after it) in visiting order
-    for i_stop, (name, vp) in enumerate(stops):
-        while True:
-            current = stops[done[-1][0]][1] if done else begin
-            before = done[-1][2] if done else joints
-            try:
-                leg = plan_to_pose(anatomy, side, current, vp, scope, cfg, label=f"to:{name}", check=False, arm=arm)
-                after = None
-                if arm is not None:
-                    leg, after = _arm_leg(arm, before, leg, name, watch, lambda c=current, v=vp, n=name: plan_to_pose(
-                        anatomy, side, c, v, scope, cfg, label=f"to:{n}", check=False, arm=arm, strict_arm=True),
-                        lambda t: check_trajectory(anatomy, side, t, scope, d_min,
-                                                   max_orientation_step_deg=cfg.max_orientation_step_deg).ok)
-            except UnsafePlanError:
-                raise
-            except EndoNavError as exc:  # say which objective failed
-                if i_stop in optional:
-                    skipped.append((name, str(exc)))
-                    break
-                if done and done[-1][0] in optional:
-                    # An extra view from which the next objective cannot be reached is left out instead.
-                    j, _, _ = done.pop()
-                    skipped.append((stops[j][0], f"no leg from it reaches {name}: {exc}"))
-                    continue
-                if isinstance(exc, ArmCannotFollow):
-                    raise
-                raise EndoNavError(f"cannot reach {name}: {exc}") from None
-            for k, v in leg.timings_s.items():
-                times[k] = times.get(k, 0.0) + v
-            done.append((i_stop, leg, after))
-            break
-    legs = [leg for _, leg, _ in done]
-    if arm is not None and done:
-        joints = done[-1][2]
-    kept = [stops[i][0] for i, _, _ in done if i < len(names)]
-    for leg in legs:
-        traj = traj.concat(leg.trajectory)
-    if withdraw:
-        out = _straight(ent.inside, ent.outside, cfg.waypoint_spacing_mm, "exit", side, scope)
-        traj = traj.concat(out)
-        if arm is not None:
-            with watch.lap("reach"):
+    start_traj, start_joints = traj, joints
+    dropped: dict[int, str] = {}  # optional stops whose legs made the joined pass fail the check
+    skipped, done = [], []  # skipped: (stop index, name, why); done: (stop index, leg, joint path after it)
+    resume = 0  # stops before this one keep the legs of the previous attempt
+    for attempt in range(MAX_CHECK_REPAIRS + 1):
+        traj, joints = start_traj, start_joints
+        skipped = [x for x in skipped if x[0] < resume]
+        done = [x for x in done if x[0] < resume]
+        for i_stop, (name, vp) in enumerate(stops):
+            if i_stop < resume:
+                continue
+            if i_stop in dropped:
+                skipped.append((i_stop, name, dropped[i_stop]))
+                continue
+            while True:
+                current = stops[done[-1][0]][1] if done else begin
+                before = done[-1][2] if done else joints
                 try:
-                    joints, _ = extend_path(arm, joints, list(out.poses))
-                except UnreachablePose as exc:
-                    raise ArmCannotFollow(f"the arm cannot withdraw the scope: exit pose {exc.index} "
-                                          f"{exc.reason}") from None
-    if joints is not None and int(joints.source_index.max()) + 1 != len(traj):  # a bug, not the user's
-        raise RuntimeError(f"joint path of {int(joints.source_index.max()) + 1} poses for {len(traj)} planned")
-    # The joined pass is checked again as a whole (junctions included).
-    with watch.lap("safety"):  # legs are planned unchecked: no leg has a safety time to add to
-        report = check_trajectory(anatomy, side, traj, scope, d_min,
-                                  max_orientation_step_deg=cfg.max_orientation_step_deg)
+                    leg = plan_to_pose(anatomy, side, current, vp, scope, cfg, label=f"to:{name}", check=False,
+                                       arm=arm)
+                    after = None
+                    if arm is not None:
+                        leg, after = _arm_leg(
+                            arm, before, leg, name, watch, lambda c=current, v=vp, n=name: plan_to_pose(
+                                anatomy, side, c, v, scope, cfg, label=f"to:{n}", check=False, arm=arm,
+                                strict_arm=True),
+                            lambda t: check_trajectory(anatomy, side, t, scope, d_min,
+                                                       max_orientation_step_deg=cfg.max_orientation_step_deg).ok)
+                except UnsafePlanError:
+                    raise
+                except EndoNavError as exc:  # say which objective failed
+                    if i_stop in optional:
+                        skipped.append((i_stop, name, str(exc)))
+                        break
+                    if done and done[-1][0] in optional:
+                        # An extra view from which the next objective cannot be reached is left out instead.
+                        j, _, _ = done.pop()
+                        skipped.append((j, stops[j][0], f"no leg from it reaches {name}: {exc}"))
+                        continue
+                    if isinstance(exc, ArmCannotFollow):
+                        raise
+                    raise EndoNavError(f"cannot reach {name}: {exc}") from None
+                for k, v in leg.timings_s.items():
+                    times[k] = times.get(k, 0.0) + v
+                done.append((i_stop, leg, after))
+                break
+        legs = [leg for _, leg, _ in done]
+        if arm is not None and done:
+            joints = done[-1][2]
+        kept = [stops[i][0] for i, _, _ in done if i < len(names)]
+        ends = []  # index in the joined trajectory of each leg's last pose
+        for leg in legs:
+            traj = traj.concat(leg.trajectory)
+            ends.append(len(traj) - 1)
+        if withdraw:
+            out = _straight(ent.inside, ent.outside, cfg.waypoint_spacing_mm, "exit", side, scope)
+            traj = traj.concat(out)
+            if arm is not None:
+                with watch.lap("reach"):
+                    try:
+                        joints, _ = extend_path(arm, joints, list(out.poses))
+                    except UnreachablePose as exc:
+                        raise ArmCannotFollow(f"the arm cannot withdraw the scope: exit pose {exc.index} "
+                                              f"{exc.reason}") from None
+        if joints is not None and int(joints.source_index.max()) + 1 != len(traj):  # a bug, not the user's
+            raise RuntimeError(f"joint path of {int(joints.source_index.max()) + 1} poses for {len(traj)} planned")
+        # The joined pass is checked again as a whole (junctions included).
+        with watch.lap("safety"):  # legs are planned unchecked: no leg has a safety time to add to
+            report = check_trajectory(anatomy, side, traj, scope, d_min,
+                                      max_orientation_step_deg=cfg.max_orientation_step_deg)
+        if report.ok:
+            break
+        culprits = _optional_stops_at(report, ends, [i for i, _, _ in done], optional)
+        if not culprits or attempt == MAX_CHECK_REPAIRS:
+            times["total"] = watch.elapsed()
+            raise UnsafePlanError(report, "pass plan")
+        for i in culprits:  # left out, and the pass planned again without them (the legs before kept)
+            dropped[i] = f"its leg made the pass fail the independent check: {report.failures[0]}"
+        resume = min(culprits)
     times["total"] = watch.elapsed()  # the whole pass, replacing the sum of the legs' totals
-    if not report.ok:
-        raise UnsafePlanError(report, "pass plan")
-    return PassPlan(side, tuple(kept), traj, tuple(legs), ent, report, times, tuple(skipped), joints)
+    return PassPlan(side, tuple(kept), traj, tuple(legs), ent, report, times,
+                    tuple((name, why) for _, name, why in sorted(skipped, key=lambda x: x[0])), joints)
