@@ -42,7 +42,7 @@ def test_the_insertion_records_where_it_presses_on_the_wall(pressed):
     assert c.points_mm.shape == (n, 3) and c.normals.shape == (n, 3) and c.indentation_mm.shape == (n,)
     # on the wall of the real anatomy (the monitor measures on the base, never the navigable view)
     base = robot_cases.phantom_head(0)
-    assert mon.anatomy is base
+    assert getattr(mon.anatomy, "tissue_of", None) is None and mon.anatomy.fingerprint == base.fingerprint
     phi = base.sdf_at(c.points_mm)
     assert np.abs(phi).max() < 0.6, np.abs(phi).max()
     # the normals point into the airway
