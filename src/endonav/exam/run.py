@@ -374,7 +374,7 @@ class Examination:
         self.scope = scope or Endoscope()
         from endonav.robot.model import arm_for
 
-        self.arm_name = arm_for(arm, self.scope.optics_deg)
+        self.arm_name = robot.arm if robot is not None else arm_for(arm, self.scope.optics_deg)
         self.config = config or ExamConfig()
         self.say = progress or (lambda msg: None)
         self.warn = warn or (lambda msg: print(f"warning: {msg}", file=sys.stderr))
@@ -430,7 +430,6 @@ class Examination:
 
             if self._given_robot is not None:  # kept where it is: evaluated for the report, not moved
                 given = self._given_robot
-                self.arm_name = given.arm
                 self._setup, self.placement = place_base(given, self.anatomy, sides=self.sides,
                                                          world_T_base_mm=given.world_T_base_mm)
             else:
