@@ -54,8 +54,9 @@ def passes_rows(exam: dict) -> tuple[list[str], list[list[str]]]:
         for p in d.get("passes", []):
             status = p.get("status", "done")  # older records: every recorded pass was done
             reason = "–" if status == "done" else str(p.get("reason") or "–")
-            left_out = [f"left out {d['command']!r}: {d['reason']}" for d in p.get("skipped_commands", [])]
-            if left_out:  # done without the commands naming what this head lacks
+            left_out = [f"left out {d['command']!r}" + (f" ({d['stage']})" if d.get("stage") else "")
+                        + f": {d['reason']}" for d in p.get("skipped_commands", [])]
+            if left_out:  # done without the commands this head, scope or arm cannot serve
                 reason = "; ".join(left_out if status == "done" else [reason, *left_out])
             rows.append([s, p["name"], status, "–" if status == "done" else str(p.get("stage") or "–"), reason])
     return header, rows
@@ -65,9 +66,17 @@ def undone_summary(exam: dict) -> str:
     """One sentence on what coverage counts: every pass done, or how many were left undone."""
     rows = passes_rows(exam)[1]
     undone = sum(r[2] != "done" for r in rows)
+    # commands a done pass went without because head, scope or arm could not serve them
+    n_left = sum(d.get("stage", "interpret") != "interpret" for side in exam.get("sides", {}).values()
+                 for p in side.get("passes", []) if p.get("status", "done") == "done"
+                 for d in p.get("skipped_commands", []))
+    partly = f" ({n_left} command{'s' if n_left > 1 else ''} left out)" if n_left else ""
     if not undone:
-        return "" if not rows else "The pass was done." if len(rows) == 1 else f"All {len(rows)} passes were done."
-    return f"{undone} of {len(rows)} passes were left undone; coverage counts only what the robot executed."
+        if not rows:
+            return ""
+        return (f"The pass was done{partly}." if len(rows) == 1 else f"All {len(rows)} passes were done{partly}.")
+    return (f"{undone} of {len(rows)} passes were left undone{partly}; "
+            "coverage counts only what the robot executed.")
 
 
 def timing_rows(exam: dict) -> tuple[list[str], list[list[str]]]:

@@ -105,7 +105,8 @@ def _print_summary(state: dict, out: Path) -> None:
 
 
 def exit_for_undone(state: dict) -> None:
-    """Name each pass left undone on stderr (one ``error:`` line each) and exit with 1; nothing when all were done.
+    """Name each pass left undone, and each command a done pass went without, on stderr (one ``error:``
+    line each) and exit with 1; nothing when every pass was done with every command it could name.
 
     Exit code 1, not 2: the run completed and its results are written; what is
     missing is the anatomy's, the scope's or the robot's limit, not a mistake in the options.
@@ -113,17 +114,20 @@ def exit_for_undone(state: dict) -> None:
     Raises
     ------
     typer.Exit
-        Code 1 when any pass was refused or failed.
+        Code 1 when any pass was refused or failed, or went without a command it could name.
     """
     import sys
 
-    from endonav.exam.state import left_undone
+    from endonav.exam.state import commands_left_out, left_undone
 
-    undone = left_undone(state)
+    undone, partial = left_undone(state), commands_left_out(state)
     for side, k, p in undone:
         print(f"error: {side} pass {k} ({p['name']}) {p.get('status')} at {p.get('stage') or 'an unknown stage'}: "
               f"{p.get('reason') or 'no reason recorded'}", file=sys.stderr)
-    if undone:
+    for side, k, p, d in partial:
+        print(f"error: {side} pass {k} ({p['name']}) done without {d['command']!r} ({d['stage']}): {d['reason']}",
+              file=sys.stderr)
+    if undone or partial:
         raise typer.Exit(1)
 
 

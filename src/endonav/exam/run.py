@@ -524,27 +524,49 @@ class Examination:
         views are ones the arm holds, each leg one it can follow from ``q_start``
         (where the arm is), and the plan carries the joint trajectory.
 
-        A command naming a structure this head lacks (a head derived from an airway
-        label has no Eustachian tube) is left out and the pass goes on with the
-        others; ``skipped``, when given, receives ``{"command", "reason"}`` for each.
+        A command that cannot be served is left out and the pass is planned again
+        with the others: one naming a structure this head lacks (stage
+        ``"interpret"``: a head derived from an airway label has no Eustachian tube),
+        one whose objective no feasible pose shows (``"viewpoint"``), one whose
+        viewpoint no leg reaches (``"planning"``) or no leg the arm can follow
+        (``"reach"``). A surgeon whose scope cannot get to the choana still looks at
+        what it can reach. ``skipped``, when given, receives ``{"command", "stage",
+        "reason"}`` for each.
 
         Raises
         ------
         EndoNavError
             A command of the protocol is not understood (the user's to correct).
         PassInfeasible
-            The pass cannot be served: every structure it names is missing from this head
-            (stage ``"interpret"``), no feasible viewpoint (``"viewpoint"``), no leg reaches
-            one (``"planning"``), the arm cannot follow a leg to an objective (``"reach"``),
-            or the joined pass fails the independent safety check (``"safety"``).
+            The pass cannot be served: none of its commands is left (the stage of their
+            failures), the entry or withdrawal cannot be planned or followed, or the
+            joined pass fails the independent safety check (``"safety"``).
         """
         from endonav.planning.command_pass import CommandFailed, plan_commands
+        from endonav.planning.pass_plan import ArmCannotFollow, StopUnreachable
         from endonav.planning.safety import UnsafePlanError
 
         where = f"pass {exam_pass.name!r} ({side})"
         arm = self.arm(side)
         reachable = arm.reachable if arm is not None else None
         commands, left_out = list(exam_pass.commands), []
+        command_of: dict[str, str] = {}  # stop name -> the command it serves
+
+        def stop_name(cmd, obj, objs):
+            # a command with several objectives names each stop by the command and the objective
+            name = cmd if len(objs) == 1 else f"{cmd} [{obj.describe()}]"
+            command_of[name] = cmd
+            return name
+
+        def leave_out(command: str, stage: str, reason: str) -> None:
+            """Drop one command; the pass is refused only when none is left."""
+            left_out.append({"command": command, "stage": stage, "reason": reason})
+            commands.remove(command)
+            if not commands:
+                stages = {d["stage"] for d in left_out}
+                why = "; ".join(f"command {d['command']!r}: {d['reason']}" for d in left_out)
+                raise PassInfeasible(f"{where}: {why}", stages.pop() if len(stages) == 1 else stage, why)
+
         t0 = time.perf_counter()
         while True:
             try:
@@ -554,23 +576,24 @@ class Examination:
                         self.plan_anatomy, self.scene, obj, self.scope, current, self.config, self.intrinsics,
                         reachable),
                     extra_views=lambda obj, pose: self.extra_views(side, obj, pose, reachable),
-                    # a command with several objectives names each stop by the command and the objective
-                    stop_name=lambda cmd, obj, objs: cmd if len(objs) == 1 else f"{cmd} [{obj.describe()}]",
-                    arm=arm, q_start=q_start)
+                    stop_name=stop_name, arm=arm, q_start=q_start)
                 break
             except CommandFailed as exc:
                 if exc.stage == "interpret" and getattr(exc.reason, "category", None) != "not_in_head":
                     raise EndoNavError(f"{where}: {exc}") from None  # the protocol's words: the user's to correct
-                if exc.stage == "interpret":  # a structure this head lacks (its reason, without the list of others)
-                    left_out.append({"command": exc.command, "reason": exc.reason.reason})
-                    commands.remove(exc.command)
-                    if commands:  # interpretation comes first: nothing else was done for the pass yet
-                        continue
-                    reason = "; ".join(f"command {d['command']!r}: {d['reason']}" for d in left_out)
-                else:
-                    reason = str(exc)
-                raise PassInfeasible(f"{where}: {reason}", exc.stage, reason) from None
-            except PassInfeasible as exc:  # ArmCannotFollow among them: the arm's limits at this base
+                # A structure this head lacks, or an objective no feasible pose shows: the pass goes on
+                # without that command (its reason without the list of other structures).
+                leave_out(exc.command, exc.stage,
+                          exc.reason.reason if exc.stage == "interpret" else str(exc.reason))
+            except (StopUnreachable, ArmCannotFollow) as exc:
+                # No leg (or none the arm follows) reaches one command's viewpoint: the others may be served.
+                cmd = command_of.get(exc.stop_name or "")
+                stage = "reach" if isinstance(exc, ArmCannotFollow) else "planning"
+                reason = exc.reason if isinstance(exc, PassInfeasible) else str(exc)
+                if cmd is None:  # the entry or the withdrawal: nothing to leave out
+                    raise PassInfeasible(f"{where}: {reason}", stage, reason) from None
+                leave_out(cmd, stage, reason)
+            except PassInfeasible as exc:
                 raise PassInfeasible(f"{where}: {exc.reason}", exc.stage, exc.reason) from None
             except UnsafePlanError as exc:
                 raise PassInfeasible(f"{where}: {exc}", "safety", str(exc)) from None
@@ -637,7 +660,7 @@ class Examination:
                            for o, v in zip(objectives, viewpoints)],
             "skipped_views": [name for name, _ in plan.skipped],
         })
-        if skipped:  # commands naming what this head lacks, left out of the pass
+        if skipped:  # commands this head, scope or arm cannot serve, left out of the pass
             record["skipped_commands"] = skipped
             for left_out in skipped:
                 self.warn(f"{side} pass {k}: left out {left_out['command']!r}: {left_out['reason']}")

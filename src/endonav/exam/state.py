@@ -261,6 +261,14 @@ def left_undone(state: dict) -> list[tuple[str, int, dict]]:
             for k, p in enumerate(entry.get("passes", []), start=1) if pass_status(p) != "done"]
 
 
-__all__ = ["EXAM_FILE", "ExamFile", "PASS_STATUSES", "pass_status", "left_undone", "validate_exam", "check_resumable",
+def commands_left_out(state: dict) -> list[tuple[str, int, dict, dict]]:
+    """``(side, pass number, record, left-out command)`` of every command a done pass went without
+    because this head, scope or arm could not serve it (not those naming a structure the head lacks)."""
+    return [(side, k, p, d) for side, entry in state.get("sides", {}).items()
+            for k, p in enumerate(entry.get("passes", []), start=1) if pass_status(p) == "done"
+            for d in p.get("skipped_commands", []) if d.get("stage", "interpret") != "interpret"]
+
+
+__all__ = ["EXAM_FILE", "ExamFile", "PASS_STATUSES", "pass_status", "left_undone", "commands_left_out", "validate_exam", "check_resumable",
            "exam_files", "remove_exam_files",
            "foreign_entries", "refuse_foreign"]

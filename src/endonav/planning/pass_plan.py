@@ -131,10 +131,31 @@ class ArmCannotFollow(PassInfeasible):
 
     The robot's limit at its base placement, not the user's mistake: a
     :class:`~endonav.errors.PassInfeasible` at stage ``"reach"`` (the CLI exits 1).
+
+    Attributes
+    ----------
+    stop_name : str or None
+        The stop whose leg the arm cannot follow (None: the pass's entry or exit).
     """
 
-    def __init__(self, message: str):
+    def __init__(self, message: str, stop_name: str | None = None):
         super().__init__(message, "reach")
+        self.stop_name = stop_name
+
+
+class StopUnreachable(EndoNavError):
+    """No leg reaches one stop of a pass (an objective's viewpoint) from where the pass is before it.
+
+    Attributes
+    ----------
+    stop_name : str
+        The stop's name, as given to :func:`plan_pass` (a caller serving commands
+        can leave that command out and plan the pass without it).
+    """
+
+    def __init__(self, message: str, stop_name: str):
+        super().__init__(message)
+        self.stop_name = stop_name
 
 
 def _arm_leg(arm, joints, leg: Plan, name: str, watch: Stopwatch, replan, safe) -> tuple[Plan, object]:
@@ -163,7 +184,7 @@ def _arm_leg(arm, joints, leg: Plan, name: str, watch: Stopwatch, replan, safe) 
                 leg = replan()
             except EndoNavError as exc:
                 raise ArmCannotFollow(f"the arm cannot follow any leg to {name}: with every waypoint pose one "
-                                      f"it holds, {exc}") from None
+                                      f"it holds, {exc}", name) from None
         with watch.lap("reach"):
             for turns in (0, 1, -1):
                 cand = leg if turns == 0 else rerolled(leg, turns)
@@ -180,7 +201,7 @@ def _arm_leg(arm, joints, leg: Plan, name: str, watch: Stopwatch, replan, safe) 
                     break
         if best is not None:
             return best[0], best[1]
-    raise ArmCannotFollow(f"the arm cannot follow the leg to {name}: its pose {why.index} {why.reason}")
+    raise ArmCannotFollow(f"the arm cannot follow the leg to {name}: its pose {why.index} {why.reason}", name)
 
 
 def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope | None = None,
@@ -217,9 +238,10 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
 
     Raises
     ------
-    EndoNavError
-        When an objective is unreachable (the message names it); :class:`ArmCannotFollow`
-        when the arm cannot hold the start or a leg to an objective.
+    StopUnreachable
+        When an objective is unreachable (the message and ``stop_name`` name it);
+    ArmCannotFollow
+        When the arm cannot hold the start or a leg to an objective (``stop_name``).
     UnsafePlanError
         When the joined trajectory fails the safety check.
     """
@@ -293,7 +315,7 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
                         continue
                     if isinstance(exc, ArmCannotFollow):
                         raise
-                    raise EndoNavError(f"cannot reach {name}: {exc}") from None
+                    raise StopUnreachable(f"cannot reach {name}: {exc}", name) from None
                 for k, v in leg.timings_s.items():
                     times[k] = times.get(k, 0.0) + v
                 done.append((i_stop, leg, after))
