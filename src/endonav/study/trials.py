@@ -59,15 +59,14 @@ TRIALS_DIR = "trials"
 ROBUST_DIR = "heads-robust"
 SUMMARY_FILE = "robustness.json"
 
-#: ``k`` of the registration error in the robust margin (mm of margin per mm of RMS TRE). Measured: the
-#: loss of the least hard clearance of a nominal pass, (nominal − trial)/σ, over 20 trials × 3 heads
-#: (phantoms 0–2, full protocol, 4 mm 0° scope; every executed pass): median 0.93, 99 % 2.01, largest
-#: 2.17; the indentation grows by at most 1.52·σ (99 %: 1.43·σ). Bound: a rigid error of RMS TRE σ moves
-#: no nasal-cavity point by more than about 2.5–2.8·σ (largest of 2000 draws per phantom 0–4,
-#: :func:`endonav.study.perturb.max_to_rms_ratio`), and the checks' distance fields are 1-Lipschitz, so the
-#: loss is at most that. k = 2.25 covers every measured trial (hard-layer violations 0) and the 99 %
-#: quantile of the indentation growth with room; the bound would be 2.8.
-K_REGISTRATION = 2.25
+#: ``k`` of the registration error in the robust margin (mm of margin per mm of RMS TRE): the bound, not
+#: a fit. A rigid error of RMS TRE σ moves no nasal-cavity point by more than about 2.5–2.8·σ (largest of
+#: 2000 draws per phantom 0–4, :func:`endonav.study.perturb.max_to_rms_ratio`), and the checks' distance
+#: fields are 1-Lipschitz, so no clearance or indentation can change by more than 2.8·σ. Measured
+#: before (k = 2.25, 20 trials × 3 heads): the loss of least hard clearance (nominal − trial)/σ had median
+#: 0.93, 99 % 2.01, largest 2.17; but the 200-trial study of docs/cohort.md met a loss of 2.7·σ
+#: (phantom 18), so a fitted k does not cover the tail and the bound is used.
+K_REGISTRATION = 2.8
 #: ``k`` of the calibration error (mm of margin per mm of RMS tip error): measured as above, the hard
 #: clearance loss is 0.73·σ median, 1.03·σ at 99 %, 1.26·σ at most; indentation growth at most 0.96·σ.
 K_CALIBRATION = 1.3
