@@ -115,7 +115,9 @@ def arm_rows(exam: dict) -> tuple[list[str], list[list[str]]]:
     if base:
         rows.append(["–", f"base: {base.get('description', '?')} ({exam.get('arm', 'panda')})",
                      _fmt(100 * base["min_margin"], 1) if base.get("min_margin") is not None else "–",
-                     _fmt(base.get("min_manipulability"), 4), "(representative poses)"])
+                     _fmt(base.get("min_manipulability"), 4),
+                     f"(representative poses and {base['plan_poses']} stops of the plans)" if base.get("plan_poses")
+                     else "(representative poses)"])
     for s, d in exam.get("sides", {}).items():
         for p in d.get("passes", []):
             j = p.get("joints")

@@ -281,6 +281,16 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
                 raise
 
 
+def _objective_key(objective) -> str:
+    """An objective as a cache key (its JSON, keys sorted)."""
+    return json.dumps(objective.to_json(), sort_keys=True)
+
+
+def _pose_key(pose) -> bytes:
+    """A scope pose as a cache key: tip, shaft axis and roll, to 1e-9 mm (a pose recomputed the same way)."""
+    return np.round(np.concatenate([pose.position_mm, pose.shaft_axis, pose.roll_up]), 9).tobytes()
+
+
 def camera_frames(log, fps: float, stops=()) -> np.ndarray:
     """``world_T_camera`` of the executed run at ``fps``, and at each stop, shape (F, 4, 4).
 
@@ -395,6 +405,11 @@ class Examination:
         self.caster = caster_for(anatomy)
         self._setup, self._given_robot = None, robot
         self._arms = {}  # side -> ArmReach: the arm's answers, cached per side
+        self._prepared = {}  # side -> seconds the preparation took, or the PassInfeasible it raised
+        # The survey's viewpoints and extra views, reused by planning where the arm holds them:
+        # key -> (result or NotVisibleError, seconds it took); _ahead_s sums the seconds reused by a pass.
+        self._chosen, self._ahead_s = {}, 0.0
+        self.placement_s = None
         from endonav.outputs import check_output_dir
 
         check_output_dir(self.out, "--out")
@@ -436,18 +451,107 @@ class Examination:
         return side_samples(self.anatomy, side, self.config.sample_spacing_mm)
 
     def robot(self):
+        """The robot holding the scope, its base placed once for the whole examination.
+
+        Unless given, the base is placed on representative poses and on the stops of
+        every pass of every side (:meth:`survey`), so that it serves the plans the
+        examination will make (:func:`endonav.robot.placement.place_base`).
+        """
         if self._setup is None:
             from endonav.robot.placement import place_base, placed_arm
 
+            t0 = time.perf_counter()
             if self._given_robot is not None:  # kept where it is: evaluated for the report, not moved
                 given = self._given_robot
                 self._setup, self.placement = place_base(given, self.anatomy, sides=self.sides,
                                                          world_T_base_mm=given.world_T_base_mm)
             else:
-                self.say(f"placing the robot base ({self.arm_name})")
-                self._setup, self.placement = placed_arm(self.arm_name, self.scope, self.anatomy, sides=self.sides)
+                stops = [seq for side in self.sides for seq in self.survey(side)]
+                self.say(f"placing the robot base ({self.arm_name}) on {sum(map(len, stops))} stops of the plans")
+                self._setup, self.placement = placed_arm(self.arm_name, self.scope, self.anatomy, sides=self.sides,
+                                                         plan_poses=stops)
+            self.placement_s = time.perf_counter() - t0
             self.say(f"robot base: {self.placement.description}")
         return self._setup
+
+    def _placement_json(self) -> dict:
+        """The base placement for ``exam.json``, with the seconds it took (survey of the plans included)."""
+        return {**self.placement.to_json(), "placement_s": round(self.placement_s, 3)}
+
+    def survey(self, side: Side) -> list[list]:
+        """Per pass of the protocol, the poses its plan will visit: entry, viewpoints and extra views, exit.
+
+        Chosen as :meth:`plan_pass` chooses them (commands no pose serves are left
+        out), without the arm and without planning any leg; planning reuses each
+        viewpoint and extra view the arm then holds, and counts the seconds it took
+        in the pass's planning time. An unprepared side (the scope cannot serve it)
+        has no stops.
+
+        Returns
+        -------
+        list of list of ScopePose
+        """
+        from endonav.planning.command_pass import CommandFailed, choose_stops
+        from endonav.viewpoint.select import ViewpointConfig, home_pose
+
+        try:
+            self.prepare(side)
+        except PassInfeasible:
+            return []
+        home = home_pose(self.plan_anatomy, side, self.scope, ViewpointConfig())
+        out = []
+        for exam_pass in self.protocol.passes:
+            commands, stops = list(exam_pass.commands), []
+            while commands:
+                try:
+                    stops = choose_stops(self.plan_anatomy, self.scene, commands, self.scope, side,
+                                         choose_viewpoint=lambda obj, cur: self._viewpoint(side, obj, cur),
+                                         extra_views=lambda obj, pose: self._extra_views(side, obj, pose))
+                    break
+                except CommandFailed as exc:
+                    if exc.stage == "interpret" and getattr(exc.reason, "category", None) != "not_in_head":
+                        break  # a protocol mistake: planning the pass reports it
+                    commands.remove(exc.command)
+                except EndoNavError:
+                    break
+            if stops:
+                out.append([home, *stops, home])
+        return out
+
+    def _ahead(self, key, reachable, compute, fits):
+        """``compute(reachable)``, or what the survey computed for ``key`` where ``fits`` says it holds.
+
+        A survey answer (chosen without the arm) is what planning with the arm would
+        choose when the arm holds it: the best pose first, the arm's limits only
+        passing over poses. A failure holds for any arm (fewer poses see less).
+        """
+        hit = self._chosen.get(key)
+        if hit is not None and (reachable is None or isinstance(hit[0], NotVisibleError) or fits(hit[0])):
+            self._ahead_s += hit[1]  # planning work done ahead of the pass is the pass's planning time
+            if isinstance(hit[0], NotVisibleError):
+                raise hit[0]
+            return hit[0]
+        t0 = time.perf_counter()
+        try:
+            value = compute(reachable)
+        except NotVisibleError as exc:
+            if reachable is None:
+                self._chosen[key] = (exc, time.perf_counter() - t0)
+            raise
+        if reachable is None:
+            self._chosen[key] = (value, time.perf_counter() - t0)
+        return value
+
+    def _viewpoint(self, side: Side, objective, current, reachable=None):
+        key = ("viewpoint", side, _objective_key(objective), _pose_key(current))
+        return self._ahead(key, reachable, lambda r: examination_viewpoint(
+            self.plan_anatomy, self.scene, objective, self.scope, current, self.config, self.intrinsics, r),
+            lambda vp: reachable(vp.pose))
+
+    def _extra_views(self, side: Side, objective, first, reachable=None):
+        key = ("extra views", side, _objective_key(objective), _pose_key(first))
+        return self._ahead(key, reachable, lambda r: self.extra_views(side, objective, first, r),
+                           lambda views: all(reachable(p) for p in views))
 
     def arm(self, side: Side):
         """The placed arm as planning asks it (one :class:`~endonav.robot.reach.ArmReach` per side), or None
@@ -475,6 +579,19 @@ class Examination:
             Stage ``"preparation"``: the scope cannot serve this side at all (it does
             not pass the nostril, no free space is wide enough for it).
         """
+        if side in self._prepared:  # once per side, whichever asks first (the survey or the side's passes)
+            done = self._prepared[side]
+            if isinstance(done, PassInfeasible):
+                raise done
+            return done
+        try:
+            self._prepared[side] = self._prepare(side)
+        except PassInfeasible as exc:
+            self._prepared[side] = exc
+            raise
+        return self._prepared[side]
+
+    def _prepare(self, side: Side) -> float:
         t0 = time.perf_counter()
         import endonav.command.interpret  # noqa: F401  (module loading is not planning either)
         import endonav.planning.pass_plan  # noqa: F401
@@ -493,7 +610,6 @@ class Examination:
 
         hard_distance(self.anatomy)  # the independent check's tissue fields, once per head like the SDF
         nearest_tissue_label(self.anatomy)
-        self.arm(side)  # the base is placed once, before any pass is planned with the arm
         try:  # the side and the scope were checked already: what fails here is the anatomy's narrowness
             prepare_viewpoints(self.plan_anatomy, side, self.scope, ViewpointConfig())
             home_pose(self.plan_anatomy, side, self.scope, ViewpointConfig())
@@ -567,15 +683,13 @@ class Examination:
                 why = "; ".join(f"command {d['command']!r}: {d['reason']}" for d in left_out)
                 raise PassInfeasible(f"{where}: {why}", stages.pop() if len(stages) == 1 else stage, why)
 
-        t0 = time.perf_counter()
+        t0, self._ahead_s = time.perf_counter(), 0.0
         while True:
             try:
                 done = plan_commands(
                     self.plan_anatomy, self.scene, commands, self.scope, side,
-                    choose_viewpoint=lambda obj, current: examination_viewpoint(
-                        self.plan_anatomy, self.scene, obj, self.scope, current, self.config, self.intrinsics,
-                        reachable),
-                    extra_views=lambda obj, pose: self.extra_views(side, obj, pose, reachable),
+                    choose_viewpoint=lambda obj, current: self._viewpoint(side, obj, current, reachable),
+                    extra_views=lambda obj, pose: self._extra_views(side, obj, pose, reachable),
                     stop_name=stop_name, arm=arm, q_start=q_start)
                 break
             except CommandFailed as exc:
@@ -601,7 +715,7 @@ class Examination:
                 raise PassInfeasible(f"{where}: {exc}", "planning", str(exc)) from None
         if skipped is not None:
             skipped.extend(left_out)
-        return list(done.objectives), list(done.viewpoints), done.plan, time.perf_counter() - t0
+        return list(done.objectives), list(done.viewpoints), done.plan, time.perf_counter() - t0 + self._ahead_s
 
     def extra_views(self, side: Side, objective, first, reachable=None):
         """Next-best views that complete the inspection of a structure (see :mod:`endonav.exam.inspection`)."""
@@ -642,7 +756,8 @@ class Examination:
             skipped: list[dict] = []
             objectives, viewpoints, plan, planning_s = self.plan_pass(side, exam_pass, q_start, skipped)
         except PassInfeasible as exc:
-            record["planning_s"] = round(time.perf_counter() - t0, 3)  # the time it took to find out
+            # the time it took to find out (with the survey's viewpoints it reused)
+            record["planning_s"] = round(time.perf_counter() - t0 + self._ahead_s, 3)
             return _left_undone(record, "refused", exc), None
         d.mkdir(parents=True, exist_ok=True)
         (d / "plan.json").write_text(json.dumps({
@@ -757,8 +872,8 @@ class Examination:
                     entry["preparation_s"] = round(self.prepare(side), 3)
                 except PassInfeasible as exc:
                     unprepared = exc
-                if getattr(self, "placement", None) is not None:  # placed once, before the first pass
-                    state["robot_base"] = self.placement.to_json()
+                self.robot()  # placed once for the whole examination, before its first pass
+                state["robot_base"] = self._placement_json()
             for k, exam_pass in enumerate(self.protocol.passes, start=1):
                 if k <= done:
                     earlier = entry["passes"][k - 1]
@@ -801,7 +916,7 @@ class Examination:
             _atomic_write_json(path, state)
         state["complete"] = True
         if getattr(self, "placement", None) is not None:
-            state["robot_base"] = self.placement.to_json()
+            state["robot_base"] = self._placement_json()
             state["arm"] = self.arm_name
         _atomic_write_json(path, state)
         return state

@@ -31,7 +31,7 @@ from endonav.planning.planner import PlannerConfig
 from endonav.stopwatch import Stopwatch
 from endonav.viewpoint.select import Viewpoint, ViewpointConfig, home_pose, target_viewpoint
 
-__all__ = ["CommandFailed", "CommandPass", "objective_name", "plan_commands"]
+__all__ = ["CommandFailed", "CommandPass", "choose_stops", "objective_name", "plan_commands"]
 
 #: ``(objective, current pose) -> Viewpoint``: how a stop's viewpoint is chosen.
 ChooseViewpoint = Callable[[Objective, ScopePose], Viewpoint]
@@ -200,6 +200,30 @@ def plan_commands(anatomy, scene, commands: Sequence[str], scope: Endoscope, sid
                          optional=optional, start=start, arm=arm, q_start=q_start)
     watch.times["total"] = watch.elapsed()
     return CommandPass(side, objectives, tuple(viewpoints), plan, watch.times)
+
+
+def choose_stops(anatomy, scene, commands: Sequence[str], scope: Endoscope, side: Side, *,
+                 choose_viewpoint: ChooseViewpoint, extra_views: ExtraViews | None = None,
+                 start: ScopePose | None = None,
+                 viewpoint_config: ViewpointConfig | None = None) -> list[ScopePose]:
+    """The poses a pass of these commands would visit (viewpoints and extra views, in order), unplanned.
+
+    What :func:`plan_commands` chooses before it plans any leg, with the same
+    ``choose_viewpoint`` and ``extra_views``: for a survey of where the scope will
+    go (the robot base is placed on it) without planning the paths.
+
+    Returns
+    -------
+    list of ScopePose
+
+    Raises
+    ------
+    CommandFailed
+        As :func:`plan_commands`, at ``"interpret"`` or ``"viewpoint"``.
+    """
+    vcfg = viewpoint_config or ViewpointConfig()
+    interpreted = _interpret_all(commands, scene, side)
+    return _stops(anatomy, side, scope, vcfg, interpreted, start, choose_viewpoint, extra_views, None, None)[1]
 
 
 def _stops(anatomy, side: Side, scope: Endoscope, vcfg: ViewpointConfig, interpreted, start, choose_viewpoint,

@@ -11,8 +11,12 @@ solved by sequential IK as the examination would. The best candidate reaches
 every pose; among those, the one with the largest smallest joint-limit margin
 up to :data:`COMFORTABLE_MARGIN`, then the largest smallest manipulability.
 
-The placement is chosen once for the examination (both sides, its scope); the
-passes are then planned with the arm at that base (:mod:`endonav.robot.reach`)
+The placement is chosen once for the examination (both sides, its scope). Given
+the stops of the examination's plans (``plan_poses``: per pass, the viewpoints and
+extra views the planner chooses, entered and left through the nostril), the
+:data:`PLAN_FINALISTS` best candidates on the representative poses are scored
+again on those stops as well, and the base that serves the plans best is kept.
+The passes are then planned with the arm at that base (:mod:`endonav.robot.reach`)
 and each pass reports the margin and manipulability its planned joint path keeps.
 """
 
@@ -51,7 +55,7 @@ class BasePlacement:
     description : str
         Where the base stands, in words.
     reached, total : int
-        Representative poses reached / tried.
+        Poses reached / tried: the representative poses, and the plans' stops when given.
     min_margin : float
         Smallest joint-limit margin over the reached poses (fraction of range).
     ok : bool
@@ -60,6 +64,8 @@ class BasePlacement:
         How many base poses were evaluated (0 for a user-given base).
     min_manipulability : float
         Smallest manipulability (:func:`~endonav.robot.reach.manipulability`) over the reached poses.
+    plan_poses : int
+        How many of ``total`` are stops of the examination's plans (0: scored on representative poses only).
     """
 
     world_T_base_mm: np.ndarray
@@ -70,11 +76,13 @@ class BasePlacement:
     ok: bool
     candidates: int = 0
     min_manipulability: float = float("nan")
+    plan_poses: int = 0
 
     def to_json(self) -> dict:
         return {"world_T_base_mm": np.round(self.world_T_base_mm, 6).tolist(), "description": self.description,
                 "reached": self.reached, "total": self.total, "min_margin": self.min_margin, "ok": self.ok,
-                "candidates": self.candidates, "min_manipulability": round(self.min_manipulability, 6)}
+                "candidates": self.candidates, "min_manipulability": round(self.min_manipulability, 6),
+                "plan_poses": self.plan_poses}
 
 
 def _rotate(v, axis, angle_deg):
@@ -156,6 +164,10 @@ def evaluate_base(setup: RobotSetup, poses: list[ScopePose], options: IKOptions 
     return reached, margin, (manip if reached else 0.0)
 
 
+#: How many of the best bases on the representative poses are scored again on the plans' stops.
+PLAN_FINALISTS = 6
+
+
 #: Joint-limit margins above this (fraction of range) are all comfortable: between bases that keep it,
 #: the larger manipulability (the farther from a singularity) decides.
 COMFORTABLE_MARGIN = 0.2
@@ -195,23 +207,25 @@ def candidate_bases(anatomy, patient_position: str = "supine") -> list[tuple[np.
     return out
 
 
-def placed_arm(arm: str, endoscope, anatomy, *, sides=None,
-               patient_position: str = "supine") -> tuple[RobotSetup, BasePlacement]:
+def placed_arm(arm: str, endoscope, anatomy, *, sides=None, patient_position: str = "supine",
+               plan_poses=None) -> tuple[RobotSetup, BasePlacement]:
     """The arm ``arm`` names (:func:`~endonav.robot.model.arm_for`) holding ``endoscope``, its base placed.
 
-    ``sides`` defaults to every nostril of ``anatomy`` (the base serves the whole examination).
+    ``sides`` defaults to every nostril of ``anatomy`` (the base serves the whole examination);
+    ``plan_poses`` as for :func:`place_base`.
     """
     from endonav.robot.model import arm_for, load_arm
 
     setup = load_arm(arm_for(arm, endoscope.optics_deg), endoscope=endoscope)
     if sides is None:
         sides = tuple(s for s in ("left", "right") if s in anatomy.nostrils)
-    return place_base(setup, anatomy, sides=sides, patient_position=patient_position)
+    return place_base(setup, anatomy, sides=sides, patient_position=patient_position, plan_poses=plan_poses)
 
 
 def place_base(setup: RobotSetup, anatomy, *, sides=("left", "right"), patient_position: str = "supine",
                min_margin: float = DEFAULT_MIN_MARGIN, world_T_base_mm: np.ndarray | None = None,
-               options: IKOptions = IKOptions(restarts=4)) -> tuple[RobotSetup, BasePlacement]:
+               options: IKOptions = IKOptions(restarts=4),
+               plan_poses=None) -> tuple[RobotSetup, BasePlacement]:
     """Choose (or check a user-given) robot base pose for a bilateral examination.
 
     Parameters
@@ -224,6 +238,10 @@ def place_base(setup: RobotSetup, anatomy, *, sides=("left", "right"), patient_p
         Joint-limit margin (fraction of range) a placement must keep to be ``ok``.
     world_T_base_mm : ndarray, shape (4, 4), optional
         A user-given base: evaluated and reported, not searched.
+    plan_poses : sequence of sequence of ScopePose, optional
+        Per pass, the poses its plan visits in order (see the module docstring): the
+        :data:`PLAN_FINALISTS` best bases on the representative poses are scored on
+        these too, each pass solved sequentially from its first pose.
 
     Returns
     -------
@@ -235,20 +253,37 @@ def place_base(setup: RobotSetup, anatomy, *, sides=("left", "right"), patient_p
         if side not in anatomy.nostrils:
             raise EndoNavError(f"the anatomy has no {side} nostril; it has {sorted(anatomy.nostrils)}")
     poses = [p for side in sides for p in representative_poses(anatomy, side, setup.endoscope.optics_deg)]
+    passes = [list(seq) for seq in (plan_poses or ()) if len(seq)]
+    n_plan = sum(len(seq) for seq in passes)
+
+    def score(s: RobotSetup, base_score=None) -> tuple[int, float, float]:
+        reached, margin, manip = base_score or evaluate_base(s, poses, options)
+        for seq in passes:  # each pass from its own start: the scope leaves the nose between passes
+            r, m, mp = evaluate_base(s, seq, options)
+            reached, margin, manip = reached + r, min(margin, m), min(manip, mp) if r else manip
+        return reached, margin, manip
+
+    total = len(poses) + n_plan
     if world_T_base_mm is not None:
         s = setup.with_base(world_T_base_mm)
-        reached, margin, manip = evaluate_base(s, poses, options)
-        return s, BasePlacement(s.world_T_base_mm, "given by the user", reached, len(poses), margin,
-                                reached == len(poses) and margin >= min_margin, 0, manip)
-    best = None
+        reached, margin, manip = score(s)
+        return s, BasePlacement(s.world_T_base_mm, "given by the user", reached, total, margin,
+                                reached == total and margin >= min_margin, 0, manip, n_plan)
+    ranked = []
     candidates = candidate_bases(anatomy, patient_position)
     for T, where in candidates:
         s = setup.with_base(T)
-        allowed = None if best is None else len(poses) - best[0][0]
+        best = max((r[0] for r in ranked), default=None)
+        allowed = None if best is None else len(poses) - best[0]
         reached, margin, manip = evaluate_base(s, poses, options, max_failures=allowed)
-        key = (reached, min(margin, COMFORTABLE_MARGIN), manip)
-        if best is None or key > best[0]:
-            best = (key, s, where, margin)
-    (reached, _, manip), s, where, margin = best
-    return s, BasePlacement(s.world_T_base_mm, where, reached, len(poses), margin,
-                            reached == len(poses) and margin >= min_margin, len(candidates), manip)
+        ranked.append(((reached, min(margin, COMFORTABLE_MARGIN), manip), s, where, (reached, margin, manip)))
+    ranked.sort(key=lambda r: r[0], reverse=True)
+    if passes:  # the finalists scored on the plans' stops as well
+        finalists = []
+        for _, s, where, rep in ranked[:PLAN_FINALISTS]:
+            reached, margin, manip = score(s, rep)
+            finalists.append(((reached, min(margin, COMFORTABLE_MARGIN), manip), s, where, (reached, margin, manip)))
+        ranked = sorted(finalists, key=lambda r: r[0], reverse=True)
+    _, s, where, (reached, margin, manip) = ranked[0]
+    return s, BasePlacement(s.world_T_base_mm, where, reached, total, margin,
+                            reached == total and margin >= min_margin, len(candidates), manip, n_plan)
