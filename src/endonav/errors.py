@@ -31,8 +31,8 @@ class PassInfeasible(EndoNavError):
     stage : str
         Where it was refused: ``"interpret"`` (the head lacks the structure),
         ``"preparation"``, ``"viewpoint"``, ``"planning"``, ``"safety"`` (the
-        independent check of the plan), ``"ik"``, ``"execution"`` or
-        ``"monitor"`` (the safety monitor stopped the run).
+        independent check of the plan), ``"ik"``, ``"execution check"`` (the timed joint spline
+        checked before it runs), ``"execution"`` or ``"monitor"`` (the safety monitor stopped the run).
     reason : str, optional
         The message without the pass's name (default the message).
     """

@@ -5,6 +5,7 @@ nostril, so the Panda placed beside the demo head reaches it.
 """
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -13,8 +14,12 @@ from tests.robot import robot_cases
 
 from endonav.anatomy.contact import DEFAULT_SAFETY
 from endonav.endoscope.scope import Endoscope, ScopePose
+from endonav.errors import PassInfeasible
+from endonav.robot.ik import solve_trajectory
+from endonav.robot.timing import time_parameterize
+from endonav.sim.execute import execute
 from endonav.sim.monitor import SafetyMonitor
-from endonav.sim.run import run_pass
+from endonav.sim.run import densify, run_pass
 
 SCOPE = Endoscope(diameter_mm=4.0, optics_deg=0.0)
 R = SCOPE.radius_mm
@@ -75,20 +80,30 @@ def setup():
     return robot_cases.placed()[0]
 
 
-def test_an_injected_push_into_the_wall_stops_the_run_where_it_happens(setup):
+def test_an_injected_push_into_the_wall_is_refused_before_it_runs(setup):
     head, T = _tube(2.0, 3.0)
     poses = [_pose(T, y) for y in (5.0, -10.0, -20.0)] + [_pose(T, -20.0, x=2.0)]  # in, then 2 mm sideways
-    r = run_pass(setup, head, poses, "left", name="push", endoscope=SCOPE, safety_model=DEFAULT_SAFETY)
-    stop = r.log.stop
+    with pytest.raises(PassInfeasible) as info:
+        run_pass(setup, head, poses, "left", name="push", endoscope=SCOPE, safety_model=DEFAULT_SAFETY)
+    assert info.value.stage == "execution check" and "indentation" in info.value.reason
+
+
+def test_the_monitor_stops_an_injected_push_where_it_happens(setup):
+    # the same spline executed without the check before it: the monitor stops it on its own
+    head, T = _tube(2.0, 3.0)
+    poses = [_pose(T, y) for y in (5.0, -10.0, -20.0)] + [_pose(T, -20.0, x=2.0)]
+    mon = SafetyMonitor(head, "left", SCOPE, setup.q_lower, setup.q_upper, setup.velocity_limit, setup.joint_names,
+                        safety_model=DEFAULT_SAFETY)
+    log = execute(setup, time_parameterize(setup, solve_trajectory(setup, densify(poses)[0]).q), mon)
+    stop = log.stop
     assert stop is not None and stop.check == "indentation", stop and stop.message()
     assert 1.0 < stop.value < 1.2  # the first step beyond the limit (+ tolerance), not the end of the push
-    tip_local = np.linalg.solve(T, [*r.log.p_tip_mm[-1], 1.0])[:3]
+    tip_local = np.linalg.solve(T, [*log.p_tip_mm[-1], 1.0])[:3]
     assert tip_local[1] == pytest.approx(-20.0, abs=0.2) and 0.5 < tip_local[0] < 2.0
     point_local = np.linalg.solve(T, [*stop.point_mm, 1.0])[:3]
     assert np.linalg.norm(point_local - tip_local) < 1.0  # reported at the tip, where it presses
-    js = r.to_json()
-    assert js["contact"]["max_indentation_mm"] == pytest.approx(stop.value)
-    assert js["execution"]["stop"]["check"] == "indentation"
+    assert mon.contact_stats()["max_indentation_mm"] == pytest.approx(stop.value)
+    assert log.to_json()["stop"]["check"] == "indentation"
 
 
 def test_contact_statistics_of_a_run_along_the_narrow_tube(setup):
@@ -109,7 +124,12 @@ def test_contact_statistics_of_a_run_along_the_narrow_tube(setup):
     assert 0 < c["peak_force_n"] < 2.0 and c["structures_touched"]
     js = json.loads(json.dumps(r.to_json()))
     assert js["contact"] == c and js["safety_model"]["max_force_n"] == 2.0
-    # the same run without a model: the clearance monitor stops it, and its record has no contact keys
-    plain = run_pass(setup, head, poses, "left", name="tube", endoscope=SCOPE)
-    assert not plain.completed and plain.log.stop.check == "shaft_clearance"
-    assert "contact" not in plain.to_json() and plain.contact is None
+    # the same run without a model is judged by the clearance limits: refused before it moves
+    with pytest.raises(PassInfeasible) as info:
+        run_pass(setup, head, poses, "left", name="tube", endoscope=SCOPE)
+    assert info.value.stage == "execution check"
+    assert re.search(r"clearance \d\.\d\d mm < 2\.00 mm", info.value.reason), info.value.reason  # the radius
+    # a plain run that keeps clear of the walls of a wider tube: its record has no contact keys
+    wide, T = _tube(3.0, 1.5)
+    plain = run_pass(setup, wide, [_pose(T, y) for y in (5.0, -10.0, -depth)], "left", name="tube", endoscope=SCOPE)
+    assert plain.completed and "contact" not in plain.to_json() and plain.contact is None

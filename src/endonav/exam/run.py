@@ -800,7 +800,9 @@ class Examination:
         self._save_frame_strip(d, frames)
         executed_s = result.trajectory.duration if result.completed else result.log.times[-1]
         record.update({"execution_s": round(float(executed_s), 2), "ik_time_s": round(result.ik_time_s, 3),
-                       "n_frames": int(len(frames)), "contact": result.to_json().get("contact")})
+                       "n_frames": int(len(frames)), "contact": result.to_json().get("contact"),
+                       # the timed joint spline judged before it ran: its tip's distance from the plan, margins
+                       "execution_check": result.to_json().get("execution_check")})
         if not result.completed:
             why = f"stopped by the safety monitor: {result.log.stop.message()}"
             return _left_undone(record, "failed", PassInfeasible(why, "monitor")), None

@@ -183,17 +183,20 @@ class UnsafePlanError(EndoNavError):
 
 
 def _slerp_rows(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Slerp between unit vectors a, b (3,) at t (M,), shape (M, 3)."""
-    cos = float(np.clip(a @ b, -1.0, 1.0))
-    om = math.acos(cos)
-    if om < 1e-9:
-        v = np.repeat(a[None], len(t), 0)
-    elif math.pi - om < 1e-6:  # opposite: any great circle (a planner never does this; it will show as a big step)
-        p = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-        p /= np.linalg.norm(p)
-        v = np.cos(math.pi * t)[:, None] * a + np.sin(math.pi * t)[:, None] * p
-    else:
-        v = (np.sin((1 - t) * om)[:, None] * a + np.sin(t * om)[:, None] * b) / math.sin(om)
+    """Slerp from unit vector ``a[k]`` to ``b[k]`` at ``t[k]``; a, b shape (M, 3), t shape (M,); shape (M, 3)."""
+    om = np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0))
+    v = a.copy()
+    # opposite: any great circle (a planner never does this; it will show as a big step)
+    opposite = math.pi - om < 1e-6
+    general = (om >= 1e-9) & ~opposite
+    o, tg = om[general], t[general]
+    v[general] = (np.sin((1 - tg) * o)[:, None] * a[general] + np.sin(tg * o)[:, None] * b[general]) / np.sin(o)[:, None]
+    if opposite.any():
+        ao = a[opposite]
+        p = np.cross(ao, np.where(np.abs(ao[:, :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]))
+        p /= np.linalg.norm(p, axis=1, keepdims=True)
+        to = t[opposite][:, None]
+        v[opposite] = np.cos(math.pi * to) * ao + np.sin(math.pi * to) * p
     return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
@@ -287,21 +290,19 @@ def check_trajectory(anatomy, side: Side, poses, scope, clearance_mm: float, *,
 
     P = np.array([p.position_mm for p in poses], dtype=float).reshape(-1, 3)
     A = np.array([p.shaft_axis for p in poses], dtype=float).reshape(-1, 3)
-    tips, axes, seg_of = [P[:1]], [A[:1]], [np.zeros(1, dtype=int)]
-    steps = [0.0]
-    for i in range(len(poses) - 1):
-        d = float(np.linalg.norm(P[i + 1] - P[i]))
-        ang = math.degrees(math.acos(float(np.clip(A[i] @ A[i + 1], -1, 1))))
-        m = max(1, math.ceil(d / position_step_mm), math.ceil(ang / angle_step_deg))
-        t = np.arange(1, m + 1) / m
-        tips.append(P[i] + t[:, None] * (P[i + 1] - P[i]))
-        axes.append(_slerp_rows(A[i], A[i + 1], t))
-        seg_of.append(np.full(m, i))
-        R = poses[i].world_T_tip[:3, :3].T @ poses[i + 1].world_T_tip[:3, :3]
-        steps.append(math.degrees(math.acos(float(np.clip((np.trace(R) - 1) / 2, -1, 1)))))
-    T = np.concatenate(tips)
-    X = np.concatenate(axes)
-    seg = np.concatenate(seg_of)
+    R = np.array([p.world_T_tip[:3, :3] for p in poses], dtype=float).reshape(-1, 3, 3)
+    # m_i samples on segment i (poses i → i+1) at t = 1/m_i … 1, all segments at once
+    d = np.linalg.norm(np.diff(P, axis=0), axis=1)
+    ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", A[:-1], A[1:]), -1, 1)))
+    m = np.maximum(1, np.maximum(np.ceil(d / position_step_mm), np.ceil(ang / angle_step_deg))).astype(int)
+    seg_s = np.repeat(np.arange(len(m)), m)
+    t = (np.arange(len(seg_s)) - (np.cumsum(m) - m)[seg_s] + 1) / m[seg_s]
+    T = np.concatenate([P[:1], P[seg_s] + t[:, None] * (P[seg_s + 1] - P[seg_s])])
+    X = np.concatenate([A[:1], _slerp_rows(A[seg_s], A[seg_s + 1], t)])
+    seg = np.concatenate([np.zeros(1, dtype=int), seg_s])
+    # rotation angle between consecutive tip frames: trace(R_iᵀ R_i+1) = Σ R_i ∘ R_i+1
+    cos_step = (np.einsum("nij,nij->n", R[:-1], R[1:]) - 1) / 2
+    steps = np.concatenate([[0.0], np.degrees(np.arccos(np.clip(cos_step, -1, 1)))])
 
     phi_tip = anatomy.sdf_at(T)
     side_air = [e.id for e in anatomy.label_table if e.kind == "air" and e.side in (side, None)]
@@ -340,7 +341,7 @@ def check_trajectory(anatomy, side: Side, poses, scope, clearance_mm: float, *,
     min_tip = float(phi_tip.min())
     min_shaft = float(sh_min.min())  # inf when every tip is outside the nostril plane
     max_exc = float(excess.max())
-    max_step = float(max(steps))
+    max_step = float(steps.max())
     failures = []
     need = clearance_mm - tolerance_mm
     tissue = None

@@ -9,7 +9,12 @@ margin) and a joint pressed against a limit is removed from the step
 (active set), while the redundant degree of freedom drifts away from the
 limits through the null space. Along a trajectory each solve is warm-started
 from the previous solution, and large pose steps are split into sub-steps, so
-consecutive configurations stay close (no jumps, no branch switches).
+consecutive configurations stay close. A joint step over
+:data:`MAX_JOINT_STEP_RAD` between neighbouring poses that finer sub-steps do
+not remove is the IK changing branch, which the timed joint spline would
+execute off the planned path: :func:`step_to` reports it and neither execution
+(:func:`solve_trajectory`) nor planning (:func:`endonav.robot.reach.follow_poses`)
+follows it.
 """
 
 from __future__ import annotations
@@ -23,6 +28,14 @@ import pinocchio as pin
 from endonav.endoscope.scope import ScopePose
 from endonav.errors import EndoNavError
 from endonav.robot.model import MM_PER_M, RobotSetup, world_pose_to_base_m
+
+#: Largest joint step between neighbouring poses (at most 1 mm / 1° apart, as ``reach.DENSIFY_MM`` /
+#: ``DENSIFY_DEG`` densify them) that still follows the path; normal steps are under 0.1 rad. A larger one
+#: is the IK changing branch, which the timed joint spline executes off the planned (checked) path: seen
+#: 0.70 rad, the tip 1.8 mm off it for 8 s. Poses farther apart are allowed as much per mm and per degree.
+MAX_JOINT_STEP_RAD = 0.2
+#: Substeps tried between two neighbouring poses before a step that large is taken as a branch change, mm and deg.
+FINE_SUBSTEP = 0.1
 
 
 @dataclass(frozen=True)
@@ -268,6 +281,74 @@ def tip_T_flange_m(setup: RobotSetup) -> pin.SE3:
     return pin.SE3(setup.flange_T_tip_m[:3, :3].copy(), setup.flange_T_tip_m[:3, 3].copy()).inverse()
 
 
+@dataclass(frozen=True)
+class IKStep:
+    """Sequential IK from the solution of one pose to the next pose (:func:`step_to`).
+
+    Attributes
+    ----------
+    result : IKResult
+        The solution at the next pose (its last substep); ``iterations`` counts every substep tried.
+    joint_step_rad : float
+        Largest joint change from the previous solution.
+    joint : int
+        Index of the joint that changes most.
+    limit_rad : float
+        The largest joint change that follows the pose step: :data:`MAX_JOINT_STEP_RAD` between
+        poses at most 1 mm / 1° apart, as much per mm and degree between poses farther apart.
+    """
+
+    result: IKResult
+    joint_step_rad: float
+    joint: int
+    limit_rad: float
+
+    @property
+    def branch_change(self) -> bool:
+        """The step exceeds ``limit_rad`` even in fine substeps: the arm would change configuration."""
+        return self.joint_step_rad > self.limit_rad
+
+
+def step_to(setup: RobotSetup, q: np.ndarray, a_m: pin.SE3, b_m: pin.SE3, options: IKOptions,
+            data: pin.Data) -> IKStep:
+    """Warm-started IK from ``q`` (the solution at ``a_m``) to ``b_m`` along substeps, with the branch guard.
+
+    The geodesic from ``a_m`` to ``b_m`` is split into ``options.max_substep_mm`` /
+    ``max_substep_deg`` substeps; when the converged result is farther from ``q``
+    in some joint than the pose step allows (:attr:`IKStep.limit_rad`), the step
+    is tried again from ``q`` in :data:`FINE_SUBSTEP` substeps (creeping may stay
+    on the branch).
+
+    Parameters
+    ----------
+    setup : RobotSetup
+    q : ndarray, shape (nq,)
+        The solution at ``a_m``.
+    a_m, b_m : pinocchio.SE3
+        Neighbouring tip targets (base frame, metres).
+    options : IKOptions
+    data : pinocchio.Data
+
+    Returns
+    -------
+    IKStep
+        Whether it converged is ``result.converged``; whether it changes branch, ``branch_change``.
+    """
+    d = pin.log6(a_m.actInv(b_m)).vector
+    limit = MAX_JOINT_STEP_RAD * max(1.0, np.linalg.norm(d[:3]) * MM_PER_M, np.rad2deg(np.linalg.norm(d[3:])))
+    spent = 0
+    for size_mm, size_deg in ((options.max_substep_mm, options.max_substep_deg), (FINE_SUBSTEP, FINE_SUBSTEP)):
+        q_k = q
+        for sub in substeps(a_m, b_m, size_mm, size_deg):
+            r = solve_ik(setup, sub, q_k, options, data)
+            q_k, spent = r.q, spent + r.iterations
+        dq = np.abs(q_k - q)
+        if not r.converged or dq.max() <= limit:
+            break
+    j = int(np.argmax(dq))
+    return IKStep(dataclasses.replace(r, iterations=spent), float(dq[j]), j, float(limit))
+
+
 def solve_trajectory(setup: RobotSetup, poses: list[ScopePose], q_start: np.ndarray | None = None,
                      options: IKOptions = IKOptions()) -> IKTrajectory:
     """Sequential IK along a pose trajectory, warm-started from the previous solution.
@@ -284,7 +365,10 @@ def solve_trajectory(setup: RobotSetup, poses: list[ScopePose], q_start: np.ndar
     Raises
     ------
     UnreachablePose
-        When a pose cannot be reached, naming its index and the residual.
+        When a pose cannot be reached, naming its index and the residual, or only with a joint
+        step over :data:`MAX_JOINT_STEP_RAD` from the previous pose's solution (a change of
+        configuration, which the timed joint spline would execute off the path; poses more than
+        1 mm / 1° apart are allowed as much per mm and degree), naming the joint.
     """
     if len(poses) == 0:
         raise EndoNavError("pose trajectory is empty; expected at least one pose")
@@ -298,16 +382,17 @@ def solve_trajectory(setup: RobotSetup, poses: list[ScopePose], q_start: np.ndar
                                  f"{first.error_deg:.2f}°; move the robot base or the plan")
     qs, iters, e_mm, e_deg = [first.q], [first.iterations], [first.error_mm], [first.error_deg]
     for i in range(1, len(targets)):
-        subs = substeps(targets[i - 1], targets[i], options.max_substep_mm, options.max_substep_deg)
-        q, spent = qs[-1], 0
-        for k, sub in enumerate(subs):
-            r = solve_ik(setup, sub, q, options, data)
-            q, spent = r.q, spent + r.iterations
-            if not r.converged and k == len(subs) - 1:
-                raise UnreachablePose(i, f"is unreachable: residual {r.error_mm:.2f} mm, {r.error_deg:.2f}° "
-                                         f"(joint limits or reach); move the robot base or the plan")
-        qs.append(q)
-        iters.append(spent)
+        step = step_to(setup, qs[-1], targets[i - 1], targets[i], options, data)
+        r = step.result
+        if not r.converged:
+            raise UnreachablePose(i, f"is unreachable: residual {r.error_mm:.2f} mm, {r.error_deg:.2f}° "
+                                     f"(joint limits or reach); move the robot base or the plan")
+        if step.branch_change:
+            raise UnreachablePose(i, f"needs a {step.joint_step_rad:.2f} rad step of joint "
+                                     f"{setup.joint_names[step.joint]} between neighbouring poses (limit "
+                                     f"{step.limit_rad:.2g} rad): the arm would change configuration")
+        qs.append(r.q)
+        iters.append(r.iterations)
         e_mm.append(r.error_mm)
         e_deg.append(r.error_deg)
     return IKTrajectory(np.array(qs), np.array(iters), np.array(e_mm), np.array(e_deg))

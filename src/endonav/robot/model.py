@@ -460,7 +460,11 @@ def forward_kinematics_mm(setup: RobotSetup, q: np.ndarray, data: pin.Data | Non
     """
     data = data or setup.model.createData()
     qs = np.atleast_2d(np.asarray(q, dtype=float))
-    out = np.empty((len(qs), 4, 4))
-    for i, qi in enumerate(qs):
-        out[i] = base_m_to_world_T_tip_mm(setup, tip_placement_m(setup, data, qi))
+    model, fid = setup.model, setup.tip_frame_id
+    base_T_tip = np.empty((len(qs), 4, 4))
+    for i, qi in enumerate(qs):  # only pinocchio in the loop: the frame change is done for all at once
+        pin.framesForwardKinematics(model, data, qi)
+        base_T_tip[i] = data.oMf[fid].homogeneous
+    base_T_tip[:, :3, 3] *= MM_PER_M
+    out = setup.world_T_base_mm @ base_T_tip
     return out[0] if np.ndim(q) == 1 else out

@@ -32,6 +32,7 @@ import pinocchio as pin
 from endonav.endoscope.scope import ScopePose
 from endonav.errors import EndoNavError
 from endonav.robot.ik import (
+    MAX_JOINT_STEP_RAD,
     IKOptions,
     flange_reach_m,
     IKResult,
@@ -40,21 +41,15 @@ from endonav.robot.ik import (
     joint_margin,
     solve_ik,
     solve_ik_cold,
-    substeps,
+    step_to,
 )
 from endonav.robot.model import RobotSetup, orthonormal, world_pose_to_base_m
 
-__all__ = ["ArmReach", "JointPath", "ReachOptions", "UnreachablePose", "arm_reach", "densify", "extend_path", "follow_poses",
-           "manipulability", "reach_pose"]
+__all__ = ["ArmReach", "JointPath", "MAX_JOINT_STEP_RAD", "ReachOptions", "UnreachablePose", "arm_reach", "densify",
+           "extend_path", "follow_poses", "manipulability", "reach_pose"]
 
 #: Pose trajectories are densified to at most this tip step / rotation step before IK.
 DENSIFY_MM, DENSIFY_DEG = 1.0, 1.0
-#: Largest joint step between neighbouring dense poses (``DENSIFY_MM`` / ``DENSIFY_DEG`` apart) that still
-#: follows the path; normal steps are under 0.1 rad. A larger one is the IK changing branch, which the timed
-#: joint spline executes off the planned (checked) path: seen 0.70 rad, the tip 1.8 mm off it for 8 s.
-MAX_JOINT_STEP_RAD = 0.2
-#: Substeps tried between two dense poses before a step that large is taken as a branch change, mm and deg.
-FINE_SUBSTEP = 0.1
 
 
 def densify(poses: list[ScopePose], max_step_mm: float = DENSIFY_MM,
@@ -263,7 +258,8 @@ def _follow_from(setup: RobotSetup, targets: list, q0: np.ndarray, options: IKOp
                  stop_below: float) -> tuple[int, list, float]:
     """Sequential IK from ``q0``: (poses reached, [(q, iterations, error mm, error deg)], smallest margin).
 
-    Stops early at the first pose not reached, or once the margin falls below ``stop_below``
+    Stops early at the first pose not reached or reached only by a change of configuration
+    (:attr:`~endonav.robot.ik.IKStep.branch_change`), or once the margin falls below ``stop_below``
     (a start that is already worse than one tried before).
     """
     r = solve_ik(setup, targets[0], q0, options, data)
@@ -271,21 +267,12 @@ def _follow_from(setup: RobotSetup, targets: list, q0: np.ndarray, options: IKOp
         return 0, [], -1.0
     sols, margin = [(r.q, r.iterations, r.error_mm, r.error_deg)], joint_margin(setup, r.q)
     for i in range(1, len(targets)):
-        q, spent = sols[-1][0], 0
-        for sub in substeps(targets[i - 1], targets[i], options.max_substep_mm, options.max_substep_deg):
-            r = solve_ik(setup, sub, q, options, data)
-            q, spent = r.q, spent + r.iterations
-        if r.converged and np.abs(q - sols[-1][0]).max() > MAX_JOINT_STEP_RAD:
-            q = sols[-1][0]  # creeping in finer steps may stay on the branch
-            for sub in substeps(targets[i - 1], targets[i], FINE_SUBSTEP, FINE_SUBSTEP):
-                r = solve_ik(setup, sub, q, options, data)
-                q, spent = r.q, spent + r.iterations
-            if np.abs(q - sols[-1][0]).max() > MAX_JOINT_STEP_RAD:
-                return i, sols, margin  # a change of configuration between neighbouring poses: not followed
-        if not r.converged:
+        step = step_to(setup, sols[-1][0], targets[i - 1], targets[i], options, data)
+        r = step.result
+        if not r.converged or step.branch_change:
             return i, sols, margin
-        sols.append((q, spent, r.error_mm, r.error_deg))
-        margin = min(margin, joint_margin(setup, q))
+        sols.append((r.q, r.iterations, r.error_mm, r.error_deg))
+        margin = min(margin, joint_margin(setup, r.q))
         if margin < stop_below:
             return i + 1, sols, margin
     return len(targets), sols, margin

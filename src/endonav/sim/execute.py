@@ -125,6 +125,13 @@ def contact_map_name(stem: str = "execution") -> str:
     return CONTACT_MAP_FILE if stem == "execution" else f"{stem}_{CONTACT_MAP_FILE}"
 
 
+def control_times(duration_s: float, rate_hz: float) -> np.ndarray:
+    """The control step times of a run of ``duration_s`` at ``rate_hz``, the end included, shape (T,)."""
+    dt = 1.0 / rate_hz
+    times = np.arange(int(np.floor(duration_s / dt + 1e-9)) + 1) * dt
+    return np.append(times, duration_s) if times[-1] < duration_s - 1e-9 else times
+
+
 def execute(setup: RobotSetup, trajectory: JointTrajectory, monitor: SafetyMonitor | None = None, *,
             rate_hz: float = DEFAULT_RATE_HZ, name: str = "", side: Side = "", optics_deg: float = 0.0,
             ) -> ExecutionLog:
@@ -144,11 +151,7 @@ def execute(setup: RobotSetup, trajectory: JointTrajectory, monitor: SafetyMonit
     -------
     ExecutionLog
     """
-    dt = 1.0 / rate_hz
-    n = int(np.floor(trajectory.duration / dt + 1e-9)) + 1
-    times = np.arange(n) * dt
-    if times[-1] < trajectory.duration - 1e-9:
-        times = np.append(times, trajectory.duration)
+    times = control_times(trajectory.duration, rate_hz)
     q_cmd, qd_cmd = trajectory.sample(times)
     q_cmd, qd_cmd = np.atleast_2d(q_cmd), np.atleast_2d(qd_cmd)
     data = setup.model.createData()

@@ -1,6 +1,7 @@
-"""From a plan to an executed, monitored, observed run: IK → TOPP-RA → execution → camera.
+"""From a plan to an executed, monitored, observed run: IK → TOPP-RA → execution check → execution → camera.
 
-:func:`run_pass` does one pose trajectory; :func:`execute_plan` a whole plan
+:func:`run_pass` does one pose trajectory (the timed joint spline is checked before
+it runs, :func:`endonav.sim.spline_check.check_spline`); :func:`execute_plan` a whole plan
 (base placement once for both nostrils, then every pass in order, each pass
 warm-started from where the last one ended) and writes the results.
 
@@ -35,6 +36,7 @@ from endonav.robot.timing import JointTrajectory, SpeedLimits, time_parameterize
 from endonav.robot.trajectory import load_plan
 from endonav.sim.execute import DEFAULT_RATE_HZ, ExecutionLog, execute
 from endonav.sim.monitor import SafetyLimits, SafetyMonitor
+from endonav.sim.spline_check import SplineCheck, check_spline
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,6 +61,9 @@ class PassResult:
         (:meth:`SafetyMonitor.contact_stats`); None without a safety model.
     safety_model : dict or None
         Tissue mode: the safety model the run was monitored with (its ``to_json``).
+    execution_check : SplineCheck or None
+        The check of the timed joint spline before it ran: its largest tip deviation from
+        the plan, least hard clearance and largest indentation.
     """
 
     name: str
@@ -72,6 +77,7 @@ class PassResult:
     observations: object = None
     contact: dict | None = None
     safety_model: dict | None = None
+    execution_check: SplineCheck | None = None
 
     @property
     def completed(self) -> bool:
@@ -86,6 +92,7 @@ class PassResult:
                    "max_joint_step_rad": self.ik.max_joint_step()},
             "execution_time_s": self.trajectory.duration,
             "timing": self.trajectory.stats,
+            "execution_check": None if self.execution_check is None else self.execution_check.to_json(),
             "execution": self.log.to_json(),
             "observations": None if self.observations is None else {
                 "frames": len(self.observations.poses), "pixels": len(self.observations),
@@ -131,7 +138,10 @@ def run_pass(setup: RobotSetup, anatomy, poses: list[ScopePose], side: Side, *, 
     EndoNavError
         When the anatomy has no ``side`` nostril.
     PassInfeasible
-        When IK cannot reach a pose (stage ``"ik"``; names the planned pose index and residual).
+        When IK cannot reach a pose or only by changing the arm's configuration (stage ``"ik"``;
+        names the planned pose index and the residual or the joint step), or when the timed joint
+        spline leaves the planned path or breaks the safety limits (stage ``"execution check"``,
+        raised before anything moves; names the time, the distance from the plan and the margin).
     """
     scope = endoscope or setup.endoscope
     # built first: it checks the side has a nostril before any IK is spent on the pass
@@ -154,6 +164,9 @@ def run_pass(setup: RobotSetup, anatomy, poses: list[ScopePose], side: Side, *, 
     nostril = monitor.nostril
     traj = time_parameterize(setup, ik.q, limits, rate_hz,
                              inside=lambda p_mm: (p_mm - nostril.center_mm) @ nostril.normal < 0)
+    check = check_spline(setup, anatomy, side, scope, traj, dense, rate_hz, safety, monitor.safety_model)
+    if not check.ok:  # what would run is not what was checked: nothing moves
+        raise PassInfeasible(f"{name or side + ' pass'}: {check.reason}", "execution check", check.reason)
     log = execute(setup, traj, monitor, rate_hz=rate_hz, name=name, side=side, optics_deg=scope.optics_deg)
     obs = None
     if observe_fps:
@@ -162,8 +175,8 @@ def run_pass(setup: RobotSetup, anatomy, poses: list[ScopePose], side: Side, *, 
         obs = observe_execution(anatomy, log, observe_fps, intrinsics=intrinsics, frames_dir=frames_dir)
     if monitor.tissue:
         return PassResult(name, side, len(poses), len(dense), ik, ik_time, traj, log, obs,
-                          monitor.contact_stats(), monitor.safety_model.to_json())
-    return PassResult(name, side, len(poses), len(dense), ik, ik_time, traj, log, obs)
+                          monitor.contact_stats(), monitor.safety_model.to_json(), check)
+    return PassResult(name, side, len(poses), len(dense), ik, ik_time, traj, log, obs, execution_check=check)
 
 
 @dataclass(frozen=True, eq=False)

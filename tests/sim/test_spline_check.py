@@ -1,0 +1,121 @@
+"""What runs is checked before it runs: a timed joint spline off the planned path is refused, nothing moves.
+
+The pass is the demo head's left insertion (planned on the tissue view) with the joint path IK found for
+it, executed as planning's joint path is (``run_pass(..., joint_path=...)``). The detour is injected into
+that joint path: the base joint turned 0.002 rad and back over 30 dense poses, which swings the tip about
+a millimetre sideways in the floor passage.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+
+import numpy as np
+import pytest
+from tests.robot import robot_cases
+
+from endonav.errors import PassInfeasible
+from endonav.robot.model import forward_kinematics_mm
+from endonav.robot.reach import JointPath
+from endonav.robot.timing import time_parameterize
+from endonav.sim.execute import execute
+from endonav.sim.monitor import SafetyMonitor
+from endonav.sim.run import densify, run_pass
+from endonav.sim.spline_check import MAX_DEVIATION_MM, OFF_PATH_MM, POLYLINE_STEP_MM, THIN_DEG, THIN_MM, check_spline
+
+
+def _distance_to_polyline(p_mm: np.ndarray, vertices_mm: np.ndarray) -> np.ndarray:
+    """Exact distance of points (T, 3) from a polyline (M, 3), segment by segment, shape (T,)."""
+    best = np.full(len(p_mm), np.inf)
+    for a, b in zip(vertices_mm[:-1], vertices_mm[1:]):
+        ab = b - a
+        t = np.clip((p_mm - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(p_mm - (a + t[:, None] * ab), axis=1))
+    return best
+
+
+@pytest.fixture(scope="module")
+def insertion():
+    """(planned poses, the joint path of their densified poses)."""
+    poses = list(robot_cases.insertion("left").poses)
+    dense, src = densify(poses)
+    return poses, JointPath(tuple(dense), src, robot_cases.ik_solution("left"), 0.0, 0.0, "insertion")
+
+
+@pytest.fixture(scope="module")
+def detour(insertion):
+    """The insertion's joint path with the base joint's detour injected (module docstring)."""
+    _, path = insertion
+    q = path.q.copy()
+    k = len(q) // 2
+    q[k - 15:k + 16, 0] += 0.002 * np.hanning(31)
+    return JointPath(path.poses, path.source_index, dataclasses.replace(path.ik, q=q), 0.0, 0.0, "detour")
+
+
+@pytest.fixture(scope="module")
+def run(setup, insertion):
+    poses, path = insertion
+    return run_pass(setup, robot_cases.planning_head(0), poses, "left", name="insertion", joint_path=path)
+
+
+def test_the_planned_spline_runs_and_its_margins_are_recorded(run, insertion):
+    _, path = insertion
+    assert run.completed, run.log.stop and run.log.stop.message()
+    check = run.execution_check
+    assert check.ok and not check.failures
+    # the check sampled the control steps that then ran
+    assert np.array_equal(check.times_s, run.log.times)
+    exact = _distance_to_polyline(run.log.p_tip_mm, np.array([p.position_mm for p in path.poses]))
+    assert np.all(check.deviation_mm >= exact - 1e-9) and np.all(check.deviation_mm <= exact + POLYLINE_STEP_MM / 2)
+    assert check.max_deviation_mm == pytest.approx(exact.max(), abs=POLYLINE_STEP_MM / 2)
+    assert check.max_deviation_mm < MAX_DEVIATION_MM / 3  # a good joint path follows its poses closely
+    # the tissue margins agree with what the monitor then measured at every control step
+    assert check.min_hard_clearance_mm == pytest.approx(run.contact["min_hard_clearance_mm"], abs=0.02)
+    assert check.max_indentation_mm == pytest.approx(run.contact["max_indentation_mm"], abs=0.02)
+    js = json.loads(json.dumps(run.to_json()))["execution_check"]
+    assert js["ok"] and js["deviation_limit_mm"] == MAX_DEVIATION_MM
+    assert js["max_deviation_mm"] == check.max_deviation_mm
+    assert js["min_hard_clearance_mm"] == check.min_hard_clearance_mm
+    assert js["max_indentation_mm"] == check.max_indentation_mm
+
+
+def test_the_judged_samples_are_thinned_to_half_a_millimetre_and_one_degree_of_shaft(run):
+    check = run.execution_check
+    T = run.log.world_T_tip_mm
+    step_mm = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1).max()  # one control step of travel
+    p, shaft = T[check.judged, :3, 3], T[check.judged, :3, 2]
+    assert check.judged[0] == 0 and check.judged[-1] == len(T) - 1
+    assert np.linalg.norm(np.diff(p, axis=0), axis=1).max() <= THIN_MM + step_mm + 1e-9
+    turn_deg = np.degrees(np.arccos(np.clip(np.sum(shaft[:-1] * shaft[1:], axis=1), -1, 1)))
+    assert turn_deg.max() <= THIN_DEG + 0.2  # 10 °/s at most: 0.1° a control step
+    assert len(check.judged) < len(T) / 5
+
+
+def test_a_joint_space_detour_is_refused_before_anything_moves(setup, insertion, detour):
+    poses, path = insertion
+    view = robot_cases.planning_head(0)
+    with pytest.raises(PassInfeasible) as info:
+        run_pass(setup, view, poses, "left", name="detour", joint_path=detour)
+    assert info.value.stage == "execution check" and str(info.value).startswith("detour: ")
+    found = re.fullmatch(r"at t = (\d+\.\d\d) s the executed tip is (\d+\.\d\d) mm from the planned path "
+                         r"\(limit 0\.50 mm\)", info.value.reason)
+    assert found, info.value.reason
+    # the same check on the same spline, computed here: the time and distance are the detour's
+    trajectory = time_parameterize(setup, detour.q)
+    check = check_spline(setup, view, "left", setup.endoscope, trajectory, list(path.poses), 100.0)
+    assert not check.ok and check.reason == info.value.reason
+    times = check.times_s
+    tip_mm = forward_kinematics_mm(setup, trajectory.sample(times)[0])[:, :3, 3]
+    exact = _distance_to_polyline(tip_mm, np.array([p.position_mm for p in path.poses]))
+    assert 0.5 < exact.max() < 1.5 and float(found.group(2)) == pytest.approx(exact.max(), abs=0.011)
+    assert float(found.group(1)) == pytest.approx(times[np.argmax(exact)], abs=0.011)
+    assert set(np.flatnonzero(exact > OFF_PATH_MM + POLYLINE_STEP_MM)) <= set(check.judged)  # all judged off the path
+    # the tissue limits break there too, and the monitor alone would have stopped the scope only after
+    # it had travelled most of the way in, near bone
+    assert any("hard clearance" in f for f in check.failures[1:])
+    mon = SafetyMonitor(view, "left", setup.endoscope, setup.q_lower, setup.q_upper, setup.velocity_limit,
+                        setup.joint_names)
+    log = execute(setup, trajectory, mon)
+    assert log.stop is not None and log.stop.check == "hard_clearance" and log.times[-1] > 20.0
