@@ -279,15 +279,20 @@ def register(app: typer.Typer) -> None:
         bone_hu: Optional[float] = typer.Option(None, "--bone-hu", help="CT: bone at or above this, HU (default 200)."),
         series: Optional[str] = typer.Option(None, "--series", help="CT: SeriesInstanceUID or SeriesNumber of the "
                                              "DICOM series to read from a folder holding several."),
+        scan_congestion: float = typer.Option(0.0, "--scan-congestion", help="Congestion of the mucosa in the scan, "
+                                              "0 (taken decongested) to 1 (at rest, no decongestant): the head is "
+                                              "saved decongested, turbinate and septal mucosa shrunk back."),
     ) -> None:
         """Convert a user segmentation (label volume, Slicer segmentation, mesh directory) or a CT into a saved head."""
         from endonav.anatomy.headdir import check_head_out, is_head_dir, save_head
+        from endonav.anatomy.layers import check_congestion
         from endonav.anatomy.loaders_mesh import load_mesh_dir
         from endonav.anatomy.segmentation import load_segmentation
 
+        scan_congestion = check_congestion(scan_congestion, "--scan-congestion")  # before any work
         if ct is not None or labels is None:
             return _load_ct_cmd(labels, ct, out, labelmap=labelmap, air_hu=air_hu, bone_hu=bone_hu, series=series,
-                                units=units)
+                                units=units, scan_congestion=scan_congestion)
         if air_hu is not None or bone_hu is not None or series is not None:
             raise EndoNavError("--air-hu, --bone-hu and --series apply to --ct, not to --labels")
         if not labels.exists():
@@ -304,13 +309,36 @@ def register(app: typer.Typer) -> None:
                 anatomy = load_mesh_dir(labels, voxel_mm=voxel_mm, units=units, progress=progress)
             else:
                 anatomy = load_segmentation(labels, labelmap, progress=progress, units=units)
+            anatomy, report = _decongest_scan(anatomy, scan_congestion, progress)
             progress(f"writing {out}")
             save_head(anatomy, out)
         print_warnings(anatomy)
         print_summary(head_summary(anatomy, str(labels)), title=f"{labels} -> {out}")
+        _print_decongestion(report)
 
 
-def _load_ct_cmd(labels, ct, out: Path, *, labelmap, air_hu, bone_hu, series, units=None) -> None:
+def _decongest_scan(anatomy, scan_congestion: float, progress):
+    """The head decongested from the scan's level (:func:`endonav.anatomy.layers.decongest_anatomy`), and
+    the report; the head unchanged and None at level 0 (the scan taken decongested, as before the option)."""
+    if scan_congestion <= 0:
+        return anatomy, None
+    from endonav.anatomy.layers import decongest_anatomy
+
+    progress(f"decongesting the scan's mucosa from congestion {scan_congestion:g}")
+    return decongest_anatomy(anatomy, scan_congestion)
+
+
+def _print_decongestion(report) -> None:
+    """The per-side lines of a decongestion (:meth:`~endonav.anatomy.layers.Decongestion.summary`), if any."""
+    if report is None:
+        return
+    print("decongested (--scan-congestion, recorded in anatomy.json source.decongestion):")
+    for line in report.summary():
+        print("  " + line)
+
+
+def _load_ct_cmd(labels, ct, out: Path, *, labelmap, air_hu, bone_hu, series, units=None,
+                 scan_congestion: float = 0.0) -> None:
     """``endonav load --ct CT --out D``: the CT's airway and bone (:func:`endonav.anatomy.ct.load_ct`) to a saved head."""
     from endonav.anatomy.ct import AIR_HU, BONE_HU, load_ct
     from endonav.anatomy.headdir import check_head_out, save_head
@@ -329,10 +357,12 @@ def _load_ct_cmd(labels, ct, out: Path, *, labelmap, air_hu, bone_hu, series, un
     with working(f"loading CT {ct}") as progress:
         anatomy = load_ct(ct, air_hu=AIR_HU if air_hu is None else air_hu,
                           bone_hu=BONE_HU if bone_hu is None else bone_hu, series=series, progress=progress)
+        anatomy, report = _decongest_scan(anatomy, scan_congestion, progress)
         progress(f"writing {out}")
         save_head(anatomy, out)
     print_warnings(anatomy)
     print_summary(head_summary(anatomy, str(ct)), title=f"{ct} -> {out}")
+    _print_decongestion(report)
 
 
 def _dimensions(anatomy) -> dict:

@@ -67,6 +67,27 @@ prevented but reported: the air volume of each side before and after, the
 air cut off from the rest of its airway, and the air structures left with no
 voxel (dropped from the label table), in :class:`Congestion`.
 
+Decongestion (:func:`decongest`)
+--------------------------------
+A CT, CBCT or MRI is taken at rest (resting mucosa, the nasal cycle), while
+endoscopy follows a topical decongestant. :func:`decongest` undoes a scan's
+level ``c`` per side with the same figures: the mucosa of the turbinates and
+the septum recedes from that side's nasal airway (nasal cavity, meatuses,
+choana) by ``c × swelling_mm(structure)``; a voxel of theirs that is mucosa,
+lies within that distance of the air (centre depth, never rounded up) and
+joins it through receding mucosa becomes that air (the nearest air voxel's
+label). Bone, cartilage and other tissue never move and the layers are kept,
+not re-derived: the mucosa left over the bone is thinner by what receded. The
+derived layers of a scan put the *decongested* thickness under its resting
+surface, so where the swelling reaches as deep (inferior turbinate 1.3 mm
+against 1.4 mm of medial mucosa, septum 0.8 mm against 0.5 mm at the floor)
+the whole mucosa recedes and the bone under it is bare: the bone stays where
+the scan's layers put it, nearer the air than a mucosa thickened by the
+swelling would have it, which is the conservative reading for the safety
+model. Per side the report (:class:`Decongestion`) gives the airway volume
+before and after, the mucosa receded and the tissue within reach that bone
+held back.
+
 Default figures (:data:`DEFAULT_MUCOSA`, mm; every source, and which figures
 are assumptions or derived estimates, in :data:`SOURCES`):
 
@@ -919,5 +940,250 @@ def congest_anatomy(anatomy, congestion, model: MucosaModel | None = None):
     meshes = {k: m for k, m in anatomy.meshes.items() if k in keys}
     meshes.update(label_meshes(rep.labels, anatomy.affine, [e for e in rep.label_table if e.id in ids]))
     source = {**anatomy.source, "congestion": rep.to_json()}
+    return replace(anatomy, labels=rep.labels, label_table=rep.label_table, meshes=meshes, source=source,
+                   stored_layers=rep.layers, mucosa=model), rep
+
+
+# ------------------------------------------------------------------------------------------- decongestion
+@dataclass(frozen=True)
+class Decongestion(Congestion):
+    """Labels and layers of a scan taken at rest, decongested, and what that did to each side's airway.
+
+    The fields of :class:`Congestion` keep their meaning with the roles of the
+    states swapped: ``congestion`` holds the scan's level per side (what was
+    undone), ``air_mm3_before`` the scan's airway volume and ``air_mm3_after``
+    the decongested one; ``closed`` is always empty (air only grows) and
+    ``cut_off_mm3`` is air still cut off, newly, which a decongestion cannot add.
+
+    Attributes
+    ----------
+    receded_mm3 : dict of side -> float
+        Mucosa that became that side's air.
+    held_mm3 : dict of side -> float
+        Tissue within the swelling's reach of that side's air that did not
+        recede because it is not mucosa (bone or cartilage under a mucosa
+        thinner than the swelling, or tissue behind it): how much the rule
+        "never more than the local mucosa" held back.
+    gone : tuple of str
+        Tissue structures left with no voxel (all their voxels were mucosa
+        within reach; dropped from the label table).
+    """
+
+    receded_mm3: dict = None
+    held_mm3: dict = None
+    gone: tuple[str, ...] = ()
+
+    def summary(self) -> list[str]:
+        """One line per side: the scan's level, airway volume before → after, what receded and what bone held."""
+        lines = []
+        for s in SIDES:
+            b, a = self.air_mm3_before[s], self.air_mm3_after[s]
+            change = f"{100 * (a - b) / b:+.0f} %" if b > 0 else "n/a"
+            notes = [f"{self.receded_mm3[s] / 1000:.2f} mL of mucosa receded"]
+            if self.held_mm3[s]:
+                notes.append(f"{self.held_mm3[s] / 1000:.2f} mL within reach held by bone or cartilage")
+            if self.passable[s] is False:
+                notes.append("nostril still cut off from the nasopharynx")
+            lines.append(f"{s}: decongested from {self.congestion[s]:.2f}, airway {b / 1000:.2f} → {a / 1000:.2f} "
+                         f"mL ({change}), " + ", ".join(notes))
+        return lines
+
+    def to_json(self) -> dict:
+        """The decongestion as recorded in a head's ``source["decongestion"]``."""
+        return {"from": {s: self.congestion[s] for s in SIDES},
+                "airway_mL": {s: round(self.air_mm3_after[s] / 1000, 4) for s in SIDES},
+                "airway_scan_mL": {s: round(self.air_mm3_before[s] / 1000, 4) for s in SIDES},
+                "receded_mL": {s: round(self.receded_mm3[s] / 1000, 4) for s in SIDES},
+                "held_by_hard_mL": {s: round(self.held_mm3[s] / 1000, 4) for s in SIDES},
+                "gone": list(self.gone), "open": self.open,
+                "method": "mucosa of the septum and turbinates within (scan level x swelling_mm) of the side's "
+                          "nasal air becomes that air; bone and cartilage do not move (endonav.anatomy.layers)"}
+
+
+def decongest(labels: np.ndarray, affine: np.ndarray, label_table, congestion_of_scan,
+              model: MucosaModel | None = None, layers: np.ndarray | None = None) -> Decongestion:
+    """Shrink the turbinate and septal mucosa of a scan taken at rest back to its decongested state.
+
+    The inverse of :func:`congest`: each tissue structure with a swelling
+    (:meth:`MucosaModel.swelling_mm`: septum, inferior and middle turbinates)
+    recedes from its side's nasal airway (nasal cavity, meatuses, choana) by
+    ``congestion_of_scan[side] × swelling``: a voxel of it that is **mucosa**
+    (layer 1) and whose centre lies within that distance of the side's nasal
+    air (``edt`` at the true spacing, centre to centre, less half the smallest
+    voxel: the depth under the surface, never generous) becomes air, of the
+    label of the nearest such air voxel. Only mucosa recedes, and only where it
+    joins that air through receding mucosa (6-connected), so the recession is
+    never deeper than the local mucosa and bone, cartilage and other tissue do
+    not move; the layers keep every other code, and the mucosa left over the
+    bone is thinner by what receded. The shared septum recedes from each side
+    by that side's level; a voxel within reach of both sides goes to the nearer.
+
+    Parameters
+    ----------
+    labels : ndarray of int, shape (I, J, K)
+        The scan's labels (its state: ``congestion_of_scan``).
+    affine : ndarray, shape (4, 4)
+    label_table : sequence of LabelEntry
+    congestion_of_scan : float or dict of side -> float
+        The level 0–1 the scan was taken at (1: at rest, 0: already decongested), both sides or per side.
+    model : MucosaModel, optional
+        :data:`DEFAULT_MUCOSA` by default (its swelling figures: :data:`SOURCES`).
+    layers : ndarray of uint8, shape (I, J, K), optional
+        The scan's layers if known (a congested phantom's stored layers), else derived with ``model``.
+
+    Returns
+    -------
+    Decongestion
+        Labels, layers and the per-side report (airway volume before and after, mucosa receded,
+        tissue within reach held back by bone).
+
+    Raises
+    ------
+    EndoNavError
+        A level outside 0–1 (``--scan-congestion must be within 0–1, got 1.5``).
+    """
+    levels = _levels_named(congestion_of_scan, "--scan-congestion")
+    model = model or DEFAULT_MUCOSA
+    labels0 = np.ascontiguousarray(labels)
+    A = np.asarray(affine, dtype=float)
+    spacing = _spacing(A)
+    table = tuple(label_table)
+    lut = _Lut(labels0, table)
+    lay0 = layers_of(labels0, A, table, model) if layers is None else check_layers(layers, labels0, table)
+    half = 0.5 * float(spacing.min())  # depth of a voxel's centre under the surface: the stingy reading
+    vox = float(abs(np.linalg.det(A[:3, :3])))
+    six = ndimage.generate_binary_structure(3, 1)
+    cand_idx, cand_d, cand_lab = [], [], []
+    held = {s: 0.0 for s in SIDES}
+    for s in SIDES:
+        reach = np.zeros(len(lut.air), np.float32)  # per tissue label id: how far it recedes from side s
+        for e in table:
+            if e.kind == "tissue" and e.id > 0 and e.side in (None, s):
+                reach[e.id] = levels[s] * model.swelling_mm(e.structure)
+        target_ids = [e.id for e in table if e.kind == "air" and e.structure in _SWELLING_AIR and e.side == s
+                      and e.id >= 0]
+        gmax = float(reach.max(initial=0.0))
+        if gmax <= 0 or not target_ids:
+            continue
+        target = np.isin(labels0, target_ids)
+        if not target.any():
+            continue
+        (box,) = ndimage.find_objects(target.view(np.uint8), max_label=1)
+        pad = [math.ceil((gmax + half) / sp) + 1 for sp in spacing]
+        box = tuple(slice(max(b.start - p, 0), min(b.stop + p, n)) for b, p, n in zip(box, pad, labels0.shape))
+        sub, sub_lay, sub_t = labels0[box], lay0[box], target[box]
+        # distance of each voxel to the side's nasal air, and which air voxel is nearest (its label is taken)
+        d, near = ndimage.distance_transform_edt(~sub_t, sampling=spacing, return_indices=True)
+        within = ~sub_t & (d - half <= reach[sub.clip(0)] + _EPS_MM) & (reach[sub.clip(0)] > 0)
+        cand = within & (sub_lay == LAYER_MUCOSA)
+        # only mucosa joined to the air through receding mucosa: never through (or past) bone
+        comp, _ = ndimage.label(cand | sub_t, six)
+        joined = np.zeros(int(comp.max()) + 1, bool)
+        joined[np.unique(comp[sub_t])] = True
+        joined[0] = False
+        cand &= joined[comp]
+        held[s] = float(np.count_nonzero(within & ~cand)) * vox
+        loc = np.nonzero(cand)
+        if not len(loc[0]):
+            continue
+        cand_idx.append(np.ravel_multi_index(tuple(c + b.start for c, b in zip(loc, box)), labels0.shape))
+        cand_d.append(d[loc])
+        cand_lab.append(sub[tuple(near[a][loc] for a in range(3))].astype(labels0.dtype))
+    out_labels = labels0.copy()
+    out_layers = lay0.copy()
+    receded = {s: 0.0 for s in SIDES}
+    if cand_idx:
+        fi, fd, fl = np.concatenate(cand_idx), np.concatenate(cand_d), np.concatenate(cand_lab)
+        order = np.lexsort((fl, fd, fi))  # per voxel, the nearer side's air first (ties: lower id)
+        fi, fl = fi[order], fl[order]
+        first = np.ones(len(fi), bool)
+        first[1:] = fi[1:] != fi[:-1]
+        fi, fl = fi[first], fl[first]
+        out_labels.ravel()[fi] = fl
+        out_layers.ravel()[fi] = LAYER_AIR
+        side_of = {e.id: e.side for e in table}
+        for lab_id, n in zip(*np.unique(fl, return_counts=True)):
+            receded[side_of[int(lab_id)]] += float(n) * vox
+    n0 = np.bincount(labels0.ravel().clip(0), minlength=len(lut.air))
+    n1 = np.bincount(out_labels.ravel().clip(0), minlength=len(lut.air))
+    gone = tuple(e.key for e in table if e.kind == "tissue" and 0 < e.id < len(n0) and n0[e.id] > 0 and n1[e.id] == 0)
+    before, after, cut, passable = {}, {}, {}, {}
+    shared = [e.id for e in table if e.kind == "air" and e.side is None and e.id >= 0]
+    for s in SIDES:
+        ids = [e.id for e in table if e.kind == "air" and e.side == s and e.structure != "exterior" and e.id >= 0]
+        front = [e.id for e in table if e.structure == "nostril" and e.side == s and e.id >= 0]
+        before[s] = float(n0[ids].sum()) * vox
+        after[s] = float(n1[ids].sum()) * vox
+        trapped0, _ = _connectivity(labels0, ids + shared, front, shared)
+        trapped1, through1 = _connectivity(out_labels, ids + shared, front, shared)
+        cut[s] = max(0, trapped1 - trapped0) * vox
+        passable[s] = through1  # after: whether the decongested nostril reaches the nasopharynx
+    kept = tuple(e for e in table if e.key not in gone)
+    return Decongestion(out_labels, out_layers, kept, dict(levels), before, after, cut, passable, (),
+                        receded_mm3=receded, held_mm3=held, gone=gone)
+
+
+def _levels_named(congestion, option: str) -> dict[Side, float]:
+    """:func:`_levels` with the option named in the messages (``--scan-congestion``)."""
+    if isinstance(congestion, dict):
+        extra = sorted(set(congestion) - set(SIDES), key=str)
+        if extra:
+            raise EndoNavError(f"{option} sides must be left and right, got {extra[0]!r}")
+        return {s: check_congestion(congestion.get(s, 0.0), f"{option} ({s})") for s in SIDES}
+    c = check_congestion(congestion, option)
+    return {"left": c, "right": c}
+
+
+def decongest_anatomy(anatomy, from_level=1.0, model: MucosaModel | None = None):
+    """An anatomy whose scan was taken at rest, decongested: labels, layers and changed meshes, with the report.
+
+    Parameters
+    ----------
+    anatomy : Anatomy
+        Loaded from a scan (its labels at the scan's state). A head endonav swelled itself
+        (``source["congestion"]``) is refused: its decongested labels are the ones to use.
+    from_level : float or dict of side -> float
+        The scan's congestion, 0–1 (1: resting mucosa, as in a CT or MRI taken without a decongestant).
+    model : MucosaModel, optional
+        Default: the anatomy's own.
+
+    Returns
+    -------
+    anatomy : Anatomy
+        Its copy with the receded labels, the layers stored (the thinner mucosa must not be
+        re-derived from the new surface: that would move the bone), the structures whose voxels
+        changed re-meshed and ``source["decongestion"]`` (:meth:`Decongestion.to_json`).
+    report : Decongestion
+
+    Raises
+    ------
+    EndoNavError
+        A level outside 0–1, a head already decongested, or one endonav congested.
+    """
+    from dataclasses import replace
+
+    from endonav.anatomy.meshing import label_meshes
+
+    levels = _levels_named(from_level, "--scan-congestion")
+    src = anatomy.source if isinstance(anatomy.source, dict) else {}
+    prior = src.get("congestion")
+    if isinstance(prior, dict) and any(float(prior.get(s, 0) or 0) > 0 for s in SIDES):
+        raise EndoNavError("this head was congested by endonav (source records congestion "
+                           f"{prior.get('left')}/{prior.get('right')}); use its decongested labels instead")
+    if isinstance(src.get("decongestion"), dict):
+        was = src["decongestion"].get("from", {})
+        raise EndoNavError(f"this head is already decongested (from {was.get('left')}/{was.get('right')})")
+    model = model or getattr(anatomy, "mucosa", None) or DEFAULT_MUCOSA
+    # the head's layers as they are (stored, or derived once and cached): the recession reads its mucosa
+    lay = anatomy.layers if model == getattr(anatomy, "mucosa", None) or anatomy.stored_layers is not None \
+        else layers_of(anatomy.labels, anatomy.affine, anatomy.label_table, model)
+    rep = decongest(anatomy.labels, anatomy.affine, anatomy.label_table, levels, model, layers=lay)
+    changed = np.flatnonzero(rep.labels.ravel() != anatomy.labels.ravel())
+    ids = set(np.unique(anatomy.labels.ravel()[changed]).tolist()) \
+        | set(np.unique(rep.labels.ravel()[changed]).tolist())  # the tissue that receded and the air that grew
+    keys = {e.key for e in rep.label_table}
+    meshes = {k: m for k, m in anatomy.meshes.items() if k in keys}
+    meshes.update(label_meshes(rep.labels, anatomy.affine, [e for e in rep.label_table if e.id in ids]))
+    source = {**src, "decongestion": rep.to_json()}
     return replace(anatomy, labels=rep.labels, label_table=rep.label_table, meshes=meshes, source=source,
                    stored_layers=rep.layers, mucosa=model), rep
