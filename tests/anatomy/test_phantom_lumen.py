@@ -88,12 +88,13 @@ def test_the_lumen_has_adult_proportions(head, side):
     assert 0.3 <= f["area"][valve].min() <= 1.0, f["area"][valve].min()
 
 
-def test_the_valve_is_the_narrowest_section_in_nearly_every_side():
-    """A population figure: in 38 or more of the 40 sides (a septum bowed into a side may narrow it
-    further back, as in patients)."""
-    at_valve = [12.0 <= _side_figures(seed, side)["narrowest_depth_mm"] <= 30.0
-                for seed in SEEDS for side in ("left", "right")]
-    assert sum(at_valve) >= 38, sum(at_valve)
+def test_the_valve_is_the_narrowest_section_in_every_side():
+    """Every side, 12–30 mm behind the nostril (the internal nasal valve, 21.9 ± 2.0 mm, Trindade 2013): the
+    sections behind it are larger in the references (1.42 ± 0.44 cm² at the posterior dip, Gomes 2008)."""
+    elsewhere = [(seed, side, _side_figures(seed, side)["narrowest_depth_mm"])
+                 for seed in SEEDS for side in ("left", "right")
+                 if not 12.0 <= _side_figures(seed, side)["narrowest_depth_mm"] <= 30.0]
+    assert not elsewhere, elsewhere
 
 
 def _dips_at_the_turbinate_head(seed: int, side: str) -> bool:
@@ -109,10 +110,11 @@ def _dips_at_the_turbinate_head(seed: int, side: str) -> bool:
     return bool(area[i] < area[before].max() and area[i] < area[after].max())
 
 
-def test_the_cross_section_dips_at_the_inferior_turbinate_head_in_nearly_every_side():
-    """A population figure: 36 or more of the 40 sides (the notch is shallow or absent in some noses)."""
-    dips = [_dips_at_the_turbinate_head(seed, side) for seed in SEEDS for side in ("left", "right")]
-    assert sum(dips) >= 36, sum(dips)
+def test_the_cross_section_dips_at_the_inferior_turbinate_head_in_every_side():
+    """Every side (the notch of acoustic rhinometry at the turbinate head, 0.98 ± 0.31 cm², Gomes 2008)."""
+    missing = [(seed, side) for seed in SEEDS for side in ("left", "right")
+               if not _dips_at_the_turbinate_head(seed, side)]
+    assert not missing, missing
 
 
 def _inferior_turbinate_head_depth(head, side):

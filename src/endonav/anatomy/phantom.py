@@ -46,7 +46,8 @@ slit ``common_meatus_mm`` wide between the septum and the turbinates; below
 the middle turbinate's free edge the lateral wall wraps the inferior
 turbinate, so the inferior meatus is a curved slit ``inferior_meatus_mm``
 wide round it (opening behind its head, whose bulk gives the cross-section's
-dip there), not a box under it. Posteriorly each cavity opens through its
+dip there, the cavum having widened over the 3 mm in front of it), not a
+box under it. Posteriorly each cavity opens through its
 choana into the shared nasopharynx (a rounded box), whose lateral walls carry
 the Eustachian tube orifice (a pit) in a raised torus tubarius (a ridge,
 steep in front of the orifice, sloping back), with the fossa of Rosenmüller
@@ -105,6 +106,10 @@ parameter                      range            meaning
 The concave side of a deviated septum gets a compensatory turbinate
 hypertrophy (+0.05 per 12° of deviation); on the convex side the turbinates
 keep a common meatus of at least 1.8 mm (inferior) and 2 mm (middle).
+A side's common and inferior meatus are together at least 2 mm wide (both
+widened in proportion where the draws are narrower): with both at their
+narrowest the air round the inferior turbinate's tapering tail, in front of
+the choana, would be narrower than the nasal valve.
 """
 
 from __future__ import annotations
@@ -171,6 +176,11 @@ POSTERIOR_SLIT_MM = 3.0
 MT_SLIT_MM = 1.5
 #: Posterior semi-axis of the torus tubarius (its anterior one is 4.5 mm), mm.
 TORUS_BACK_MM = 8.0
+#: The cavum widens at the latest this far in front of the inferior turbinate's head, mm: the head stands in
+#: the open cavity. Widened only 1 mm behind the head (where the middle turbinate's head lies more than 1 mm
+#: behind it), the slit kept the head in its wall while the middle meatus's atrium widened the cavity above:
+#: no notch at the head (0.98 ± 0.31 cm² there, Gomes 2008, anatomy.md "Airway lumen").
+CAVUM_OPENS_BEFORE_IT_MM = 3.0
 
 # (low, high) of every drawn parameter; per-side ones are drawn once per side.
 PARAM_RANGES: dict[str, tuple[float, float]] = {
@@ -209,6 +219,10 @@ PARAM_RANGES: dict[str, tuple[float, float]] = {
     "nostril_width_mm": (7.5, 10.0),
     "nostril_length_mm": (11.0, 16.0),
 }
+#: Least width of a side's common and inferior meatus together, mm: 1 mm each on average, the narrow end of
+#: the 1–4 mm the meatus of a living nose are wide (slits a few millimetres wide, anatomy.md "Airway lumen";
+#: 1–4 mm in tests/anatomy/test_phantom_lumen.py).
+MEATUS_SUM_MIN_MM = 2.0
 PER_SIDE = ("it_hypertrophy", "common_meatus_mm", "inferior_meatus_mm", "mm_gap_scale",
             "nostril_width_mm", "nostril_length_mm")
 
@@ -280,6 +294,15 @@ class PhantomParams:
         hyp = list(values["it_hypertrophy"])
         hyp[concave] = min(hyp[concave] + 0.05 * values["septal_deviation_deg"] / 12.0, 1.02)
         values["it_hypertrophy"] = tuple(hyp)
+        # A side with both meatus at their narrowest left the air round the turbinate's tapering tail, in front
+        # of the choana, narrower than the nasal valve (posterior sections are larger: 1.42 ± 0.44 cm² at
+        # 58.5 mm, Gomes 2008 / Trindade 2013): both widen in proportion to MEATUS_SUM_MIN_MM together.
+        cm, im = list(values["common_meatus_mm"]), list(values["inferior_meatus_mm"])
+        for i in (0, 1):
+            total = cm[i] + im[i]
+            if total < MEATUS_SUM_MIN_MM:
+                cm[i], im[i] = cm[i] * MEATUS_SUM_MIN_MM / total, im[i] * MEATUS_SUM_MIN_MM / total
+        values["common_meatus_mm"], values["inferior_meatus_mm"] = tuple(cm), tuple(im)
         return PhantomParams(**values)
 
     def to_json(self) -> dict:
@@ -772,11 +795,13 @@ def _cavity_field(g: _Design, b: _SideBlock) -> tuple[np.ndarray, np.ndarray]:
     f = _smax(f, np.float32(g.d_valve) - D, 2.5)
     f = np.maximum(f, D - np.float32(g.d_choana))
     # In front of the turbinates the cavum is a slit beside the (local) septal surface, relaxing where the
-    # turbinates take over: behind the inferior turbinate's head, and from the middle meatus's entrance (its
-    # atrium, 4 mm in front of the middle turbinate's head) so the meatus keeps its gap round that head.
+    # turbinates take over: from CAVUM_OPENS_BEFORE_IT_MM in front of the inferior turbinate's head, so the head
+    # stands in the open cavity and narrows it (the notch at the head, with the rise in front of it, of
+    # acoustic rhinometry), or earlier from the middle meatus's entrance (its atrium, 4 mm in front of the middle
+    # turbinate's head) so the meatus keeps its gap round that head.
     walls = np.maximum(f, b.sept[None] - ell)  # septum: sharp medial wall
     cavum = ell - (b.sept[None] + np.float32(p.cavum_width_mm))
-    d_relax = np.float32(min(g.d_it0 + 1.0, g.d_mt0 - 4.0))
+    d_relax = np.float32(min(g.d_it0 - CAVUM_OPENS_BEFORE_IT_MM, g.d_mt0 - 4.0))
     return np.maximum(walls, cavum - 1.0 * np.maximum(D - d_relax, 0.0)), walls
 
 
