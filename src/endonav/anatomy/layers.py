@@ -848,30 +848,45 @@ def congest(labels: np.ndarray, affine: np.ndarray, label_table, congestion, mod
     out_labels = labels0.copy()
     out_layers = lay0.copy()
     if cand_idx:
-        fi, fd, fs = np.concatenate(cand_idx), np.concatenate(cand_d), np.concatenate(cand_id)
-        order = np.lexsort((fs, fd, fi))  # per voxel, nearest source first (ties: lower id)
-        fi, fs = fi[order], fs[order]
-        first = np.ones(len(fi), bool)
-        first[1:] = fi[1:] != fi[:-1]
-        out_labels.ravel()[fi[first]] = fs[first]
-        out_layers.ravel()[fi[first]] = LAYER_MUCOSA
+        fi, fs = _nearest_per_voxel(cand_idx, cand_d, cand_id)  # ties: lower id
+        out_labels.ravel()[fi] = fs
+        out_layers.ravel()[fi] = LAYER_MUCOSA
     vox = float(abs(np.linalg.det(A[:3, :3])))
     n0 = np.bincount(labels0.ravel().clip(0), minlength=len(lut.air))
     n1 = np.bincount(out_labels.ravel().clip(0), minlength=len(lut.air))
     closed = tuple(e.key for e in table if e.kind == "air" and 0 <= e.id < len(n0) and n0[e.id] > 0 and n1[e.id] == 0)
-    before, after, cut, passable = {}, {}, {}, {}
+    before, after, cut, through0, through1 = _side_airways(labels0, out_labels, table, n0, n1, vox)
+    passable = {s: through1[s] if through0[s] else None for s in SIDES}
+    kept = tuple(e for e in table if e.key not in closed)
+    return Congestion(out_labels, out_layers, kept, dict(levels), before, after, cut, passable, closed)
+
+
+def _nearest_per_voxel(idx: list, dist: list, label: list) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate voxels (flat indices) and labels, gathered in pieces: per voxel the nearest one's label
+    (ties: the lower label); returns (voxels, labels), each voxel once."""
+    fi, fd, fl = np.concatenate(idx), np.concatenate(dist), np.concatenate(label)
+    order = np.lexsort((fl, fd, fi))
+    fi, fl = fi[order], fl[order]
+    first = np.ones(len(fi), bool)
+    first[1:] = fi[1:] != fi[:-1]
+    return fi[first], fl[first]
+
+
+def _side_airways(labels0: np.ndarray, labels1: np.ndarray, table, n0: np.ndarray, n1: np.ndarray, vox: float):
+    """Per side, before → after a change of the labels: airway volume (mm³, the vestibule included, the
+    exterior not), air newly cut off (mm³), and whether the nostril air reaches the nasopharynx before
+    and after (None without both labels). Returns (before, after, cut, through before, through after)."""
+    before, after, cut, through0, through1 = {}, {}, {}, {}, {}
     shared = [e.id for e in table if e.kind == "air" and e.side is None and e.id >= 0]
     for s in SIDES:
         ids = [e.id for e in table if e.kind == "air" and e.side == s and e.structure != "exterior" and e.id >= 0]
         front = [e.id for e in table if e.structure == "nostril" and e.side == s and e.id >= 0]
         before[s] = float(n0[ids].sum()) * vox
         after[s] = float(n1[ids].sum()) * vox
-        trapped0, through0 = _connectivity(labels0, ids + shared, front, shared)
-        trapped1, through1 = _connectivity(out_labels, ids + shared, front, shared)
+        trapped0, through0[s] = _connectivity(labels0, ids + shared, front, shared)
+        trapped1, through1[s] = _connectivity(labels1, ids + shared, front, shared)
         cut[s] = max(0, trapped1 - trapped0) * vox
-        passable[s] = through1 if through0 else None
-    kept = tuple(e for e in table if e.key not in closed)
-    return Congestion(out_labels, out_layers, kept, dict(levels), before, after, cut, passable, closed)
+    return before, after, cut, through0, through1
 
 
 def _connectivity(labels: np.ndarray, ids: list[int], front: list[int], back: list[int]) -> tuple[int, bool | None]:
@@ -1093,12 +1108,7 @@ def decongest(labels: np.ndarray, affine: np.ndarray, label_table, congestion_of
     out_layers = lay0.copy()
     receded = {s: 0.0 for s in SIDES}
     if cand_idx:
-        fi, fd, fl = np.concatenate(cand_idx), np.concatenate(cand_d), np.concatenate(cand_lab)
-        order = np.lexsort((fl, fd, fi))  # per voxel, the nearer side's air first (ties: lower id)
-        fi, fl = fi[order], fl[order]
-        first = np.ones(len(fi), bool)
-        first[1:] = fi[1:] != fi[:-1]
-        fi, fl = fi[first], fl[first]
+        fi, fl = _nearest_per_voxel(cand_idx, cand_d, cand_lab)  # the nearer side's air (ties: lower id)
         out_labels.ravel()[fi] = fl
         out_layers.ravel()[fi] = LAYER_AIR
         side_of = {e.id: e.side for e in table}
@@ -1107,17 +1117,8 @@ def decongest(labels: np.ndarray, affine: np.ndarray, label_table, congestion_of
     n0 = np.bincount(labels0.ravel().clip(0), minlength=len(lut.air))
     n1 = np.bincount(out_labels.ravel().clip(0), minlength=len(lut.air))
     gone = tuple(e.key for e in table if e.kind == "tissue" and 0 < e.id < len(n0) and n0[e.id] > 0 and n1[e.id] == 0)
-    before, after, cut, passable = {}, {}, {}, {}
-    shared = [e.id for e in table if e.kind == "air" and e.side is None and e.id >= 0]
-    for s in SIDES:
-        ids = [e.id for e in table if e.kind == "air" and e.side == s and e.structure != "exterior" and e.id >= 0]
-        front = [e.id for e in table if e.structure == "nostril" and e.side == s and e.id >= 0]
-        before[s] = float(n0[ids].sum()) * vox
-        after[s] = float(n1[ids].sum()) * vox
-        trapped0, _ = _connectivity(labels0, ids + shared, front, shared)
-        trapped1, through1 = _connectivity(out_labels, ids + shared, front, shared)
-        cut[s] = max(0, trapped1 - trapped0) * vox
-        passable[s] = through1  # after: whether the decongested nostril reaches the nasopharynx
+    before, after, cut, _, passable = _side_airways(labels0, out_labels, table, n0, n1, vox)
+    # passable: after, whether the decongested nostril reaches the nasopharynx
     kept = tuple(e for e in table if e.key not in gone)
     return Decongestion(out_labels, out_layers, kept, dict(levels), before, after, cut, passable, (),
                         receded_mm3=receded, held_mm3=held, gone=gone)
