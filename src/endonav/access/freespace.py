@@ -140,6 +140,24 @@ class FreeSpace:
             self._cache["lists"] = (g.indptr.tolist(), g.indices.tolist(), g.data.tolist())
         return self._cache["lists"]
 
+    @property
+    def cost_graph_is_symmetric(self) -> bool:
+        """Whether :attr:`cost_graph` holds each edge both ways at the same cost, bit for bit (checked once).
+
+        A built free space's is (both directions of an edge get the same length and the same mean
+        indentation); A* then searches it as a directed graph, which is the undirected search without
+        the transpose (:func:`endonav.planning.astar.astar_nodes`).
+        """
+        if "symmetric" not in self._cache:
+            g = self.cost_graph.tocsr()
+            t = g.T.tocsr()
+            t.sort_indices()
+            s = g.copy()
+            s.sort_indices()
+            self._cache["symmetric"] = bool(np.array_equal(s.indptr, t.indptr) and np.array_equal(s.indices, t.indices)
+                                            and np.array_equal(s.data, t.data))
+        return self._cache["symmetric"]
+
     def to_json(self) -> dict:
         out = {
             "side": self.side,
@@ -205,10 +223,10 @@ def segment_samples(a_mm: np.ndarray, b_mm: np.ndarray, step_mm: float,
     b = np.atleast_2d(np.asarray(b_mm, dtype=float))
     n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / step_mm).astype(int))
     per = n if midpoints else n + 1
-    seg = np.repeat(np.arange(len(a)), per)
     start = np.concatenate([[0], np.cumsum(per)[:-1]])
-    t = (np.arange(len(seg)) - np.repeat(start, per) + (0.5 if midpoints else 0.0)) / np.repeat(n, per)
-    return a[seg] + t[:, None] * (b - a)[seg], start, n
+    t = (np.arange(int(per.sum())) - np.repeat(start, per) + (0.5 if midpoints else 0.0)) / np.repeat(n, per)
+    # np.repeat of the rows (not a gather by a segment index): the same values, twice as fast
+    return np.repeat(a, per, axis=0) + t[:, None] * np.repeat(b - a, per, axis=0), start, n
 
 
 # The 13 "positive" 26-neighbour offsets: each undirected edge is built once.

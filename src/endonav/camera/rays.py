@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from endonav.anatomy.contact import tissue_base
 from endonav.errors import EndoNavError
 
 
@@ -171,6 +172,9 @@ class RayCaster:
                 self._scene = rtcore_scene.EmbreeScene()
                 mesh_construction.TriangleMesh(self._scene, np.ascontiguousarray(mesh.vertices, dtype=np.float32),
                                                np.ascontiguousarray(mesh.faces, dtype=np.int32))
+                # Embree builds its acceleration structure when the scene is first queried: one ray now, so
+                # that the build is part of making the caster (once per head), not of whichever query comes first.
+                self._scene.run(np.zeros((1, 3), dtype=np.float32), np.array([[0.0, 0.0, 1.0]], dtype=np.float32))
                 self.backend = "embree"
             except ImportError:
                 if backend == "embree":
@@ -364,7 +368,10 @@ def caster_for(scene) -> RayCaster:
     if held is not None and isinstance(held.get(_HELD), RayCaster):
         return held[_HELD]
     if hasattr(scene, "wall") and hasattr(scene, "labels"):
-        caster = RayCaster.from_anatomy(scene)
+        base = tissue_base(scene)[0]
+        # A planner's tissue view shares its base anatomy's labels and wall (only its sdf differs):
+        # it casts against the base's caster rather than building a second one over the same surface.
+        caster = caster_for(base) if base is not scene else RayCaster.from_anatomy(scene)
     elif hasattr(scene, "face_structure") and hasattr(scene, "mesh"):
         caster = RayCaster.from_wall(scene)
     elif isinstance(scene, trimesh.Trimesh):

@@ -65,9 +65,18 @@ def observed_batch(caster, points_mm: np.ndarray, normals: np.ndarray, world_T_c
     p_cam : ndarray, shape (K, N, 3)
         Samples in each camera frame (for depth, image position and framing).
     """
+    observed, p_cam, _ = observed_batch_uv(caster, points_mm, normals, world_T_cameras, intrinsics, tolerance_mm,
+                                           max_depth_mm)
+    return observed, p_cam
+
+
+def observed_batch_uv(caster, points_mm: np.ndarray, normals: np.ndarray, world_T_cameras: np.ndarray, intrinsics,
+                      tolerance_mm: float = 0.25, max_depth_mm: float = 120.0
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`observed_batch` and the samples' pixel coordinates, ``uv`` shape (K, N, 2) (projected once)."""
     T = np.asarray(world_T_cameras, dtype=float).reshape(-1, 4, 4)
-    in_view, p_cam = in_view_batch(points_mm, normals, T, intrinsics, max_depth_mm)
-    return unoccluded_in_view(caster, points_mm, T, in_view, tolerance_mm), p_cam
+    in_view, p_cam, uv = _in_view_uv(points_mm, normals, T, intrinsics, max_depth_mm)
+    return unoccluded_in_view(caster, points_mm, T, in_view, tolerance_mm), p_cam, uv
 
 
 def unoccluded_in_view(caster, points_mm: np.ndarray, world_T_cameras: np.ndarray, in_view: np.ndarray,
@@ -86,10 +95,22 @@ def unoccluded_in_view(caster, points_mm: np.ndarray, world_T_cameras: np.ndarra
     """
     T = np.asarray(world_T_cameras, dtype=float).reshape(-1, 4, 4)
     observed = np.zeros(in_view.shape, dtype=bool)
-    k, n = np.nonzero(in_view)
-    if len(k):
+    if not in_view.any():
+        return observed
+    # Whether a sample is occluded depends on the camera centre alone, not on where the camera looks:
+    # poses sharing a centre (the orientations of one tip position) cast each of their rays once.
+    centres, owner = np.unique(T[:, :3, 3], axis=0, return_inverse=True)
+    owner = owner.reshape(-1)
+    if len(centres) == len(T):
+        k, n = np.nonzero(in_view)
         observed[k, n] = caster.unoccluded(T[k, :3, 3], points_mm[n], tolerance_mm)
-    return observed
+        return observed
+    wanted = np.zeros((len(centres), in_view.shape[1]), dtype=bool)
+    np.logical_or.at(wanted, owner, in_view)
+    c, n = np.nonzero(wanted)
+    reached = np.zeros(wanted.shape, dtype=bool)
+    reached[c, n] = caster.unoccluded(centres[c], points_mm[n], tolerance_mm)
+    return reached[owner] & in_view
 
 
 def in_view_batch(points_mm: np.ndarray, normals: np.ndarray, world_T_cameras: np.ndarray, intrinsics,
@@ -105,15 +126,22 @@ def in_view_batch(points_mm: np.ndarray, normals: np.ndarray, world_T_cameras: n
     p_cam : ndarray, shape (K, N, 3)
         Samples in each camera frame.
     """
+    in_view, p_cam, _ = _in_view_uv(points_mm, normals, world_T_cameras, intrinsics, max_depth_mm)
+    return in_view, p_cam
+
+
+def _in_view_uv(points_mm: np.ndarray, normals: np.ndarray, world_T_cameras: np.ndarray, intrinsics,
+                max_depth_mm: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`in_view_batch` and the pixel coordinates of the samples, shape (K, N, 2)."""
     T = np.asarray(world_T_cameras, dtype=float).reshape(-1, 4, 4)
     K, N = len(T), len(points_mm)
     c = T[:, :3, 3]
     rel = points_mm[None] - c[:, None]  # camera → sample, (K, N, 3)
     p_cam = np.matmul(rel, T[:, :3, :3])
-    _, inside = intrinsics.project(p_cam.reshape(-1, 3))
+    uv, inside = intrinsics.project(p_cam.reshape(-1, 3))
     dist = np.linalg.norm(rel, axis=2)
     facing = np.einsum("kni,ni->kn", rel, normals) < 0
-    return inside.reshape(K, N) & facing & (dist < max_depth_mm) & (dist > 1e-6), p_cam
+    return inside.reshape(K, N) & facing & (dist < max_depth_mm) & (dist > 1e-6), p_cam, uv.reshape(K, N, 2)
 
 
 def observation_weight(p_cam: np.ndarray, intrinsics) -> np.ndarray:

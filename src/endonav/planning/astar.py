@@ -12,7 +12,10 @@ ignores the contact term, and A* with it expanded some 20× more nodes than
 without that term (19 k against 0.9 k, demo head, 4 mm scope, 20 deep goals),
 so there the heuristic is the exact least cost to the goal on the
 graph without blocked nodes (one scipy Dijkstra per goal, kept on the free
-space for the replans of :mod:`~endonav.planning.planner`): blocking only
+space for the replans of :mod:`~endonav.planning.planner`, and computed only
+out to a bound a little beyond the start's distance, grown when the path
+costs more: the search is then exactly the one with the whole field, see
+:func:`astar_nodes`): blocking only
 raises costs, so it is admissible, and as a shortest-path distance it is
 consistent. Either way the first time the goal is popped its cost is the
 least graph cost; :func:`graph_distance` (scipy's Dijkstra on the same costs)
@@ -66,6 +69,13 @@ def astar_nodes(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None
                 ) -> tuple[list[int], float, int]:
     """Least-cost node sequence from ``start`` to ``goal`` by A* on ``fs.cost_graph``, avoiding ``blocked`` (bool (N,)).
 
+    On a tissue view the heuristic is the exact cost-to-goal, computed only out to a bound
+    ``L`` from the goal (:func:`_cost_to_goal`; a few percent of the graph for most legs) and
+    ``inf`` beyond it. Every node A* pops before the goal has ``f = g + h`` at most the goal's
+    cost ``C``, so when ``C ≤ L`` no node it pops or orders among them lies beyond the bound and
+    the search is exactly the one with the whole field; otherwise ``L`` is doubled and the search
+    run again (at the last with the whole field).
+
     Returns
     -------
     nodes : list of int
@@ -77,13 +87,27 @@ def astar_nodes(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None
     EndoNavError
         When the goal is not connected to the start.
     """
-    indptr, indices, weights = fs.adjacency_lists
     if fs.edge_cost is None:  # a plain anatomy: costs are lengths, the Euclidean distance is the heuristic
         h = np.linalg.norm(fs.nodes_mm - fs.nodes_mm[goal], axis=1).tolist()
-        sign = 1.0  # equal priorities: the node nearer the start first (as ever)
-    else:  # a tissue view: the exact least cost to the goal on the unblocked graph (module docstring)
-        h = _cost_to_goal(fs, goal)
-        sign = -1.0  # equal priorities: the node nearer the goal first (dives along one least-cost path)
+        return _astar(fs, start, goal, blocked, h, 1.0)  # equal priorities: the node nearer the start first
+    # A tissue view: the exact least cost to the goal on the unblocked graph (module docstring). No path
+    # costs less than its length, so the cost is at least the Euclidean distance: the first bound is a
+    # little more than that, enough for all but detours.
+    limit = _FIRST_BOUND_FACTOR * float(np.linalg.norm(fs.nodes_mm[start] - fs.nodes_mm[goal])) + _FIRST_BOUND_MM
+    while True:
+        h, limit = _cost_to_goal(fs, goal, limit)
+        if h[start] <= limit:  # else the cost is beyond the bound already (h[start] is a lower bound of it)
+            # equal priorities: the node nearer the goal first (dives along one least-cost path)
+            nodes, cost, expanded = _astar(fs, start, goal, blocked, h, -1.0)
+            if cost <= limit:
+                return nodes, cost, expanded
+        limit = 2.0 * limit if limit < _WHOLE_FIELD_MM else float("inf")
+
+
+def _astar(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None, h: list, sign: float
+           ) -> tuple[list[int], float, int]:
+    """The A* loop of :func:`astar_nodes` with heuristic ``h`` (list, (N,)); ``sign`` orders equal priorities."""
+    indptr, indices, weights = fs.adjacency_lists
     inf = float("inf")
     n = fs.n_nodes
     g = [inf] * n
@@ -100,6 +124,8 @@ def astar_nodes(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None
         gu = g[u]
         closed[u] = 1
         expanded += 1
+        if expanded == _REACH_CHECK_AFTER and not _reachable(fs, start, goal, blocked):
+            break  # the goal is cut off: A* would expand everything it can reach to find that out
         if u == goal:
             path = [u]
             while parent[path[-1]] >= 0:
@@ -118,17 +144,80 @@ def astar_nodes(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None
                        "expected both in the same airway")
 
 
+_REACH_CHECK_AFTER = 1024  # expansions after which A* asks whether the goal can be reached at all (legs: < 100)
+
+
+def _reachable(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None) -> bool:
+    """Whether ``goal`` can be reached from ``start`` on the graph without the ``blocked`` nodes (breadth first).
+
+    What A* finds out by expanding every node it can reach when the answer is no (a goal cut off
+    by the planner's blocked nodes): a few milliseconds here, with one numpy step per hop.
+    """
+    g = fs.cost_graph
+    indptr, indices = g.indptr, g.indices
+    seen = np.zeros(fs.n_nodes, dtype=bool) if blocked is None else np.array(blocked, dtype=bool)
+    if seen[goal] and goal != start:
+        return False
+    seen[start] = True
+    frontier = np.array([start], dtype=np.int64)
+    while len(frontier):
+        lo, hi = indptr[frontier], indptr[frontier + 1]
+        counts = hi - lo
+        nbrs = indices[np.repeat(lo - np.cumsum(counts) + counts, counts) + np.arange(int(counts.sum()))]
+        nbrs = np.unique(nbrs[~seen[nbrs]])
+        if seen[goal] or (len(nbrs) and np.any(nbrs == goal)):
+            return True
+        seen[nbrs] = True
+        frontier = nbrs
+    return bool(seen[goal])
+
+
 _COST_TO_GOAL_KEPT = 16  # goals whose cost-to-goal field a free space keeps (a pass replans to a few goals)
+_FIRST_BOUND_FACTOR, _FIRST_BOUND_MM = 1.5, 5.0  # first bound of the cost-to-goal field: 1.5 × distance + 5 mm
+_WHOLE_FIELD_MM = 512.0  # bounds beyond this are the whole field (no head is that many cost-mm across)
 
 
-def _cost_to_goal(fs: FreeSpace, goal: int) -> list:
-    """Least cost from each node to ``goal`` on ``fs.cost_graph``, none blocked (scipy's Dijkstra); kept on ``fs``."""
+def _cost_to_goal(fs: FreeSpace, goal: int, limit: float = float("inf")) -> tuple[list, float]:
+    """Least cost from each node to ``goal`` on ``fs.cost_graph``, none blocked (scipy's Dijkstra); kept on ``fs``.
+
+    Only costs up to ``limit`` are computed (``inf`` beyond: scipy stops there; the costs within are
+    exactly those of the whole field). A field kept with at least that bound is reused.
+
+    Returns
+    -------
+    h : list of float, (N,)
+    limit : float
+        The bound of the field returned (at least the one asked for).
+    """
     held = fs._cache.setdefault("cost_to_goal", {})
-    if goal not in held:
-        if len(held) >= _COST_TO_GOAL_KEPT:
+    have = held.get(goal)
+    if have is None or have[0] < limit:
+        if have is None and len(held) >= _COST_TO_GOAL_KEPT:
             held.pop(next(iter(held)))
-        held[goal] = csgraph.dijkstra(fs.cost_graph, directed=False, indices=goal).tolist()
-    return held[goal]
+        graph, directed = _dijkstra_graph(fs)
+        held[goal] = have = (limit, _as_list(csgraph.dijkstra(graph, directed=directed, indices=goal, limit=limit)))
+    return have[1], have[0]
+
+
+def _as_list(field: np.ndarray) -> list:
+    """``field.tolist()``; a field mostly ``inf`` (bounded) is filled in from its finite entries (faster)."""
+    idx = np.flatnonzero(np.isfinite(field))
+    if 4 * len(idx) > len(field):
+        return field.tolist()
+    out = [float("inf")] * len(field)
+    for i, v in zip(idx.tolist(), field[idx].tolist()):
+        out[i] = v
+    return out
+
+
+def _dijkstra_graph(fs: FreeSpace):
+    """``(graph, directed)`` for scipy's Dijkstra on ``fs.cost_graph`` as an undirected graph.
+
+    A free space's costs are symmetric (both directions stored with the same cost), so the
+    directed search on it is the undirected one without scipy building the transpose and
+    scanning both per call; a graph that is not symmetric is searched undirected as given.
+    """
+    return fs.cost_graph, fs.cost_graph_is_symmetric
 
 
 def graph_distance(fs: FreeSpace, start: int, goal: int) -> float:

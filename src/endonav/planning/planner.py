@@ -225,23 +225,59 @@ def _smooth_rolls(poses: list[ScopePose], max_step_deg: float, turns: int = 0) -
     axes = np.array([q.shaft_axis for q in poses])
     ref = _transport_rolls(axes, poses[0].roll_up, poses[0].roll_up - (poses[0].roll_up @ axes[-1]) * axes[-1]
                            if abs(poses[0].roll_up @ axes[-1]) < 0.999 else ROOF_UP, twist=False)
-    ang = np.array([math.atan2(float(np.cross(ref[i], q.roll_up) @ axes[i]), float(ref[i] @ q.roll_up))
-                    for i, q in enumerate(poses)])
+    rolls = np.array([q.roll_up for q in poses])
+    cross = np.cross(ref, rolls)  # row by row, as np.cross of each pair
+    ang = np.array([math.atan2(float(cross[i] @ axes[i]), float(ref[i] @ rolls[i])) for i in range(n)])
     ang = np.unwrap(ang)
     if turns:
         ang[-1] += 2 * math.pi * turns
         ang[1:-1] = np.interp(np.arange(1, n - 1), [0, n - 1], [ang[0], ang[-1]])
-    lim = math.radians(0.5 * max_step_deg)
-    for _ in range(2000):
-        if np.abs(np.diff(ang)).max() <= lim:
-            break
-        ang[1:-1] = 0.5 * ang[1:-1] + 0.25 * (ang[:-2] + ang[2:])
+    ang = _laplacian_smoothed(ang, math.radians(0.5 * max_step_deg), 2000)
     out = [poses[0]]
     for i in range(1, n - 1):
         ru = rotate_about(ref[i], axes[i], float(ang[i]))
         out.append(ScopePose(poses[i].position_mm, axes[i], ru / np.linalg.norm(ru), poses[i].optics_deg))
     out.append(poses[-1])
     return out
+
+
+def _laplacian_smoothed(ang: np.ndarray, lim: float, max_sweeps: int, block: int = 32) -> np.ndarray:
+    """Jacobi sweeps ``a[1:-1] ← ½ a[1:-1] + ¼ (a[:-2] + a[2:])`` (ends pinned) until no step exceeds ``lim``.
+
+    The same sweeps, in the same arithmetic, as checking before each one (at most ``max_sweeps``)::
+
+        for _ in range(max_sweeps):
+            if np.abs(np.diff(ang)).max() <= lim:
+                break
+            ang[1:-1] = 0.5 * ang[1:-1] + 0.25 * (ang[:-2] + ang[2:])
+
+    but ``block`` states at a time into one array, their steps checked together (the loop above
+    spends most of its time in the per-sweep check and temporaries, a few hundred sweeps a leg).
+    """
+    n = len(ang)
+    done = 0
+    cur = np.array(ang, dtype=float)
+    tmp = np.empty(max(n - 2, 0))
+    while done < max_sweeps:
+        b = min(block, max_sweeps - done)
+        states = np.empty((b, n))
+        states[0] = cur
+        states[1:, 0], states[1:, -1] = cur[0], cur[-1]
+        inner = states[:, 1:-1]
+        for j in range(1, b):
+            prev = states[j - 1]
+            np.add(prev[:-2], prev[2:], out=tmp)
+            np.multiply(0.25, tmp, out=tmp)
+            np.multiply(0.5, prev[1:-1], out=inner[j])
+            np.add(inner[j], tmp, out=inner[j])
+        hit = np.flatnonzero(np.abs(np.diff(states, axis=1)).max(axis=1) <= lim)
+        if len(hit):
+            return states[int(hit[0])]
+        last = states[-1]
+        cur = last.copy()
+        cur[1:-1] = 0.5 * last[1:-1] + 0.25 * (last[:-2] + last[2:])
+        done += b
+    return cur
 
 
 def _densify(poses: list[ScopePose], max_step_deg: float) -> list[ScopePose]:

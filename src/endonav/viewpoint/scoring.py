@@ -17,9 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from endonav.anatomy.contact import tissue_base
 from endonav.anatomy.ontology import Side
 from endonav.evaluation.samples import sample_mesh_even
-from endonav.evaluation.visibility import observed_batch
+from endonav.evaluation.visibility import observed_batch_uv
 
 
 @dataclass(frozen=True)
@@ -60,8 +61,11 @@ def target_surface(anatomy, key: str, facing: np.ndarray, n_samples: int = 400, 
     shared = not key.endswith(("_left", "_right"))
     if not shared:
         side = None  # a sided structure's samples are the same whichever side asks: one cache entry
-    pts, nrm = anatomy.derived(("target_surface", key, int(n_samples), int(seed), side),
-                               lambda: _surface_samples(anatomy, key, n_samples, seed, side))
+    # A planner's tissue view shares the labels and the wall of its base anatomy (only its ``sdf``
+    # differs, which sampling does not read): its samples are the base's, cached there once.
+    base = tissue_base(anatomy)[0]
+    pts, nrm = base.derived(("target_surface", key, int(n_samples), int(seed), side),
+                            lambda: _surface_samples(base, key, n_samples, seed, side))
     return TargetSurface(key, pts, nrm, np.asarray(facing, float))
 
 
@@ -166,8 +170,7 @@ def visible_fractions(caster, positions_mm: np.ndarray, world_R_cameras: np.ndar
     world_T_cameras = np.tile(np.eye(4), (K, 1, 1))
     world_T_cameras[:, :3, :3] = world_R_cameras
     world_T_cameras[:, :3, 3] = positions_mm
-    observed, p_cam = observed_batch(caster, target.points_mm, target.normals, world_T_cameras, intrinsics,
-                                     tolerance_mm, max_depth_mm)
-    uv, _ = intrinsics.project(p_cam.reshape(-1, 3))
-    span = _spans(uv.reshape(K, -1, 2), observed, 2.0 * intrinsics.aperture_radius_px)
+    observed, _, uv = observed_batch_uv(caster, target.points_mm, target.normals, world_T_cameras, intrinsics,
+                                        tolerance_mm, max_depth_mm)
+    span = _spans(uv, observed, 2.0 * intrinsics.aperture_radius_px)
     return observed.mean(1), np.where(np.isfinite(span), 1.0 / (1.0 + span), 0.0)

@@ -295,10 +295,18 @@ def _lattice_nodes(fs, region: SearchRegion, step_mm: float) -> np.ndarray:
 
 
 def _airway_lattice(fs, step_mm: float) -> np.ndarray:
-    """All free-space nodes thinned to one per world-aligned ``step_mm`` cube (the whole-airway search)."""
-    cell = np.floor(fs.nodes_mm / step_mm).astype(np.int64)
-    _, first = np.unique(cell, axis=0, return_index=True)
-    return np.sort(first)
+    """All free-space nodes thinned to one per world-aligned ``step_mm`` cube (the whole-airway search).
+
+    Kept on the free space (read-only): it depends on nothing else, and each whole-airway search asks for it.
+    """
+    key = ("airway_lattice", float(step_mm))
+    if key not in fs._cache:
+        cell = np.floor(fs.nodes_mm / step_mm).astype(np.int64)
+        _, first = np.unique(cell, axis=0, return_index=True)
+        nodes = np.sort(first)
+        nodes.setflags(write=False)
+        fs._cache[key] = nodes
+    return fs._cache[key]
 
 
 def _thin(idx: np.ndarray, n: int) -> np.ndarray:
@@ -322,6 +330,90 @@ class _Search:
     out_of_reach: int = 0  # better views the arm cannot hold, passed over
 
 
+SCORE_CHUNK = 1000
+"""Candidates scored per batch (bounds the (K, N, 3) temporaries; a batch this size stays in cache)."""
+
+
+def _occlusion_free_scores(ctx: SideContext, cands: Candidates, R: np.ndarray, target, intrinsics
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``s_align``, ``s_framing`` and ``in_view`` of :func:`score_candidates` on :data:`RANK_SAMPLES` target samples.
+
+    The framing and in-view terms of a tip position's candidates depend on those candidates' poses
+    and the samples only, so they are kept per free-space node (on the anatomy, per side context,
+    target samples and camera), keyed by a digest of the node's candidate positions and rotations,
+    and reused for the same candidates bit for bit: a search asks about the same nodes again when it
+    grows its region, climbs near misses, refines the winner or is repeated at a lower visibility
+    threshold. Each candidate row is scored on its own (the batch it is scored in changes at most
+    the last bit of its facing test's 3-term dot products, which decides only a sample lying exactly
+    on the tangent plane through the tip).
+    """
+    coarse = target.thinned(RANK_SAMPLES)
+    forward = R[:, :, 2]  # in the batches of 4000 it was always computed in (a matrix-vector product's rounding)
+    s_align = np.concatenate([forward[i:i + 4000] @ (-target.facing) for i in range(0, len(cands), 4000)])
+    store = _score_store(ctx, coarse, intrinsics)
+    node = cands.node
+    starts = np.flatnonzero(np.concatenate([[True], node[1:] != node[:-1]]))
+    ends = np.append(starts[1:], len(node))
+    s_framing, in_view = np.empty(len(cands)), np.empty(len(cands))
+    todo, keys = [], []
+    for a, b in zip(starts.tolist(), ends.tolist()):
+        key = (int(node[a]), b - a, hash((cands.positions_mm[a:b].tobytes(), R[a:b].tobytes())))
+        hit = store.get(key)
+        if hit is not None:
+            s_framing[a:b], in_view[a:b] = hit
+        else:
+            todo.append((a, b))
+            keys.append(key)
+    if todo:
+        rows = np.concatenate([np.arange(a, b) for a, b in todo])
+        for i in range(0, len(rows), SCORE_CHUNK):
+            r = rows[i:i + SCORE_CHUNK]
+            sc = score_candidates(cands.positions_mm[r], R[r], coarse, intrinsics)
+            s_framing[r], in_view[r] = sc.s_framing, sc.in_view
+        for (a, b), key in zip(todo, keys):
+            store[key] = (s_framing[a:b].copy(), in_view[a:b].copy())
+    return s_align, s_framing, in_view
+
+
+def _visible_fractions(ctx: SideContext, caster, positions_mm: np.ndarray, R: np.ndarray, target, intrinsics
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`visible_fractions` of candidate poses, each pose's answer kept and reused (keyed by its bytes).
+
+    A pose's ray casts and its framing do not depend on the other poses cast with it; the same pose
+    is cast again when a search is repeated (a lower visibility threshold, the arm's reach asked) or
+    refines around where it has been.
+    """
+    store = _target_store(ctx, "viewpoint_visibility", target, intrinsics, id(caster))
+    keys = [hash((positions_mm[i].tobytes(), R[i].tobytes())) for i in range(len(positions_mm))]
+    vis, s_framing = np.empty(len(keys)), np.empty(len(keys))
+    miss = []
+    for i, k in enumerate(keys):
+        hit = store.get(k)
+        if hit is None:
+            miss.append(i)
+        else:
+            vis[i], s_framing[i] = hit
+    if miss:
+        v, f = visible_fractions(caster, positions_mm[miss], R[miss], target, intrinsics)
+        vis[miss], s_framing[miss] = v, f
+        for i, a, b in zip(miss, v.tolist(), f.tolist()):
+            store[keys[i]] = (a, b)
+    return vis, s_framing
+
+
+def _target_store(ctx: SideContext, kind: str, target, *more) -> dict:
+    """A dict kept on the anatomy for one side context, set of target samples and ``more`` (the camera...)."""
+    key = (kind, ctx.side, round(ctx.scope.radius_mm, 6), round(float(ctx.clearance_mm), 6),
+           round(float(ctx.grid_step_mm), 6), float(ctx.scope.optics_deg), target.key, len(target.points_mm),
+           hash((target.points_mm.tobytes(), target.normals.tobytes())), *more)
+    return ctx.anatomy.derived(key, dict)
+
+
+def _score_store(ctx: SideContext, coarse, intrinsics) -> dict:
+    """``(node, candidates, digest of their poses) → (s_framing, in_view)`` for one target's ranking samples."""
+    return _target_store(ctx, "viewpoint_scores", coarse, intrinsics)
+
+
 def _evaluate(cands: Candidates, target, caster, intrinsics, config: ViewpointConfig, n_cast: int,
               by_view: bool, search: _Search, ctx: SideContext) -> bool:
     """Score candidates, ray cast the most promising, keep the best feasible in ``search``; True if one was."""
@@ -330,20 +422,15 @@ def _evaluate(cands: Candidates, target, caster, intrinsics, config: ViewpointCo
     search.nodes.update(np.unique(cands.node).tolist())
     search.n_candidates += len(cands)
     R = cands.world_R_cameras
-    coarse = target.thinned(RANK_SAMPLES)
-    chunk = 4000  # bounds the (K, N, 3) temporaries
-    parts = [score_candidates(cands.positions_mm[i:i + chunk], R[i:i + chunk], coarse, intrinsics)
-             for i in range(0, len(cands), chunk)]
-    s_align = np.concatenate([p.s_align for p in parts])
-    in_view = np.concatenate([p.in_view for p in parts])
-    score = 0.5 * s_align + 0.5 * np.concatenate([p.s_framing for p in parts])
+    s_align, s_framing, in_view = _occlusion_free_scores(ctx, cands, R, target, intrinsics)
+    score = 0.5 * s_align + 0.5 * s_framing
     # Occlusion only removes samples, so in_view (on a subsample: with some slack) bounds the visible fraction.
     ok = np.flatnonzero(in_view >= config.min_visible_fraction - RANK_SLACK)
     if not len(ok):
         return False
     rank = in_view[ok] + 0.25 * score[ok] if by_view else score[ok] + 0.5 * in_view[ok]
     order = ok[np.argsort(-rank)[:n_cast]]
-    vis, s_framing = visible_fractions(caster, cands.positions_mm[order], R[order], target, intrinsics)
+    vis, s_framing = _visible_fractions(ctx, caster, cands.positions_mm[order], R[order], target, intrinsics)
     search.n_cast += len(order)
     top = np.argsort(-vis)[:NEAR_MISSES]
     search.near += [(float(vis[j]), cands.positions_mm[order[j]]) for j in top]
@@ -585,7 +672,7 @@ def structure_viewpoint(anatomy, scene, objective, scope: Endoscope, config: Vie
 
 def prepare_viewpoints(anatomy, side: Side, scope: Endoscope | None = None,
                        config: ViewpointConfig | None = None) -> float:
-    """The per-head, per-side precomputation: free space and the shafts of the whole-airway lattice.
+    """The per-head, per-side precomputation: free space (and its lists for A*), the shafts of the whole-airway lattice.
 
     Everything it builds is cached on the anatomy, so it is paid once per head
     (like the free-space graph); viewpoint generation works without it, only
@@ -600,7 +687,11 @@ def prepare_viewpoints(anatomy, side: Side, scope: Endoscope | None = None,
     scope = scope or Endoscope()
     config = config or ViewpointConfig()
     ctx = side_context(anatomy, side, scope, config.clearance_mm(scope))
-    node_shafts(ctx, _airway_lattice(ctx.free_space, config.fallback_step_mm), config.n_proposals)
+    fs = ctx.free_space
+    node_shafts(ctx, _airway_lattice(fs, config.fallback_step_mm), config.n_proposals)
+    fs.adjacency_lists  # the graph as the lists A* reads, and whether its costs are symmetric: once per side
+    if fs.edge_cost is not None:
+        fs.cost_graph_is_symmetric
     caster_for(anatomy)
     return watch.elapsed()
 

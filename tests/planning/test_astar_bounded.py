@@ -1,0 +1,110 @@
+"""A* on a tissue view with the cost-to-goal computed out to a bound: the same search as with the whole field.
+
+Also the reachability test that cuts short a search for a goal the blocked nodes cut off, and the
+blockwise Laplacian roll smoothing against the loop it replaces. Real constructors (the two-corridor
+tissue view of ``tests.access.test_contact_cost``, the tube nose), no mocks.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.sparse import csgraph
+
+from endonav.access.freespace import free_space
+from endonav.errors import EndoNavError
+from endonav.planning import astar
+from endonav.planning.planner import _laplacian_smoothed
+from tests.access.test_contact_cost import D_MIN, R, two_corridor_nose
+
+
+@pytest.fixture(scope="module")
+def fs():
+    from endonav.access.tissue import tissue_view
+    from endonav.anatomy.contact import DEFAULT_SAFETY
+
+    return free_space(tissue_view(two_corridor_nose(True), DEFAULT_SAFETY), "left", D_MIN, radius_mm=R)
+
+
+def _whole_field_astar(fs, s, t, blocked):
+    """The search with the exact cost-to-goal of the whole graph (what the bounded field must reproduce)."""
+    h = csgraph.dijkstra(fs.cost_graph, directed=False, indices=t).tolist()
+    return astar._astar(fs, s, t, blocked, h, -1.0)
+
+
+def test_the_cost_graph_is_symmetric(fs):
+    assert fs.edge_cost is not None and fs.cost_graph_is_symmetric
+
+
+@pytest.mark.parametrize("check_after", [astar._REACH_CHECK_AFTER, 8])
+def test_bounded_search_is_the_whole_field_search(fs, monkeypatch, check_after):
+    # check_after 8: the reachability test cuts short every long search (this graph is small)
+    monkeypatch.setattr(astar, "_REACH_CHECK_AFTER", check_after)
+    rng = np.random.default_rng(3)
+    n_paths = n_cut = 0
+    for trial in range(60):
+        s, t = (int(x) for x in rng.integers(0, fs.n_nodes, 2))
+        if trial % 3 == 0:  # a near goal, as between an objective's views
+            near = fs.kdtree.query_ball_point(fs.nodes_mm[s], 4.0)
+            t = int(near[rng.integers(len(near))])
+        blocked = None
+        if trial % 2:
+            blocked = rng.random(fs.n_nodes) < rng.choice([0.05, 0.4, 0.7])
+            blocked[[s, t]] = False
+        fs._cache.pop("cost_to_goal", None)  # each search starts from its first bound
+        try:
+            ref = _whole_field_astar(fs, s, t, blocked)
+        except EndoNavError as exc:
+            with pytest.raises(EndoNavError, match="not connected"):
+                astar.astar_nodes(fs, s, t, blocked)
+            assert "not connected" in str(exc)
+            n_cut += 1
+            continue
+        assert astar.astar_nodes(fs, s, t, blocked) == ref  # nodes, cost and expansions
+        n_paths += 1
+    assert n_paths > 20 and n_cut > 0
+
+
+def test_a_kept_field_is_reused_and_grown_only_when_needed(fs):
+    fs._cache.pop("cost_to_goal", None)
+    s, t = 0, fs.n_nodes - 1
+    nodes, cost, _ = astar.astar_nodes(fs, s, t)
+    bound = fs._cache["cost_to_goal"][t][0]
+    assert bound >= cost
+    assert astar.astar_nodes(fs, s, t) == (nodes, cost, _)
+    assert fs._cache["cost_to_goal"][t][0] == bound
+    assert cost == pytest.approx(astar.graph_distance(fs, s, t), abs=1e-9)
+
+
+def test_reachability_matches_connected_components(fs):
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        blocked = rng.random(fs.n_nodes) < rng.choice([0.0, 0.3, 0.6])
+        s, t = (int(x) for x in rng.integers(0, fs.n_nodes, 2))
+        blocked[s] = False
+        keep = np.flatnonzero(~blocked)
+        _, comp = csgraph.connected_components(fs.cost_graph[keep][:, keep], directed=False)
+        where = {int(n): i for i, n in enumerate(keep)}
+        expected = t in where and comp[where[s]] == comp[where[t]]
+        assert astar._reachable(fs, s, t, blocked) == expected
+
+
+def _smoothed_by_the_loop(ang, lim, sweeps):
+    ang = ang.copy()
+    for _ in range(sweeps):
+        if np.abs(np.diff(ang)).max() <= lim:
+            break
+        ang[1:-1] = 0.5 * ang[1:-1] + 0.25 * (ang[:-2] + ang[2:])
+    return ang
+
+
+@pytest.mark.parametrize("sweeps", [1, 5, 33, 2000])
+def test_blockwise_roll_smoothing_is_the_loop_bit_for_bit(sweeps):
+    rng = np.random.default_rng(sweeps)
+    for _ in range(40):
+        n = int(rng.integers(3, 80))
+        ang = np.unwrap(rng.uniform(-3, 3, n) * rng.choice([0.01, 1.0, 5.0]))
+        lim = math.radians(0.5 * rng.choice([15.0, 1.0]))
+        assert np.array_equal(_laplacian_smoothed(ang, lim, sweeps), _smoothed_by_the_loop(ang, lim, sweeps))
