@@ -40,7 +40,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import sys
 import tempfile
@@ -51,17 +50,10 @@ from endonav.anatomy.head import resolve_head
 from endonav.endoscope.catalogue import scope_from_spec
 from endonav.errors import PassInfeasible
 
-PLANNING_TARGET_S, PLANNING_GOAL_S = 1.0, 0.3
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_exam import PLANNING_GOAL_S, PLANNING_TARGET_S, machine  # noqa: E402  (the examination benchmark's)
+
 STAGES = ("interpret", "viewpoint", "astar", "smooth", "proposals", "dp", "reach", "safety", "other")
-
-
-def machine() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        cpu = platform.processor()
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
 def load() -> tuple[float, float, float]:
