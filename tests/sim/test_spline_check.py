@@ -119,3 +119,30 @@ def test_a_joint_space_detour_is_refused_before_anything_moves(setup, insertion,
                         setup.joint_names)
     log = execute(setup, trajectory, mon)
     assert log.stop is not None and log.stop.check == "hard_clearance" and log.times[-1] > 20.0
+
+
+def test_a_roll_about_the_shaft_is_judged_by_where_the_shaft_is(setup, insertion):
+    """An angled scope turned about its shaft on the roll adapter, in place (as at a viewpoint), turns many
+    degrees between two judged samples and moves no part of the shaft: the spline passes, its tip on the
+    planned path throughout. (The plan's 15° orientation-step rule refused such passes before.)"""
+    from endonav.robot.ik import solve_trajectory
+    from endonav.robot.model import load_arm
+
+    poses, path = insertion
+    arm = load_arm("panda+roll", endoscope=setup.endoscope).with_base(setup.world_T_base_mm)
+    ik = solve_trajectory(arm, list(path.poses), np.append(path.q[0], 0.0))
+    roll = arm.joint_names.index("scope_roll")
+    k = len(ik.q) // 2
+    turn = np.repeat(ik.q[k][None], 41, axis=0)  # at one pose the scope turns by 69°, and stays turned
+    turn[:, roll] += np.linspace(0.0, 1.2, 41)
+    after = ik.q[k + 1:].copy()
+    after[:, roll] += 1.2
+    trajectory = time_parameterize(arm, np.concatenate([ik.q[:k], turn, after]))
+    check = check_spline(arm, robot_cases.planning_head(0), "left", arm.endoscope, trajectory,
+                         list(path.poses), 100.0)
+    frames = forward_kinematics_mm(arm, trajectory.sample(check.times_s)[0])
+    roll_deg = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", frames[check.judged[:-1], :3, 0],
+                                                      frames[check.judged[1:], :3, 0]), -1, 1)))
+    assert roll_deg.max() > 15.0  # far more than a plan may turn between two poses
+    assert check.ok, check.failures
+    assert check.max_deviation_mm < MAX_DEVIATION_MM / 3

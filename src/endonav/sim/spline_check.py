@@ -24,7 +24,8 @@ the tip poses by forward kinematics and judges them:
   (:class:`~endonav.sim.monitor.SafetyLimits`): in tissue mode the contact
   limits of the safety model (indentation, hard clearance, force), else the
   shaft clearance; the nostril rim, the face and the side's airway as the
-  check judges them.
+  check judges them (not the plan's orientation-step rule: a roll about the
+  shaft between two thinned samples moves no part of it).
 
 The measures are the check's own (no new geometry here); the monitor still
 checks every control step while the pass runs.
@@ -222,7 +223,11 @@ def check_spline(setup: RobotSetup, anatomy, side: Side, scope: Endoscope, traje
         scope.radius_mm + (0.0 if model is not None else limits.clearance_margin_mm),
         position_step_mm=THIN_MM, angle_step_deg=THIN_DEG, shaft_step_mm=limits.shaft_step_mm,
         tolerance_mm=limits.contact_tolerance_mm if model is not None else 0.0,
-        face_check_mm=limits.external_check_mm, safety=model)
+        face_check_mm=limits.external_check_mm, safety=model,
+        # The plan's smoothness rule (a frame step between planned poses) is not a measure of the executed
+        # shaft: the samples are thinned along the shaft's place, so a roll about the shaft (an angled scope
+        # turned on its adapter) spans many degrees between two of them and moves nothing.
+        max_orientation_step_deg=np.inf)
     failures = []
     k = int(np.argmax(deviation_mm))
     if deviation_mm[k] > MAX_DEVIATION_MM:
