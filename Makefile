@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 # Exit 1 means the demo ran to the end with passes left undone (named on stderr): the realistic head's
 # middle meatus, for one, no standard scope reaches within the safety model. Anything else fails make.
 demo: install
-	$(BIN)/endonav demo --out out/demo; rc=$$?; if [ $$rc -eq 1 ]; then echo "demo finished; passes left undone are listed above"; elif [ $$rc -ne 0 ]; then exit $$rc; fi
+	$(BIN)/endonav demo --out out/demo; rc=$$?; if [ $$rc -eq 1 ]; then echo "demo finished; passes or commands left undone are listed above"; elif [ $$rc -ne 0 ]; then exit $$rc; fi
 
 test: install
 	$(BIN)/python -m pytest -q -p no:cacheprovider
