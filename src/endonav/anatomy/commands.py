@@ -284,7 +284,7 @@ def register(app: typer.Typer) -> None:
                                               "saved decongested, turbinate and septal mucosa shrunk back."),
     ) -> None:
         """Convert a user segmentation (label volume, Slicer segmentation, mesh directory) or a CT into a saved head."""
-        from endonav.anatomy.headdir import check_head_out, is_head_dir, save_head
+        from endonav.anatomy.headdir import check_head_out, is_head_dir
         from endonav.anatomy.layers import check_congestion
         from endonav.anatomy.loaders_mesh import load_mesh_dir
         from endonav.anatomy.segmentation import load_segmentation
@@ -309,27 +309,34 @@ def register(app: typer.Typer) -> None:
                 anatomy = load_mesh_dir(labels, voxel_mm=voxel_mm, units=units, progress=progress)
             else:
                 anatomy = load_segmentation(labels, labelmap, progress=progress, units=units)
-            anatomy, report = _decongest_scan(anatomy, scan_congestion, progress)
-            progress(f"writing {out}")
-            save_head(anatomy, out)
-        print_warnings(anatomy)
-        print_summary(head_summary(anatomy, str(labels)), title=f"{labels} -> {out}")
-        _print_decongestion(report)
+            anatomy, report = _save_loaded(anatomy, scan_congestion, out, progress)
+        _print_loaded(anatomy, labels, out, report)
 
 
-def _decongest_scan(anatomy, scan_congestion: float, progress):
-    """The head decongested from the scan's level (:func:`endonav.anatomy.layers.decongest_anatomy`), and
-    the report; the head unchanged and None at level 0 (the scan taken decongested, as before the option)."""
-    if scan_congestion <= 0:
-        return anatomy, None
-    from endonav.anatomy.layers import decongest_anatomy
+def _save_loaded(anatomy, scan_congestion: float, out: Path, progress):
+    """Decongest a loaded head from the scan's level and write it to ``out``; returns (head, report).
 
-    progress(f"decongesting the scan's mucosa from congestion {scan_congestion:g}")
-    return decongest_anatomy(anatomy, scan_congestion)
+    At level 0 (the scan taken decongested, as before the option) the head is written unchanged and the
+    report is None; else see :func:`endonav.anatomy.layers.decongest_anatomy`.
+    """
+    from endonav.anatomy.headdir import save_head
+
+    report = None
+    if scan_congestion > 0:
+        from endonav.anatomy.layers import decongest_anatomy
+
+        progress(f"decongesting the scan's mucosa from congestion {scan_congestion:g}")
+        anatomy, report = decongest_anatomy(anatomy, scan_congestion)
+    progress(f"writing {out}")
+    save_head(anatomy, out)
+    return anatomy, report
 
 
-def _print_decongestion(report) -> None:
-    """The per-side lines of a decongestion (:meth:`~endonav.anatomy.layers.Decongestion.summary`), if any."""
+def _print_loaded(anatomy, source: Path, out: Path, report) -> None:
+    """A written head's warnings and summary, and the per-side lines of its decongestion, if any
+    (:meth:`~endonav.anatomy.layers.Decongestion.summary`)."""
+    print_warnings(anatomy)
+    print_summary(head_summary(anatomy, str(source)), title=f"{source} -> {out}")
     if report is None:
         return
     print("decongested (--scan-congestion, recorded in anatomy.json source.decongestion):")
@@ -341,7 +348,7 @@ def _load_ct_cmd(labels, ct, out: Path, *, labelmap, air_hu, bone_hu, series, un
                  scan_congestion: float = 0.0) -> None:
     """``endonav load --ct CT --out D``: the CT's airway and bone (:func:`endonav.anatomy.ct.load_ct`) to a saved head."""
     from endonav.anatomy.ct import AIR_HU, BONE_HU, load_ct
-    from endonav.anatomy.headdir import check_head_out, save_head
+    from endonav.anatomy.headdir import check_head_out
 
     if labels is not None:
         raise EndoNavError("--labels and --ct are mutually exclusive: give a segmentation or a CT, not both")
@@ -357,12 +364,8 @@ def _load_ct_cmd(labels, ct, out: Path, *, labelmap, air_hu, bone_hu, series, un
     with working(f"loading CT {ct}") as progress:
         anatomy = load_ct(ct, air_hu=AIR_HU if air_hu is None else air_hu,
                           bone_hu=BONE_HU if bone_hu is None else bone_hu, series=series, progress=progress)
-        anatomy, report = _decongest_scan(anatomy, scan_congestion, progress)
-        progress(f"writing {out}")
-        save_head(anatomy, out)
-    print_warnings(anatomy)
-    print_summary(head_summary(anatomy, str(ct)), title=f"{ct} -> {out}")
-    _print_decongestion(report)
+        anatomy, report = _save_loaded(anatomy, scan_congestion, out, progress)
+    _print_loaded(anatomy, ct, out, report)
 
 
 def _dimensions(anatomy) -> dict:
