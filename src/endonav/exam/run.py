@@ -366,14 +366,19 @@ class Examination:
     arm : {"auto", "panda", "panda+roll"}
         The robot (:func:`~endonav.robot.model.arm_for`): ``auto`` mounts an angled
         scope on the roll adapter and a 0° scope on the bare arm.
+    bound_in_background : bool
+        Compute each side's visibility upper bound in a background thread while the
+        passes run (:mod:`endonav.exam.bounds`; the same bound, sooner). False: after
+        each side's passes, so that nothing shares the CPU with planning (timing studies).
     """
 
     def __init__(self, anatomy, head: str, out_dir: Path, sides=("left", "right"), protocol: Protocol | None = None,
                  scope: Endoscope | None = None, config: ExamConfig | None = None,
                  progress: Callable[[str], None] | None = None, scene=None,
                  warn: Callable[[str], None] | None = None, safety: SafetyModel | None = None,
-                 arm: str = "auto", robot=None):
+                 arm: str = "auto", robot=None, bound_in_background: bool = True):
         from endonav.access.tissue import DEFAULT_SLACK_MM, tissue_view
+        from endonav.exam.bounds import BoundsInBackground
         from endonav.scene.graph import build_scene_graph
 
         self.anatomy = anatomy
@@ -410,6 +415,8 @@ class Examination:
         # key -> (result or NotVisibleError, seconds it took); _ahead_s sums the seconds reused by a pass.
         self._chosen, self._ahead_s = {}, 0.0
         self.placement_s = None
+        # The upper bound is evaluation: computed beside the passes (endonav.exam.bounds), same result.
+        self._bounds = BoundsInBackground(bound_in_background)
         from endonav.outputs import check_output_dir
 
         check_output_dir(self.out, "--out")
@@ -819,6 +826,22 @@ class Examination:
             render_view(self.anatomy, frames[i], self.intrinsics).save_png(d / f"frame_{j}.png", legend=False)
 
     # ----------------------------------------------------------- all
+    def _start_bounds(self, sides) -> None:
+        """Start the sides' visibility upper bounds beside the passes (see :mod:`endonav.exam.bounds`)."""
+        from endonav.evaluation.upper_bound import visibility_upper_bound
+
+        for side in sides:  # the free space the bound searches, built once here (a child inherits it)
+            try:
+                self.prepare(side)
+            except PassInfeasible:
+                pass  # the bound says the same, as the side's failure
+
+        def bound(side, samples):
+            return lambda: visibility_upper_bound(self.plan_anatomy, side, samples, self.scope, self.intrinsics,
+                                                  step_mm=self.config.upper_bound_step_mm,
+                                                  n_proposals=self.config.upper_bound_proposals)
+        self._bounds.start({side: bound(side, self.samples(side)) for side in sides})
+
     def run(self, resume: bool = False, fresh: bool = False) -> dict:
         """Run (or resume) the whole examination; returns the content of ``exam.json``.
 
@@ -874,6 +897,8 @@ class Examination:
                     entry["preparation_s"] = round(self.prepare(side), 3)
                 except PassInfeasible as exc:
                     unprepared = exc
+                if self.config.upper_bound:  # every side's bound started now: it runs while the rest does
+                    self._start_bounds([s for s in self.sides if "upper_bound" not in state["sides"].get(s, {})])
                 self.robot()  # placed once for the whole examination, before its first pass
                 state["robot_base"] = self._placement_json()
             for k, exam_pass in enumerate(self.protocol.passes, start=1):
@@ -902,13 +927,10 @@ class Examination:
                     self.say(f"{side} pass {k}: {record['status']} ({record['stage']}): {record['reason']}")
             _record_coverage(entry, coverage)
             if self.config.upper_bound and "upper_bound" not in entry:
+                self._start_bounds([side])
                 self.say(f"{side}: visibility upper bound (dense feasible poses)")
-                from endonav.evaluation.upper_bound import visibility_upper_bound
-
                 try:
-                    bound = visibility_upper_bound(self.plan_anatomy, side, samples, self.scope, self.intrinsics,
-                                                   step_mm=self.config.upper_bound_step_mm,
-                                                   n_proposals=self.config.upper_bound_proposals)
+                    bound, _ = self._bounds.result(side)
                 except EndoNavError as exc:  # no feasible pose at all: the report shows no bound for the side
                     self.warn(f"{side}: no visibility upper bound: {str(exc).splitlines()[0]}")
                 else:
