@@ -84,8 +84,9 @@ def run_one(anatomy, head: str, spec: str, out: Path, upper_bound: bool) -> tupl
     wall_file = out / "wall.json"
     t0 = time.perf_counter()
     try:
+        # The bound after each side's passes, not beside them: planning is timed with nothing else on its CPU.
         state = run_exam(anatomy, head, out, scope=scope_from_spec(spec), config=ExamConfig(upper_bound=upper_bound),
-                         resume=True, progress=lambda m: print(f"  [{time.perf_counter() - t0:6.1f} s] {m}", flush=True))
+                         resume=True, bound_in_background=False, progress=lambda m: print(f"  [{time.perf_counter() - t0:6.1f} s] {m}", flush=True))
     except EndoNavError as exc:  # the whole run could not go on (not a refused pass: those are recorded)
         return None, time.perf_counter() - t0, str(exc).splitlines()[0]
     wall = time.perf_counter() - t0

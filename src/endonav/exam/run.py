@@ -947,9 +947,10 @@ class Examination:
 
 
 def run_exam(anatomy, head: str, out_dir, sides=("left", "right"), protocol=None, scope=None, config=None,
-             resume: bool = False, progress=None, fresh: bool = False) -> dict:
+             resume: bool = False, progress=None, fresh: bool = False, bound_in_background: bool = True) -> dict:
     """Run the structured examination; see :class:`Examination` and :meth:`Examination.run`."""
-    return Examination(anatomy, head, Path(out_dir), sides, protocol, scope, config, progress).run(resume, fresh)
+    return Examination(anatomy, head, Path(out_dir), sides, protocol, scope, config, progress,
+                       bound_in_background=bound_in_background).run(resume, fresh)
 
 
 __all__ = ["ExamConfig", "Examination", "run_exam", "check_exam_out", "REPORTED", "STRUCTURES"]
