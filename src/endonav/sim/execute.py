@@ -7,6 +7,11 @@ computed from it by forward kinematics, not copied from the plan. A
 stops at the first violation; a monitor in tissue mode also records where the
 scope pressed the wall (:class:`~endonav.sim.monitor.ContactPoints`), which the
 log keeps and saves beside the run as ``contact_map.npz``.
+
+The steps are computed and checked in blocks of :data:`BLOCK_STEPS`
+(forward kinematics of the block, then
+:meth:`~endonav.sim.monitor.SafetyMonitor.check_steps`); the log is the same as
+one step at a time, stopping at the first violation with that step logged.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import numpy as np
 
 from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import ScopePose
+from endonav.errors import EndoNavError
 from endonav.robot.model import RobotSetup, forward_kinematics_mm
 from endonav.robot.timing import JointTrajectory
 from endonav.sim.monitor import ContactPoints, SafetyMonitor, SafetyViolation
@@ -27,6 +33,10 @@ from endonav.sim.monitor import ContactPoints, SafetyMonitor, SafetyViolation
 CONTACT_MAP_FILE = "contact_map.npz"
 
 DEFAULT_RATE_HZ = 100.0
+
+#: Control steps computed and checked together (1.28 s at 100 Hz): the monitor's per-call overhead is
+#: shared by the block; a stop wastes at most the rest of one block of forward kinematics.
+BLOCK_STEPS = 128
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,7 +144,7 @@ def control_times(duration_s: float, rate_hz: float) -> np.ndarray:
 
 def execute(setup: RobotSetup, trajectory: JointTrajectory, monitor: SafetyMonitor | None = None, *,
             rate_hz: float = DEFAULT_RATE_HZ, name: str = "", side: Side = "", optics_deg: float = 0.0,
-            ) -> ExecutionLog:
+            block_steps: int = BLOCK_STEPS) -> ExecutionLog:
     """Run a joint trajectory kinematically, checking every control step.
 
     Parameters
@@ -146,6 +156,8 @@ def execute(setup: RobotSetup, trajectory: JointTrajectory, monitor: SafetyMonit
         log carries its :meth:`~endonav.sim.monitor.SafetyMonitor.contact_points`.
     rate_hz : float
         Control rate.
+    block_steps : int
+        Steps computed and checked at a time (the log does not depend on it).
 
     Returns
     -------
@@ -154,17 +166,20 @@ def execute(setup: RobotSetup, trajectory: JointTrajectory, monitor: SafetyMonit
     times = control_times(trajectory.duration, rate_hz)
     q_cmd, qd_cmd = trajectory.sample(times)
     q_cmd, qd_cmd = np.atleast_2d(q_cmd), np.atleast_2d(qd_cmd)
+    if block_steps < 1:
+        raise EndoNavError(f"block_steps must be an integer ≥ 1, got {block_steps!r}")
     data = setup.model.createData()
     tips = np.empty((len(times), 4, 4))
     stop = None
     last = len(times) - 1
-    for k in range(len(times)):
+    for a in range(0, len(times), block_steps):
+        b = min(a + block_steps, len(times))
         # Kinematic simulation: the arm reaches the commanded state; the tip comes from its FK.
-        tips[k] = forward_kinematics_mm(setup, q_cmd[k], data)
+        tips[a:b] = forward_kinematics_mm(setup, q_cmd[a:b], data)
         if monitor is not None:
-            stop = monitor.check(k, float(times[k]), q_cmd[k], tips[k], qd_cmd[k])
-            if stop is not None:
-                last = k
+            hit = monitor.check_steps(np.arange(a, b), times[a:b], q_cmd[a:b], tips[a:b], qd_cmd[a:b])
+            if hit is not None:
+                last, stop = a + hit[0], hit[1]
                 break
     sl = slice(0, last + 1)
     # the monitor's contact since its last reset, as its contact_stats (a new monitor: this run's)

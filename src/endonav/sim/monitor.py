@@ -53,6 +53,17 @@ Where the scope presses is kept too (:meth:`SafetyMonitor.contact_points`, a
 inside the shaft where it indents tissue, each with the deepest indentation
 there (see :meth:`SafetyMonitor.contact_points`). The execution log carries
 them and saves them as ``contact_map.npz``.
+
+Batched checks
+--------------
+:meth:`SafetyMonitor.check_steps` judges a block of consecutive control steps
+at once (all their shaft samples through one field read, the joint limits of
+all steps in one comparison) and finds the same first violation
+:meth:`SafetyMonitor.check` would, step by step: the failing step itself is
+re-checked by :meth:`~SafetyMonitor.check` (so its violation and its contact
+record come from the step-by-step code), and the steps before it are added to
+the contact statistics in order, with the same floating-point operations (see
+:func:`_rowdot`), so the statistics and contact points are bit-identical.
 """
 
 from __future__ import annotations
@@ -64,6 +75,7 @@ import numpy as np
 
 from endonav.anatomy.contact import (
     SafetyModel,
+    ShaftContact,
     nearest_tissue_label,
     shaft_contact,
     structure_name,
@@ -87,6 +99,92 @@ _NO_WALL_MM = 1.0
 
 #: Raw contact samples held before they are merged (bounds the memory).
 _CONTACT_BUFFER = 50_000
+
+
+def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products, bit-identical to ``a[k] @ b[k]`` (and to ``np.linalg.norm`` squared).
+
+    Parameters
+    ----------
+    a : ndarray, shape (K, 3)
+    b : ndarray, shape (K, 3) or (3,)
+        One vector for every row when 1-D.
+
+    Returns
+    -------
+    ndarray, shape (K,)
+
+    Notes
+    -----
+    A stack of ``(1, 3) @ (3, 1)`` products runs the same BLAS dot, on contiguous rows, as the
+    1-D ``@`` (and ``norm``) of the step-by-step checks; ``a @ b`` (a matrix-vector product),
+    ``einsum`` or a written-out sum round differently in about half of the rows.
+    """
+    a = np.ascontiguousarray(a, dtype=float)
+    b = np.ascontiguousarray(b, dtype=float)
+    return np.matmul(a[:, None, :], b[..., None])[:, 0, 0]
+
+
+def _rownorm(a: np.ndarray) -> np.ndarray:
+    """Row-wise Euclidean norms of an (K, 3) array, bit-identical to ``np.linalg.norm(a[k])``, shape (K,)."""
+    return np.sqrt(_rowdot(a, a))
+
+
+def _cell_groups(cell: np.ndarray) -> np.ndarray:
+    """Index of each row's cell among the distinct cells in lexicographic order, shape (N,).
+
+    The inverse of ``np.unique(cell, axis=0, return_inverse=True)``, by one integer key per
+    row that orders as the rows do (a 1-D unique is about ten times faster than the row-wise one).
+
+    Parameters
+    ----------
+    cell : ndarray of int, shape (N, 3)
+    """
+    lo = cell.min(axis=0)
+    span = cell.max(axis=0) - lo + 1
+    if float(span[0]) * float(span[1]) * float(span[2]) >= 2.0 ** 62:  # no room for one key: rows
+        return np.unique(cell, axis=0, return_inverse=True)[1].ravel()
+    key = ((cell[:, 0] - lo[0]) * span[1] + (cell[:, 1] - lo[1])) * span[2] + (cell[:, 2] - lo[2])
+    return np.unique(key, return_inverse=True)[1].ravel()
+
+
+def _first_extreme(values: np.ndarray, largest: bool) -> int | None:
+    """Index of the first largest (or smallest) of ``values``, NaN ignored; None when all are NaN or none.
+
+    Where a running maximum (minimum) that a strictly larger (smaller) value replaces ends, over
+    ``values`` in order: a comparison with NaN is false, so NaN never replaces.
+    """
+    ok = ~np.isnan(values)
+    if not ok.any():
+        return None
+    best = values[ok].max() if largest else values[ok].min()
+    return int(np.flatnonzero(ok & (values == best))[0])
+
+
+@dataclass(frozen=True, eq=False)
+class _BlockContact:
+    """The tissue contact of the sampled shafts of a block of steps (:meth:`SafetyMonitor._shaft_steps`).
+
+    Attributes
+    ----------
+    shaft_of_step : ndarray of int, shape (K,)
+        Index of each step's shaft (``0 … G−1``), −1 where nothing was measured.
+    starts, counts : ndarray of int, shape (G,)
+        First sample and number of samples of each shaft; a shaft's samples are contiguous,
+        the shafts in step order.
+    contact : ShaftContact
+        :func:`shaft_contact` of all the samples, ``shaft_index`` the shaft of each.
+    max_indentation_mm, min_hard_clearance_mm : ndarray, shape (G,)
+        Per shaft, what ``ShaftContact.max_indentation_mm`` / ``min_hard_clearance_mm`` of the
+        shaft alone are.
+    """
+
+    shaft_of_step: np.ndarray
+    starts: np.ndarray
+    counts: np.ndarray
+    contact: ShaftContact
+    max_indentation_mm: np.ndarray
+    min_hard_clearance_mm: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -464,9 +562,7 @@ class SafetyMonitor:
         self._raw, self._raw_n = [], 0
         new = {"p": p, "depth": depth, "step": step, "first_step": step.copy()}
         g = new if self._axis is None else {k: np.concatenate([self._axis[k], new[k]]) for k in new}
-        cell = np.floor(g["p"] / AXIS_CELL_MM).astype(np.int64)
-        _, group = np.unique(cell, axis=0, return_inverse=True)
-        group = group.ravel()
+        group = _cell_groups(np.floor(g["p"] / AXIS_CELL_MM).astype(np.int64))
         order = np.lexsort((g["step"], -g["depth"], group))
         first = order[np.r_[True, group[order][1:] != group[order][:-1]]]
         first_step = np.full(int(group.max()) + 1, np.iinfo(np.int64).max)
@@ -626,3 +722,266 @@ class SafetyMonitor:
               qd: np.ndarray | None = None):
         """All checks for one control step; the first :class:`SafetyViolation` or None."""
         return self.check_joints(step, time_s, q, qd) or self.check_shaft(step, time_s, world_T_tip_mm)
+
+    # --------------------------------------------------------- batched checks
+    def check_steps(self, steps, times_s, q, world_T_tip_mm, qd=None) -> tuple[int, SafetyViolation] | None:
+        """All checks for K consecutive control steps; the first failing one, as :meth:`check` finds it.
+
+        The same as calling :meth:`check` for each step in order and stopping at the first
+        violation, faster: the joint limits of all steps are compared at once and the shaft
+        samples of all poses go through one read of the fields. The failing step is judged by
+        :meth:`check` itself (its violation, and in tissue mode its contact record, are the
+        step-by-step ones); the steps before it are added to :meth:`contact_stats` and
+        :meth:`contact_points` in order, bit-identically. Steps after it are not recorded.
+
+        Parameters
+        ----------
+        steps : array_like of int, shape (K,)
+            Control step indices (what :class:`SafetyViolation` and the contact record name).
+        times_s : array_like of float, shape (K,)
+        q : ndarray, shape (K, nq)
+            Joint positions.
+        world_T_tip_mm : ndarray, shape (K, 4, 4)
+            Tip frames (world mm), by forward kinematics.
+        qd : ndarray, shape (K, nq), optional
+            Joint velocities (not checked without).
+
+        Returns
+        -------
+        (int, SafetyViolation) or None
+            Index into the K steps of the first violation and the violation; None when all pass.
+        """
+        steps = np.asarray(steps).reshape(-1)
+        times_s = np.asarray(times_s, dtype=float).reshape(-1)
+        world_T_tip_mm = np.asarray(world_T_tip_mm, dtype=float).reshape(-1, 4, 4)
+        k_steps = len(world_T_tip_mm)
+        if k_steps == 0:
+            return None
+        q = np.asarray(q, dtype=float).reshape(k_steps, -1)
+        qd = None if qd is None else np.asarray(qd, dtype=float).reshape(k_steps, -1)
+        shaft_bad, measured = self._shaft_steps(world_T_tip_mm)
+        if shaft_bad is None:  # the batch disagrees with shaft_contact's own verdict: step by step
+            return self._check_stepwise(steps, times_s, q, world_T_tip_mm, qd)
+        bad = self._joint_steps(q, qd) | shaft_bad
+        first = int(np.argmax(bad)) if bad.any() else k_steps
+        if self.tissue and first:
+            self._record_steps(steps[:first], times_s[:first], world_T_tip_mm[:first, :3, 3], measured)
+        if first == k_steps:
+            return None
+        k = first
+        stop = self.check(int(steps[k]), float(times_s[k]), q[k], world_T_tip_mm[k], None if qd is None else qd[k])
+        if stop is not None:
+            return k, stop
+        # Not a violation after all (the batch only decides where to look; check() is the judge): go on.
+        rest = self.check_steps(steps[k + 1:], times_s[k + 1:], q[k + 1:], world_T_tip_mm[k + 1:],
+                                None if qd is None else qd[k + 1:])
+        return None if rest is None else (k + 1 + rest[0], rest[1])
+
+    def _check_stepwise(self, steps, times_s, q, world_T_tip_mm, qd) -> tuple[int, SafetyViolation] | None:
+        """:meth:`check_steps` by :meth:`check`, one step after another (the reference)."""
+        for k in range(len(world_T_tip_mm)):
+            stop = self.check(int(steps[k]), float(times_s[k]), q[k], world_T_tip_mm[k],
+                              None if qd is None else qd[k])
+            if stop is not None:
+                return k, stop
+        return None
+
+    def _joint_steps(self, q: np.ndarray, qd: np.ndarray | None) -> np.ndarray:
+        """Which of K steps :meth:`check_joints` stops, bool shape (K,) (the same comparisons, row-wise)."""
+        tol = self.limits.joint_tolerance_rad
+        bad = ((q < self.q_lower - tol) | (q > self.q_upper + tol)).any(axis=1)
+        if qd is not None and self.velocity_limit is not None:
+            ratio = np.abs(qd) / self.velocity_limit
+            bad |= ratio.max(axis=1) > 1.0 + self.limits.velocity_tolerance  # NaN: neither stops
+        return bad
+
+    def _shaft_steps(self, world_T_tip_mm: np.ndarray):
+        """Which of K poses :meth:`check_shaft` stops, and the contact measured (the same branches, row-wise).
+
+        Parameters
+        ----------
+        world_T_tip_mm : ndarray, shape (K, 4, 4)
+
+        Returns
+        -------
+        bad : ndarray of bool, shape (K,), or None
+            None when the batch's limits disagree with :func:`shaft_contact`'s verdict on the same
+            samples (the caller then checks step by step).
+        measured : _BlockContact or None
+            Tissue mode: the contact of each step whose shaft (or tip) was measured.
+        """
+        n, lim = self.nostril, self.limits
+        radius = self.endoscope.radius_mm
+        need = radius + lim.clearance_margin_mm
+        k_steps = len(world_T_tip_mm)
+        p_tip = np.ascontiguousarray(world_T_tip_mm[:, :3, 3])
+        z = np.ascontiguousarray(world_T_tip_mm[:, :3, 2])
+        shaft = z / _rownorm(z)[:, None]
+        height = _rowdot(p_tip - n.center_mm, n.normal)  # > 0: tip outside the nostril plane
+        inside_volume = np.all((p_tip >= self._bounds[0]) & (p_tip <= self._bounds[1]), axis=1)
+        along = _rowdot(shaft, n.normal)
+        with np.errstate(divide="ignore", invalid="ignore"):  # along = 0 only where it is not used
+            s_cross = height / along
+            through_nose = (along < -1e-6) & (
+                _rownorm(p_tip - s_cross[:, None] * shaft - n.center_mm) < NEAR_NOSTRIL_MM)
+        front = height >= 0
+        probe = ~front & (inside_volume | through_nose)  # behind the plane, near the head
+        bad = probe & (along > -1e-6)  # the shaft does not leave through the nostril plane
+        bad |= probe & ~bad & (s_cross > self.endoscope.working_length_mm)
+        inner = probe & ~bad  # the shaft inside is sampled from the tip back to the plane
+        tip_only = front & inside_volume  # in front of the plane: the tip alone
+        sampled = np.flatnonzero(inner | tip_only)
+
+        # The samples of every sampled step, in step order: np.arange as check_shaft builds them.
+        s_list = [np.append(np.arange(0.0, float(s_cross[k]), lim.shaft_step_mm), float(s_cross[k])) if inner[k]
+                  else np.zeros(1) for k in sampled]
+        counts = np.fromiter((len(s) for s in s_list), np.int64, len(s_list))
+        starts = np.r_[0, np.cumsum(counts)[:-1]].astype(np.int64)
+        g = np.repeat(np.arange(len(sampled)), counts)  # shaft of each sample
+        s = np.concatenate(s_list) if s_list else np.zeros(0)
+        step_of = sampled[g]
+        pts = p_tip[step_of] - s[:, None] * shaft[step_of]
+        tips = tip_only[step_of]
+        pts[tips] = p_tip[step_of[tips]]  # the tip itself, as check_shaft takes it
+        measured = None
+        if len(sampled) and self.tissue:
+            # trapezoid lengths within each shaft (as _shaft_contact): half of each neighbouring gap
+            half = 0.5 * np.diff(s)
+            same_next = np.zeros(len(s), bool)
+            same_next[:-1] = g[1:] == g[:-1]
+            lengths = np.where(same_next, np.r_[half, 0.0], 0.0) + np.where(
+                np.r_[False, same_next[:-1]], np.r_[0.0, half], 0.0)
+            contact = shaft_contact(self.anatomy, self.safety_model, pts, radius, lengths, shaft_index=g,
+                                    tolerance_mm=lim.contact_tolerance_mm)
+            m, tol = self.safety_model, lim.contact_tolerance_mm
+            delta, h_clear = contact.indentation_mm, contact.hard_clearance_mm
+            # the limits of shaft_contact, per sample, then per shaft
+            allowed = np.minimum(m.max_indentation_mm, contact.mucosa_mm - m.hard_clearance_mm)
+            excess = np.where(delta > 0, delta - allowed, -np.inf)
+            over = (excess > tol) | (h_clear < m.hard_clearance_mm - tol)
+            shaft_over = np.logical_or.reduceat(over, starts) | (contact.shaft_force_n > m.max_force_n)
+            if bool(shaft_over.any()) != bool(contact.violated):
+                return None, None
+            shaft_of_step = np.full(k_steps, -1, np.int64)
+            shaft_of_step[sampled] = np.arange(len(sampled))
+            measured = _BlockContact(shaft_of_step, starts, counts, contact, np.maximum.reduceat(delta, starts),
+                                     np.minimum.reduceat(h_clear, starts))
+            bad[sampled] |= shaft_over
+        elif len(sampled):
+            phi = self.anatomy.sdf_at(pts)
+            bad[sampled] |= np.minimum.reduceat(phi, starts) < need  # NaN stops neither way
+
+        # Nostril rim where the shaft crosses the plane (the last sample of an inner shaft).
+        inner_shafts = np.flatnonzero(inner[sampled])
+        if len(inner_shafts):
+            crossing = pts[starts[inner_shafts] + counts[inner_shafts] - 1]
+            rim = self._rim_distances(crossing)
+            bad[sampled[inner_shafts]] |= rim < radius + lim.nostril_margin_mm
+
+        # Face: the shaft outside the plane, from the tip (in front) or from the crossing (inside).
+        if self._check_face:
+            faced = np.flatnonzero(front | inner)
+            step_mm, ext = lim.shaft_step_mm, lim.external_check_mm
+            f_list = []
+            for k in faced:
+                s_from = float(s_cross[k]) if inner[k] else 0.0
+                f_list.append(np.arange(s_from + step_mm, s_from + ext + 1e-9, step_mm))
+            f_counts = np.fromiter((len(f) for f in f_list), np.int64, len(f_list))
+            if f_counts.sum():
+                fg = np.repeat(np.arange(len(faced)), f_counts)
+                f_step = faced[fg]
+                f_pts = p_tip[f_step] - np.concatenate(f_list)[:, None] * shaft[f_step]
+                in_vol = np.all((f_pts >= self._bounds[0]) & (f_pts <= self._bounds[1]), axis=1)
+                phi = np.full(len(f_pts), np.inf)  # beyond the volume: not judged
+                phi[in_vol] = self.anatomy.sdf_at(f_pts[in_vol])
+                least = np.full(len(faced), np.inf)
+                has = f_counts > 0
+                least[has] = np.minimum.reduceat(phi, np.r_[0, np.cumsum(f_counts)[:-1]][has])
+                bad[faced] |= least < radius
+        return bad, measured
+
+    def _rim_distances(self, p_mm: np.ndarray) -> np.ndarray:
+        """:meth:`_rim_distance` of many nostril-plane points, shape (K,) (the same operations, row-wise)."""
+        rel = p_mm - self.nostril.center_mm
+        q = np.stack([_rowdot(rel, self._u), _rowdot(rel, self._v)], axis=1)  # (K, 2)
+        a, ab = self._seg_a, self._seg_ab
+        t = np.clip(((q[:, None, :] - a) * ab).sum(2) / self._seg_len2, 0, 1)  # (K, M)
+        diff = q[:, None, :] - (a + t[..., None] * ab)
+        d = np.sqrt((diff ** 2).sum(2).min(axis=1))
+        return np.where(self._poly_path.contains_points(q), d, -d)
+
+    def _record_steps(self, steps: np.ndarray, times_s: np.ndarray, p_tip_mm: np.ndarray,
+                      measured: _BlockContact | None) -> None:
+        """:meth:`_record_contact` of the first J steps of a block, in order, in one go.
+
+        Parameters
+        ----------
+        steps : ndarray of int, shape (J,)
+        times_s : ndarray, shape (J,)
+        p_tip_mm : ndarray, shape (J, 3)
+        measured : _BlockContact or None
+            The block's contact (its first J steps are recorded); None: nothing was measured.
+        """
+        st = self._stats
+        j_steps = len(steps)
+        st["steps"] += j_steps
+        touching = np.zeros(j_steps, bool)
+        if measured is not None:
+            shaft = measured.shaft_of_step[:j_steps]
+            on = np.flatnonzero(shaft >= 0)  # steps with a measured contact
+            sh = shaft[on]
+            c = measured.contact
+            deepest, least = measured.max_indentation_mm[sh], measured.min_hard_clearance_mm[sh]
+            force, shaft_contact_mm = c.shaft_force_n[sh], c.shaft_contact_mm[sh]
+            touching[on] = deepest > 0
+            # running extremes, replaced by a strictly better value: the block's first best, if better
+            i = _first_extreme(deepest, largest=True)
+            if i is not None and deepest[i] > st["max_indentation_mm"]:
+                a = measured.starts[sh[i]]
+                seg = c.indentation_mm[a:a + measured.counts[sh[i]]]
+                st.update(max_indentation_mm=float(deepest[i]), max_indentation_step=int(steps[on[i]]),
+                          max_indentation_point_mm=c.points_mm[a + int(np.argmax(seg))].tolist())
+            i = _first_extreme(least, largest=False)
+            if i is not None and least[i] < st["min_hard_clearance_mm"]:
+                st.update(min_hard_clearance_mm=float(least[i]), min_hard_clearance_step=int(steps[on[i]]))
+            i = _first_extreme(force, largest=True)
+            if i is not None and force[i] > st["peak_force_n"]:
+                st.update(peak_force_n=float(force[i]), peak_force_step=int(steps[on[i]]))
+            if len(shaft_contact_mm):
+                st["max_shaft_contact_mm"] = max(st["max_shaft_contact_mm"], float(shaft_contact_mm.max()))
+            # the samples of the steps recorded, and of those in contact the pressing ones, in step order
+            n_samples = int(measured.starts[sh[-1]] + measured.counts[sh[-1]]) if len(sh) else 0
+            sample_shaft = c.shaft_index[:n_samples]
+            step_touching = np.zeros(len(measured.starts), bool)
+            step_touching[sh] = touching[on]
+            sid = c.structure_id[:n_samples]
+            self._touched.update(structure_name(self.anatomy, int(x)) for x in np.unique(sid[sid >= 0]))
+            press = (c.indentation_mm[:n_samples] > 0) & step_touching[sample_shaft]
+            if press.any():
+                step_of_sample = np.empty(len(measured.starts), np.int64)
+                step_of_sample[sh] = steps[on]
+                self._raw.append((c.points_mm[:n_samples][press], c.indentation_mm[:n_samples][press],
+                                  step_of_sample[sample_shaft[press]].astype(np.int64)))
+                self._raw_n += int(press.sum())
+                if self._raw_n > _CONTACT_BUFFER:  # merging later or sooner keeps the same points
+                    self._merge_contact()
+        st["steps_in_contact"] += int(touching.sum())
+        # Tip travel and time in contact, added step after step (the same sums as _record_contact).
+        p_tip_mm = np.ascontiguousarray(p_tip_mm, dtype=float)
+        times = [float(t) for t in times_s]
+        if self._last is not None:
+            t0, p0, was = self._last
+            prev_p, prev_t, prev_touch = np.vstack([p0[None], p_tip_mm[:-1]]), [t0] + times[:-1], \
+                np.r_[was, touching[:-1]]
+        else:  # the first step recorded since the reset adds nothing
+            prev_p, prev_t, prev_touch = p_tip_mm[:-1], times[:-1], touching[:-1]
+        later = len(prev_t)
+        if later:
+            w = 0.5 * (prev_touch.astype(float) + touching[j_steps - later:].astype(float))
+            travel = w * _rownorm(p_tip_mm[j_steps - later:] - prev_p)
+            length, duration = st["contact_length_mm"], st["contact_time_s"]
+            for wi, di, t, t_prev in zip(w.tolist(), travel.tolist(), times[j_steps - later:], prev_t):
+                length += di
+                duration += wi * max(0.0, t - t_prev)
+            st["contact_length_mm"], st["contact_time_s"] = length, duration
+        self._last = (times[-1], p_tip_mm[-1].copy(), bool(touching[-1]))
