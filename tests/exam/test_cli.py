@@ -80,11 +80,21 @@ def test_a_30_degree_exam_goes_on_past_the_passes_it_cannot_do_and_exits_1(tmp_p
         assert p["status"] in ("refused", "failed") and p["stage"] and p["reason"] and "\n" not in p["reason"]
     # One line per pass left undone, naming it and why; the tables and the report say it too.
     errors = [line for line in err.splitlines() if line.startswith("error:")]
-    assert errors == [f"error: left pass {k} ({p['name']}) {p['status']} at {p['stage']}: {p['reason']}"
-                      for k, p in undone]
+    assert [e for e in errors if " done without " not in e] == [
+        f"error: left pass {k} ({p['name']}) {p['status']} at {p['stage']}: {p['reason']}" for k, p in undone]
+    # and one per command a done pass left out, naming its stage
+    left_out = [(k, p, d) for k, p in enumerate(passes, start=1) for d in p.get("skipped_commands", [])]
+    assert len([e for e in errors if " done without " in e]) == len(left_out)
+    for k, p, d in left_out:
+        assert any(e.startswith(f"error: left pass {k} ({p['name']}) done without '{d['command']}' ({d['stage']})")
+                   for e in errors)
     assert f"{len(undone)} of 3 passes were left undone" in " ".join(stdout.split())
     md = (out / "report.md").read_text()
     for p in passes:
+        if p["status"] == "done" and p.get("skipped_commands"):  # done, naming what it left out
+            row = next(line for line in md.splitlines() if line.startswith(f"| left | {p['name']} | done |"))
+            assert all(f"left out '{d['command']}' ({d['stage']})" in row for d in p["skipped_commands"])
+            continue
         why = "| – | – |" if p["status"] == "done" else f"| {p['stage']} | {p['reason']} |"
         assert f"| left | {p['name']} | {p['status']} {why}" in md
     # Coverage is what was executed: nothing when every pass was refused before the robot moved.

@@ -1,10 +1,12 @@
 """A command the head, scope or arm cannot serve is left out; the pass goes on with the others.
 
 Phantom 2's left side with the 4 mm 0° scope: the inferior meatus's viewpoint lies in a pocket
-of the tissue-view free space no leg reaches from the nostril, and no pose the 4 mm shaft can
-take sees 5 % of the choana or of the nasopharynx. Before, the first such command refused its
-whole pass; now each is recorded with its stage and reason, the rest of the pass is planned,
-checked and executed, and the CLI exits 1 naming every command left out.
+of the tissue-view free space no path of the free-space graph reaches from the nostril (the scope
+gets there only by sliding in along the view's own shaft), and no pose the 4 mm shaft can take
+sees 5 % of the choana or of the nasopharynx. Before, the first such command refused its whole
+pass; now each is recorded with its stage and reason, the rest of the pass is planned, checked and
+executed, and the CLI exits 1 naming every command left out. The planning-stage cases take the
+legs along shaft lines away (fault injection): with them, the pocket is reached.
 """
 
 from __future__ import annotations
@@ -39,7 +41,30 @@ def _run(head, tmp_path, *passes):
     return exam.run(), warnings
 
 
-def test_an_unreachable_viewpoint_is_left_out_and_the_other_commands_run(phantom2, tmp_path):
+@pytest.fixture
+def graph_legs_only(monkeypatch):
+    """No leg along shaft lines: a viewpoint off the free-space graph is unreachable again."""
+    import endonav.planning.pass_plan as pass_plan
+    from endonav.errors import EndoNavError
+
+    def refuse(*args, **kw):
+        raise EndoNavError("no leg along shaft lines (injected)")
+
+    monkeypatch.setattr(pass_plan, "plan_along_shaft_lines", refuse)
+
+
+def test_the_pocket_is_reached_along_the_views_own_shaft(phantom2, tmp_path):
+    state, _ = _run(phantom2, tmp_path, ExamPass("floor", ("inspect the inferior meatus",
+                                                           "inspect the inferior turbinate")))
+    (record,) = state["sides"]["left"]["passes"]
+    assert record["status"] == "done" and not record.get("skipped_commands"), record
+    assert record["safety"]["ok"]
+    plan = json.loads((tmp_path / "left" / "pass_1" / "plan.json").read_text())["plan"]
+    assert any(leg.get("shaft_lines", {}).get("in_mm", 0) > 0 for leg in plan["legs"])
+    assert state["sides"]["left"]["coverage"]["inferior_meatus"] > 0
+
+
+def test_an_unreachable_viewpoint_is_left_out_and_the_other_commands_run(phantom2, tmp_path, graph_legs_only):
     state, warnings = _run(phantom2, tmp_path, ExamPass("floor", ("inspect the inferior meatus",
                                                                   "inspect the inferior turbinate")))
     (record,) = state["sides"]["left"]["passes"]
@@ -77,7 +102,7 @@ def test_a_pass_none_of_whose_commands_can_be_served_is_refused_with_every_reaso
     assert "'go to the choana'" in record["reason"] and "'inspect the nasopharynx'" in record["reason"]
 
 
-def test_the_cli_exits_1_naming_each_command_left_out(tmp_path, capsys):
+def test_the_cli_exits_1_naming_each_command_left_out(tmp_path, capsys, graph_legs_only):
     proto = tmp_path / "p.yaml"
     proto.write_text(yaml.safe_dump({"name": "floor", "passes": [{"name": "floor", "commands": [
         "inspect the inferior meatus", "inspect the inferior turbinate"]}]}))

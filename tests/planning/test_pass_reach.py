@@ -97,9 +97,14 @@ def test_a_badly_placed_base_makes_the_viewpoint_one_the_arm_holds_and_say_so():
     assert vp.visible_fraction >= VCFG.min_visible_fraction
     assert any("out of the arm's reach" in n for n in vp.notes)
 
-    # The way there crosses poses the arm cannot hold at this base: the pass is refused with that reason.
-    with pytest.raises(ArmCannotFollow, match="that the arm can hold"):
-        plan_pass(view, SIDE, [vp.pose], SCOPE, names=["inferior turbinate"], arm=arm)
+    # The graph's way there crosses poses the arm cannot hold at this base; straight in along the view's
+    # own shaft it holds every pose: the pass goes that way, and the arm's joint path realises it.
+    plan = plan_pass(view, SIDE, [vp.pose], SCOPE, names=["inferior turbinate"], arm=arm)
+    assert plan.safety.ok and plan.legs[0].extra["shaft_lines"]["in_mm"] > 0
+    assert plan.joints is not None and int(plan.joints.source_index.max()) + 1 == len(plan.trajectory)
+    for k in range(0, len(plan.trajectory), 7):  # the arm's own kinematics hold the planned poses
+        T = forward_kinematics_mm(bad, plan.joints.q[int(np.flatnonzero(plan.joints.source_index == k)[-1])])
+        assert np.linalg.norm(T[:3, 3] - plan.trajectory.poses[k].position_mm) < 0.05
 
 
 def test_an_examination_with_a_bad_base_refuses_what_the_arm_cannot_do_and_hands_nothing_unreachable_to_ik(

@@ -21,7 +21,7 @@ def test_an_extra_view_whose_leg_fails_the_joined_check_is_left_out_and_the_pass
     head = phantom_head(2)
     scope = scope_from_spec("2.7/30")
     exam = Examination(head, "phantom:2", Path(tempfile.mkdtemp()), ("right",), scope=scope,
-                       config=ExamConfig(upper_bound=False, arm_in_planning=False))
+                       config=ExamConfig(upper_bound=False, arm_in_planning=False, dense_views=False))
     exam.prepare("right")
     objectives, _, plan, _ = exam.plan_pass("right", load_protocol().passes[0])
     dropped = [(name, why) for name, why in plan.skipped if "independent check" in why]

@@ -90,14 +90,16 @@ def test_an_optional_view_the_next_objective_cannot_be_reached_from_is_left_out(
 
     extra = look_at_goal(tube, "left", [-6.0, -20.0, 6.0], [-14.0, -20.0, 2.0], scope0, D_MIN)
     b = look_at_goal(tube, "left", [-8.0, -10.0, 8.0], [-14.0, -25.0, 2.0], scope0, D_MIN)
-    real = pass_plan.plan_to_pose
+    def flaky(real):
+        def plan(anatomy, side, start, target, *args, **kw):
+            if np.allclose(start.position_mm, extra.position_mm) and target is b:
+                raise EndoNavError("no smooth orientation sequence (injected)")
+            return real(anatomy, side, start, target, *args, **kw)
+        return plan
 
-    def flaky(anatomy, side, start, target, *args, **kw):
-        if np.allclose(start.position_mm, extra.position_mm) and target is b:
-            raise EndoNavError("no smooth orientation sequence (injected)")
-        return real(anatomy, side, start, target, *args, **kw)
-
-    monkeypatch.setattr(pass_plan, "plan_to_pose", flaky)
+    # no leg of either kind (on the graph, or along the shafts' lines) from the extra view to b
+    monkeypatch.setattr(pass_plan, "plan_to_pose", flaky(pass_plan.plan_to_pose))
+    monkeypatch.setattr(pass_plan, "plan_along_shaft_lines", flaky(pass_plan.plan_along_shaft_lines))
     pp = plan_pass(tube, "left", [goal, extra, b], scope0, names=["a", "extra", "b"], optional=[1])
     assert pp.names == ("a", "b")
     assert pp.skipped == (("extra", "no leg from it reaches b: no smooth orientation sequence (injected)"),)

@@ -22,7 +22,8 @@ import numpy as np
 
 from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import ScopePose, world_T_cameras
-from endonav.evaluation.upper_bound import feasible_poses
+from endonav.errors import NotVisibleError
+from endonav.evaluation.upper_bound import feasible_poses, upper_bound_search
 from endonav.evaluation.visibility import (
     in_view_batch,
     observe_samples,
@@ -36,6 +37,19 @@ SELECTION_SAMPLES = 400
 CANDIDATE_STEP_MM = 2.0
 """Spacing of the tip lattice the extra views are chosen from (built once per head and side)."""
 
+DENSE_SEARCH = {"step_mm": 2.0, "n_proposals": 32, "levels": 1, "boundary": False}
+"""Settings of the dense view search (:func:`dense_candidates`): the upper bound's search, lighter.
+
+In a nose narrower than the scope is comfortable in, the tips that see the back
+of the nose lie in slits a few tenths of a millimetre wider than the scope, and
+their shafts pass the nostril at only a few of its points: the viewpoint
+stage's lattice (2 mm, 32 nostril points per free-space node) steps over them
+and reports that no pose sees 5 % of the nasopharynx, while the bound's search
+finds poses that see more than half of it. Measured on the demo head's left
+side with the 4 mm scope: the converged search (1 mm, 64 points, wall layers,
+8 refinements) 3.6 s and a best pose seeing 57.7 % of the nasopharynx; these
+settings about 0.5 s and 57.1 %."""
+
 
 def candidate_poses(anatomy, side: Side, scope, up=None, around_mm=None, radius_mm: float | None = None):
     """Feasible poses of the candidate lattice (tips inside the nose, every shaft), cached per head and side.
@@ -46,8 +60,97 @@ def candidate_poses(anatomy, side: Side, scope, up=None, around_mm=None, radius_
                           around_mm=around_mm, radius_mm=radius_mm, inside_nose_mm=2.0, up=up)
 
 
+def _dense_key(side: Side, target, scope) -> tuple:
+    # by structure: the extra views of a structure look up the candidates its viewpoint's search found
+    return ("dense_candidates", side, round(float(scope.radius_mm), 6), float(scope.optics_deg), target.key)
+
+
+def dense_candidates(anatomy, side: Side, target, scope, intrinsics) -> list[ScopePose]:
+    """Feasible poses that see ``target``, from the upper bound's search on its samples (:data:`DENSE_SEARCH`).
+
+    Every pose is one the bound counts: its shaft certified by the viewpoint stage's
+    own test (clearance along it, the nostril crossing, the face), the target sample it
+    witnesses seen by the project's visibility code. Cached on the anatomy per side,
+    scope and target.
+
+    Parameters
+    ----------
+    target : TargetSurface
+        Cached by its structure key: the search runs on the samples of the first target asked.
+
+    Returns
+    -------
+    list of ScopePose
+        The distinct witness poses (empty when no feasible pose sees any sample).
+    """
+    from endonav.evaluation.samples import SurfaceSamples
+
+    key = _dense_key(side, target, scope)
+
+    def search():
+        samples = SurfaceSamples(target.points_mm, target.normals, np.zeros(len(target.points_mm), dtype=int),
+                                 (target.key,), 0.0)
+        found = upper_bound_search(anatomy, side, samples, scope, intrinsics, **DENSE_SEARCH)
+        seen = np.flatnonzero(found.coverage.observed)
+        poses = [found.witness_pose(int(i)) for i in seen]
+        _, first = np.unique(np.round([np.concatenate([p.position_mm, p.shaft_axis, p.roll_up]) for p in poses], 9)
+                             .reshape(-1, 9), axis=0, return_index=True)
+        return [poses[i] for i in np.sort(first)]
+
+    return anatomy.derived(key, search)
+
+
+def dense_viewpoint(anatomy, side: Side, objective, target, scope, caster, intrinsics, min_fraction: float,
+                    reachable=None):
+    """The best view of ``target`` among :func:`dense_candidates`, as a :class:`~endonav.viewpoint.select.Viewpoint`.
+
+    The pose that sees the largest fraction of the target's samples (the viewpoint
+    stage's own visibility: unoccluded, inside the aperture), the first the arm holds
+    when ``reachable`` is given. Its score terms are NaN: it is chosen by what it shows.
+
+    Raises
+    ------
+    NotVisibleError
+        No candidate sees ``min_fraction`` of the target (or none the arm holds does).
+    """
+    import time
+
+    from endonav.access.clearance import certify_pose
+    from endonav.access.context import side_context
+    from endonav.viewpoint.select import Viewpoint
+
+    t0 = time.perf_counter()
+    cands = dense_candidates(anatomy, side, target, scope, intrinsics)
+    fraction = np.zeros(0)
+    if cands:
+        T = world_T_cameras(cands)
+        in_view, _ = in_view_batch(target.points_mm, target.normals, T, intrinsics)
+        fraction = unoccluded_in_view(caster, target.points_mm, T, in_view).mean(axis=1)
+    passed = 0
+    for i in np.argsort(-fraction, kind="stable"):
+        if fraction[i] < min_fraction:
+            break
+        if reachable is not None and not reachable(cands[i]):
+            passed += 1
+            continue
+        ctx = side_context(anatomy, side, scope, scope.radius_mm + 0.5)
+        notes = (f"found by the dense view search ({len(cands)} feasible poses that see it; the viewpoint "
+                 "stage's lattice found no better)",)
+        if passed:
+            notes += (f"{passed} better views out of the arm's reach passed over",)
+        nan = float("nan")
+        return Viewpoint(cands[i], objective.to_json(), nan, nan, nan, float(fraction[i]), len(cands), len(cands),
+                         {"kind": "dense view search", **DENSE_SEARCH}, certify_pose(ctx, cands[i]),
+                         time.perf_counter() - t0, notes, len(cands))
+    best = 100 * float(fraction.max()) if len(fraction) else 0.0
+    raise NotVisibleError(f"the dense view search finds no pose that sees {100 * min_fraction:.0f}% of "
+                          f"{target.key.replace('_', ' ')} (best {best:.1f}%"
+                          + (f"; {passed} that do are out of the arm's reach)" if passed else ")"))
+
+
 def extra_views(anatomy, side: Side, target, first: ScopePose, scope, caster, intrinsics, n_extra: int = 2,
-                min_gain: float = 0.01, radius_mm: float = 22.0, up=None, reachable=None) -> list[ScopePose]:
+                min_gain: float = 0.01, radius_mm: float = 22.0, up=None, reachable=None,
+                more=()) -> list[ScopePose]:
     """Up to ``n_extra`` poses that add the most unseen target surface to the view from ``first``.
 
     Parameters
@@ -60,6 +163,8 @@ def extra_views(anatomy, side: Side, target, first: ScopePose, scope, caster, in
         Stop when the best pose adds less than this fraction of the samples.
     reachable : callable, optional
         ``ScopePose -> bool``: a pose the arm cannot hold is passed over for the next best.
+    more : sequence of ScopePose
+        Candidates beyond the lattice's (the dense view search's, when the viewpoint came from it).
     """
     if n_extra <= 0:
         return []
@@ -70,6 +175,7 @@ def extra_views(anatomy, side: Side, target, first: ScopePose, scope, caster, in
     if (~seen).sum() < need:
         return []
     cands = candidate_poses(anatomy, side, scope, up, around_mm=first.position_mm, radius_mm=radius_mm)
+    cands = cands + list(more)
     if not cands:
         return []
     # Only what the viewpoint missed can be gained, and a pose observes no more than it has in view:

@@ -111,6 +111,11 @@ class ExamConfig:
     extra_view_min_gain : float
         An extra view is added only while it shows at least this fraction
         of the structure that the views before it did not.
+    dense_views : bool
+        Where no viewpoint of the viewpoint stage sees ``preferred_visible_fraction`` of a
+        structure, also search the feasible poses densely (the upper bound's search on the
+        structure's samples, :func:`endonav.exam.inspection.dense_candidates`) and take the
+        view that shows more; its poses are candidates of the extra views too.
     arm_in_planning : bool
         Plan with the arm: viewpoints and extra views the arm can hold, legs it
         can follow, the joint trajectory solved in planning and executed as
@@ -132,6 +137,7 @@ class ExamConfig:
     min_visible_fraction: float = 0.05
     extra_views: int = 8
     extra_view_min_gain: float = 0.01
+    dense_views: bool = True
     arm_in_planning: bool = True
     planning_margin_mm: float = 0.0
 
@@ -272,13 +278,40 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
     """
     from endonav.viewpoint.select import ViewpointConfig, target_viewpoint
 
-    for fraction in (config.preferred_visible_fraction, config.min_visible_fraction):
+    try:
+        return target_viewpoint(anatomy, scene, objective, scope, current,
+                                ViewpointConfig(min_visible_fraction=config.preferred_visible_fraction), intrinsics,
+                                reachable)
+    except NotVisibleError:
+        pass
+    found, why = [], None
+    try:
+        found.append(target_viewpoint(anatomy, scene, objective, scope, current,
+                                      ViewpointConfig(min_visible_fraction=config.min_visible_fraction), intrinsics,
+                                      reachable))
+    except NotVisibleError as exc:
+        why = exc
+    if objective.kind == "structure" and config.dense_views:
         try:
-            return target_viewpoint(anatomy, scene, objective, scope, current,
-                                    ViewpointConfig(min_visible_fraction=fraction), intrinsics, reachable)
+            found.append(_dense_viewpoint(anatomy, scene, objective, scope, config, intrinsics, reachable))
         except NotVisibleError:
-            if fraction == config.min_visible_fraction:
-                raise
+            pass
+    if not found:
+        raise why
+    return max(found, key=lambda vp: vp.visible_fraction)  # the lattice's view unless the dense one shows more
+
+
+def _dense_viewpoint(anatomy, scene, objective, scope, config: ExamConfig, intrinsics, reachable):
+    """:func:`~endonav.exam.inspection.dense_viewpoint` of a structure objective (the viewpoint stage's target samples)."""
+    from endonav.anatomy.ontology import structure_key
+    from endonav.exam.inspection import dense_viewpoint
+    from endonav.viewpoint.scoring import target_surface
+
+    side = objective.side
+    node = scene.structure(objective.structure, side)
+    target = target_surface(anatomy, structure_key(objective.structure, side), node.facing_vector, side=side)
+    return dense_viewpoint(anatomy, side, objective, target, scope, caster_for(anatomy),
+                           intrinsics or CameraIntrinsics.default(), config.min_visible_fraction, reachable)
 
 
 def _objective_key(objective) -> str:
@@ -414,6 +447,7 @@ class Examination:
         # The survey's viewpoints and extra views, reused by planning where the arm holds them:
         # key -> (result or NotVisibleError, seconds it took); _ahead_s sums the seconds reused by a pass.
         self._chosen, self._ahead_s = {}, 0.0
+        self._dense_firsts = set()  # viewpoints the dense view search found (pose keys)
         self.placement_s = None
         # The upper bound is evaluation: computed beside the passes (endonav.exam.bounds), same result.
         self._bounds = BoundsInBackground(bound_in_background)
@@ -551,9 +585,12 @@ class Examination:
 
     def _viewpoint(self, side: Side, objective, current, reachable=None):
         key = ("viewpoint", side, _objective_key(objective), _pose_key(current))
-        return self._ahead(key, reachable, lambda r: examination_viewpoint(
+        vp = self._ahead(key, reachable, lambda r: examination_viewpoint(
             self.plan_anatomy, self.scene, objective, self.scope, current, self.config, self.intrinsics, r),
             lambda vp: reachable(vp.pose))
+        if vp.region.get("kind") == "dense view search":  # its extra views are chosen among the same poses
+            self._dense_firsts.add(_pose_key(vp.pose))
+        return vp
 
     def _extra_views(self, side: Side, objective, first, reachable=None):
         key = ("extra views", side, _objective_key(objective), _pose_key(first))
@@ -735,9 +772,14 @@ class Examination:
         node = self.scene.structure(objective.structure, side)
         target = target_surface(self.anatomy, structure_key(objective.structure, side), node.facing_vector)
         up = -self.scene.cavity(side).axis("RF")
+        more = []
+        if self.config.dense_views and _pose_key(first) in self._dense_firsts:
+            from endonav.exam.inspection import dense_candidates
+
+            more = dense_candidates(self.plan_anatomy, side, target, self.scope, self.intrinsics)
         return extra_views(self.plan_anatomy, side, target, first, self.scope, self.caster, self.intrinsics,
                            n_extra=self.config.extra_views, min_gain=self.config.extra_view_min_gain, up=up,
-                           reachable=reachable)
+                           reachable=reachable, more=more)
 
     def run_pass(self, side: Side, k: int, exam_pass, coverage: CoverageMap, q_start):
         """Plan, execute and observe pass ``k`` (1-based); returns (pass record, last joint state).
@@ -777,7 +819,8 @@ class Examination:
             "path_length_mm": round(float(plan.path_length_mm), 2), "n_poses": len(plan.trajectory),
             "ik_time_s": None, "n_frames": 0,
             "safety": {k: v for k, v in s.to_json().items() if k in _PLAN_SAFETY_KEYS},
-            "viewpoints": [{"objective": o.describe(), "visible_fraction": v.visible_fraction, "score": v.score,
+            "viewpoints": [{"objective": o.describe(), "visible_fraction": v.visible_fraction,
+                            "score": v.score if np.isfinite(v.score) else None,  # None: chosen by what it shows
                             **({"notes": list(v.notes)} if v.notes else {})}
                            for o, v in zip(objectives, viewpoints)],
             "skipped_views": [name for name, _ in plan.skipped],

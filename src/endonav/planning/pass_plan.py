@@ -11,24 +11,44 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from endonav.access.context import side_context
 from endonav.access.entry import EntryAxis, entry_axis
 from endonav.anatomy.ontology import Side
 from endonav.endoscope.scope import Endoscope, ScopePose
 from endonav.errors import EndoNavError, PassInfeasible
-from endonav.planning.planner import Plan, PlannerConfig, plan_to_pose, rerolled
+from endonav.planning.planner import (
+    Plan,
+    PlannerConfig,
+    plan_along_shaft_lines,
+    plan_to_pose,
+    rerolled,
+    straight_trajectory,
+)
 from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
-from endonav.planning.smoothing import resample
 from endonav.planning.trajectory import PoseTrajectory
 from endonav.stopwatch import Stopwatch
 
 
-def _straight(a: ScopePose, b: ScopePose, spacing_mm: float, label: str, side: Side, scope) -> PoseTrajectory:
-    pts = resample(np.stack([a.position_mm, b.position_mm]), spacing_mm)
-    poses = tuple(ScopePose(p.copy(), a.shaft_axis.copy(), a.roll_up.copy(), a.optics_deg) for p in pts)
-    return PoseTrajectory(poses, side, scope.optics_deg, (label,) * len(poses), scope)
+def _leg(anatomy, side: Side, current: ScopePose, goal: ScopePose, scope: Endoscope, cfg: PlannerConfig,
+         label: str, arm, strict_arm: bool = False) -> Plan:
+    """The leg from ``current`` to ``goal``: on the free-space graph, else along the shafts' own lines.
+
+    A viewpoint deep in a slit the graph's lattice does not resolve is still reached by sliding
+    the scope in along its own clear shaft (:func:`~endonav.planning.planner.plan_along_shaft_lines`);
+    when that fails too, the graph's reason is the one given.
+    """
+    try:
+        return plan_to_pose(anatomy, side, current, goal, scope, cfg, label=label, check=False, arm=arm,
+                            strict_arm=strict_arm)
+    except UnsafePlanError:
+        raise
+    except EndoNavError as exc:
+        try:
+            return plan_along_shaft_lines(anatomy, side, current, goal, scope, cfg, label, arm, strict_arm)
+        except UnsafePlanError:
+            raise
+        except EndoNavError:
+            raise exc from None
 
 
 @dataclass(frozen=True)
@@ -187,6 +207,8 @@ def _arm_leg(arm, joints, leg: Plan, name: str, watch: Stopwatch, replan, safe) 
                                       f"it holds, {exc}", name) from None
         with watch.lap("reach"):
             for turns in (0, 1, -1):
+                if turns and leg.roll_basis is None:
+                    continue  # a leg along shaft lines: its straight stretches do not roll
                 cand = leg if turns == 0 else rerolled(leg, turns)
                 if turns and not safe(cand.trajectory):
                     continue
@@ -259,7 +281,7 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
     times = watch.times
     ent = entry_axis(side_context(anatomy, side, scope, d_min))
     if start is None:
-        traj = _straight(ent.outside, ent.inside, cfg.waypoint_spacing_mm, "entry", side, scope)
+        traj = straight_trajectory(ent.outside, ent.inside, cfg.waypoint_spacing_mm, "entry", side, scope)
         begin = ent.inside
     else:
         traj = PoseTrajectory((start,), side, scope.optics_deg, ("start",), scope)
@@ -292,14 +314,12 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
                 current = stops[done[-1][0]][1] if done else begin
                 before = done[-1][2] if done else joints
                 try:
-                    leg = plan_to_pose(anatomy, side, current, vp, scope, cfg, label=f"to:{name}", check=False,
-                                       arm=arm)
+                    leg = _leg(anatomy, side, current, vp, scope, cfg, f"to:{name}", arm)
                     after = None
                     if arm is not None:
                         leg, after = _arm_leg(
-                            arm, before, leg, name, watch, lambda c=current, v=vp, n=name: plan_to_pose(
-                                anatomy, side, c, v, scope, cfg, label=f"to:{n}", check=False, arm=arm,
-                                strict_arm=True),
+                            arm, before, leg, name, watch, lambda c=current, v=vp, n=name: _leg(
+                                anatomy, side, c, v, scope, cfg, f"to:{n}", arm, strict_arm=True),
                             lambda t: check_trajectory(anatomy, side, t, scope, d_min,
                                                        max_orientation_step_deg=cfg.max_orientation_step_deg).ok)
                 except UnsafePlanError:
@@ -329,7 +349,7 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
             traj = traj.concat(leg.trajectory)
             ends.append(len(traj) - 1)
         if withdraw:
-            out = _straight(ent.inside, ent.outside, cfg.waypoint_spacing_mm, "exit", side, scope)
+            out = straight_trajectory(ent.inside, ent.outside, cfg.waypoint_spacing_mm, "exit", side, scope)
             traj = traj.concat(out)
             if arm is not None:
                 with watch.lap("reach"):

@@ -808,3 +808,100 @@ def rerolled(plan: Plan, turns: int) -> Plan:
     extra = {k: v for k, v in plan.extra.items() if k != "roll_turns"}
     return dataclasses.replace(plan, trajectory=traj, safety=None,
                                extra={**extra, **({"roll_turns": turns} if turns else {})})
+
+
+# ------------------------------------------------------------ legs along shaft lines
+#: How far inside the nostril plane a leg along shaft lines turns from one line to the other, mm
+#: (the entry stretch's inside pose is at most this deep).
+SHAFT_LINE_DEPTH_MM = 3.0
+
+
+def straight_trajectory(a: ScopePose, b: ScopePose, spacing_mm: float, label: str, side: Side,
+                        scope: Endoscope) -> PoseTrajectory:
+    """Tip from ``a`` to ``b`` in a straight line, holding ``a``'s shaft axis and roll (an insertion or a retraction)."""
+    pts = resample(np.stack([a.position_mm, b.position_mm]), spacing_mm)
+    poses = tuple(ScopePose(p.copy(), a.shaft_axis.copy(), a.roll_up.copy(), a.optics_deg) for p in pts)
+    return PoseTrajectory(poses, side, scope.optics_deg, (label,) * len(poses), scope)
+
+
+def shaft_line_pose(anatomy, side: Side, pose: ScopePose, depth_mm: float = SHAFT_LINE_DEPTH_MM) -> ScopePose | None:
+    """The pose on ``pose``'s own shaft line with its tip ``depth_mm`` inside the nostril plane.
+
+    Same shaft axis and roll: the scope pulled straight back along itself. None
+    when ``pose``'s tip is not deeper than that or its shaft does not point into the nose.
+    """
+    nostril = anatomy.nostrils[side]
+    inward = float(pose.shaft_axis @ nostril.normal)  # the normal points out of the nose
+    h_tip = float((pose.position_mm - nostril.center_mm) @ nostril.normal)
+    if inward > -1e-6 or h_tip >= -depth_mm - 1e-6:
+        return None
+    back_mm = (h_tip + depth_mm) / inward
+    return ScopePose(pose.position_mm - back_mm * pose.shaft_axis, pose.shaft_axis.copy(), pose.roll_up.copy(),
+                     pose.optics_deg)
+
+
+def plan_along_shaft_lines(anatomy, side: Side, start: ScopePose, goal: ScopePose, scope: Endoscope | None = None,
+                           config: PlannerConfig | None = None, label: str = "to:goal", arm=None,
+                           strict_arm: bool = False) -> Plan:
+    """A leg through a passage too thin for the free-space graph: straight along the shafts' own lines.
+
+    A tip whose shaft is clear all the way to the nostril is reached by sliding
+    the scope in along that shaft, whatever the voxel graph says: every tip
+    position on the way holds a part of the same clear shaft. Where
+    :func:`plan_to_pose` finds no graph path (a deep view in a slit narrower
+    than the lattice resolves), the leg goes in along the goal's shaft line from
+    just inside the nostril (:func:`shaft_line_pose`), or out along the start's
+    line first, or both, with a :func:`plan_to_pose` leg between the two lines
+    near the opening, where the passage is widest. The straight stretches hold
+    one shaft, so the orientation does not change on them; the pass's
+    independent check judges the whole leg like any other.
+
+    Returns
+    -------
+    Plan
+        ``extra["shaft_lines"]`` gives the lengths of the stretch out along the start's
+        line and in along the goal's (mm); not checked (``safety`` None) and not re-rollable.
+
+    Raises
+    ------
+    EndoNavError
+        When no variant connects (the last variant's reason).
+    """
+    scope = scope or Endoscope(optics_deg=start.optics_deg)
+    cfg = config or PlannerConfig()
+    q_start, q_goal = shaft_line_pose(anatomy, side, start), shaft_line_pose(anatomy, side, goal)
+    variants = [(None, q_goal), (q_start, None), (q_start, q_goal)]
+    last = EndoNavError(f"no shaft line to follow: neither {label[3:] or 'end'} of the leg lies deeper than "
+                        f"{SHAFT_LINE_DEPTH_MM:g} mm inside the {side} nostril")
+    for out_to, in_from in variants:
+        if (out_to is None and in_from is None) or (out_to is not None and q_start is None) or \
+                (in_from is not None and q_goal is None):
+            continue
+        a, b = out_to or start, in_from or goal
+        try:
+            middle = plan_to_pose(anatomy, side, a, b, scope, cfg, label, check=False, arm=arm,
+                                  strict_arm=strict_arm)
+        except UnsafePlanError:
+            raise
+        except EndoNavError as exc:
+            last = exc
+            continue
+        traj, wps = middle.trajectory, [middle.waypoints_mm]
+        out_mm = in_mm = 0.0
+        if out_to is not None:
+            back = straight_trajectory(start, out_to, cfg.waypoint_spacing_mm, label, side, scope)
+            traj, out_mm = back.concat(traj), back.length_mm
+            wps.insert(0, np.stack([start.position_mm]))
+        if in_from is not None:
+            ahead = straight_trajectory(in_from, goal, cfg.waypoint_spacing_mm, label, side, scope)
+            traj, in_mm = traj.concat(ahead), ahead.length_mm
+            wps.append(np.stack([goal.position_mm]))
+        wps = np.concatenate(wps)
+        n_cand = np.concatenate([np.ones(int(out_to is not None), int), middle.n_candidates,
+                                 np.ones(int(in_from is not None), int)])
+        choice = dataclasses.replace(middle.choice, indices=np.concatenate(
+            [np.zeros(int(out_to is not None), int), middle.choice.indices, np.zeros(int(in_from is not None), int)]))
+        return Plan(side, wps, traj, middle.raw_length_mm + out_mm + in_mm,
+                    middle.smoothed_length_mm + out_mm + in_mm, None, middle.timings_s, choice, n_cand,
+                    {**middle.extra, "shaft_lines": {"out_mm": round(out_mm, 3), "in_mm": round(in_mm, 3)}})
+    raise last

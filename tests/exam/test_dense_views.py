@@ -1,0 +1,68 @@
+"""The dense view search: where the viewpoint stage's lattice sees nothing of the back of the nose.
+
+The demo head's left side with the 4 mm 0° scope: the viewpoint stage's lattice finds only a glimpse
+of the choana (under 10 % of it); the dense search finds the deep views the upper bound counts (30 %
+of the choana from one pose), the pass reaches them along their own shafts, and covers several
+points more of the choana and the nasopharynx.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from endonav.endoscope.catalogue import scope_from_spec
+from endonav.exam.protocol import ExamPass, Protocol
+from endonav.exam.run import ExamConfig, Examination
+
+SCOPE = scope_from_spec("4.0/0")
+PASS = ExamPass("posterior", ("go to the choana", "inspect the nasopharynx"))
+
+
+def _run(head, out, dense: bool):
+    config = ExamConfig(upper_bound=False, save_frames=0, extra_views=2, dense_views=dense)
+    return Examination(head, "demo", out, ("left",), Protocol("posterior", (PASS,)), scope=SCOPE, config=config,
+                       warn=lambda m: None).run()
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    return tmp_path_factory.mktemp("dense")
+
+
+@pytest.fixture(scope="module")
+def runs(demo_head, base):
+    return {dense: _run(demo_head, base / str(dense), dense) for dense in (False, True)}
+
+
+def test_the_dense_search_finds_better_views_of_the_back_of_the_nose(runs):
+    (plain,), (dense,) = runs[False]["sides"]["left"]["passes"], runs[True]["sides"]["left"]["passes"]
+    # The lattice alone: a glimpse of the choana (under the stage's own 30 %), no dense view.
+    assert plain["status"] == "done" and plain["viewpoints"][0]["visible_fraction"] < 0.3
+    assert not any("dense view search" in n for vp in plain["viewpoints"] for n in vp["notes"])
+    # With the dense search the choana's view shows several times more, and so does the pass.
+    assert dense["viewpoints"][0]["visible_fraction"] > 2 * plain["viewpoints"][0]["visible_fraction"]
+    cov_plain, cov_dense = (runs[d]["sides"]["left"]["coverage"] for d in (False, True))
+    assert cov_dense["choana"] > cov_plain["choana"] + 5 and cov_dense["nasopharynx"] > cov_plain["nasopharynx"] + 5
+
+
+def test_with_it_the_pass_reaches_the_deep_views_safely(runs):
+    (record,) = runs[True]["sides"]["left"]["passes"]
+    assert record["status"] == "done", record.get("reason")
+    assert not record.get("skipped_commands")
+    assert record["safety"]["ok"] and record["safety"]["min_hard_clearance_mm"] >= 0.5
+    assert record["safety"]["max_indentation_mm"] <= 1.0
+    notes = [n for vp in record["viewpoints"] for n in vp["notes"]]
+    assert any("dense view search" in n for n in notes)
+    assert all(vp["visible_fraction"] >= 0.05 for vp in record["viewpoints"])
+    coverage = runs[True]["sides"]["left"]["coverage"]
+    assert coverage["nasopharynx"] > 40 and coverage["choana"] > 25
+
+
+def test_the_deep_views_were_reached_along_their_shafts(runs, base):
+    plan = json.loads((base / "True" / "left" / "pass_1" / "plan.json").read_text())["plan"]
+    stretches = [leg["shaft_lines"] for leg in plan["legs"] if "shaft_lines" in leg]
+    assert stretches and max(s["in_mm"] for s in stretches) > 30  # in along a view's own shaft
+    assert max(s["out_mm"] for s in stretches) > 30  # and out again along a shaft
+    assert plan["safety"]["ok"]
