@@ -6,7 +6,8 @@ gets there only by sliding in along the view's own shaft), and no pose the 4 mm 
 sees 5 % of the choana or of the nasopharynx. Before, the first such command refused its whole
 pass; now each is recorded with its stage and reason, the rest of the pass is planned, checked and
 executed, and the CLI exits 1 naming every command left out. The planning-stage cases take the
-legs along shaft lines away (fault injection): with them, the pocket is reached.
+legs along shaft lines away (fault injection): with them, the pocket is reached; the viewpoint-stage
+cases use the lattice alone (``dense_views`` off): the dense view search finds the deep views.
 """
 
 from __future__ import annotations
@@ -34,10 +35,13 @@ def phantom2():
     return phantom_head(2)
 
 
-def _run(head, tmp_path, *passes):
+LATTICE_ONLY = ExamConfig(upper_bound=False, save_frames=0, extra_views=0, dense_views=False)
+
+
+def _run(head, tmp_path, *passes, config=FAST):
     warnings = []
     exam = Examination(head, "phantom:2", tmp_path, ("left",), Protocol("partial", tuple(passes)), scope=SCOPE,
-                       config=FAST, warn=warnings.append)
+                       config=config, warn=warnings.append)
     return exam.run(), warnings
 
 
@@ -85,18 +89,28 @@ def test_an_unreachable_viewpoint_is_left_out_and_the_other_commands_run(phantom
     assert "left out 'inspect the inferior meatus' (planning)" in row[4]
 
 
+POSTERIOR = ExamPass("posterior", ("go to the choana", "inspect the nasopharynx", "inspect the Eustachian tube"))
+
+
 def test_a_pass_goes_on_past_an_objective_no_pose_shows(phantom2, tmp_path):
-    state, _ = _run(phantom2, tmp_path, ExamPass("posterior", ("go to the choana", "inspect the nasopharynx",
-                                                                "inspect the Eustachian tube")))
+    """The viewpoint stage's lattice alone: no pose it finds sees 5 % of the choana or the nasopharynx."""
+    state, _ = _run(phantom2, tmp_path, POSTERIOR, config=LATTICE_ONLY)
     (record,) = state["sides"]["left"]["passes"]
     assert record["status"] == "done", record
     stages = {d["command"]: d["stage"] for d in record["skipped_commands"]}
     assert stages == {"go to the choana": "viewpoint", "inspect the nasopharynx": "viewpoint"}
     assert state["sides"]["left"]["coverage"]["eustachian_tube"] > 0
+    # The dense view search finds poses that do: nothing is left out, and the pass sees more.
+    dense, _ = _run(phantom2, tmp_path / "dense", POSTERIOR)
+    (served,) = dense["sides"]["left"]["passes"]
+    assert served["status"] == "done" and not served.get("skipped_commands"), served
+    assert served["safety"]["ok"]
+    assert dense["sides"]["left"]["coverage"]["nasopharynx"] > state["sides"]["left"]["coverage"]["nasopharynx"]
 
 
 def test_a_pass_none_of_whose_commands_can_be_served_is_refused_with_every_reason(phantom2, tmp_path):
-    state, _ = _run(phantom2, tmp_path, ExamPass("choana", ("go to the choana", "inspect the nasopharynx")))
+    state, _ = _run(phantom2, tmp_path, ExamPass("choana", ("go to the choana", "inspect the nasopharynx")),
+                    config=LATTICE_ONLY)
     (record,) = state["sides"]["left"]["passes"]
     assert record["status"] == "refused" and record["stage"] == "viewpoint"
     assert "'go to the choana'" in record["reason"] and "'inspect the nasopharynx'" in record["reason"]

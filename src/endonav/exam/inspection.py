@@ -37,7 +37,7 @@ SELECTION_SAMPLES = 400
 CANDIDATE_STEP_MM = 2.0
 """Spacing of the tip lattice the extra views are chosen from (built once per head and side)."""
 
-DENSE_SEARCH = {"step_mm": 2.0, "n_proposals": 32, "levels": 1, "boundary": False}
+DENSE_SEARCH = {"step_mm": 2.0, "n_proposals": 64, "levels": 1, "boundary": True}
 """Settings of the dense view search (:func:`dense_candidates`): the upper bound's search, lighter.
 
 In a nose narrower than the scope is comfortable in, the tips that see the back
@@ -45,10 +45,12 @@ of the nose lie in slits a few tenths of a millimetre wider than the scope, and
 their shafts pass the nostril at only a few of its points: the viewpoint
 stage's lattice (2 mm, 32 nostril points per free-space node) steps over them
 and reports that no pose sees 5 % of the nasopharynx, while the bound's search
-finds poses that see more than half of it. Measured on the demo head's left
-side with the 4 mm scope: the converged search (1 mm, 64 points, wall layers,
-8 refinements) 3.6 s and a best pose seeing 57.7 % of the nasopharynx; these
-settings about 0.5 s and 57.1 %."""
+finds poses that see half of it. The bound's own settings (1 mm, 64 points, 8
+refinements) take 5–10 s per structure; these about 1 s, for most of what
+they find (4 mm scope, share of the structure's samples seen by any pose:
+demo head left, nasopharynx 66 % against 68 %, Eustachian tube 56 % against
+60 %; phantom 2 left 42 % against 56 % and 42 % against 46 %). The wall-hugging
+tips (``boundary``) are what finds the views on phantom 2: without them 3 %."""
 
 
 def candidate_poses(anatomy, side: Side, scope, up=None, around_mm=None, radius_mm: float | None = None):

@@ -302,14 +302,20 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
 
 
 def _dense_viewpoint(anatomy, scene, objective, scope, config: ExamConfig, intrinsics, reachable):
-    """:func:`~endonav.exam.inspection.dense_viewpoint` of a structure objective (the viewpoint stage's target samples)."""
+    """:func:`~endonav.exam.inspection.dense_viewpoint` of a structure objective.
+
+    On the structure's whole surface, as its next-best views and its coverage count it: a
+    shared structure's part facing the side (the viewpoint stage's target) can be the part no
+    pose sees (the left face of the nasopharynx, behind the left choana), while poses through
+    that nostril see half of the rest.
+    """
     from endonav.anatomy.ontology import structure_key
     from endonav.exam.inspection import dense_viewpoint
     from endonav.viewpoint.scoring import target_surface
 
     side = objective.side
     node = scene.structure(objective.structure, side)
-    target = target_surface(anatomy, structure_key(objective.structure, side), node.facing_vector, side=side)
+    target = target_surface(anatomy, structure_key(objective.structure, side), node.facing_vector)
     return dense_viewpoint(anatomy, side, objective, target, scope, caster_for(anatomy),
                            intrinsics or CameraIntrinsics.default(), config.min_visible_fraction, reachable)
 
