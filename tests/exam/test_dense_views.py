@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from endonav.endoscope.catalogue import scope_from_spec
@@ -66,3 +67,34 @@ def test_the_deep_views_were_reached_along_their_shafts(runs, base):
     assert stretches and max(s["in_mm"] for s in stretches) > 30  # in along a view's own shaft
     assert max(s["out_mm"] for s in stretches) > 30  # and out again along a shaft
     assert plan["safety"]["ok"]
+
+
+def test_dense_candidates_lie_inside_the_nose():
+    """With a robust margin the field narrows until the bound's search finds views from the exterior slab
+    (phantom 0's inferior turbinate, seen from 8 mm outside the nostril); those are not candidates."""
+    from endonav.access.tissue import DEFAULT_SLACK_MM, tissue_view
+    from endonav.anatomy.contact import DEFAULT_SAFETY
+    from endonav.endoscope.calibration import CameraIntrinsics
+    from endonav.evaluation.upper_bound import upper_bound_search
+    from endonav.evaluation.samples import SurfaceSamples
+    from endonav.exam.inspection import DENSE_SEARCH, INSIDE_NOSE_MM, dense_candidates
+    from endonav.scene.graph import build_scene_graph
+    from endonav.viewpoint.scoring import target_surface
+    from tests.conftest import phantom_head
+
+    head = phantom_head(0)
+    view = tissue_view(head, DEFAULT_SAFETY, slack_mm=DEFAULT_SLACK_MM + 0.84)
+    facing = build_scene_graph(head).structure("inferior_turbinate", "left").facing_vector
+    target = target_surface(view, "inferior_turbinate_left", facing)
+    K = CameraIntrinsics.default()
+    nostril = head.nostrils["left"]
+    depth = lambda p: -float((p.position_mm - nostril.center_mm) @ nostril.normal)  # noqa: E731
+    # what the bound's search itself counts includes tips outside the nose ...
+    found = upper_bound_search(view, "left", SurfaceSamples(target.points_mm, target.normals,
+                               np.zeros(len(target.points_mm), dtype=int), (target.key,), 0.0), SCOPE, K,
+                               **DENSE_SEARCH)
+    witnesses = [found.witness_pose(int(i)) for i in np.flatnonzero(found.coverage.observed)]
+    assert any(depth(p) < 0 for p in witnesses)
+    # ... the candidates do not
+    cands = dense_candidates(view, "left", target, SCOPE, K)
+    assert cands and all(depth(p) > INSIDE_NOSE_MM for p in cands)

@@ -53,13 +53,17 @@ demo head left, nasopharynx 66 % against 68 %, Eustachian tube 56 % against
 tips (``boundary``) are what finds the views on phantom 2: without them 3 %."""
 
 
+INSIDE_NOSE_MM = 2.0
+"""Candidate tips lie at least this far inside the nostril plane."""
+
+
 def candidate_poses(anatomy, side: Side, scope, up=None, around_mm=None, radius_mm: float | None = None):
     """Feasible poses of the candidate lattice (tips inside the nose, every shaft), cached per head and side.
 
     Only tips at least 2 mm inside the nostril plane: a view from the exterior slab shows nothing new.
     """
     return feasible_poses(anatomy, side, scope, step_mm=CANDIDATE_STEP_MM, n_proposals=12, max_per_position=None,
-                          around_mm=around_mm, radius_mm=radius_mm, inside_nose_mm=2.0, up=up)
+                          around_mm=around_mm, radius_mm=radius_mm, inside_nose_mm=INSIDE_NOSE_MM, up=up)
 
 
 def _dense_key(side: Side, target, scope) -> tuple:
@@ -94,7 +98,13 @@ def dense_candidates(anatomy, side: Side, target, scope, intrinsics) -> list[Sco
                                  (target.key,), 0.0)
         found = upper_bound_search(anatomy, side, samples, scope, intrinsics, **DENSE_SEARCH)
         seen = np.flatnonzero(found.coverage.observed)
-        poses = [found.witness_pose(int(i)) for i in seen]
+        nostril = anatomy.nostrils[side]
+        # Tips inside the nose only, as the lattice's candidates: a tip in the exterior slab is
+        # not a view of the inside (and no leg from inside the nostril goes back out to it).
+        poses = [p for p in (found.witness_pose(int(i)) for i in seen)
+                 if (p.position_mm - nostril.center_mm) @ nostril.normal < -INSIDE_NOSE_MM]
+        if not poses:
+            return []
         _, first = np.unique(np.round([np.concatenate([p.position_mm, p.shaft_axis, p.roll_up]) for p in poses], 9)
                              .reshape(-1, 9), axis=0, return_index=True)
         return [poses[i] for i in np.sort(first)]
