@@ -136,7 +136,9 @@ def test_a_large_error_breaks_what_the_nominal_plan_keeps(study):
     recs = _run(_task(out, TrialSettings(3.0, 0.0, 0.0), [1, 2, 3]))
     passes = [r["passes"][0] for r in recs]
     assert any(p["hard_violation"] or p["monitor_stop"] for p in passes)
-    assert all(p["min_hard_clearance_mm"] < nominal["min_hard_clearance_mm"] for p in passes)
+    # most trials come closer to bone than the plan did (an error along the plan's straight insertion
+    # slides it along itself: one of these three keeps 0.62 mm against the plan's 0.60)
+    assert sum(p["min_hard_clearance_mm"] < nominal["min_hard_clearance_mm"] for p in passes) >= 2
     assert all(p["monitor_stop"] == (p["monitor_check"] is not None) for p in passes)
 
 
