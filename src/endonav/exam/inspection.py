@@ -97,19 +97,45 @@ def dense_candidates(anatomy, side: Side, target, scope, intrinsics) -> list[Sco
         samples = SurfaceSamples(target.points_mm, target.normals, np.zeros(len(target.points_mm), dtype=int),
                                  (target.key,), 0.0)
         found = upper_bound_search(anatomy, side, samples, scope, intrinsics, **DENSE_SEARCH)
-        seen = np.flatnonzero(found.coverage.observed)
-        nostril = anatomy.nostrils[side]
-        # Tips inside the nose only, as the lattice's candidates: a tip in the exterior slab is
-        # not a view of the inside (and no leg from inside the nostril goes back out to it).
-        poses = [p for p in (found.witness_pose(int(i)) for i in seen)
-                 if (p.position_mm - nostril.center_mm) @ nostril.normal < -INSIDE_NOSE_MM]
-        if not poses:
-            return []
-        _, first = np.unique(np.round([np.concatenate([p.position_mm, p.shaft_axis, p.roll_up]) for p in poses], 9)
-                             .reshape(-1, 9), axis=0, return_index=True)
-        return [poses[i] for i in np.sort(first)]
+        return _witnesses(anatomy, side, found, np.flatnonzero(found.coverage.observed))
 
     return anatomy.derived(key, search)
+
+
+def prepare_dense_candidates(anatomy, side: Side, targets, scope, intrinsics) -> None:
+    """:func:`dense_candidates` of several targets from one search on all their samples (a side's preparation).
+
+    The search's cost is mostly per tip (its shafts through the nostril), so one search for
+    every target of a side costs little more than one for a single target; each target then
+    has the witness poses of its own samples, cached as :func:`dense_candidates` returns them.
+    """
+    from endonav.evaluation.samples import SurfaceSamples
+
+    held = anatomy.__dict__.get("_derived", {})
+    todo = [t for t in targets if _dense_key(side, t, scope) not in held]
+    if not todo:
+        return
+    structure = np.concatenate([np.full(len(t.points_mm), j) for j, t in enumerate(todo)])
+    samples = SurfaceSamples(np.concatenate([t.points_mm for t in todo]), np.concatenate([t.normals for t in todo]),
+                             structure, tuple(t.key for t in todo), 0.0)
+    found = upper_bound_search(anatomy, side, samples, scope, intrinsics, **DENSE_SEARCH)
+    for j, t in enumerate(todo):
+        seen = np.flatnonzero(found.coverage.observed & (structure == j))
+        anatomy.derived(_dense_key(side, t, scope), lambda seen=seen: _witnesses(anatomy, side, found, seen))
+
+
+def _witnesses(anatomy, side: Side, found, seen: np.ndarray) -> list[ScopePose]:
+    """The distinct witness poses of samples ``seen`` of a bound search, tips inside the nose only."""
+    nostril = anatomy.nostrils[side]
+    # Tips inside the nose only, as the lattice's candidates: a tip in the exterior slab is
+    # not a view of the inside (and no leg from inside the nostril goes back out to it).
+    poses = [p for p in (found.witness_pose(int(i)) for i in seen)
+             if (p.position_mm - nostril.center_mm) @ nostril.normal < -INSIDE_NOSE_MM]
+    if not poses:
+        return []
+    _, first = np.unique(np.round([np.concatenate([p.position_mm, p.shaft_axis, p.roll_up]) for p in poses], 9)
+                         .reshape(-1, 9), axis=0, return_index=True)
+    return [poses[i] for i in np.sort(first)]
 
 
 def dense_viewpoint(anatomy, side: Side, objective, target, scope, caster, intrinsics, min_fraction: float,

@@ -618,7 +618,9 @@ class Examination:
         """Once-per-head work for one side, before its passes; returns the seconds it took.
 
         The SDF, the free-space graph, the shafts of the whole-airway lattice
-        (and of the finer lattice next-best views are chosen from) and the
+        (and of the finer lattice next-best views are chosen from), the dense
+        view candidates of every target structure (one search for the side,
+        :func:`~endonav.exam.inspection.prepare_dense_candidates`) and the
         ray caster are built once per head and side (and cached on the
         anatomy), like the scene graph: they are reported as ``preparation_s``
         of the side, not as planning time of whichever pass happens to come first.
@@ -675,6 +677,21 @@ class Examination:
                         target_surface(self.anatomy, key, facing, **kw)
                     except EndoNavError:
                         pass
+        if self.config.dense_views:  # the dense view candidates of every target: one search for the side
+            from endonav.exam.inspection import prepare_dense_candidates
+
+            targets = []
+            for name, info in STRUCTURES.items():
+                key = structure_key(name, side if info.sided else None)
+                if info.target and key in self.anatomy.wall.keys:
+                    try:
+                        targets.append(target_surface(self.anatomy, key, self.scene.structure(name, side).facing_vector))
+                    except EndoNavError:
+                        pass
+            try:
+                prepare_dense_candidates(self.plan_anatomy, side, targets, self.scope, self.intrinsics)
+            except EndoNavError:
+                pass  # no feasible pose at all: the viewpoint stage says so where it matters
         if self.config.extra_views > 0:  # the lattice next-best views are chosen from
             try:
                 candidate_poses(self.plan_anatomy, side, self.scope, up=-self.scene.cavity(side).axis("RF"))

@@ -849,10 +849,11 @@ def plan_along_shaft_lines(anatomy, side: Side, start: ScopePose, goal: ScopePos
     the scope in along that shaft, whatever the voxel graph says: every tip
     position on the way holds a part of the same clear shaft. Where
     :func:`plan_to_pose` finds no graph path (a deep view in a slit narrower
-    than the lattice resolves), the leg goes in along the goal's shaft line from
-    just inside the nostril (:func:`shaft_line_pose`), or out along the start's
-    line first, or both, with a :func:`plan_to_pose` leg between the two lines
-    near the opening, where the passage is widest. The straight stretches hold
+    than the lattice resolves), the leg goes out along the start's shaft line to
+    just inside the nostril (:func:`shaft_line_pose`) and in along the goal's,
+    with a :func:`plan_to_pose` leg between the two lines near the opening, where
+    the passage is widest (or along only one line, where the other end is near the
+    opening or that fails). The straight stretches hold
     one shaft, so the orientation does not change on them; the pass's
     independent check judges the whole leg like any other.
 
@@ -870,7 +871,9 @@ def plan_along_shaft_lines(anatomy, side: Side, start: ScopePose, goal: ScopePos
     scope = scope or Endoscope(optics_deg=start.optics_deg)
     cfg = config or PlannerConfig()
     q_start, q_goal = shaft_line_pose(anatomy, side, start), shaft_line_pose(anatomy, side, goal)
-    variants = [(None, q_goal), (q_start, None), (q_start, q_goal)]
+    # Both lines first where there are two: the leg between them runs near the opening, where the
+    # graph is widest, so it is found at once; a deep end off the graph makes A* search long to fail.
+    variants = [(q_start, q_goal), (None, q_goal), (q_start, None)]
     last = EndoNavError(f"no shaft line to follow: neither {label[3:] or 'end'} of the leg lies deeper than "
                         f"{SHAFT_LINE_DEPTH_MM:g} mm inside the {side} nostril")
     for out_to, in_from in variants:
