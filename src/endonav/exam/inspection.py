@@ -46,7 +46,8 @@ their shafts pass the nostril at only a few of its points: the viewpoint
 stage's lattice (2 mm, 32 nostril points per free-space node) steps over them
 and reports that no pose sees 5 % of the nasopharynx, while the bound's search
 finds poses that see half of it. The bound's own settings (1 mm, 64 points, 8
-refinements) take 5–10 s per structure; these about 1 s, for most of what
+refinements) take 5–10 s per structure; these about 1 s (and one search for
+all of a side's targets, :func:`prepare_dense_candidates`, little more), for most of what
 they find (4 mm scope, share of the structure's samples seen by any pose:
 demo head left, nasopharynx 66 % against 68 %, Eustachian tube 56 % against
 60 %; phantom 2 left 42 % against 56 % and 42 % against 46 %). The wall-hugging

@@ -226,13 +226,15 @@ def graph_distance(fs: FreeSpace, start: int, goal: int) -> float:
 
 
 def plan_tip_path(anatomy, fs: FreeSpace, p_start_mm: np.ndarray, p_goal_mm: np.ndarray,
-                  blocked: np.ndarray | None = None) -> GraphPath:
+                  blocked: np.ndarray | None = None, explain: bool = True) -> GraphPath:
     """Collision-free tip path from ``p_start_mm`` to ``p_goal_mm``.
 
     Both ends are projected onto the graph (nearest node reachable by a
     straight segment with clearance), then A* connects the projections by the
     least-cost path (the shortest on a plain anatomy; on a tissue view the
     indentation adds to the cost), never entering ``blocked`` nodes (bool (N,), optional).
+    ``explain``: a refused end names the narrowest point on the way and the scope that would
+    fit (:func:`~endonav.access.freespace.narrowest_note`, a few tenths of a second).
 
     Raises
     ------
@@ -241,8 +243,8 @@ def plan_tip_path(anatomy, fs: FreeSpace, p_start_mm: np.ndarray, p_goal_mm: np.
     """
     p0 = np.asarray(p_start_mm, dtype=float).reshape(3)
     p1 = np.asarray(p_goal_mm, dtype=float).reshape(3)
-    s = project_to_graph(anatomy, fs, p0, "start tip position", blocked=blocked)
-    t = project_to_graph(anatomy, fs, p1, "goal tip position", blocked=blocked)
+    s = project_to_graph(anatomy, fs, p0, "start tip position", blocked=blocked, explain=explain)
+    t = project_to_graph(anatomy, fs, p1, "goal tip position", blocked=blocked, explain=explain)
     nodes, cost, expanded = astar_nodes(fs, s, t, blocked)
     pts = np.concatenate([p0[None], fs.nodes_mm[nodes], p1[None]])
     # Drop duplicates where an end sits exactly on its node.

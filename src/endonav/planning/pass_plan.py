@@ -9,6 +9,7 @@ checked again, as a whole, by the independent safety check.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 from endonav.access.context import side_context
@@ -22,6 +23,7 @@ from endonav.planning.planner import (
     plan_along_shaft_lines,
     plan_to_pose,
     rerolled,
+    shaft_line_pose,
     straight_trajectory,
 )
 from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
@@ -29,26 +31,50 @@ from endonav.planning.trajectory import PoseTrajectory
 from endonav.stopwatch import Stopwatch
 
 
+#: Detours A* gets on a leg with a deep end before the legs along shaft lines are tried.
+QUICK_DETOURS = 8
+
+
 def _leg(anatomy, side: Side, current: ScopePose, goal: ScopePose, scope: Endoscope, cfg: PlannerConfig,
          label: str, arm, strict_arm: bool = False) -> Plan:
     """The leg from ``current`` to ``goal``: on the free-space graph, else along the shafts' own lines.
 
     A viewpoint deep in a slit the graph's lattice does not resolve is still reached by sliding
-    the scope in along its own clear shaft (:func:`~endonav.planning.planner.plan_along_shaft_lines`);
-    when that fails too, the graph's reason is the one given.
+    the scope in along its own clear shaft (:func:`~endonav.planning.planner.plan_along_shaft_lines`).
+    Where an end of the leg lies deep enough to have a shaft line, the graph gets a few detours
+    (:data:`QUICK_DETOURS`) before the lines are tried, and its full budget only when they fail
+    too: in a slit, A* detours long around nodes no shaft reaches before it gives up. When
+    everything fails, the graph's reason is the one given.
     """
-    try:
-        return plan_to_pose(anatomy, side, current, goal, scope, cfg, label=label, check=False, arm=arm,
+    def graph(config):
+        return plan_to_pose(anatomy, side, current, goal, scope, config, label=label, check=False, arm=arm,
                             strict_arm=strict_arm)
+
+    deep = shaft_line_pose(anatomy, side, current) is not None or shaft_line_pose(anatomy, side, goal) is not None
+    # (and no explanation of a refusal that the lines may make moot: it is made if everything fails)
+    quick = dataclasses.replace(cfg, max_detours=min(QUICK_DETOURS, cfg.max_detours),
+                                explain_refusals=False) if deep else cfg
+    try:
+        return graph(quick)
     except UnsafePlanError:
         raise
     except EndoNavError as exc:
+        first = exc
+    if deep:
         try:
             return plan_along_shaft_lines(anatomy, side, current, goal, scope, cfg, label, arm, strict_arm)
         except UnsafePlanError:
             raise
         except EndoNavError:
-            raise exc from None
+            pass
+        if quick != cfg:
+            try:
+                return graph(cfg)
+            except UnsafePlanError:
+                raise
+            except EndoNavError as exc:
+                first = exc
+    raise first
 
 
 @dataclass(frozen=True)

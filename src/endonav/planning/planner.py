@@ -82,6 +82,12 @@ class PlannerConfig:
         Largest rotation between consecutive poses the safety check accepts.
     n_rolls : int
         Rolls enumerated per shaft for angled optics (0° optics use one).
+    max_detours : int
+        Times A* plans again around nodes no straight shaft through the nostril reaches
+        before the tip path is given up.
+    explain_refusals : bool
+        A goal off the free space names the narrowest point on the way and the catalogue
+        scope that would fit (off: a plain refusal, for callers that try another way first).
     """
 
     margin_mm: float = 0.5
@@ -93,6 +99,8 @@ class PlannerConfig:
     w_contact: float = 0.1
     max_orientation_step_deg: float = 15.0
     n_rolls: int = 6
+    max_detours: int = 60
+    explain_refusals: bool = True
 
     def __post_init__(self) -> None:
         if not (0 <= self.margin_mm < 10):
@@ -103,6 +111,8 @@ class PlannerConfig:
             raise EndoNavError(f"waypoint spacing {self.waypoint_spacing_mm} mm is out of range; expected 0.1-20 mm")
         if self.n_proposals < 4:
             raise EndoNavError(f"n_proposals must be at least 4, got {self.n_proposals}")
+        if int(self.max_detours) != self.max_detours or self.max_detours < 1:
+            raise EndoNavError(f"max_detours must be a whole number >= 1, got {self.max_detours}")
 
     def clearance_mm(self, scope: Endoscope) -> float:
         return scope.radius_mm + self.margin_mm
@@ -347,7 +357,7 @@ def _bad_transitions(ctx: SideContext, wps: np.ndarray, cand_axes: list, indices
 
 
 def _shaft_reachable_path(ctx: SideContext, n_proposals: int, p0: np.ndarray, p1: np.ndarray,
-                          probe_radius_mm: float = 2.0, max_replans: int = 60):
+                          probe_radius_mm: float = 2.0, max_replans: int = 60, explain: bool = True):
     """A* path whose nodes a straight shaft through the nostril can reach (lazy, cached per node).
 
     Nodes on the path are tested with the orientation proposals (results kept
@@ -362,7 +372,7 @@ def _shaft_reachable_path(ctx: SideContext, n_proposals: int, p0: np.ndarray, p1
         probe_nodes(ctx, nodes, n_proposals)
 
     for _ in range(max_replans):
-        path = plan_tip_path(anatomy, fs, p0, p1, blocked=status < 0)
+        path = plan_tip_path(anatomy, fs, p0, p1, blocked=status < 0, explain=explain)
         probe(path.nodes)
         bad = path.nodes[status[path.nodes] < 0]
         if len(bad) == 0:
@@ -435,7 +445,7 @@ def _candidate_sets(anatomy, props: list, start: ScopePose, goal: ScopePose, sco
 
 
 def _tip_path(ctx: SideContext, n_proposals: int, start: ScopePose, goal: ScopePose,
-              watch: Stopwatch) -> tuple[GraphPath, np.ndarray]:
+              watch: Stopwatch, max_detours: int = 60, explain: bool = True) -> tuple[GraphPath, np.ndarray]:
     """Stages 2–3: the A* tip path a straight shaft can follow, and the vertices its shortcuts keep.
 
     Returns
@@ -446,7 +456,8 @@ def _tip_path(ctx: SideContext, n_proposals: int, start: ScopePose, goal: ScopeP
         Indices into ``path.points_mm`` of the smoothed path's vertices (timed as ``smoothing``).
     """
     with watch.lap("astar"):
-        path = _shaft_reachable_path(ctx, n_proposals, start.position_mm, goal.position_mm)
+        path = _shaft_reachable_path(ctx, n_proposals, start.position_mm, goal.position_mm,
+                                     max_replans=max_detours, explain=explain)
     with watch.lap("smoothing"):
         keep = shortcut_indices(ctx.anatomy, path.points_mm, ctx.clearance_mm)
     return path, keep
@@ -764,7 +775,7 @@ def plan_to_pose(anatomy, side: Side, start: ScopePose, goal: ScopePose, scope: 
     with watch.lap("freespace"):
         ctx = side_context(anatomy, side, scope, cfg.clearance_mm(scope), cfg.grid_step_mm)
         fs = ctx.free_space  # built here on first use
-    path, keep = _tip_path(ctx, cfg.n_proposals, start, goal, watch)
+    path, keep = _tip_path(ctx, cfg.n_proposals, start, goal, watch, cfg.max_detours, cfg.explain_refusals)
     with watch.lap("proposals"):
         smooth, wps, props = _waypoint_proposals(ctx, path.points_mm, keep, cfg, watch)
         if len(wps) < 2:  # goal at the start position: turn in place
