@@ -36,7 +36,7 @@ QUICK_DETOURS = 8
 
 
 def _leg(anatomy, side: Side, current: ScopePose, goal: ScopePose, scope: Endoscope, cfg: PlannerConfig,
-         label: str, arm, strict_arm: bool = False) -> Plan:
+         label: str, arm, strict_arm: bool = False, lines: bool = True) -> Plan:
     """The leg from ``current`` to ``goal``: on the free-space graph, else along the shafts' own lines.
 
     A viewpoint deep in a slit the graph's lattice does not resolve is still reached by sliding
@@ -44,14 +44,16 @@ def _leg(anatomy, side: Side, current: ScopePose, goal: ScopePose, scope: Endosc
     Where an end of the leg lies deep enough to have a shaft line, the graph gets a few detours
     (:data:`QUICK_DETOURS`) before the lines are tried, and its full budget only when they fail
     too: in a slit, A* detours long around nodes no shaft reaches before it gives up. When
-    everything fails, the graph's reason is the one given.
+    everything fails, the graph's reason is the one given. ``lines=False``: the graph only (an
+    extra view is worth a short detour, not a withdrawal to the nostril and back for each).
     """
     def graph(config):
         return plan_to_pose(anatomy, side, current, goal, scope, config, label=label, check=False, arm=arm,
                             strict_arm=strict_arm)
 
     deep = shaft_line_pose(anatomy, side, current) is not None or shaft_line_pose(anatomy, side, goal) is not None
-    # (and no explanation of a refusal that the lines may make moot: it is made if everything fails)
+    # (and no explanation of a refusal that the lines may make moot: it is made if everything fails;
+    # an extra view with a deep end gets only the quick try: when it fails, the view is left out)
     quick = dataclasses.replace(cfg, max_detours=min(QUICK_DETOURS, cfg.max_detours),
                                 explain_refusals=False) if deep else cfg
     try:
@@ -60,7 +62,7 @@ def _leg(anatomy, side: Side, current: ScopePose, goal: ScopePose, scope: Endosc
         raise
     except EndoNavError as exc:
         first = exc
-    if deep:
+    if deep and lines:
         try:
             return plan_along_shaft_lines(anatomy, side, current, goal, scope, cfg, label, arm, strict_arm)
         except UnsafePlanError:
@@ -340,12 +342,13 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
                 current = stops[done[-1][0]][1] if done else begin
                 before = done[-1][2] if done else joints
                 try:
-                    leg = _leg(anatomy, side, current, vp, scope, cfg, f"to:{name}", arm)
+                    lines = i_stop not in optional  # extra views: on the graph only
+                    leg = _leg(anatomy, side, current, vp, scope, cfg, f"to:{name}", arm, lines=lines)
                     after = None
                     if arm is not None:
                         leg, after = _arm_leg(
-                            arm, before, leg, name, watch, lambda c=current, v=vp, n=name: _leg(
-                                anatomy, side, c, v, scope, cfg, f"to:{n}", arm, strict_arm=True),
+                            arm, before, leg, name, watch, lambda c=current, v=vp, n=name, w=lines: _leg(
+                                anatomy, side, c, v, scope, cfg, f"to:{n}", arm, strict_arm=True, lines=w),
                             lambda t: check_trajectory(anatomy, side, t, scope, d_min,
                                                        max_orientation_step_deg=cfg.max_orientation_step_deg).ok)
                 except UnsafePlanError:
