@@ -25,40 +25,23 @@ import argparse
 import json
 import os
 import platform
-import subprocess
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-
-def _timed(fn, repeat=1):
-    walls, cpus, out = [], [], None
-    for _ in range(repeat):
-        w, c = time.perf_counter(), time.process_time()
-        out = fn()
-        walls.append(time.perf_counter() - w)
-        cpus.append(time.process_time() - c)
-    return out, float(np.median(cpus)), float(np.median(walls))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(1, str(Path(__file__).resolve().parent.parent))
+from bench_exam import machine  # noqa: E402  (the examination benchmark's)
+from bench_robot import _timed  # noqa: E402  (wall and CPU medians, as the robot benchmark times)
+from tests.sim.test_monitor_batch import _stepwise as stepwise_log  # noqa: E402  (the tests' reference loop)
 
 
 def _stepwise(setup, trajectory, monitor):
-    """The execution loop one control step at a time (FK and ``monitor.check`` per step); tips and stop."""
-    from endonav.robot.model import forward_kinematics_mm
-    from endonav.sim.execute import control_times
-
-    times = control_times(trajectory.duration, 100.0)
-    q, qd = (np.atleast_2d(x) for x in trajectory.sample(times))
-    data = setup.model.createData()
-    tips = np.empty((len(times), 4, 4))
-    stop, last = None, len(times) - 1
-    for k in range(len(times)):
-        tips[k] = forward_kinematics_mm(setup, q[k], data)
-        stop = monitor.check(k, float(times[k]), q[k], tips[k], qd[k])
-        if stop is not None:
-            last = k
-            break
-    return tips[:last + 1], stop, monitor.contact_points() if monitor.tissue else None
+    """The execution loop one control step at a time (the tests' reference loop); tips, stop, contact points."""
+    log = stepwise_log(setup, trajectory, monitor)
+    return log.world_T_tip_mm, log.stop, log.contact
 
 
 def _same(a, b) -> bool:
@@ -158,14 +141,8 @@ def main() -> None:
                 out, cpu, wall = _timed(lambda b=b: blocked(b), args.repeat)
                 sweep.append((b, cpu, wall, _same(ref, out)))
 
-    cpu = "unknown"
-    try:
-        cpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
-        cpu = next(ln.split(":", 1)[1].strip() for ln in cpu.splitlines() if ln.startswith("Model name"))
-    except Exception:
-        pass
     print(f"## Monitored execution (bench_monitor.py) — {time.strftime('%Y-%m-%d %H:%M %Z')}, {platform.machine()}, "
-          f"{cpu}, {os.cpu_count()} cores, load average {load0:.1f} at start, {os.getloadavg()[0]:.1f} at the end\n")
+          f"{machine()}, load average {load0:.1f} at start, {os.getloadavg()[0]:.1f} at the end\n")
     print(f"100 Hz control; batched = blocks of {BLOCK_STEPS} steps; median of {args.repeat} runs after a warm-up; "
           "CPU = process time.\n")
     print("| pass | steps | stop | step by step CPU s | batched CPU s | speed-up (CPU) | step by step µs/step | "
