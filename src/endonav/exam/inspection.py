@@ -90,17 +90,8 @@ def dense_candidates(anatomy, side: Side, target, scope, intrinsics) -> list[Sco
     list of ScopePose
         The distinct witness poses (empty when no feasible pose sees any sample).
     """
-    from endonav.evaluation.samples import SurfaceSamples
-
-    key = _dense_key(side, target, scope)
-
-    def search():
-        samples = SurfaceSamples(target.points_mm, target.normals, np.zeros(len(target.points_mm), dtype=int),
-                                 (target.key,), 0.0)
-        found = upper_bound_search(anatomy, side, samples, scope, intrinsics, **DENSE_SEARCH)
-        return _witnesses(anatomy, side, found, np.flatnonzero(found.coverage.observed))
-
-    return anatomy.derived(key, search)
+    prepare_dense_candidates(anatomy, side, [target], scope, intrinsics)  # a search of its own, once
+    return anatomy.derived(_dense_key(side, target, scope), list)
 
 
 def prepare_dense_candidates(anatomy, side: Side, targets, scope, intrinsics) -> None:
@@ -156,7 +147,7 @@ def dense_viewpoint(anatomy, side: Side, objective, target, scope, caster, intri
 
     from endonav.access.clearance import certify_pose
     from endonav.access.context import side_context
-    from endonav.viewpoint.select import Viewpoint
+    from endonav.viewpoint.select import Viewpoint, ViewpointConfig
 
     t0 = time.perf_counter()
     cands = dense_candidates(anatomy, side, target, scope, intrinsics)
@@ -172,7 +163,7 @@ def dense_viewpoint(anatomy, side: Side, objective, target, scope, caster, intri
         if reachable is not None and not reachable(cands[i]):
             passed += 1
             continue
-        ctx = side_context(anatomy, side, scope, scope.radius_mm + 0.5)
+        ctx = side_context(anatomy, side, scope, ViewpointConfig().clearance_mm(scope))  # the stage's own
         notes = (f"found by the dense view search ({len(cands)} feasible poses that see it; the viewpoint "
                  "stage's lattice found no better)",)
         if passed:

@@ -668,28 +668,23 @@ class Examination:
         except EndoNavError as exc:
             raise PassInfeasible(f"{side}: {exc}", "preparation", str(exc)) from None
         # The rest is only cached ahead: what fails there fails again in (and refuses) the pass that needs it.
+        whole = []  # each target's whole surface (extra views, the dense view search)
         for name, info in STRUCTURES.items():  # surface samples of every target (viewpoints, extra views)
             key = structure_key(name, side if info.sided else None)
             if info.target and key in self.anatomy.wall.keys:
                 facing = self.scene.structure(name, side).facing_vector
                 for kw in ({"side": side}, {}):
                     try:
-                        target_surface(self.anatomy, key, facing, **kw)
+                        target = target_surface(self.anatomy, key, facing, **kw)
                     except EndoNavError:
-                        pass
+                        continue
+                    if not kw:
+                        whole.append(target)
         if self.config.dense_views:  # the dense view candidates of every target: one search for the side
             from endonav.exam.inspection import prepare_dense_candidates
 
-            targets = []
-            for name, info in STRUCTURES.items():
-                key = structure_key(name, side if info.sided else None)
-                if info.target and key in self.anatomy.wall.keys:
-                    try:
-                        targets.append(target_surface(self.anatomy, key, self.scene.structure(name, side).facing_vector))
-                    except EndoNavError:
-                        pass
             try:
-                prepare_dense_candidates(self.plan_anatomy, side, targets, self.scope, self.intrinsics)
+                prepare_dense_candidates(self.plan_anatomy, side, whole, self.scope, self.intrinsics)
             except EndoNavError:
                 pass  # no feasible pose at all: the viewpoint stage says so where it matters
         if self.config.extra_views > 0:  # the lattice next-best views are chosen from
