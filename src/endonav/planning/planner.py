@@ -884,13 +884,14 @@ def plan_along_shaft_lines(anatomy, side: Side, start: ScopePose, goal: ScopePos
     q_start, q_goal = shaft_line_pose(anatomy, side, start), shaft_line_pose(anatomy, side, goal)
     # Both lines first where there are two: the leg between them runs near the opening, where the
     # graph is widest, so it is found at once; a deep end off the graph makes A* search long to fail.
-    variants = [(q_start, q_goal), (None, q_goal), (q_start, None)]
+    # (where an end has no line, only the variant along the other one is left, tried once)
+    if q_start is None or q_goal is None:
+        variants = [] if q_start is None and q_goal is None else [(q_start, q_goal)]
+    else:
+        variants = [(q_start, q_goal), (None, q_goal), (q_start, None)]
     last = EndoNavError(f"no shaft line to follow: neither {label[3:] or 'end'} of the leg lies deeper than "
                         f"{SHAFT_LINE_DEPTH_MM:g} mm inside the {side} nostril")
     for out_to, in_from in variants:
-        if (out_to is None and in_from is None) or (out_to is not None and q_start is None) or \
-                (in_from is not None and q_goal is None):
-            continue
         a, b = out_to or start, in_from or goal
         try:
             middle = plan_to_pose(anatomy, side, a, b, scope, cfg, label, check=False, arm=arm,
