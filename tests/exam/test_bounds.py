@@ -90,6 +90,11 @@ def test_the_examination_bound_is_the_same_beside_the_passes(tmp_path, demo_head
         state = exam.run()
         bound = np.load(out / "left" / "upper_bound.npz")
         runs[background] = (state["sides"]["left"]["upper_bound"], {k: bound[k] for k in bound.files})
+        side = state["sides"]["left"]
+        # where the time went: the bound's own seconds, and the part of them the examination waited
+        assert side["upper_bound_s"] > 0 and 0 <= side["upper_bound_wait_s"]
+        if not background:  # computed when asked for: all of it is waited for
+            assert side["upper_bound_wait_s"] >= side["upper_bound_s"]
     (entry_a, files_a), (entry_b, files_b) = runs[True], runs[False]
     assert entry_a == entry_b and entry_a["inferior_turbinate"] > 0
     assert files_a.keys() == files_b.keys()

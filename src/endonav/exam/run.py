@@ -990,14 +990,19 @@ class Examination:
             if self.config.upper_bound and "upper_bound" not in entry:
                 self._start_bounds([side])
                 self.say(f"{side}: visibility upper bound (dense feasible poses)")
+                t_wait = time.perf_counter()
                 try:
-                    bound, _ = self._bounds.result(side)
+                    bound, bound_s = self._bounds.result(side)
+                    waited_s = time.perf_counter() - t_wait
                 except EndoNavError as exc:  # no feasible pose at all: the report shows no bound for the side
                     self.warn(f"{side}: no visibility upper bound: {str(exc).splitlines()[0]}")
                 else:
                     bound = bound.merged(coverage)  # the examination's own poses are feasible poses too
                     bound.save(self.out / side / "upper_bound.npz")
                     entry["upper_bound"] = _by_structure(bound.coverage())
+                    # where the time goes: the bound's own seconds, and what of them the passes did not hide
+                    entry["upper_bound_s"] = round(bound_s, 3)
+                    entry["upper_bound_wait_s"] = round(waited_s, 3)
             _atomic_write_json(path, state)
         state["complete"] = True
         if getattr(self, "placement", None) is not None:

@@ -87,6 +87,8 @@ class SideEntry(_Record):
     coverage: Optional[dict[str, float]] = None
     soft_coverage: Optional[dict[str, float]] = None
     upper_bound: Optional[dict[str, float]] = None
+    upper_bound_s: Optional[float] = None  # seconds the bound's computation took (beside the passes or not)
+    upper_bound_wait_s: Optional[float] = None  # seconds the examination waited for it after the side's passes
 
 
 class ProtocolPass(_Record):

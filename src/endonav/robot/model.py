@@ -443,8 +443,8 @@ def base_m_to_world_pose(setup: RobotSetup, base_T_tip_m: pin.SE3, optics_deg: f
 # ------------------------------------------------------------ forward kinematics
 def tip_placement_m(setup: RobotSetup, data: pin.Data, q: np.ndarray) -> pin.SE3:
     """Tip frame in the base frame (metres) for joint positions ``q`` (updates ``data``)."""
-    pin.framesForwardKinematics(setup.model, data, np.asarray(q, dtype=float))
-    return data.oMf[setup.tip_frame_id]
+    pin.forwardKinematics(setup.model, data, np.asarray(q, dtype=float))
+    return pin.updateFramePlacement(setup.model, data, setup.tip_frame_id)
 
 
 def forward_kinematics_mm(setup: RobotSetup, q: np.ndarray, data: pin.Data | None = None) -> np.ndarray:
@@ -463,8 +463,8 @@ def forward_kinematics_mm(setup: RobotSetup, q: np.ndarray, data: pin.Data | Non
     model, fid = setup.model, setup.tip_frame_id
     base_T_tip = np.empty((len(qs), 4, 4))
     for i, qi in enumerate(qs):  # only pinocchio in the loop: the frame change is done for all at once
-        pin.framesForwardKinematics(model, data, qi)
-        base_T_tip[i] = data.oMf[fid].homogeneous
+        pin.forwardKinematics(model, data, qi)  # the joints, then the tip frame alone (not all 27 frames)
+        base_T_tip[i] = pin.updateFramePlacement(model, data, fid).homogeneous
     base_T_tip[:, :3, 3] *= MM_PER_M
     out = setup.world_T_base_mm @ base_T_tip
     return out[0] if np.ndim(q) == 1 else out

@@ -167,6 +167,9 @@ class _TipAugmentedPath:
         self.spline = CubicSpline(u, q_path, axis=0)
         self.nq = q_path.shape[1]
         self._u = u
+        self._rates: dict[bytes, np.ndarray] = {}  # TOPP-RA asks again for the grid's rates on every re-solve
+        #: False once solved: sampling the timed path reads joint velocities only (a Jacobian per sample saved)
+        self.tip_rates = True
 
     @property
     def dof(self) -> int:
@@ -182,6 +185,12 @@ class _TipAugmentedPath:
 
     def _tip_rates(self, uu: np.ndarray) -> np.ndarray:
         """|dp/du| (mm) and |dtheta/du| (deg) at path positions, shape (M, 2)."""
+        key = uu.tobytes()
+        if key not in self._rates:
+            self._rates[key] = self._jacobian_rates(uu)
+        return self._rates[key]
+
+    def _jacobian_rates(self, uu: np.ndarray) -> np.ndarray:
         q, dq = self.spline(uu), self.spline(uu, 1)
         out = np.empty((len(uu), 2))
         model, fid = self.setup.model, self.setup.tip_frame_id
@@ -197,7 +206,7 @@ class _TipAugmentedPath:
         if order == 0:
             extra = np.column_stack([uu, uu])
         else:
-            extra = self._tip_rates(uu) if order == 1 else np.zeros((len(uu), 2))
+            extra = self._tip_rates(uu) if order == 1 and self.tip_rates else np.zeros((len(uu), 2))
         out = np.hstack([qs, extra])
         return out if np.ndim(path_positions) else out[0]
 
@@ -312,6 +321,7 @@ def time_parameterize(setup: RobotSetup, q_path: np.ndarray, limits: SpeedLimits
 
     dt = 1.0 / rate_hz
     stretch = 1.0
+    path.tip_rates = False  # below, the timed path's velocities are read for the joints only
     for _ in range(5):
         # Sample on the uniform control grid; check what users sample (Hermite interpolation
         # of these samples, 4x finer) by forward kinematics; stretch time if anything overshoots.
