@@ -450,6 +450,7 @@ class Examination:
         self._setup, self._given_robot = None, robot
         self._arms = {}  # side -> ArmReach: the arm's answers, cached per side
         self._prepared = {}  # side -> seconds the preparation took, or the PassInfeasible it raised
+        self._space = {}  # side -> seconds of its free-space part (all the bound needs), or the PassInfeasible
         # The survey's viewpoints and extra views, reused by planning where the arm holds them:
         # key -> (result or NotVisibleError, seconds it took); _ahead_s sums the seconds reused by a pass.
         self._chosen, self._ahead_s = {}, 0.0
@@ -643,18 +644,30 @@ class Examination:
             raise
         return self._prepared[side]
 
-    def _prepare(self, side: Side) -> float:
+    def prepare_space(self, side: Side) -> float:
+        """The first part of :meth:`prepare`, all the upper bound needs: SDF, tissue fields, free space, nostril shafts.
+
+        Once per side; returns its seconds (counted in the side's ``preparation_s``).
+
+        Raises
+        ------
+        PassInfeasible
+            As :meth:`prepare`.
+        """
+        if side not in self._space:
+            try:
+                self._space[side] = self._prepare_space(side)
+            except PassInfeasible as exc:
+                self._space[side] = exc
+        done = self._space[side]
+        if isinstance(done, PassInfeasible):
+            raise done
+        return done
+
+    def _prepare_space(self, side: Side) -> float:
         t0 = time.perf_counter()
-        import endonav.command.interpret  # noqa: F401  (module loading is not planning either)
-        import endonav.planning.pass_plan  # noqa: F401
         from endonav.command.lexicon import load_tables
-        from endonav.exam.inspection import candidate_poses
-        from endonav.viewpoint.scoring import target_surface
-        from endonav.viewpoint.select import (
-            ViewpointConfig,
-            home_pose,
-            prepare_viewpoints,
-        )
+        from endonav.viewpoint.select import ViewpointConfig, home_pose, prepare_viewpoints
 
         self.say(f"{side}: preparing free space and nostril shafts")
         load_tables()
@@ -667,6 +680,16 @@ class Examination:
             home_pose(self.plan_anatomy, side, self.scope, ViewpointConfig())
         except EndoNavError as exc:
             raise PassInfeasible(f"{side}: {exc}", "preparation", str(exc)) from None
+        return time.perf_counter() - t0
+
+    def _prepare(self, side: Side) -> float:
+        space_s = self.prepare_space(side)
+        t0 = time.perf_counter()
+        import endonav.command.interpret  # noqa: F401  (module loading is not planning either)
+        import endonav.planning.pass_plan  # noqa: F401
+        from endonav.exam.inspection import candidate_poses
+        from endonav.viewpoint.scoring import target_surface
+
         # The rest is only cached ahead: what fails there fails again in (and refuses) the pass that needs it.
         whole = []  # each target's whole surface (extra views, the dense view search)
         for name, info in STRUCTURES.items():  # surface samples of every target (viewpoints, extra views)
@@ -692,7 +715,7 @@ class Examination:
                 candidate_poses(self.plan_anatomy, side, self.scope, up=-self.scene.cavity(side).axis("RF"))
             except EndoNavError:
                 pass
-        return time.perf_counter() - t0
+        return space_s + time.perf_counter() - t0
 
     # ----------------------------------------------------------- one pass
     def plan_pass(self, side: Side, exam_pass, q_start=None, skipped: list | None = None):
@@ -893,7 +916,7 @@ class Examination:
 
         for side in sides:  # the free space the bound searches, built once here (a child inherits it)
             try:
-                self.prepare(side)
+                self.prepare_space(side)
             except PassInfeasible:
                 pass  # the bound says the same, as the side's failure
 
@@ -954,12 +977,12 @@ class Examination:
             q = None
             unprepared = None  # why this side cannot be examined with this scope at all
             if done < len(self.protocol.passes):
+                if self.config.upper_bound:  # every side's bound started first (it needs their free space only)
+                    self._start_bounds([s for s in self.sides if "upper_bound" not in state["sides"].get(s, {})])
                 try:
                     entry["preparation_s"] = round(self.prepare(side), 3)
                 except PassInfeasible as exc:
                     unprepared = exc
-                if self.config.upper_bound:  # every side's bound started now: it runs while the rest does
-                    self._start_bounds([s for s in self.sides if "upper_bound" not in state["sides"].get(s, {})])
                 self.robot()  # placed once for the whole examination, before its first pass
                 state["robot_base"] = self._placement_json()
             for k, exam_pass in enumerate(self.protocol.passes, start=1):
