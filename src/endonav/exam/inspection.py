@@ -194,7 +194,7 @@ def extra_views(anatomy, side: Side, target, first: ScopePose, scope, caster, in
     reachable : callable, optional
         ``ScopePose -> bool``: a pose the arm cannot hold is passed over for the next best.
     more : sequence of ScopePose
-        Candidates beyond the lattice's (the dense view search's, when the viewpoint came from it).
+        Candidates beyond the lattice's (the examination passes the dense view search's).
     """
     if n_extra <= 0:
         return []

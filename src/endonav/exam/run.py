@@ -115,7 +115,8 @@ class ExamConfig:
         Where no viewpoint of the viewpoint stage sees ``preferred_visible_fraction`` of a
         structure, also search the feasible poses densely (the upper bound's search on the
         structure's samples, :func:`endonav.exam.inspection.dense_candidates`) and take the
-        view that shows more; its poses are candidates of the extra views too.
+        view that shows more. Its poses are candidates of every structure's extra views: deep
+        views the lattice near the viewpoint does not have (those no graph leg reaches are left out).
     arm_in_planning : bool
         Plan with the arm: viewpoints and extra views the arm can hold, legs it
         can follow, the joint trajectory solved in planning and executed as
@@ -454,7 +455,6 @@ class Examination:
         # The survey's viewpoints and extra views, reused by planning where the arm holds them:
         # key -> (result or NotVisibleError, seconds it took); _ahead_s sums the seconds reused by a pass.
         self._chosen, self._ahead_s = {}, 0.0
-        self._dense_firsts = set()  # viewpoints the dense view search found (pose keys)
         self.placement_s = None
         # The upper bound is evaluation: computed beside the passes (endonav.exam.bounds), same result.
         self._bounds = BoundsInBackground(bound_in_background)
@@ -592,12 +592,9 @@ class Examination:
 
     def _viewpoint(self, side: Side, objective, current, reachable=None):
         key = ("viewpoint", side, _objective_key(objective), _pose_key(current))
-        vp = self._ahead(key, reachable, lambda r: examination_viewpoint(
+        return self._ahead(key, reachable, lambda r: examination_viewpoint(
             self.plan_anatomy, self.scene, objective, self.scope, current, self.config, self.intrinsics, r),
             lambda vp: reachable(vp.pose))
-        if vp.region.get("kind") == "dense view search":  # its extra views are chosen among the same poses
-            self._dense_firsts.add(_pose_key(vp.pose))
-        return vp
 
     def _extra_views(self, side: Side, objective, first, reachable=None):
         key = ("extra views", side, _objective_key(objective), _pose_key(first))
@@ -814,7 +811,7 @@ class Examination:
         target = target_surface(self.anatomy, structure_key(objective.structure, side), node.facing_vector)
         up = -self.scene.cavity(side).axis("RF")
         more = []
-        if self.config.dense_views and _pose_key(first) in self._dense_firsts:
+        if self.config.dense_views:  # the deep views of the dense search: what no lattice view near ``first`` shows
             from endonav.exam.inspection import dense_candidates
 
             more = dense_candidates(self.plan_anatomy, side, target, self.scope, self.intrinsics)
