@@ -98,3 +98,36 @@ def test_dense_candidates_lie_inside_the_nose():
     # ... the candidates do not
     cands = dense_candidates(view, "left", target, SCOPE, K)
     assert cands and all(depth(p) > INSIDE_NOSE_MM for p in cands)
+
+
+def test_a_lattice_viewpoints_extra_views_come_from_the_dense_poses_too(demo_head, tmp_path):
+    """The 30° scope's view of the left Eustachian tube is the lattice's (it sees over 30 %), yet what it
+    misses is seen from deep poses only the dense search has: the extra views take them."""
+    from endonav.camera.rays import caster_for
+    from endonav.endoscope.calibration import CameraIntrinsics
+    from endonav.evaluation.visibility import observe_samples
+    from endonav.exam.inspection import dense_candidates, extra_views
+    from endonav.viewpoint.scoring import target_surface
+
+    scope = scope_from_spec("4.0/30")
+    exam = Examination(demo_head, "demo", tmp_path, ("left",), None, scope,
+                       ExamConfig(upper_bound=False, save_frames=0, extra_views=8), warn=lambda m: None)
+    objectives, viewpoints, _, _ = exam.plan_pass("left", ExamPass("tube", ("inspect the Eustachian tube",)))
+    vp = viewpoints[0]
+    assert vp.region.get("kind") != "dense view search"  # the lattice's own viewpoint
+    node = exam.scene.structure("eustachian_tube", "left")
+    target = target_surface(demo_head, "eustachian_tube_left", node.facing_vector)
+    caster, K = caster_for(demo_head), CameraIntrinsics.default()
+
+    def seen(views):
+        out = np.zeros(len(target.points_mm), dtype=bool)
+        for p in views:
+            out |= observe_samples(caster, target.points_mm, target.normals, p.world_T_camera, K).observed
+        return out.mean()
+
+    dense = dense_candidates(exam.plan_anatomy, "left", target, scope, K)
+    chosen = exam.extra_views("left", objectives[0], vp.pose)
+    lattice_only = extra_views(exam.plan_anatomy, "left", target, vp.pose, scope, caster, K, n_extra=8,
+                               up=-exam.scene.cavity("left").axis("RF"))
+    assert any(any(p is d for d in dense) for p in chosen)
+    assert seen([vp.pose] + chosen) > seen([vp.pose] + lattice_only) + 0.3  # measured: 84 % against 33 %
