@@ -629,17 +629,7 @@ class Examination:
             Stage ``"preparation"``: the scope cannot serve this side at all (it does
             not pass the nostril, no free space is wide enough for it).
         """
-        if side in self._prepared:  # once per side, whichever asks first (the survey or the side's passes)
-            done = self._prepared[side]
-            if isinstance(done, PassInfeasible):
-                raise done
-            return done
-        try:
-            self._prepared[side] = self._prepare(side)
-        except PassInfeasible as exc:
-            self._prepared[side] = exc
-            raise
-        return self._prepared[side]
+        return _once(self._prepared, side, self._prepare)  # whichever asks first: the survey or the side's passes
 
     def prepare_space(self, side: Side) -> float:
         """The first part of :meth:`prepare`, all the upper bound needs: SDF, tissue fields, free space, nostril shafts.
@@ -651,15 +641,7 @@ class Examination:
         PassInfeasible
             As :meth:`prepare`.
         """
-        if side not in self._space:
-            try:
-                self._space[side] = self._prepare_space(side)
-            except PassInfeasible as exc:
-                self._space[side] = exc
-        done = self._space[side]
-        if isinstance(done, PassInfeasible):
-            raise done
-        return done
+        return _once(self._space, side, self._prepare_space)
 
     def _prepare_space(self, side: Side) -> float:
         t0 = time.perf_counter()
@@ -1030,6 +1012,18 @@ class Examination:
             state["arm"] = self.arm_name
         _atomic_write_json(path, state)
         return state
+
+
+def _once(done: dict, side: Side, compute) -> float:
+    """``compute(side)``'s seconds, computed once per side; a PassInfeasible it raised is kept and raised again."""
+    if side not in done:
+        try:
+            done[side] = compute(side)
+        except PassInfeasible as exc:
+            done[side] = exc
+    if isinstance(done[side], PassInfeasible):
+        raise done[side]
+    return done[side]
 
 
 def run_exam(anatomy, head: str, out_dir, sides=("left", "right"), protocol=None, scope=None, config=None,
