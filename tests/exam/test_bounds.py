@@ -82,12 +82,17 @@ def test_the_examination_bound_is_the_same_beside_the_passes(tmp_path, demo_head
                         extra_views=0)
     protocol = Protocol("one", (ExamPass("floor", ("inspect the inferior turbinate",)),))
     runs = {}
+    before = _blas_threads()
     for background in (True, False):
         out = tmp_path / str(background)
+        during = []  # BLAS threads whenever the examination reports progress
         exam = Examination(demo_head, "demo", out, ("left",), protocol, config=config,
-                           bound_in_background=background)
+                           progress=lambda msg: during.append(_blas_threads()), bound_in_background=background)
         assert exam._bounds.mode == ("process" if background else "inline")
         state = exam.run()
+        # one BLAS thread per process while it runs (endonav.blas), the caller's setting after
+        assert during and all(t == {1} for t in during), during
+        assert _blas_threads() == before
         bound = np.load(out / "left" / "upper_bound.npz")
         runs[background] = (state["sides"]["left"]["upper_bound"], {k: bound[k] for k in bound.files})
         side = state["sides"]["left"]
@@ -99,6 +104,12 @@ def test_the_examination_bound_is_the_same_beside_the_passes(tmp_path, demo_head
     assert entry_a == entry_b and entry_a["inferior_turbinate"] > 0
     assert files_a.keys() == files_b.keys()
     assert all(np.array_equal(files_a[k], files_b[k]) for k in files_a)
+
+
+def _blas_threads() -> set[int]:
+    from threadpoolctl import threadpool_info
+
+    return {lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"}
 
 
 def test_what_the_caller_buffered_is_written_once(tmp_path):

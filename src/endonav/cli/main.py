@@ -12,14 +12,18 @@ from __future__ import annotations
 import importlib
 import sys
 
-import typer
+from endonav.blas import one_blas_thread_by_default
+
+one_blas_thread_by_default()  # before any stage imports NumPy (endonav.blas: a second thread only spins)
+
+import typer  # noqa: E402
 
 try:  # typer >= 0.20 vendors click
     from typer._click import exceptions as click_exc
 except ImportError:  # pragma: no cover - older typer depends on click
     from click import exceptions as click_exc
 
-from endonav.errors import EndoNavError, PassInfeasible
+from endonav.errors import EndoNavError, PassInfeasible  # noqa: E402
 
 # Stage modules that define ``register(app)``, in pipeline order.
 COMMAND_MODULES = (

@@ -932,6 +932,12 @@ class Examination:
             resumed, or a protocol command is not understood. A pass that cannot
             be served is recorded, not raised.
         """
+        from endonav.blas import one_blas_thread
+
+        with one_blas_thread():  # the bound's child shares the cores: a second BLAS thread would only spin
+            return self._run(resume, fresh)
+
+    def _run(self, resume: bool, fresh: bool) -> dict:
         check_exam_out(self.out, resume, fresh)
         state = self.load_state(resume)
         path = self.out / EXAM_FILE
