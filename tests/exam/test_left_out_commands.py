@@ -69,8 +69,10 @@ def test_the_pocket_is_reached_along_the_views_own_shaft(phantom2, tmp_path):
 
 
 def test_an_unreachable_viewpoint_is_left_out_and_the_other_commands_run(phantom2, tmp_path, graph_legs_only):
+    # (The septum's view is reached through the graph; the inferior turbinate's best view, from the dense
+    # search, lies in a pocket too.)
     state, warnings = _run(phantom2, tmp_path, ExamPass("floor", ("inspect the inferior meatus",
-                                                                  "inspect the inferior turbinate")))
+                                                                  "inspect the septum")))
     (record,) = state["sides"]["left"]["passes"]
     assert record["status"] == "done", record
     (left_out,) = record["skipped_commands"]
@@ -81,8 +83,8 @@ def test_an_unreachable_viewpoint_is_left_out_and_the_other_commands_run(phantom
     assert any("left out 'inspect the inferior meatus'" in w for w in warnings)
     # What ran is the plan of the remaining command alone.
     saved = json.loads((tmp_path / "left" / "pass_1" / "plan.json").read_text())
-    assert [o["structure"] for o in saved["objectives"]] == ["inferior_turbinate"]
-    assert state["sides"]["left"]["coverage"]["inferior_turbinate"] > 0
+    assert [o["structure"] for o in saved["objectives"]] == ["septum"]
+    assert state["sides"]["left"]["coverage"]["septum"] > 0
     assert commands_left_out(state) == [("left", 1, record, left_out)]
     assert "1 command left out" in undone_summary(state)
     (row,) = passes_rows(state)[1]
@@ -119,7 +121,7 @@ def test_a_pass_none_of_whose_commands_can_be_served_is_refused_with_every_reaso
 def test_the_cli_exits_1_naming_each_command_left_out(tmp_path, capsys, graph_legs_only):
     proto = tmp_path / "p.yaml"
     proto.write_text(yaml.safe_dump({"name": "floor", "passes": [{"name": "floor", "commands": [
-        "inspect the inferior meatus", "inspect the inferior turbinate"]}]}))
+        "inspect the inferior meatus", "inspect the septum"]}]}))
     code = main(["exam", "--head", "phantom:2", "--out", str(tmp_path / "x"), "--sides", "left", "--scope", "4.0/0",
                  "--protocol", str(proto), "--no-upper-bound"])
     err = capsys.readouterr().err

@@ -107,23 +107,34 @@ def test_a_badly_placed_base_makes_the_viewpoint_one_the_arm_holds_and_say_so():
         assert np.linalg.norm(T[:3, 3] - plan.trajectory.poses[k].position_mm) < 0.05
 
 
-def test_an_examination_with_a_bad_base_refuses_what_the_arm_cannot_do_and_hands_nothing_unreachable_to_ik(
-        tmp_path):
+def test_an_examination_with_a_bad_base_does_what_the_arm_can_and_refuses_the_rest_before_ik(tmp_path):
     from endonav.exam.protocol import ExamPass, Protocol
     from endonav.exam.run import ExamConfig, Examination
 
-    bad, _ = _bad_setup()
     protocol = Protocol("bad base", (ExamPass("inferior turbinate", ("inspect the inferior turbinate",)),
                                      ExamPass("entry", ("advance slightly",))))
-    exam = Examination(phantom_head(0), "demo", tmp_path, (SIDE,), protocol, SCOPE,
-                       ExamConfig(upper_bound=False, save_frames=0, extra_views=0), robot=bad)
-    state = exam.run()
+    config = ExamConfig(upper_bound=False, save_frames=0, extra_views=0)
+    # The best view out of reach: the view the arm holds is taken instead, and the pass says so.
+    bad, _ = _bad_setup()
+    state = Examination(phantom_head(0), "demo", tmp_path / "view", (SIDE,), protocol, SCOPE, config, robot=bad).run()
+    first, second = state["sides"][SIDE]["passes"]
+    assert first["status"] == "done" and first["safety"]["ok"]
+    (vp,) = first["viewpoints"]
+    assert vp["visible_fraction"] >= VCFG.min_visible_fraction
+    assert any("out of the arm's reach passed over" in n for n in vp["notes"])
+    # what the arm can do is done, executed on the joint path planning found
+    assert second["status"] == "done"
+    assert all(p["joints"]["min_joint_margin"] > 0 for p in (first, second))
+    assert state["robot_base"]["description"] == "given by the user"
+    # Not even the pose just inside the nostril within reach: every pass refused, by planning, naming the arm.
+    view, _, _, _, setup = _case()
+    far = _base_just_short_of(setup, home_pose(view, SIDE, SCOPE, VCFG), short_mm=40.0)
+    state = Examination(phantom_head(0), "demo", tmp_path / "far", (SIDE,), protocol, SCOPE, config, robot=far).run()
     first, second = state["sides"][SIDE]["passes"]
     assert (first["status"], first["stage"]) == ("refused", "reach")
-    assert "arm" in first["reason"]
-    # what the arm can do is done, executed on the joint path planning found
-    assert second["status"] == "done" and second["joints"]["min_joint_margin"] > 0
-    assert state["robot_base"]["description"] == "given by the user"
+    assert "the arm cannot hold the entry pose" in first["reason"]
+    assert second["status"] == "refused" and "the arm can hold" in second["reason"]
+    assert not any(p.get("stage") == "ik" for p in (first, second))
 
 
 def test_a_pass_the_arm_cannot_begin_is_refused_with_a_reason_not_handed_to_ik():

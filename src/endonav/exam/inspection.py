@@ -37,7 +37,7 @@ SELECTION_SAMPLES = 400
 CANDIDATE_STEP_MM = 2.0
 """Spacing of the tip lattice the extra views are chosen from (built once per head and side)."""
 
-DENSE_SEARCH = {"step_mm": 2.0, "n_proposals": 64, "levels": 1, "boundary": True}
+DENSE_SEARCH = {"step_mm": 1.5, "n_proposals": 64, "levels": 1, "boundary": True}
 """Settings of the dense view search (:func:`dense_candidates`): the upper bound's search, lighter.
 
 In a nose narrower than the scope is comfortable in, the tips that see the back
@@ -46,12 +46,19 @@ their shafts pass the nostril at only a few of its points: the viewpoint
 stage's lattice (2 mm, 32 nostril points per free-space node) steps over them
 and reports that no pose sees 5 % of the nasopharynx, while the bound's search
 finds poses that see half of it. The bound's own settings (1 mm, 64 points, 8
-refinements) take 5–10 s per structure; these about 1 s (and one search for
-all of a side's targets, :func:`prepare_dense_candidates`, little more), for most of what
-they find (4 mm scope, share of the structure's samples seen by any pose:
-demo head left, nasopharynx 66 % against 68 %, Eustachian tube 56 % against
-60 %; phantom 2 left 42 % against 56 % and 42 % against 46 %). The wall-hugging
-tips (``boundary``) are what finds the views on phantom 2: without them 3 %."""
+refinements) take 10–20 s per side; these a third to a half of that, one search
+for all of a side's targets (:func:`prepare_dense_candidates`), for most of what
+they find. The wall-hugging tips (``boundary``) are what finds the views on
+phantom 2: without them 3 %.
+
+The lattice step was 2 mm until the share of each target that some found pose
+sees was measured against 1.5 mm (2026-12-17, union of the search's poses,
+CPU seconds on a shared machine): on phantom 1 left with the 30° scope the
+Eustachian tube 52 → 68 %, the nasopharynx 68 → 89 %, the nasal cavity 45 → 66 %
+(21.8 → 36.4 s); phantom 3 left, 30°, the tube 34 → 70 % with two refinements (the
+bound: 68.5 %); demo right, 4 mm 0°, the tube 49 → 60 % (4.5 → 4.3 s). A 2 mm
+lattice steps over the slits the views of the back of the nose come from; a
+second refinement (0.375 mm) added 0–4 points at 1.2–2.6× the time."""
 
 
 INSIDE_NOSE_MM = 2.0
