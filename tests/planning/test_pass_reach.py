@@ -167,3 +167,34 @@ def test_a_leg_rolled_a_full_turn_ends_in_the_same_pose_and_rolls_a_turn_more():
     steps = [np.degrees(np.arccos(np.clip((np.trace(p.world_T_tip[:3, :3].T @ q.world_T_tip[:3, :3]) - 1) / 2,
                                           -1, 1))) for p, q in itertools.pairwise(b)]
     assert max(steps) <= 15.0 + 1e-6  # still within the planner's orientation step
+
+
+def test_a_way_back_the_arm_cannot_follow_is_the_way_in_retraced(monkeypatch):
+    """The leg back to the nostril refused by the arm (fault injection: the 30° scope's deep views of phantoms 2
+    and 3 did this on a placed base): the pass goes back the way it came, every pose one the arm held."""
+    import endonav.planning.pass_plan as pass_plan
+
+    view, _, _, free, setup = _case()
+    arm = arm_reach(setup)
+    plain = plan_pass(view, SIDE, [free.pose], SCOPE, names=["inferior turbinate"], arm=arm)
+    real_leg = pass_plan._arm_leg
+
+    def no_way_back(arm_, joints, leg, name, *rest):
+        if name == "nostril":
+            raise ArmCannotFollow("the arm cannot follow the leg to nostril (injected)", name)
+        return real_leg(arm_, joints, leg, name, *rest)
+
+    monkeypatch.setattr(pass_plan, "_arm_leg", no_way_back)
+    plan = plan_pass(view, SIDE, [free.pose], SCOPE, names=["inferior turbinate"], arm=arm)
+    assert plan.safety.ok and plan.names == plain.names == ("inferior turbinate",)
+    back = plan.legs[-1]
+    assert back.extra["retraced"]["legs"] == 1
+    # the way back is the way in reversed, from the viewpoint to the end of the entry stretch
+    way_in = [p.position_mm for p in plain.legs[0].trajectory.poses]
+    assert np.allclose([p.position_mm for p in back.trajectory.poses], way_in[::-1])
+    assert np.allclose(back.trajectory.poses[-1].position_mm, plan.entry.inside.position_mm)
+    assert plan.viewpoint_indices() == plain.viewpoint_indices()
+    # the arm's own kinematics hold every pose of it on the joint path planning found
+    for k in range(0, len(plan.trajectory), 5):
+        T = forward_kinematics_mm(setup, plan.joints.q[int(np.flatnonzero(plan.joints.source_index == k)[-1])])
+        assert np.linalg.norm(T[:3, 3] - plan.trajectory.poses[k].position_mm) < 0.05

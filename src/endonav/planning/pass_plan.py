@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import numpy as np
+
 from endonav.access.context import side_context
 from endonav.access.entry import EntryAxis, entry_axis
 from endonav.anatomy.ontology import Side
@@ -254,6 +256,36 @@ def _arm_leg(arm, joints, leg: Plan, name: str, watch: Stopwatch, replan, safe) 
     raise ArmCannotFollow(f"the arm cannot follow the leg to {name}: its pose {why.index} {why.reason}", name)
 
 
+def _retraced(arm, joints, entry: PoseTrajectory, legs: list[Plan], watch: Stopwatch) -> tuple[Plan, object]:
+    """A leg back along the way in: every pose of the entry stretch's end and of ``legs``, in reverse order.
+
+    The arm held each of them on the way in, and the independent check passed them, so
+    the reverse is a way out that needs no new geometry, only its joint path (sequential
+    IK from ``joints``, which follows the same configurations back).
+
+    Raises
+    ------
+    UnreachablePose
+        The arm cannot follow even the way back.
+    """
+    from endonav.robot.reach import extend_path
+
+    way = PoseTrajectory(entry.poses[-1:], entry.side, entry.optics_deg, ("retraced",), entry.scope)
+    for leg in legs:
+        way = way.concat(leg.trajectory)
+    poses = way.poses[::-1]
+    back = PoseTrajectory(poses, way.side, way.optics_deg, ("to:nostril",) * len(poses), way.scope)
+    with watch.lap("reach"):
+        after, _ = extend_path(arm, joints, list(back.poses))
+    wps = np.array([q.position_mm for q in poses])
+    length = float(np.linalg.norm(np.diff(wps, axis=0), axis=1).sum())
+    last = legs[-1]
+    return dataclasses.replace(last, waypoints_mm=wps, trajectory=back, raw_length_mm=length,
+                               smoothed_length_mm=length, safety=None, timings_s={},
+                               n_candidates=np.ones(len(poses), dtype=int), roll_basis=None,
+                               extra={"retraced": {"legs": len(legs), "length_mm": round(length, 2)}}), after
+
+
 def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope | None = None,
               config: PlannerConfig | None = None, names: list[str] | None = None,
               withdraw: bool = True, optional=(), start: ScopePose | None = None,
@@ -362,6 +394,14 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
                         j, _, _ = done.pop()
                         skipped.append((j, stops[j][0], f"no leg from it reaches {name}: {exc}"))
                         continue
+                    if isinstance(exc, ArmCannotFollow) and withdraw and i_stop == len(stops) - 1 and start is None:
+                        # The way back to the nostril the arm cannot follow: the way in, retraced, it can.
+                        try:
+                            leg, after = _retraced(arm, before, start_traj, [lg for _, lg, _ in done], watch)
+                        except UnreachablePose:
+                            raise exc from None
+                        done.append((i_stop, leg, after))
+                        break
                     if isinstance(exc, ArmCannotFollow):
                         raise
                     raise StopUnreachable(f"cannot reach {name}: {exc}", name) from None
