@@ -195,32 +195,47 @@ def robustness_section(robust: Path) -> list[str]:
     """The robustness table from ``robustness.json`` of a trial study (see :mod:`endonav.study.trials`)."""
     data = json.loads((robust / "robustness.json").read_text())
     groups = data.get("groups", [])
-    lines = ["## Robustness to registration error", ""]
+    lines = ["## Robustness to registration error, calibration error and congestion change", ""]
     if not groups:
         return lines + ["(no trials recorded)", ""]
     heads = max(g["heads"] for g in groups)
+    # registration alone first (by σ), then calibration alone, congestion alone, then combinations
+    kinds = ("sigma_registration_mm", "sigma_calibration_mm", "congestion_change")
+
+    def order(g):
+        nonzero = [i for i, k in enumerate(kinds) if g[k]]
+        return (len(nonzero), nonzero, [g[k] for k in kinds], g["robust"])
+
     lines += [
-        f"{heads} heads (the first {heads} of the study), {groups[0]['trials'] // heads} trials each per σ; the "
-        "plan made on the nominal head is replayed, without re-planning, in a true patient moved by a rigid "
-        "registration error whose RMS target registration error over the nasal cavity is exactly σ "
-        "(`endonav.study.perturb`); contact and clearance measured on the true patient by the project's "
+        f"{heads} heads (the first {heads} of the study), {groups[0]['trials'] // heads} trials each per setting; "
+        "the plan made on the nominal head is replayed, without re-planning, in a perturbed true patient "
+        "(`endonav.study.perturb`): a rigid registration error whose RMS target registration error over the "
+        "nasal cavity is exactly σ_reg; a robot calibration error (base and hand–eye, each a rigid error about "
+        "its own origin) whose RMS tip position error over the examination's executed tip poses is exactly "
+        "σ_cal; a congestion change x, the true patient's mucosa congested by x (0–1) above the decongested "
+        "head the plan was made on. Contact and clearance are measured on the true patient by the project's "
         "independent code, as the robot would perform the plan blind to the error. `--robust` re-plans "
-        f"every head with its free space shrunk by the margin k·σ (k = {data.get('k_registration')}: the "
-        "scope keeps that much more from mucosa and bone; `endonav.study.trials.robust_margin_mm`). Probabilities are per trial (a trial: one head side's whole examination); "
-        "trials of sides whose plan executes nothing count as unharmed.", "",
-        "| σ (mm) | plan | share of passes executed | P(hard clearance < 0.5 mm) | P(bone contact) | "
+        "every head with its free space shrunk by the margin "
+        f"k_reg·σ_reg + k_cal·σ_cal + x·(largest swelling) (k_reg = {data.get('k_registration')}, "
+        f"k_cal = {data.get('k_calibration')}, the largest swelling 1.3 mm, the inferior turbinate's at full "
+        "congestion: the scope keeps that much more from mucosa and bone; "
+        "`endonav.study.trials.robust_margin_mm`). Probabilities are per trial (a trial: one head side's whole "
+        "examination); trials of sides whose plan executes nothing count as unharmed.", "",
+        "| σ_reg (mm) | σ_cal (mm) | congestion change | plan | share of passes executed | "
+        "P(hard clearance < 0.5 mm) | P(bone contact) | "
         "P(indentation > 1 mm) | P(monitor stop) | largest indentation q50 / q99 / max (mm) | "
         "least hard clearance q1 / min (mm) | coverage lost, mean (pp) | coverage the margin costs (pp) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|"]
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
 
     def f(v, digits=2):
         return "–" if v is None else f"{v:.{digits}f}"
 
-    for g in groups:
+    for g in sorted(groups, key=order):
         plan = "nominal" if not g["robust"] else f"robust (+{g['planning_margin_mm']:.3g} mm)"
         ind, hard, lost = g["max_indentation_mm"], g["min_hard_clearance_mm"], g["coverage_lost_pp"]
         lines.append(
-            f"| {g['sigma_registration_mm']:g} | {plan} | {100 * g['passes_executed']:.0f} % | "
+            f"| {g['sigma_registration_mm']:g} | {g['sigma_calibration_mm']:g} | {g['congestion_change']:g} | "
+            f"{plan} | {100 * g['passes_executed']:.0f} % | "
             f"{f(g['p_hard_violation'], 3)} | {f(g['p_bone_contact'], 3)} | {f(g['p_indentation_over_limit'], 3)} | "
             f"{f(g['p_monitor_stop'], 3)} | {f(ind['q50'])} / {f(ind['q99'])} / {f(ind['max'])} | "
             f"{f(hard['q1'])} / {f(hard['min'])} | {f(lost['mean'], 1)} | {f(g['robust_coverage_cost_pp'], 1)} |")
