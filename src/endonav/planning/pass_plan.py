@@ -263,6 +263,13 @@ def _retraced(arm, joints, entry: PoseTrajectory, legs: list[Plan], watch: Stopw
     the reverse is a way out that needs no new geometry, only its joint path (sequential
     IK from ``joints``, which follows the same configurations back).
 
+    Returns
+    -------
+    leg : Plan
+        The last of ``legs`` with the reversed poses (``extra["retraced"]``: how many legs, how long).
+    joints : JointPath
+        ``joints`` continued along it.
+
     Raises
     ------
     UnreachablePose
@@ -394,7 +401,8 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
                         j, _, _ = done.pop()
                         skipped.append((j, stops[j][0], f"no leg from it reaches {name}: {exc}"))
                         continue
-                    if isinstance(exc, ArmCannotFollow) and withdraw and i_stop == len(stops) - 1 and start is None:
+                    if (isinstance(exc, ArmCannotFollow) and withdraw and i_stop == len(stops) - 1
+                            and start is None and done):
                         # The way back to the nostril the arm cannot follow: the way in, retraced, it can.
                         try:
                             leg, after = _retraced(arm, before, start_traj, [lg for _, lg, _ in done], watch)
