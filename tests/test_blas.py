@@ -14,23 +14,24 @@ from endonav.blas import one_blas_thread
 from endonav.exam.bounds import BoundsInBackground
 
 
-def _threads() -> set[int]:
+def blas_threads() -> set[int]:
+    """Thread counts of every BLAS loaded in this process."""
     return {lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"}
 
 
 def test_the_block_uses_one_thread_and_the_caller_gets_its_own_back():
     import scipy.linalg  # noqa: F401  (SciPy's own OpenBLAS, beside NumPy's)
 
-    before = _threads()
+    before = blas_threads()
     with one_blas_thread():
-        assert _threads() == {1}
-    assert _threads() == before
+        assert blas_threads() == {1}
+    assert blas_threads() == before
 
 
 def test_a_child_forked_inside_the_block_keeps_one_thread():
     with one_blas_thread():
         bounds = BoundsInBackground()
-        bounds.start({"left": lambda: sorted(_threads())})
+        bounds.start({"left": lambda: sorted(blas_threads())})
         threads, _ = bounds.result("left")
     assert bounds.mode == "process" and threads == [1]
 

@@ -19,6 +19,7 @@ from endonav.errors import EndoNavError
 from endonav.exam.bounds import BoundsInBackground, concurrency_mode
 from endonav.exam.protocol import ExamPass, Protocol
 from endonav.exam.run import ExamConfig, Examination
+from tests.test_blas import blas_threads as _blas_threads
 
 PARENT = os.getpid()
 
@@ -104,12 +105,6 @@ def test_the_examination_bound_is_the_same_beside_the_passes(tmp_path, demo_head
     assert entry_a == entry_b and entry_a["inferior_turbinate"] > 0
     assert files_a.keys() == files_b.keys()
     assert all(np.array_equal(files_a[k], files_b[k]) for k in files_a)
-
-
-def _blas_threads() -> set[int]:
-    from threadpoolctl import threadpool_info
-
-    return {lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"}
 
 
 def test_what_the_caller_buffered_is_written_once(tmp_path):

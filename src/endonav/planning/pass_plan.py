@@ -284,10 +284,8 @@ def _retraced(arm, joints, entry: PoseTrajectory, legs: list[Plan], watch: Stopw
     back = PoseTrajectory(poses, way.side, way.optics_deg, ("to:nostril",) * len(poses), way.scope)
     with watch.lap("reach"):
         after, _ = extend_path(arm, joints, list(back.poses))
-    wps = np.array([q.position_mm for q in poses])
-    length = float(np.linalg.norm(np.diff(wps, axis=0), axis=1).sum())
-    last = legs[-1]
-    return dataclasses.replace(last, waypoints_mm=wps, trajectory=back, raw_length_mm=length,
+    length = back.length_mm
+    return dataclasses.replace(legs[-1], waypoints_mm=back.positions_mm, trajectory=back, raw_length_mm=length,
                                smoothed_length_mm=length, safety=None, timings_s={},
                                n_candidates=np.ones(len(poses), dtype=int), roll_basis=None,
                                extra={"retraced": {"legs": len(legs), "length_mm": round(length, 2)}}), after
