@@ -28,7 +28,7 @@ from endonav.planning.planner import (
     shaft_line_pose,
     straight_trajectory,
 )
-from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
+from endonav.planning.safety import PLANNER_TOLERANCE_MM, SafetyReport, UnsafePlanError, check_trajectory
 from endonav.planning.trajectory import PoseTrajectory
 from endonav.stopwatch import Stopwatch
 
@@ -387,7 +387,8 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
                             arm, before, leg, name, watch, lambda c=current, v=vp, n=name, w=lines: _leg(
                                 anatomy, side, c, v, scope, cfg, f"to:{n}", arm, strict_arm=True, lines=w),
                             lambda t: check_trajectory(anatomy, side, t, scope, d_min,
-                                                       max_orientation_step_deg=cfg.max_orientation_step_deg).ok)
+                                                       max_orientation_step_deg=cfg.max_orientation_step_deg,
+                                                       tolerance_mm=PLANNER_TOLERANCE_MM).ok)
                 except UnsafePlanError:
                     raise
                 except EndoNavError as exc:  # say which objective failed
@@ -438,7 +439,8 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
         # The joined pass is checked again as a whole (junctions included).
         with watch.lap("safety"):  # legs are planned unchecked: no leg has a safety time to add to
             report = check_trajectory(anatomy, side, traj, scope, d_min,
-                                      max_orientation_step_deg=cfg.max_orientation_step_deg)
+                                      max_orientation_step_deg=cfg.max_orientation_step_deg,
+                                      tolerance_mm=PLANNER_TOLERANCE_MM)
         if report.ok:
             break
         culprits = _optional_stops_at(report, ends, [i for i, _, _ in done], optional)

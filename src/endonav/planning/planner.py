@@ -49,10 +49,12 @@ from endonav.planning.astar import GraphPath, plan_tip_path
 from endonav.planning.orientation_dp import (
     NoOrientationSequence,
     OrientationChoice,
+    angle_between,
     baseline_directions,
     select_orientations,
+    slerp,
 )
-from endonav.planning.safety import SafetyReport, UnsafePlanError, check_trajectory
+from endonav.planning.safety import PLANNER_TOLERANCE_MM, SafetyReport, UnsafePlanError, check_trajectory
 from endonav.planning.smoothing import polyline_length, resample, shortcut_indices
 from endonav.planning.trajectory import PoseTrajectory
 from endonav.stopwatch import Stopwatch
@@ -293,24 +295,37 @@ def _laplacian_smoothed(ang: np.ndarray, lim: float, max_sweeps: int, block: int
 def _densify(poses: list[ScopePose], max_step_deg: float) -> list[ScopePose]:
     """Insert poses where consecutive ones rotate by more than ``max_step_deg``.
 
-    Position is interpolated linearly and the tip frame by slerp (in-place
-    roll at the goal for a short leg that must turn the image a lot).
+    Position is interpolated linearly, the shaft axis along the great circle
+    (slerp of the axis) and the roll about it evenly (in-place roll at the goal
+    for a short leg that must turn the image a lot). The shaft moves exactly as
+    the transition check (:func:`_bad_transitions`) and the independent check
+    interpolate it: a slerp of the whole tip frame would swing the axis off that
+    circle while the roll turns (0.56° at a 90° roll with a 2° tilt, 0.5 mm at the
+    nostril 48 mm behind the tip: measured, a pose 8 µm inside the hard limit).
     """
-    from scipy.spatial.transform import Rotation, Slerp
-
     out = [poses[0]]
     for a, b in zip(poses[:-1], poses[1:]):
-        step = _rotation_deg(a, b)
-        m = int(math.ceil(step / max_step_deg))
+        tilt = math.degrees(float(angle_between(a.shaft_axis, b.shaft_axis)[0, 0]))
+        m = int(math.ceil(max(_rotation_deg(a, b), tilt + _roll_deg(a, b, tilt)) / max_step_deg))
         if m > 1:
-            sl = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([_frame(a), _frame(b)])))
-            for t in np.arange(1, m) / m:
-                R = sl([t]).as_matrix()[0]
-                p = a.position_mm + t * (b.position_mm - a.position_mm)
-                out.append(ScopePose(p, R[:, 2] / np.linalg.norm(R[:, 2]), -R[:, 1] / np.linalg.norm(R[:, 1]),
-                                     a.optics_deg))
+            t = np.arange(m + 1) / m
+            axes = slerp(a.shaft_axis, b.shaft_axis, t)
+            rolls = _transport_rolls(axes, a.roll_up, b.roll_up)
+            out.extend(ScopePose(a.position_mm + t[i] * (b.position_mm - a.position_mm), axes[i], rolls[i],
+                                 a.optics_deg) for i in range(1, m))
         out.append(b)
     return out
+
+
+def _roll_deg(a: ScopePose, b: ScopePose, tilt_deg: float) -> float:
+    """|Roll| between two poses about the shaft once ``a``'s roll is carried over to ``b``'s shaft, degrees."""
+    if tilt_deg < 1e-9:
+        carried = a.roll_up
+    else:
+        carried = _transport_rolls(np.stack([a.shaft_axis, b.shaft_axis]), a.roll_up, b.roll_up, twist=False)[1]
+    z = b.shaft_axis
+    g = b.roll_up - (b.roll_up @ z) * z
+    return abs(math.degrees(math.atan2(float(np.cross(carried, g) @ z), float(carried @ g))))
 
 
 def _clear_subsequence(anatomy, raw: np.ndarray, keep: np.ndarray, d_min: float) -> np.ndarray:
@@ -726,7 +741,8 @@ def _finish_poses(wps: np.ndarray, cands: _PoseCandidates, choice: OrientationCh
 def _safety_check(ctx: SideContext, traj: PoseTrajectory, cfg: PlannerConfig) -> SafetyReport:
     """Stage 6: the independent check; a trajectory that fails it raises :class:`UnsafePlanError`."""
     report = check_trajectory(ctx.anatomy, ctx.side, traj, ctx.scope, ctx.clearance_mm,
-                              max_orientation_step_deg=cfg.max_orientation_step_deg)
+                              max_orientation_step_deg=cfg.max_orientation_step_deg,
+                              tolerance_mm=PLANNER_TOLERANCE_MM)
     if not report.ok:
         raise UnsafePlanError(report)
     return report

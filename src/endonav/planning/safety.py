@@ -45,6 +45,12 @@ The face clearance, the nostril rim and the orientation step are judged as
 without a model; the tip may lie in tissue (it is the contact limits' to
 judge) but not in air of another side. Tip and shaft air clearances are still
 measured and reported.
+
+The planner judges its own plans with :data:`PLANNER_TOLERANCE_MM` (none):
+the ``tolerance_mm`` slack is for the checks that come after it (the timed
+spline, the execution monitor), which sample the motion differently; a
+plan whose sampled margins sit inside a limit by less than the tolerance is
+the planner's to refuse, not theirs to accept.
 """
 
 from __future__ import annotations
@@ -57,6 +63,9 @@ import numpy as np
 from endonav.anatomy.contact import SafetyModel, shaft_contact, tissue_base
 from endonav.anatomy.ontology import Side
 from endonav.errors import EndoNavError
+
+#: The tolerance the planner's own check of a plan allows (mm): none; see the module docstring.
+PLANNER_TOLERANCE_MM = 0.0
 
 
 @dataclass(frozen=True)
