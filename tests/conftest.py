@@ -6,6 +6,10 @@ import functools
 
 import pytest
 
+from endonav.hugepages import no_hugepages_by_default
+
+no_hugepages_by_default()  # as the command line: before NumPy is imported (endonav.hugepages)
+
 
 @functools.lru_cache(maxsize=16)
 def phantom_head(seed: int):

@@ -13,8 +13,10 @@ import importlib
 import sys
 
 from endonav.blas import one_blas_thread_by_default
+from endonav.hugepages import no_hugepages_by_default
 
 one_blas_thread_by_default()  # before any stage imports NumPy (endonav.blas: a second thread only spins)
+no_hugepages_by_default()  # nor fresh huge pages zeroed for every large temporary (endonav.hugepages)
 
 import typer  # noqa: E402
 

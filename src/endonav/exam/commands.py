@@ -38,7 +38,7 @@ def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], sco
     from endonav.anatomy.commands import load_head_for_cli
     from endonav.endoscope.catalogue import scope_from_spec
     from endonav.exam.protocol import load_protocol
-    from endonav.exam.reporting import make_report
+    from endonav.exam.reporting import draw_pictures, make_report
     from endonav.exam.run import ExamConfig, Examination, check_exam_out
 
     side_list = _sides(sides)
@@ -68,9 +68,15 @@ def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], sco
 
         exam = Examination(anatomy, head, out, side_list, proto, endoscope, ExamConfig(upper_bound=upper_bound),
                            say, warn=warn, arm=arm)
-        state = exam.run(resume=resume, fresh=fresh)
+        pictures = {}
+
+        def draw():  # while the last side's upper bound is computed: the pictures need the passes only
+            bar.update(task, description="drawing the report's pictures")
+            pictures.update(draw_pictures(out, anatomy))
+
+        state = exam.run(resume=resume, fresh=fresh, meanwhile=draw)
         bar.update(task, completed=steps, description="writing the report")
-        md, html = make_report(out, anatomy)
+        md, html = make_report(out, anatomy, pictures=pictures or None)
     return state
 
 

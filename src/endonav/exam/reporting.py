@@ -115,11 +115,18 @@ def contact_pictures(exam_dir: Path, exam: dict, anatomy, maps: dict) -> dict[st
     return pics
 
 
-def make_report(exam_dir: Path, anatomy, agreements: dict | None = None) -> tuple[Path, Path]:
-    """Draw the pictures and write ``report.md`` and ``report.html`` into ``exam_dir``.
+def draw_pictures(exam_dir: Path, anatomy) -> dict[str, Path]:
+    """The report's pictures of an examination directory, drawn there, in the order a reader wants them.
 
-    Pictures: each side's trajectories, the coverage heatmaps, beside them each side's contact
-    map (:func:`contact_pictures`), then the passes' endoscope frames.
+    Each side's trajectories, the coverage heatmaps, beside them each side's contact map
+    (:func:`contact_pictures`), then the passes' endoscope frames. None of them needs the
+    visibility upper bound, so the examination can have them drawn while the last side's bound
+    is computed (``Examination.run(meanwhile=...)``).
+
+    Returns
+    -------
+    dict of str to Path
+        Caption → picture file.
     """
     exam_dir = Path(exam_dir)
     exam = read_exam(exam_dir)
@@ -147,9 +154,21 @@ def make_report(exam_dir: Path, anatomy, agreements: dict | None = None) -> tupl
         if planned and anatomy is not None:
             pics[f"{side} side trajectories"] = trajectory_figure(anatomy, side, planned, executed, names,
                                                                    exam_dir / f"trajectories_{side}.png")
-    # Trajectories first, then heatmaps with the contact maps beside them, then frames: the order a reader wants.
+
     def rank(c: str) -> int:
         return 0 if "trajector" in c else 1 if "heatmap" in c.lower() else 2 if "contact map" in c else 3
 
-    order = sorted(pics, key=lambda c: (rank(c), c))
-    return write_report(exam_dir, exam, {c: pics[c] for c in order}, agreements)
+    return {c: pics[c] for c in sorted(pics, key=lambda c: (rank(c), c))}
+
+
+def make_report(exam_dir: Path, anatomy, agreements: dict | None = None,
+                pictures: dict[str, Path] | None = None) -> tuple[Path, Path]:
+    """Draw the pictures (:func:`draw_pictures`) and write ``report.md`` and ``report.html`` into ``exam_dir``.
+
+    ``pictures``: those :func:`draw_pictures` already drew for this examination (they are not drawn again).
+    """
+    exam_dir = Path(exam_dir)
+    exam = read_exam(exam_dir)
+    if pictures is None:
+        pictures = draw_pictures(exam_dir, anatomy)
+    return write_report(exam_dir, exam, pictures, agreements)

@@ -905,7 +905,7 @@ class Examination:
                                                   n_proposals=self.config.upper_bound_proposals)
         self._bounds.start({side: bound(side, self.samples(side)) for side in sides})
 
-    def run(self, resume: bool = False, fresh: bool = False) -> dict:
+    def run(self, resume: bool = False, fresh: bool = False, meanwhile: Callable[[], object] | None = None) -> dict:
         """Run (or resume) the whole examination; returns the content of ``exam.json``.
 
         Parameters
@@ -917,6 +917,11 @@ class Examination:
         fresh : bool
             Replace the examination in the output folder: the files the earlier
             run wrote (and only those) are removed first.
+        meanwhile : callable, optional
+            Work that needs the passes but not the bound (the CLI draws the report's pictures),
+            called once after the last side's passes are written, before this process waits for
+            that side's visibility upper bound: it runs while the bound's child finishes. Whatever
+            it raises is raised after the examination is written.
 
         Returns
         -------
@@ -933,11 +938,14 @@ class Examination:
             be served is recorded, not raised.
         """
         from endonav.blas import one_blas_thread
+        from endonav.hugepages import no_hugepage_advice
 
-        with one_blas_thread():  # the bound's child shares the cores: a second BLAS thread would only spin
-            return self._run(resume, fresh)
+        # the bound's child shares the cores: a second BLAS thread would only spin; and the kernel would zero
+        # fresh huge pages for every large temporary array (endonav.hugepages)
+        with one_blas_thread(), no_hugepage_advice():
+            return self._run(resume, fresh, meanwhile)
 
-    def _run(self, resume: bool, fresh: bool) -> dict:
+    def _run(self, resume: bool, fresh: bool, meanwhile) -> dict:
         check_exam_out(self.out, resume, fresh)
         state = self.load_state(resume)
         path = self.out / EXAM_FILE
@@ -946,6 +954,7 @@ class Examination:
             if n:
                 self.say(f"replacing the earlier examination in {self.out} ({n} files removed)")
         _atomic_write_json(path, state)
+        meanwhile_error = None
         for side in self.sides:
             entry = state["sides"].setdefault(side, {"passes": []})
             samples = self.samples(side)
@@ -995,6 +1004,11 @@ class Examination:
                 else:
                     self.say(f"{side} pass {k}: {record['status']} ({record['stage']}): {record['reason']}")
             _record_coverage(entry, coverage)
+            if meanwhile is not None and side == self.sides[-1]:
+                try:  # every pass is on disk; the bound of this side may still be running
+                    meanwhile()
+                except Exception as exc:  # the examination is written first, then the caller hears of it
+                    meanwhile_error = exc
             if self.config.upper_bound and "upper_bound" not in entry:
                 self._start_bounds([side])
                 self.say(f"{side}: visibility upper bound (dense feasible poses)")
@@ -1017,6 +1031,8 @@ class Examination:
             state["robot_base"] = self._placement_json()
             state["arm"] = self.arm_name
         _atomic_write_json(path, state)
+        if meanwhile_error is not None:
+            raise meanwhile_error
         return state
 
 
