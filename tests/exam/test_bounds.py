@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import os
 
@@ -90,7 +91,14 @@ def test_the_examination_bound_is_the_same_beside_the_passes(tmp_path, demo_head
         exam = Examination(demo_head, "demo", out, ("left",), protocol, config=config,
                            progress=lambda msg: during.append(_blas_threads()), bound_in_background=background)
         assert exam._bounds.mode == ("process" if background else "inline")
-        state = exam.run()
+        seen = []  # what the work done while the bound finishes finds on disk
+
+        def meanwhile(out=out):
+            on_disk = json.loads((out / "exam.json").read_text())["sides"]["left"]
+            seen.append((len(on_disk["passes"]), (out / "left" / "upper_bound.npz").exists()))
+
+        state = exam.run(meanwhile=meanwhile)
+        assert seen == [(1, False)]  # once, every pass written, the bound not yet
         # one BLAS thread per process while it runs (endonav.blas), the caller's setting after
         assert during and all(t == {1} for t in during), during
         assert _blas_threads() == before
@@ -118,3 +126,15 @@ def test_what_the_caller_buffered_is_written_once(tmp_path):
               "print('after')\n")
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.splitlines() == ["before the fork", "after"]
+
+
+def test_a_failure_of_the_work_done_meanwhile_comes_after_the_examination_is_written(tmp_path, demo_head):
+    config = ExamConfig(upper_bound=True, upper_bound_step_mm=3.0, upper_bound_proposals=16, save_frames=0,
+                        extra_views=0)
+    protocol = Protocol("one", (ExamPass("floor", ("inspect the inferior turbinate",)),))
+    exam = Examination(demo_head, "demo", tmp_path, ("left",), protocol, config=config)
+    with pytest.raises(ZeroDivisionError):
+        exam.run(meanwhile=lambda: 1 / 0)
+    state = json.loads((tmp_path / "exam.json").read_text())
+    assert state["complete"] and "upper_bound" in state["sides"]["left"]
+    assert (tmp_path / "left" / "upper_bound.npz").is_file()

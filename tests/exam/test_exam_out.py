@@ -214,7 +214,7 @@ def test_cli_prints_the_rerun_warning(capsys, tmp_path, demo_head, fake_passes, 
     import endonav.exam.reporting as reporting
 
     monkeypatch.setattr(anatomy_commands, "load_head_for_cli", lambda *a, **k: demo_head)
-    monkeypatch.setattr(reporting, "make_report", lambda out, anatomy: (out / "report.md", out / "report.html"))
+    monkeypatch.setattr(reporting, "make_report", lambda out, anatomy, **kw: (out / "report.md", out / "report.html"))
     out = tmp_path / "E"
     proto = write_protocol(tmp_path / "p.yaml")
     argv = ["exam", "--out", out, "--sides", "left", "--protocol", proto, "--no-upper-bound", "--json"]
