@@ -23,6 +23,7 @@ from endonav.planning.planner import (
     Plan,
     PlannerConfig,
     plan_along_shaft_lines,
+    plan_direct,
     plan_to_pose,
     rerolled,
     shaft_line_pose,
@@ -45,8 +46,10 @@ def _leg(anatomy, side: Side, current: ScopePose, goal: ScopePose, scope: Endosc
     the scope in along its own clear shaft (:func:`~endonav.planning.planner.plan_along_shaft_lines`).
     Where an end of the leg lies deep enough to have a shaft line, the graph gets a few detours
     (:data:`QUICK_DETOURS`) before the lines are tried, and its full budget only when they fail
-    too: in a slit, A* detours long around nodes no shaft reaches before it gives up. When
-    everything fails, the graph's reason is the one given. ``lines=False``: the graph only (an
+    too: in a slit, A* detours long around nodes no shaft reaches before it gives up. Last, two
+    views at most :data:`~endonav.planning.planner.DIRECT_LEG_MAX_MM` apart are joined straight
+    (:func:`~endonav.planning.planner.plan_direct`) where that leg passes the safety check. When
+    everything fails, the graph's reason is the one given. ``lines=False``: no shaft lines (an
     extra view is worth a short detour, not a withdrawal to the nostril and back for each).
     """
     def graph(config):
@@ -78,6 +81,10 @@ def _leg(anatomy, side: Side, current: ScopePose, goal: ScopePose, scope: Endosc
                 raise
             except EndoNavError as exc:
                 first = exc
+    try:  # two nearby views the graph does not join (a slit, a neck): straight from one to the other
+        return plan_direct(anatomy, side, current, goal, scope, cfg, label)
+    except EndoNavError:
+        pass
     raise first
 
 

@@ -303,16 +303,23 @@ def _densify(poses: list[ScopePose], max_step_deg: float) -> list[ScopePose]:
     circle while the roll turns (0.56° at a 90° roll with a 2° tilt, 0.5 mm at the
     nostril 48 mm behind the tip: measured, a pose 8 µm inside the hard limit).
     """
+    if len(poses) < 2:
+        return list(poses)
+    R = np.array([_frame(q) for q in poses])
+    A = np.array([q.shaft_axis for q in poses])
+    geodesic = np.degrees(np.arccos(np.clip((np.einsum("nij,nij->n", R[:-1], R[1:]) - 1) / 2, -1, 1)))
+    tilt = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", A[:-1], A[1:]), -1, 1)))
     out = [poses[0]]
-    for a, b in zip(poses[:-1], poses[1:]):
-        tilt = math.degrees(float(angle_between(a.shaft_axis, b.shaft_axis)[0, 0]))
-        m = int(math.ceil(max(_rotation_deg(a, b), tilt + _roll_deg(a, b, tilt)) / max_step_deg))
-        if m > 1:
-            t = np.arange(m + 1) / m
-            axes = slerp(a.shaft_axis, b.shaft_axis, t)
-            rolls = _transport_rolls(axes, a.roll_up, b.roll_up)
-            out.extend(ScopePose(a.position_mm + t[i] * (b.position_mm - a.position_mm), axes[i], rolls[i],
-                                 a.optics_deg) for i in range(1, m))
+    for k, (a, b) in enumerate(zip(poses[:-1], poses[1:])):
+        # tilt + roll <= geodesic + 2 tilt (the roll is the rotation less the tilt): most steps need no roll
+        if geodesic[k] + 2 * tilt[k] > max_step_deg:
+            m = int(math.ceil(max(geodesic[k], tilt[k] + _roll_deg(a, b, float(tilt[k]))) / max_step_deg))
+            if m > 1:
+                t = np.arange(m + 1) / m
+                axes = slerp(a.shaft_axis, b.shaft_axis, t)
+                rolls = _transport_rolls(axes, a.roll_up, b.roll_up)
+                out.extend(ScopePose(a.position_mm + t[i] * (b.position_mm - a.position_mm), axes[i], rolls[i],
+                                     a.optics_deg) for i in range(1, m))
         out.append(b)
     return out
 
@@ -849,6 +856,57 @@ def straight_trajectory(a: ScopePose, b: ScopePose, spacing_mm: float, label: st
     pts = resample(np.stack([a.position_mm, b.position_mm]), spacing_mm)
     poses = tuple(ScopePose(p.copy(), a.shaft_axis.copy(), a.roll_up.copy(), a.optics_deg) for p in pts)
     return PoseTrajectory(poses, side, scope.optics_deg, (label,) * len(poses), scope)
+
+
+#: Longest tip move of a direct leg between two views, mm (:func:`plan_direct`).
+DIRECT_LEG_MAX_MM = 30.0
+
+
+def plan_direct(anatomy, side: Side, start: ScopePose, goal: ScopePose, scope: Endoscope | None = None,
+                config: PlannerConfig | None = None, label: str = "to:goal",
+                max_mm: float = DIRECT_LEG_MAX_MM) -> Plan:
+    """A short leg straight from ``start`` to ``goal``: the tip along the line, the shaft turning evenly.
+
+    Between two nearby views the free-space graph may have no way: both deep in a slit its lattice
+    does not resolve (the tips of the dense view search lie there), or across a neck it holds as
+    another component. The scope can still move straight from one to the other, the tip on the
+    segment and the shaft slerped between the two axes (the roll carried along and turned evenly),
+    if every pose on the way keeps the safety model. That is the only test: the leg is accepted when
+    the project's independent check (:func:`~endonav.planning.safety.check_trajectory`, with the
+    planner's no tolerance) passes it alone; the pass's check judges it again joined.
+
+    Raises
+    ------
+    EndoNavError
+        The views are more than ``max_mm`` apart, or the straight leg fails the check (its first
+        failure named).
+    """
+    import time
+
+    t0 = time.perf_counter()
+    scope = scope or Endoscope(optics_deg=start.optics_deg)
+    cfg = config or PlannerConfig()
+    d = float(np.linalg.norm(goal.position_mm - start.position_mm))
+    if d > max_mm:
+        raise EndoNavError(f"no direct leg to {label[3:] or 'the goal'}: the views are {d:.1f} mm apart "
+                           f"(at most {max_mm:g} mm)")
+    n = max(1, int(math.ceil(d / cfg.waypoint_spacing_mm)))
+    t = np.arange(n + 1) / n
+    wps = start.position_mm + t[:, None] * (goal.position_mm - start.position_mm)
+    axes = slerp(start.shaft_axis, goal.shaft_axis, t)
+    rolls = _transport_rolls(axes, start.roll_up, goal.roll_up)
+    poses = [start] + [ScopePose(wps[i], axes[i], rolls[i], start.optics_deg) for i in range(1, n)] + [goal]
+    poses = _densify(poses, 0.8 * cfg.max_orientation_step_deg)
+    traj = PoseTrajectory(tuple(poses), side, scope.optics_deg, (label,) * len(poses), scope)
+    report = check_trajectory(anatomy, side, traj, scope, cfg.clearance_mm(scope),
+                              max_orientation_step_deg=cfg.max_orientation_step_deg,
+                              tolerance_mm=PLANNER_TOLERANCE_MM)
+    if not report.ok:
+        raise EndoNavError(f"no direct leg to {label[3:] or 'the goal'}: {report.failures[0]}")
+    seconds = time.perf_counter() - t0
+    choice = OrientationChoice(np.zeros(n + 1, dtype=int), 0.0, 0.0, 0.0)
+    return Plan(side, wps, traj, d, d, None, {"direct": seconds, "total": seconds}, choice,
+                np.ones(n + 1, dtype=int), {"direct": {"length_mm": round(d, 3)}})
 
 
 def shaft_line_pose(anatomy, side: Side, pose: ScopePose, depth_mm: float = SHAFT_LINE_DEPTH_MM) -> ScopePose | None:
