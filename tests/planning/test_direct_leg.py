@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from endonav.access.tissue import tissue_view
+from endonav.access.tissue import DEFAULT_SLACK_MM, tissue_view
 from endonav.anatomy.contact import DEFAULT_SAFETY
 from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.catalogue import scope_from_spec
@@ -67,8 +67,9 @@ def test_a_direct_leg_joins_two_deep_views_the_graph_does_not(deep_poses):
         # judged again: the limits of the safety model with no tolerance, the orientation steps
         report = check_trajectory(view, SIDE, traj, SCOPE, SCOPE.radius_mm + 0.5, tolerance_mm=0.0)
         assert report.ok, report.failures
-        assert report.min_hard_clearance_mm >= DEFAULT_SAFETY.hard_clearance_mm
-        assert report.max_indentation_mm <= DEFAULT_SAFETY.max_indentation_mm
+        # with the slack the planner keeps everywhere (the timed spline strays from the poses a little)
+        assert report.min_hard_clearance_mm >= DEFAULT_SAFETY.hard_clearance_mm + DEFAULT_SLACK_MM
+        assert report.max_indentation_mm <= DEFAULT_SAFETY.max_indentation_mm - DEFAULT_SLACK_MM
         try:
             plan_to_pose(view, SIDE, a, b, SCOPE, check=False)
         except EndoNavError:

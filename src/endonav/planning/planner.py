@@ -36,7 +36,7 @@ from endonav.access.context import SideContext, side_context
 from endonav.access.freespace import segment_clearance
 from endonav.anatomy.ontology import Side
 from endonav.access.shafts import probe_nodes, shaft_proposals_batch
-from endonav.access.tissue import contact_estimate_mm
+from endonav.access.tissue import DEFAULT_SLACK_MM, contact_estimate_mm
 from endonav.endoscope.frames import (
     ROOF_UP,
     optics_forward,
@@ -873,7 +873,11 @@ def plan_direct(anatomy, side: Side, start: ScopePose, goal: ScopePose, scope: E
     segment and the shaft slerped between the two axes (the roll carried along and turned evenly),
     if every pose on the way keeps the safety model. That is the only test: the leg is accepted when
     the project's independent check (:func:`~endonav.planning.safety.check_trajectory`, with the
-    planner's no tolerance) passes it alone; the pass's check judges it again joined.
+    planner's no tolerance) passes it alone under the model's limits less the slack the planner keeps
+    everywhere else (:data:`~endonav.access.tissue.DEFAULT_SLACK_MM`: hard clearance + 0.1 mm, indentation
+    − 0.1 mm; the timed joint spline strays from the planned poses by a tenth of a millimetre or two, and
+    measured without the slack the monitor read 0.495 mm from bone on such a leg); the pass's check judges
+    it again joined, with the model itself.
 
     Raises
     ------
@@ -898,9 +902,13 @@ def plan_direct(anatomy, side: Side, start: ScopePose, goal: ScopePose, scope: E
     poses = [start] + [ScopePose(wps[i], axes[i], rolls[i], start.optics_deg) for i in range(1, n)] + [goal]
     poses = _densify(poses, 0.8 * cfg.max_orientation_step_deg)
     traj = PoseTrajectory(tuple(poses), side, scope.optics_deg, (label,) * len(poses), scope)
+    model = getattr(anatomy, "tissue_of", (None, None))[1]
+    if model is not None:  # the planner's slack, as on the tissue view the graph legs are planned on
+        model = dataclasses.replace(model, hard_clearance_mm=model.hard_clearance_mm + DEFAULT_SLACK_MM,
+                                    max_indentation_mm=max(0.0, model.max_indentation_mm - DEFAULT_SLACK_MM))
     report = check_trajectory(anatomy, side, traj, scope, cfg.clearance_mm(scope),
                               max_orientation_step_deg=cfg.max_orientation_step_deg,
-                              tolerance_mm=PLANNER_TOLERANCE_MM)
+                              tolerance_mm=PLANNER_TOLERANCE_MM, safety=model)
     if not report.ok:
         raise EndoNavError(f"no direct leg to {label[3:] or 'the goal'}: {report.failures[0]}")
     seconds = time.perf_counter() - t0
