@@ -11,17 +11,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from endonav.access.tissue import DEFAULT_SLACK_MM, tissue_view
+from endonav.access.tissue import DEFAULT_SLACK_MM
 from endonav.anatomy.contact import DEFAULT_SAFETY
-from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.catalogue import scope_from_spec
 from endonav.endoscope.scope import ScopePose
 from endonav.errors import EndoNavError
-from endonav.exam.inspection import dense_candidates
 from endonav.planning.planner import DIRECT_LEG_MAX_MM, plan_direct, plan_to_pose
 from endonav.planning.safety import check_trajectory
-from endonav.scene.graph import build_scene_graph
-from endonav.viewpoint.scoring import target_surface
+from tests.planning.deep_views import dense_poses
 
 SCOPE = scope_from_spec("4.0/30")
 SIDE = "right"
@@ -29,11 +26,8 @@ SIDE = "right"
 
 @pytest.fixture(scope="module")
 def deep_poses(demo_head):
-    view = tissue_view(demo_head, DEFAULT_SAFETY)
-    scene = build_scene_graph(demo_head)
-    node = scene.structure("eustachian_tube", SIDE)
-    target = target_surface(view, "eustachian_tube_right", node.facing_vector)
-    return view, dense_candidates(view, SIDE, target, SCOPE, CameraIntrinsics.default())
+    view, _, poses = dense_poses(demo_head, "eustachian_tube", SIDE, SCOPE)
+    return view, poses
 
 
 def _pairs(poses, lo_mm, hi_mm):

@@ -13,21 +13,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from endonav.access.tissue import tissue_view
-from endonav.anatomy.contact import DEFAULT_SAFETY
 from endonav.camera.rays import caster_for
 from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.catalogue import scope_from_spec
 from endonav.endoscope.scope import ScopePose
 from endonav.errors import EndoNavError
 from endonav.evaluation.visibility import observe_samples
-from endonav.exam.inspection import dense_candidates
 from endonav.planning.pass_plan import plan_pass
 from endonav.planning.planner import SHAFT_LINE_DEPTH_MM, plan_to_pose, shaft_line_pose
 from endonav.planning.safety import check_trajectory
-from endonav.scene.graph import build_scene_graph
-from endonav.viewpoint.scoring import target_surface
 from endonav.viewpoint.select import ViewpointConfig, home_pose
+from tests.planning.deep_views import dense_poses
 
 SCOPE = scope_from_spec("4.0/0")
 SIDE = "left"
@@ -36,11 +32,8 @@ SIDE = "left"
 @pytest.fixture(scope="module")
 def deep_view(demo_head):
     """The demo head's tissue view and the dense search's pose that sees most of the nasopharynx."""
-    view = tissue_view(demo_head, DEFAULT_SAFETY)
-    scene = build_scene_graph(demo_head)
-    target = target_surface(view, "nasopharynx", scene.structure("nasopharynx", SIDE).facing_vector, side=SIDE)
+    view, target, poses = dense_poses(demo_head, "nasopharynx", SIDE, SCOPE)
     K = CameraIntrinsics.default()
-    poses = dense_candidates(view, SIDE, target, SCOPE, K)
     caster = caster_for(view)
     seen = [observe_samples(caster, target.points_mm, target.normals, p.world_T_camera, K).observed.mean()
             for p in poses]
