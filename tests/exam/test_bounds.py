@@ -93,11 +93,19 @@ def test_the_examination_bound_is_the_same_beside_the_passes(tmp_path, demo_head
         assert exam._bounds.mode == ("process" if background else "inline")
         seen = []  # what the work done while the bound finishes finds on disk
 
-        def meanwhile(out=out):
+        def meanwhile(out=out, background=background):
             on_disk = json.loads((out / "exam.json").read_text())["sides"]["left"]
             seen.append((len(on_disk["passes"]), (out / "left" / "upper_bound.npz").exists()))
+            if not background:
+                raise ZeroDivisionError("the work done meanwhile fails")
 
-        state = exam.run(meanwhile=meanwhile)
+        if background:
+            state = exam.run(meanwhile=meanwhile)
+        else:  # its failure comes after the examination is written, bound included
+            with pytest.raises(ZeroDivisionError, match="meanwhile fails"):
+                exam.run(meanwhile=meanwhile)
+            state = json.loads((out / "exam.json").read_text())
+            assert state["complete"] and (out / "left" / "upper_bound.npz").is_file()
         assert seen == [(1, False)]  # once, every pass written, the bound not yet
         # one BLAS thread per process while it runs (endonav.blas), the caller's setting after
         assert during and all(t == {1} for t in during), during
@@ -127,14 +135,3 @@ def test_what_the_caller_buffered_is_written_once(tmp_path):
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.splitlines() == ["before the fork", "after"]
 
-
-def test_a_failure_of_the_work_done_meanwhile_comes_after_the_examination_is_written(tmp_path, demo_head):
-    config = ExamConfig(upper_bound=True, upper_bound_step_mm=3.0, upper_bound_proposals=16, save_frames=0,
-                        extra_views=0)
-    protocol = Protocol("one", (ExamPass("floor", ("inspect the inferior turbinate",)),))
-    exam = Examination(demo_head, "demo", tmp_path, ("left",), protocol, config=config)
-    with pytest.raises(ZeroDivisionError):
-        exam.run(meanwhile=lambda: 1 / 0)
-    state = json.loads((tmp_path / "exam.json").read_text())
-    assert state["complete"] and "upper_bound" in state["sides"]["left"]
-    assert (tmp_path / "left" / "upper_bound.npz").is_file()

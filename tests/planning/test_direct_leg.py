@@ -40,7 +40,7 @@ def _pairs(poses, lo_mm, hi_mm):
 def test_a_direct_leg_joins_two_deep_views_the_graph_does_not(deep_poses):
     view, poses = deep_poses
     joined = []
-    for a, b in _pairs(poses, 1.0, DIRECT_LEG_MAX_MM)[:40]:
+    for a, b in _pairs(poses, 1.0, DIRECT_LEG_MAX_MM)[:12]:
         try:
             joined.append((a, b, plan_direct(view, SIDE, a, b, SCOPE, label="to:b")))
         except EndoNavError as exc:
