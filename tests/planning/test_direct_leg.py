@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from endonav.access.tissue import DEFAULT_SLACK_MM
+from endonav.access.tissue import DEFAULT_SLACK_MM, tissue_view
 from endonav.anatomy.contact import DEFAULT_SAFETY
 from endonav.endoscope.catalogue import scope_from_spec
 from endonav.endoscope.scope import ScopePose
@@ -86,3 +86,24 @@ def test_a_straight_leg_through_the_wall_is_refused_with_the_checks_reason(deep_
     b = ScopePose(a.position_mm + np.array([20.0, 0.0, 0.0]), a.shaft_axis, a.roll_up, 30.0)
     with pytest.raises(EndoNavError, match="no direct leg to goal: .*(indent|hard clearance|airway)"):
         plan_direct(view, SIDE, a, b, SCOPE)
+
+
+def test_a_robust_margin_is_kept_by_the_direct_legs_too(deep_poses, demo_head):
+    """A robust study widens the view's slack (ExamConfig.planning_margin_mm): a direct leg must keep it as the
+    graph legs do, not the default 0.1 mm."""
+    view, poses = deep_poses
+    robust = tissue_view(demo_head, DEFAULT_SAFETY, slack_mm=DEFAULT_SLACK_MM + 0.5)
+    assert robust.slack_mm == pytest.approx(0.6) and view.slack_mm == pytest.approx(DEFAULT_SLACK_MM)
+    near_bone = []
+    for a, b in _pairs(poses, 1.0, DIRECT_LEG_MAX_MM)[:12]:
+        try:
+            leg = plan_direct(view, SIDE, a, b, SCOPE, label="to:b")
+        except EndoNavError:
+            continue
+        report = check_trajectory(view, SIDE, leg.trajectory, SCOPE, SCOPE.radius_mm + 0.5, tolerance_mm=0.0)
+        if report.min_hard_clearance_mm < DEFAULT_SAFETY.hard_clearance_mm + 0.6:
+            near_bone.append((a, b))
+    assert near_bone, "no leg joined at the default slack comes within the robust margin: the test shows nothing"
+    for a, b in near_bone:
+        with pytest.raises(EndoNavError, match="no direct leg to b: "):
+            plan_direct(robust, SIDE, a, b, SCOPE, label="to:b")

@@ -29,6 +29,7 @@ free-space graph's edge costs add the real indentation of a tip at their ends
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import numpy as np
 
@@ -71,8 +72,8 @@ def tissue_view(anatomy, model: SafetyModel = DEFAULT_SAFETY, slack_mm: float = 
     :data:`PLANNER_MARGIN_MM`; on this view that test reads ``ψ ≥ radius + slack_mm``: the safety
     model's limits with ``slack_mm`` to spare (interpolating ψ and measuring the real contact differ by
     a fraction of a voxel). Labels, meshes, nostrils and the wall are shared with ``anatomy`` (nothing is
-    copied but the caches); the view carries ``tissue_of = (anatomy, model)``. Built once per anatomy,
-    model and slack.
+    copied but the caches); the view carries ``tissue_of = (anatomy, model)`` and ``slack_mm``. Built once
+    per anatomy, model and slack.
 
     Returns
     -------
@@ -87,10 +88,26 @@ def tissue_view(anatomy, model: SafetyModel = DEFAULT_SAFETY, slack_mm: float = 
             view.__dict__.pop(key, None)
         view.__dict__["sdf"] = navigable_field(base, model) + shift
         view.__dict__["tissue_of"] = (base, model)
+        view.__dict__["slack_mm"] = float(slack_mm)
         return view
 
     return base.derived(("tissue_view", model, float(slack_mm)), build)
 
+
+
+def planning_limits(anatomy) -> SafetyModel | None:
+    """The limits a leg planned on ``anatomy`` must keep when judged by a check instead of the field.
+
+    On a tissue view: its safety model less the view's slack (hard clearance + slack, indentation
+    limit − slack, at least 0), the same spare the field gives every other leg (a robust margin
+    included: it is part of the slack). None off a tissue view (the check's clearance mode).
+    """
+    tissue = getattr(anatomy, "tissue_of", None)
+    if tissue is None:
+        return None
+    model, slack = tissue[1], float(getattr(anatomy, "slack_mm", DEFAULT_SLACK_MM))
+    return dataclasses.replace(model, hard_clearance_mm=model.hard_clearance_mm + slack,
+                               max_indentation_mm=max(0.0, model.max_indentation_mm - slack))
 
 
 def contact_estimate_mm(anatomy, radius_mm: float, clearance_mm) -> np.ndarray:

@@ -349,6 +349,11 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
     if len(names) != len(viewpoints):
         raise EndoNavError(f"{len(names)} names for {len(viewpoints)} viewpoints")
     d_min = cfg.clearance_mm(scope)
+
+    def judged(traj):  # the independent check as the planner judges its own plans: no tolerance
+        return check_trajectory(anatomy, side, traj, scope, d_min,
+                                max_orientation_step_deg=cfg.max_orientation_step_deg, tolerance_mm=PLANNER_TOLERANCE_MM)
+
     watch = Stopwatch()  # the legs' timings are summed into its times, the pass's own stages added
     times = watch.times
     ent = entry_axis(side_context(anatomy, side, scope, d_min))
@@ -393,9 +398,7 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
                         leg, after = _arm_leg(
                             arm, before, leg, name, watch, lambda c=current, v=vp, n=name, w=lines: _leg(
                                 anatomy, side, c, v, scope, cfg, f"to:{n}", arm, strict_arm=True, lines=w),
-                            lambda t: check_trajectory(anatomy, side, t, scope, d_min,
-                                                       max_orientation_step_deg=cfg.max_orientation_step_deg,
-                                                       tolerance_mm=PLANNER_TOLERANCE_MM).ok)
+                            lambda t: judged(t).ok)
                 except UnsafePlanError:
                     raise
                 except EndoNavError as exc:  # say which objective failed
@@ -445,9 +448,7 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
             raise RuntimeError(f"joint path of {int(joints.source_index.max()) + 1} poses for {len(traj)} planned")
         # The joined pass is checked again as a whole (junctions included).
         with watch.lap("safety"):  # legs are planned unchecked: no leg has a safety time to add to
-            report = check_trajectory(anatomy, side, traj, scope, d_min,
-                                      max_orientation_step_deg=cfg.max_orientation_step_deg,
-                                      tolerance_mm=PLANNER_TOLERANCE_MM)
+            report = judged(traj)
         if report.ok:
             break
         culprits = _optional_stops_at(report, ends, [i for i, _, _ in done], optional)

@@ -36,7 +36,7 @@ from endonav.access.context import SideContext, side_context
 from endonav.access.freespace import segment_clearance
 from endonav.anatomy.ontology import Side
 from endonav.access.shafts import probe_nodes, shaft_proposals_batch
-from endonav.access.tissue import DEFAULT_SLACK_MM, contact_estimate_mm
+from endonav.access.tissue import contact_estimate_mm, planning_limits
 from endonav.endoscope.frames import (
     ROOF_UP,
     optics_forward,
@@ -49,7 +49,6 @@ from endonav.planning.astar import GraphPath, plan_tip_path
 from endonav.planning.orientation_dp import (
     NoOrientationSequence,
     OrientationChoice,
-    angle_between,
     baseline_directions,
     select_orientations,
     slerp,
@@ -214,11 +213,6 @@ def _transport_rolls(axes: np.ndarray, roll0: np.ndarray, roll_goal: np.ndarray,
 
 def _frame(pose: ScopePose) -> np.ndarray:
     return pose.world_T_tip[:3, :3]
-
-
-def _rotation_deg(a: ScopePose, b: ScopePose) -> float:
-    R = _frame(a).T @ _frame(b)
-    return math.degrees(math.acos(float(np.clip((np.trace(R) - 1) / 2, -1, 1))))
 
 
 def _smooth_rolls(poses: list[ScopePose], max_step_deg: float, turns: int = 0) -> list[ScopePose]:
@@ -874,8 +868,8 @@ def plan_direct(anatomy, side: Side, start: ScopePose, goal: ScopePose, scope: E
     if every pose on the way keeps the safety model. That is the only test: the leg is accepted when
     the project's independent check (:func:`~endonav.planning.safety.check_trajectory`, with the
     planner's no tolerance) passes it alone under the model's limits less the slack the planner keeps
-    everywhere else (:data:`~endonav.access.tissue.DEFAULT_SLACK_MM`: hard clearance + 0.1 mm, indentation
-    − 0.1 mm; the timed joint spline strays from the planned poses by a tenth of a millimetre or two, and
+    everywhere else (:func:`~endonav.access.tissue.planning_limits`: the view's slack, 0.1 mm by default
+    and more with a robust margin, added to the hard clearance and taken from the indentation; the timed joint spline strays from the planned poses by a tenth of a millimetre or two, and
     measured without the slack the monitor read 0.495 mm from bone on such a leg); the pass's check judges
     it again joined, with the model itself.
 
@@ -902,13 +896,9 @@ def plan_direct(anatomy, side: Side, start: ScopePose, goal: ScopePose, scope: E
     poses = [start] + [ScopePose(wps[i], axes[i], rolls[i], start.optics_deg) for i in range(1, n)] + [goal]
     poses = _densify(poses, 0.8 * cfg.max_orientation_step_deg)
     traj = PoseTrajectory(tuple(poses), side, scope.optics_deg, (label,) * len(poses), scope)
-    model = getattr(anatomy, "tissue_of", (None, None))[1]
-    if model is not None:  # the planner's slack, as on the tissue view the graph legs are planned on
-        model = dataclasses.replace(model, hard_clearance_mm=model.hard_clearance_mm + DEFAULT_SLACK_MM,
-                                    max_indentation_mm=max(0.0, model.max_indentation_mm - DEFAULT_SLACK_MM))
     report = check_trajectory(anatomy, side, traj, scope, cfg.clearance_mm(scope),
                               max_orientation_step_deg=cfg.max_orientation_step_deg,
-                              tolerance_mm=PLANNER_TOLERANCE_MM, safety=model)
+                              tolerance_mm=PLANNER_TOLERANCE_MM, safety=planning_limits(anatomy))
     if not report.ok:
         raise EndoNavError(f"no direct leg to {label[3:] or 'the goal'}: {report.failures[0]}")
     seconds = time.perf_counter() - t0
