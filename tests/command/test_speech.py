@@ -15,7 +15,15 @@ from scipy.io import wavfile
 from endonav.anatomy.ontology import STRUCTURES
 from endonav.cli.main import main
 from endonav.command.grammar import CHATTER, anatomy_pronunciations, command_grammar, structure_phrases
-from endonav.command.speech import NO_COMMAND, SAMPLE_RATE_HZ, Transcript, load_wav, transcribe
+from endonav.command.speech import (
+    MIN_SPEECH_LEVEL_DBFS,
+    NO_COMMAND,
+    SAMPLE_RATE_HZ,
+    Transcript,
+    load_wav,
+    loud_level_dbfs,
+    transcribe,
+)
 from endonav.errors import EndoNavError
 
 # Different commands covering every pattern of the grammar: verbs, sides, anatomy words the CMU
@@ -119,7 +127,41 @@ def test_silence_is_no_command(audio_dir):
     _run("sox", "-n", "-r", "16000", "-c", "1", "-b", "16", str(path), "trim", "0", "2")
     r = transcribe(path)
     assert r.text is None and r.reason == f"{NO_COMMAND}: no speech in the recording"
-    assert r.speech_s < 0.25
+
+
+def test_silence_after_a_command_is_still_silence(command_wavs, audio_dir):
+    """The decoder's running state from the command before does not turn a silent room into speech.
+
+    Before the level gate, digital silence read 0–0.25 s of phone-loop speech depending on what the
+    shared decoder had heard before; once, in CI, enough to be called too noisy instead of silent."""
+    silent = audio_dir / "digital_silence.wav"
+    _run("sox", "-n", "-r", "16000", "-c", "1", "-b", "16", str(silent), "trim", "0", "2")
+    room = audio_dir / "room.wav"
+    _run("sox", "-n", "-r", "16000", "-c", "1", "-b", "16", str(room), "synth", "2", "whitenoise", "vol", "0.0005")
+    for path in (silent, room, command_wavs["inspect the left middle turbinate"], silent, room):
+        r = transcribe(path)
+        if path in (silent, room):
+            assert r.text is None and r.reason == f"{NO_COMMAND}: no speech in the recording"
+            assert r.speech_s == 0.0, path.name
+
+
+def test_loud_level_is_measured_against_full_scale():
+    t = np.arange(16000) / 16000.0
+    full_scale_sine = np.round(32767 * np.sin(2 * np.pi * 440 * t)).astype(np.int16)
+    assert loud_level_dbfs(full_scale_sine) == pytest.approx(-3.0, abs=0.2)  # a sine's RMS is 3 dB below its peak
+    assert loud_level_dbfs((full_scale_sine * 0.001).astype(np.int16)) == pytest.approx(-63.0, abs=0.5)
+    assert loud_level_dbfs(np.zeros(16000, np.int16)) < MIN_SPEECH_LEVEL_DBFS
+
+
+def test_a_transcript_does_not_depend_on_the_recordings_before(command_wavs):
+    text = "inspect the left middle turbinate"
+    first = transcribe(command_wavs[text])
+    for wav in list(command_wavs.values())[:6]:
+        transcribe(wav)
+    again = transcribe(command_wavs[text])
+    assert again.text == first.text == text
+    assert again.speech_s == pytest.approx(first.speech_s, abs=0.02)
+    assert again.llr_per_frame == pytest.approx(first.llr_per_frame, abs=1.0)
 
 
 @pytest.mark.parametrize("color", ["whitenoise", "pinknoise"])
@@ -239,7 +281,7 @@ def test_grammar_accepts_the_command_patterns_and_nothing_else():
 
     from endonav.command.speech import _decoder
 
-    fsg = _decoder().get_fsg("command")
+    fsg = _decoder()[0].get_fsg("command")
     assert isinstance(fsg, ps.FsgModel)
     for text in (*COMMANDS, "please examine the eustachian tube on the right side",
                  "inspect the right eustachian tube and then look up a little and then withdraw",

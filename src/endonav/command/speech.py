@@ -12,8 +12,11 @@ pocketsphinx's bundled US-English acoustic model (no downloads):
 A grammar path is a guess unless it explains the speech, so a transcript is
 rejected ("no command recognized", ``text=None``, with a ``reason``) when
 
-* the phone loop finds less than :data:`MIN_SPEECH_S` of speech (silence,
-  hum, most noise);
+* the recording is silent: its loud frames stay below :data:`MIN_SPEECH_LEVEL_DBFS`
+  (judged on the samples, not by the decoder, whose running cepstral mean
+  carries over from the previous recording);
+* the phone loop finds less than :data:`MIN_SPEECH_S` of speech (hum, most
+  noise);
 * the recording is too noisy to trust any transcript (signal-to-noise below
   :data:`MIN_SNR_DB`);
 * no grammar path reaches the end of the grammar (most other sentences);
@@ -66,6 +69,9 @@ FRAME_S = 0.01
 """Decoder frame period (100 frames per second)."""
 MIN_SPEECH_S = 0.25
 """Less speech than this (phone-loop speech frames) is not a command."""
+MIN_SPEECH_LEVEL_DBFS = -60.0
+"""A recording whose loud frames (95th percentile of 10 ms frames) stay below this level is silence.
+Speech at a microphone sits at about −35 … −10 dBFS; a quiet room's floor below −60 dBFS."""
 MIN_SNR_DB = 18.0
 """Below this signal-to-noise ratio (loud frames vs the noise floor) the synthesized test commands
 start to be misheard as other commands (15 dB: "look up" → "move up"), so none is reported."""
@@ -208,7 +214,8 @@ class _Pass:
 
 @lru_cache(maxsize=1)
 def _decoder():
-    """The pocketsphinx decoder with the command grammar and a phone loop (built once, ~0.2 s)."""
+    """The pocketsphinx decoder with the command grammar and a phone loop (built once, ~0.2 s), and its
+    initial cepstral mean."""
     import pocketsphinx as ps
 
     config = ps.Config(
@@ -239,10 +246,14 @@ def _decoder():
         raise RuntimeError(f"no pronunciation for grammar words {missing}; add them to speech_data/anatomy.dict")
     decoder.add_jsgf_string("command", grammar.jsgf)
     decoder.add_allphone_file("phones", None)
-    return decoder
+    return decoder, decoder.get_cmn()
 
 
-def _run(decoder, search: str, pcm: bytes) -> _Pass:
+def _run(decoder, initial_cmn: str, search: str, pcm: bytes) -> _Pass:
+    # Pocketsphinx keeps a running cepstral mean across utterances; starting each decode from the
+    # model's initial mean keeps a recording's transcript (nearly: the mean's frame count still runs on)
+    # independent of what was decoded before; a silent room after a command read 0.13 s of speech.
+    decoder.set_cmn(initial_cmn)
     decoder.activate_search(search)
     decoder.start_utt()
     decoder.process_raw(pcm, full_utt=True)
@@ -266,6 +277,28 @@ def _frame_mask(words, n_frames: int) -> np.ndarray:
     return mask
 
 
+def _frame_levels_db(samples: np.ndarray) -> np.ndarray:
+    """Mean-square level of each 10 ms frame in dB of one int16 step², shape (n_frames,)."""
+    hop = int(SAMPLE_RATE_HZ * FRAME_S)
+    n = samples.size // hop
+    frames = samples[: n * hop].astype(np.float64).reshape(n, hop)
+    return 10.0 * np.log10(np.mean(frames**2, axis=1) + 1.0)  # +1: digital silence is 0 dB, not -inf
+
+
+def loud_level_dbfs(samples: np.ndarray) -> float:
+    """Level of the loud frames (95th percentile of 10 ms frames) in dB below a full-scale sine's peak.
+
+    Parameters
+    ----------
+    samples : ndarray, shape (n_samples,)
+        16 kHz int16 samples.
+    """
+    level_db = _frame_levels_db(samples)
+    if level_db.size == 0:
+        return -math.inf
+    return float(np.percentile(level_db, 95) - 20.0 * math.log10(32768.0))
+
+
 def signal_to_noise_db(samples: np.ndarray) -> float:
     """Loud-frame level (95th percentile) over the noise floor (10th percentile) of 10 ms frames, in dB.
 
@@ -274,12 +307,9 @@ def signal_to_noise_db(samples: np.ndarray) -> float:
     samples : ndarray, shape (n_samples,)
         16 kHz samples.
     """
-    hop = int(SAMPLE_RATE_HZ * FRAME_S)
-    n = samples.size // hop
-    if n < 2:
+    level_db = _frame_levels_db(samples)
+    if level_db.size < 2:
         return 0.0
-    frames = samples[: n * hop].astype(np.float64).reshape(n, hop)
-    level_db = 10.0 * np.log10(np.mean(frames**2, axis=1) + 1.0)  # +1: digital silence is 0 dB, not -inf
     return float(np.percentile(level_db, 95) - np.percentile(level_db, 10))
 
 
@@ -303,9 +333,12 @@ def transcribe_samples(samples: np.ndarray) -> Transcript:
     samples = np.ascontiguousarray(samples, dtype=np.int16)
     duration_s = samples.size / SAMPLE_RATE_HZ
     t0 = time.perf_counter()
-    decoder = _decoder()
+    if loud_level_dbfs(samples) < MIN_SPEECH_LEVEL_DBFS:
+        return Transcript(None, 0.0, 0.0, duration_s, 0.0, None, f"{NO_COMMAND}: no speech in the recording",
+                          time.perf_counter() - t0)
+    decoder, initial_cmn = _decoder()
     pcm = samples.tobytes()
-    loop = _run(decoder, "phones", pcm)
+    loop = _run(decoder, initial_cmn, "phones", pcm)
     speech = _frame_mask(loop.words, loop.n_frames)
     speech_s = float(speech.sum()) * FRAME_S
 
@@ -317,7 +350,7 @@ def transcribe_samples(samples: np.ndarray) -> Transcript:
     snr_db = signal_to_noise_db(samples)
     if snr_db < MIN_SNR_DB:
         return rejected(f"{NO_COMMAND}: too noisy to be sure (signal-to-noise {snr_db:.0f} dB, need {MIN_SNR_DB:.0f} dB)")
-    best = _run(decoder, "command", pcm)
+    best = _run(decoder, initial_cmn, "command", pcm)
     if best.hypothesis is None or not decoder.get_fsg("command").accept(best.hypothesis):
         return rejected(f"{NO_COMMAND}: the speech matches no command pattern")
     text = normalize_phrase(best.hypothesis)
