@@ -100,14 +100,27 @@ class ReachOptions:
     good_margin : float
         A pass path whose smallest joint-limit margin (fraction of each joint's
         range) is at least this is taken without trying the other starts.
+    probe_restarts : int
+        Random restarts of the cold solve that answers "does the arm hold this pose?"
+        (:func:`reach_pose`), after the home configuration turned to face the target and the
+        home configuration itself. On the 1636 such questions of the arm-reach tests (two arms,
+        a base placed badly on purpose) every pose the arm held was found from the first start,
+        while the 12 restarts of the poses it did not hold took 70 % of all IK iterations. On
+        arbitrary arm configurations the restarts do matter (12 of 150 found only by a restart),
+        so the start configurations of a pass's joint path keep :class:`IKOptions`' 12.
     """
 
     limit_margin_rad: float = 0.05
     n_starts: int = 3
     good_margin: float = 0.05
+    probe_restarts: int = 4
 
     def ik_options(self) -> IKOptions:
         return IKOptions(limit_margin_rad=self.limit_margin_rad)
+
+    def probe_options(self) -> IKOptions:
+        """The IK options of a reachability question (:attr:`probe_restarts` random restarts)."""
+        return IKOptions(limit_margin_rad=self.limit_margin_rad, restarts=self.probe_restarts)
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
@@ -186,12 +199,36 @@ def _pose_key(pose: ScopePose) -> tuple:
     return tuple(np.round(pose.world_T_tip[:3, :].ravel(), 6))
 
 
+_PLACEMENT_CACHE_MAX = 200_000
+"""Cold solves kept per arm placement (about 200 bytes each)."""
+
+
+def _placement_solves(reach: ArmReach) -> dict:
+    """Cold IK results by pose, shared by every :class:`ArmReach` of the same arm, mount, base and options.
+
+    A cold solve depends on nothing else, so the examination's sides, a re-run, the viewer's plans and
+    the planner asking again on the same placement need not solve a pose twice. Kept in the arm's
+    ``kinematic_cache`` (shared by the copies ``with_base`` makes, and gone with them).
+    """
+    setup = reach.setup
+    key = ("cold_ik", np.round(setup.world_T_base_mm, 9).tobytes(), np.round(setup.flange_T_tip_m, 12).tobytes(),
+           reach.options)
+    store = setup.kinematic_cache.setdefault(key, {})
+    if len(store) > _PLACEMENT_CACHE_MAX:
+        store.clear()
+    return store
+
+
 def reach_pose(reach: ArmReach, pose: ScopePose) -> IKResult:
     """Cold IK of one pose with the planning margin (cached by pose); ``converged`` says whether it is held."""
     key = _pose_key(pose)
     if key not in reach.poses:
-        r = solve_ik_cold(reach.setup, world_pose_to_base_m(reach.setup, pose), reach.options.ik_options(),
-                          reach.data)
+        shared = _placement_solves(reach)
+        r = shared.get(key)
+        if r is None:
+            r = solve_ik_cold(reach.setup, world_pose_to_base_m(reach.setup, pose), reach.options.probe_options(),
+                              reach.data)
+            shared[key] = r
         reach.poses[key] = r
         reach.asked += 1
         reach.refused += int(not r.converged)
