@@ -43,14 +43,16 @@ def _profile(head, side):
 def _figures(head, side) -> dict:
     air = _side_air(head, side)
     area, depth = _profile(head, side)
-    last = depth[area > 0].max()  # the choana end
     voxel_ml = float(np.prod(head.spacing_mm)) / 1000.0
     box = tuple(slice(max(int(i.min()) - 1, 0), int(i.max()) + 2) for i in np.nonzero(air))  # the side only
     verts, faces, _, _ = skmeasure.marching_cubes(np.pad(air[box], 1).astype(np.uint8), 0.5,
                                                   spacing=tuple(head.spacing_mm))
     wall_mm2 = skmeasure.mesh_surface_area(verts, faces)
-    # The profile from well behind the nostril rim (the face plane is tilted) to 5 mm before the choana.
-    inner = (depth >= 8.0) & (depth <= last - 5.0)
+    # The profile from well behind the nostril rim (the face plane is tilted) up to the choana: every
+    # coronal slice in front of the first that holds choana air.
+    choana = head.labels == head.entry("choana", side).id
+    choana_front = depth[choana.any(axis=(0, 2))].min()
+    inner = (depth >= 8.0) & (depth < choana_front)
     i_min = np.flatnonzero(inner)[np.argmin(area[inner])]
     mid = (depth >= 20.0) & (depth <= 60.0)
     return {

@@ -106,7 +106,7 @@ parameter                      range            meaning
 The concave side of a deviated septum gets a compensatory turbinate
 hypertrophy (+0.05 per 12° of deviation); on the convex side the turbinates
 keep a common meatus of at least 1.8 mm (inferior) and 2 mm (middle).
-A side's common and inferior meatus are together at least 2 mm wide (both
+A side's common and inferior meatus are together at least 2.2 mm wide (both
 widened in proportion where the draws are narrower): with both at their
 narrowest the air round the inferior turbinate's tapering tail, in front of
 the choana, would be narrower than the nasal valve.
@@ -221,8 +221,10 @@ PARAM_RANGES: dict[str, tuple[float, float]] = {
 }
 #: Least width of a side's common and inferior meatus together, mm: 1 mm each on average, the narrow end of
 #: the 1–4 mm the meatus of a living nose are wide (slits a few millimetres wide, anatomy.md "Airway lumen";
-#: 1–4 mm in tests/anatomy/test_phantom_lumen.py).
-MEATUS_SUM_MIN_MM = 2.0
+#: 1–4 mm in tests/anatomy/test_phantom_lumen.py), and enough that the air round the turbinate's tail stays
+#: wider than the valve up to the choana (at 2.0 mm seed 16's left side narrowed to 0.625 cm² 1 mm before
+#: its choana, under its 0.647 cm² valve).
+MEATUS_SUM_MIN_MM = 2.2
 PER_SIDE = ("it_hypertrophy", "common_meatus_mm", "inferior_meatus_mm", "mm_gap_scale",
             "nostril_width_mm", "nostril_length_mm")
 
