@@ -1,5 +1,7 @@
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from endonav.access.context import side_context
 from endonav.access.entry import entry_axis
@@ -149,3 +151,22 @@ def test_sides_are_treated_alike_on_a_mirrored_head(tube, scope0, goal):
     assert a.safety.ok and b.safety.ok
     assert b.extra["astar"]["cost_mm"] == pytest.approx(a.extra["astar"]["cost_mm"], abs=1e-9)
     assert b.smoothed_length_mm == pytest.approx(a.smoothed_length_mm, rel=0.02)
+
+
+@settings(max_examples=60, deadline=None)
+@given(axis=st.tuples(*[st.floats(-1, 1)] * 3).filter(lambda v: np.linalg.norm(v) > 0.1),
+       start=st.tuples(*[st.floats(-1, 1)] * 3).filter(lambda v: np.linalg.norm(v) > 0.1),
+       angle=st.floats(-3.1, 3.1))
+def test_the_signed_roll_angle_is_the_rotation_that_carries_one_roll_to_the_other(axis, start, angle):
+    from endonav.endoscope.frames import rotate_about
+    from endonav.planning.planner import _signed_angle
+
+    z = np.array(axis) / np.linalg.norm(axis)
+    a = np.array(start) - (np.array(start) @ z) * z
+    assume(np.linalg.norm(a) > 0.1)
+    a /= np.linalg.norm(a)
+    b = rotate_about(a, z, angle)
+    assert float(_signed_angle(a, b, z)) == pytest.approx(angle, abs=1e-9)
+    # row by row, as the planner turns a whole pass's rolls at once
+    rows = _signed_angle(np.stack([a, b]), np.stack([b, a]), np.stack([z, z]))
+    assert rows == pytest.approx([angle, -angle], abs=1e-9)

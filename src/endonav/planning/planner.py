@@ -204,11 +204,26 @@ def _transport_rolls(axes: np.ndarray, roll0: np.ndarray, roll_goal: np.ndarray,
     z = axes[-1]
     g = roll_goal - (roll_goal @ z) * z
     g /= np.linalg.norm(g)
-    twist = math.atan2(float(np.cross(rolls[-1], g) @ z), float(rolls[-1] @ g)) + 2 * math.pi * turns
+    twist = float(_signed_angle(rolls[-1], g, z)) + 2 * math.pi * turns
     if n > 1:
         for i in range(1, n):
             rolls[i] = rotate_about(rolls[i], axes[i], twist * i / (n - 1))
     return rolls
+
+
+def _signed_angle(a: np.ndarray, b: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Signed angle from ``a`` to ``b`` about ``axis`` (right hand), rad, row by row.
+
+    Parameters
+    ----------
+    a, b, axis : ndarray, shape (3,) or (N, 3)
+        Vectors perpendicular to ``axis`` (their components along it are ignored); ``axis`` unit.
+
+    Returns
+    -------
+    ndarray, shape () or (N,)
+    """
+    return np.arctan2(np.sum(np.cross(a, b) * axis, axis=-1), np.sum(a * b, axis=-1))
 
 
 def _frame(pose: ScopePose) -> np.ndarray:
@@ -232,9 +247,7 @@ def _smooth_rolls(poses: list[ScopePose], max_step_deg: float, turns: int = 0) -
     ref = _transport_rolls(axes, poses[0].roll_up, poses[0].roll_up - (poses[0].roll_up @ axes[-1]) * axes[-1]
                            if abs(poses[0].roll_up @ axes[-1]) < 0.999 else ROOF_UP, twist=False)
     rolls = np.array([q.roll_up for q in poses])
-    cross = np.cross(ref, rolls)  # row by row, as np.cross of each pair
-    ang = np.array([math.atan2(float(cross[i] @ axes[i]), float(ref[i] @ rolls[i])) for i in range(n)])
-    ang = np.unwrap(ang)
+    ang = np.unwrap(_signed_angle(ref, rolls, axes))
     if turns:
         ang[-1] += 2 * math.pi * turns
         ang[1:-1] = np.interp(np.arange(1, n - 1), [0, n - 1], [ang[0], ang[-1]])
@@ -326,7 +339,7 @@ def _roll_deg(a: ScopePose, b: ScopePose, tilt_deg: float) -> float:
         carried = _transport_rolls(np.stack([a.shaft_axis, b.shaft_axis]), a.roll_up, b.roll_up, twist=False)[1]
     z = b.shaft_axis
     g = b.roll_up - (b.roll_up @ z) * z
-    return abs(math.degrees(math.atan2(float(np.cross(carried, g) @ z), float(carried @ g))))
+    return abs(math.degrees(float(_signed_angle(carried, g, z))))
 
 
 def _clear_subsequence(anatomy, raw: np.ndarray, keep: np.ndarray, d_min: float) -> np.ndarray:
