@@ -75,3 +75,18 @@ def test_a_pose_beyond_the_arms_reach_is_refused_by_index_and_asked_once():
         follow_poses(reach, poses[:-1] + [far])
     assert err.value.index == len(poses) - 1  # the planned pose, not a dense one
     assert reach_pose(reach, poses[0]).converged and reach.asked == 2
+
+
+def test_probe_answers_are_shared_by_one_placement_and_only_by_it():
+    setup, _ = placed()
+    pose = insertion("left").poses[-1]
+    first = arm_reach(setup)
+    r = reach_pose(first, pose)
+    assert r.converged
+    again = arm_reach(setup.with_base(setup.world_T_base_mm))  # the same placement, another side's reach
+    assert reach_pose(again, pose) is r and again.asked == 1  # answered without a solve, still counted
+    moved = setup.world_T_base_mm.copy()
+    moved[:3, 3] += [0.0, 0.0, 2000.0]  # the base 2 m higher: the same pose is out of reach
+    away = arm_reach(setup.with_base(moved))
+    assert not reach_pose(away, pose).converged and away.refused == 1
+    assert reach_pose(first, pose) is r  # the first placement's answer is kept

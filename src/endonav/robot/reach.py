@@ -200,19 +200,20 @@ def _pose_key(pose: ScopePose) -> tuple:
 
 
 _PLACEMENT_CACHE_MAX = 200_000
-"""Cold solves kept per arm placement (about 200 bytes each)."""
+"""Cold solves kept per arm placement (under 1 kB each)."""
 
 
 def _placement_solves(reach: ArmReach) -> dict:
     """Cold IK results by pose, shared by every :class:`ArmReach` of the same arm, mount, base and options.
 
-    A cold solve depends on nothing else, so the examination's sides, a re-run, the viewer's plans and
-    the planner asking again on the same placement need not solve a pose twice. Kept in the arm's
-    ``kinematic_cache`` (shared by the copies ``with_base`` makes, and gone with them).
+    A cold solve depends on nothing else (its starts are the home configuration, also in the key, and
+    seeded random ones), so a re-run, the viewer's plans and the planner asking again on the same placement
+    need not solve a pose twice. Kept in the arm's ``kinematic_cache`` (shared by the copies
+    ``with_base`` makes, and gone with them).
     """
     setup = reach.setup
     key = ("cold_ik", np.round(setup.world_T_base_mm, 9).tobytes(), np.round(setup.flange_T_tip_m, 12).tobytes(),
-           reach.options)
+           np.asarray(setup.q_home, dtype=float).tobytes(), reach.options)
     store = setup.kinematic_cache.setdefault(key, {})
     if len(store) > _PLACEMENT_CACHE_MAX:
         store.clear()
