@@ -120,7 +120,7 @@ class ReachOptions:
 
     def probe_options(self) -> IKOptions:
         """The IK options of a reachability question (:attr:`probe_restarts` random restarts)."""
-        return IKOptions(limit_margin_rad=self.limit_margin_rad, restarts=self.probe_restarts)
+        return dataclasses.replace(self.ik_options(), restarts=self.probe_restarts)
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
