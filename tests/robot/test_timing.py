@@ -96,3 +96,29 @@ def test_faster_outside_the_nose_only_outside(setup):
     mid_inside = inside(0.5 * (T[1:, :3, 3] + T[:-1, :3, 3]))
     assert v[mid_inside].max() <= 5.0 * 1.01
     assert v[~mid_inside].max() > 8.0
+
+
+def test_the_vectorised_timing_is_toppras_constant_acceleration_parametrization():
+    # endonav evaluates TOPP-RA's solution for all samples at once; toppra's own ParametrizeConstAccel,
+    # one sample at a time, is the reference, on a random path with random limits.
+    import toppra
+    import toppra.algorithm as algo
+    import toppra.constraint as constraint
+    from toppra.parametrizer import ParametrizeConstAccel
+
+    from endonav.robot.timing import _ConstAccelTiming
+
+    rng = np.random.default_rng(11)
+    path = toppra.SplineInterpolator(np.linspace(0, 1, 6), rng.normal(size=(6, 3)))
+    grid = np.linspace(0, 1, 201)
+    vel = constraint.JointVelocityConstraint(rng.uniform(0.5, 2.0, 3))
+    acc = constraint.JointAccelerationConstraint(rng.uniform(1.0, 5.0, 3))
+    instance = algo.TOPPRA([vel, acc], path, gridpoints=grid, parametrizer="ParametrizeConstAccel")
+    instance.compute_parameterization(0.0, 0.0)
+    data = instance.problem_data
+    ours = _ConstAccelTiming(path, data.gridpoints, data.sd_vec)
+    ref = ParametrizeConstAccel(path, data.gridpoints, data.sd_vec)
+    assert ours.duration == pytest.approx(ref.duration, rel=1e-12) and ours.duration > 0
+    t = np.concatenate([np.linspace(0.0, ref.duration, 997), rng.uniform(0.0, ref.duration, 300)])
+    for order in (0, 1):
+        assert np.abs(ours(t, order) - ref(t, order)).max() < 1e-9

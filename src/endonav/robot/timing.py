@@ -220,6 +220,48 @@ class _TipAugmentedPath:
         return self(ss, 2)
 
 
+class _ConstAccelTiming:
+    """The timed path of a TOPP-RA solution under constant path acceleration between grid points.
+
+    What ``toppra``'s ``ParametrizeConstAccel`` computes from the solver's public output (grid points and
+    path velocities), with its per-sample Python loop done for all samples at once: the suite and every
+    examination evaluate it on tens of thousands of samples per pass. Between grid points ``s_i`` and
+    ``s_(i+1)`` the path acceleration is ``(v_(i+1)^2 - v_i^2) / (2 (s_(i+1) - s_i))`` and the time taken
+    ``2 (s_(i+1) - s_i) / (v_i + v_(i+1))``.
+
+    Parameters
+    ----------
+    path : _TipAugmentedPath
+    gridpoints, velocities : ndarray, shape (G,)
+        Path positions and path velocities (ds/dt) of the solution.
+    """
+
+    def __init__(self, path: "_TipAugmentedPath", gridpoints: np.ndarray, velocities: np.ndarray) -> None:
+        self._path = path
+        self._s = np.asarray(gridpoints, dtype=float)
+        self._v = np.asarray(velocities, dtype=float)
+        ds = np.diff(self._s)
+        self._a = 0.5 * np.diff(self._v ** 2) / ds
+        self._t = np.concatenate([[0.0], np.cumsum(2.0 * ds / (self._v[:-1] + self._v[1:]))])
+
+    @property
+    def duration(self) -> float:
+        return float(self._t[-1])
+
+    def __call__(self, times: np.ndarray, order: int = 0) -> np.ndarray:
+        """Path values (order 0) or their time derivatives (order 1) at ``times`` (M,), shape (M, dof)."""
+        t = np.asarray(times, dtype=float)
+        i = np.clip(np.searchsorted(self._t, t, side="right") - 1, 0, len(self._a) - 1)
+        dt = t - self._t[i]
+        v = self._v[i] + dt * self._a[i]
+        s = self._s[i] + dt * self._v[i] + 0.5 * dt ** 2 * self._a[i]
+        if order == 0:
+            return self._path(s)
+        if order == 1:
+            return self._path(s, 1) * v[:, None]
+        raise ValueError(f"order {order} is not supported (0 or 1)")
+
+
 def time_parameterize(setup: RobotSetup, q_path: np.ndarray, limits: SpeedLimits = SpeedLimits(),
                       rate_hz: float = 100.0, inside=None) -> JointTrajectory:
     """Fastest timing of a joint path within the tip, angular and joint limits (TOPP-RA).
@@ -243,6 +285,7 @@ def time_parameterize(setup: RobotSetup, q_path: np.ndarray, limits: SpeedLimits
     """
     import toppra.algorithm as algo
     import toppra.constraint as constraint
+    from toppra.algorithm.algorithm import ParameterizationReturnCode
 
     if rate_hz <= 0:
         raise EndoNavError(f"control rate {rate_hz} Hz must be positive")
@@ -305,10 +348,12 @@ def time_parameterize(setup: RobotSetup, q_path: np.ndarray, limits: SpeedLimits
 
         pc_vel = constraint.JointVelocityConstraintVarying(vlim)
         instance = algo.TOPPRA([pc_vel, pc_acc], path, gridpoints=grid, parametrizer="ParametrizeConstAccel")
-        timed = instance.compute_trajectory(0.0, 0.0)
-        if timed is None:
+        instance.compute_parameterization(0.0, 0.0)
+        solution = instance.problem_data
+        if solution.return_code != ParameterizationReturnCode.Ok:
             raise EndoNavError("time parameterization failed: the path is infeasible under the joint limits")
-        duration = float(timed.duration)
+        timed = _ConstAccelTiming(path, solution.gridpoints, solution.sd_vec)
+        duration = timed.duration
         t_fine = np.linspace(0.0, duration, int(np.ceil(duration * rate_hz * 4)) + 2)
         vals = timed(t_fine)
         ratio, u_mid, _, _ = overshoot(t_fine, vals[:, :nq], vals[:, nq])
