@@ -13,10 +13,15 @@ no_hugepages_by_default()  # as the command line: before NumPy is imported (endo
 
 @functools.lru_cache(maxsize=16)
 def phantom_head(seed: int):
-    """The seeded phantom head (cached for the whole test session)."""
-    from endonav.anatomy.phantom import generate_phantom
+    """The seeded phantom head (cached for the whole test session).
 
-    return generate_phantom(seed)
+    Loaded as ``--head phantom:SEED`` loads it (:func:`endonav.anatomy.head.phantom_head`: the disk cache,
+    which round-trips the generator exactly), so the command-line tests that run in this process get the
+    same object, and what a side's preparation computed on it, as the tests that take it from here.
+    """
+    from endonav.anatomy.head import phantom_head as load_phantom
+
+    return load_phantom(seed)
 
 
 @pytest.fixture(scope="session")

@@ -15,12 +15,19 @@ package version, so repeated CLI calls load in well under a second instead of
 regenerating. ``ENDONAV_NO_CACHE=1`` turns the cache off. A cached head is the
 saved form of exactly what :func:`endonav.anatomy.phantom.generate_phantom`
 returns (saving round-trips exactly).
+
+Within one process, asking again for a cached phantom whose files have not changed
+gives the same :class:`Anatomy` object (the last :data:`LOADED_HEADS` are kept), with
+what was computed on it: its SDF, tissue fields and each scope's free space, which a
+side's preparation takes seconds to build. The web viewer, a script examining one head
+with several scopes, and the test suite ask for the demo head many times.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+from collections import OrderedDict
 from pathlib import Path
 
 from endonav.anatomy.model import Anatomy
@@ -49,6 +56,31 @@ def phantom_code_hash() -> str:
         h.update(p.name.encode())
         h.update(p.read_bytes())
     return h.hexdigest()[:12]
+
+
+#: How many loaded phantom heads a process keeps (each a few hundred MB with its fields).
+LOADED_HEADS = 4
+_loaded: OrderedDict = OrderedDict()
+
+
+def _entry_key(path: Path) -> tuple | None:
+    """A cache entry as its files are now (name, size, modification time): a rewritten or damaged entry is
+    another key. None when the entry cannot be read."""
+    try:
+        files = sorted(p for p in path.rglob("*") if p.is_file())
+        return (str(path),) + tuple((str(p.relative_to(path)), st.st_size, st.st_mtime_ns)
+                                    for p in files for st in (p.stat(),))
+    except OSError:
+        return None
+
+
+def _remember(path: Path, anatomy: Anatomy) -> None:
+    key = _entry_key(path)
+    if key is not None:
+        _loaded[key] = anatomy
+        _loaded.move_to_end(key)
+        while len(_loaded) > LOADED_HEADS:
+            _loaded.popitem(last=False)
 
 
 def parse_phantom_seed(spec: str) -> int | None:
@@ -100,8 +132,14 @@ def phantom_head(seed: int, *, cache: bool = True, progress=None, congestion: fl
     use_cache = cache and os.environ.get("ENDONAV_NO_CACHE", "") in ("", "0")
     path = cache_dir() / f"phantom-{seed}{state}-{phantom_code_hash()}" if use_cache else None
     if path is not None and is_head_dir(path):
+        key = _entry_key(path)
+        if key in _loaded:
+            _loaded.move_to_end(key)
+            return _loaded[key]
         try:
-            return load_head(path)
+            anatomy = load_head(path)
+            _remember(path, anatomy)
+            return anatomy
         except EndoNavError:
             pass  # a damaged cache entry is regenerated below
     try:
@@ -119,6 +157,7 @@ def phantom_head(seed: int, *, cache: bool = True, progress=None, congestion: fl
                 shutil.rmtree(path, ignore_errors=True)  # a damaged entry of our own cache
             save_head(anatomy, path)
             _prune_stale(path)
+            _remember(path, anatomy)
         except (EndoNavError, OSError):
             pass  # the cache is an optimisation only (read-only home, concurrent writer)
     return anatomy
