@@ -37,3 +37,23 @@ def test_user_base_far_away_is_reported_not_ok(robot):
     assert not placement.ok and placement.reached == 0
     assert placement.description == "given by the user"
     assert np.allclose(setup.world_T_base_mm, T)
+
+
+def test_the_same_question_on_the_same_head_is_answered_once(robot, monkeypatch):
+    # A repeated or resumed examination in one process asks for the base again: the deterministic search
+    # runs once per head and question; another question (other stops, one side) is searched anew.
+    import endonav.robot.placement as placement_mod
+
+    head = robot_cases.phantom_head(0)
+    first, placement = place_base(robot, head)
+    searches = []
+    search = placement_mod._place_base
+    monkeypatch.setattr(placement_mod, "_place_base", lambda *a: searches.append(a[2]) or search(*a))
+    again, same = place_base(robot, head)
+    assert searches == [] and same == placement
+    assert np.array_equal(again.world_T_base_mm, first.world_T_base_mm) and again is not first
+    _, one_side = place_base(robot, head, sides=("left",))
+    assert searches == [("left",)] and one_side.total == placement.total // 2
+    stops = [representative_poses(head, "left")[:3]]
+    _, with_stops = place_base(robot, head, sides=("left",), plan_poses=stops)
+    assert searches == [("left",), ("left",)] and with_stops.plan_poses == 3

@@ -252,6 +252,30 @@ def place_base(setup: RobotSetup, anatomy, *, sides=("left", "right"), patient_p
     for side in sides:
         if side not in anatomy.nostrils:
             raise EndoNavError(f"the anatomy has no {side} nostril; it has {sorted(anatomy.nostrils)}")
+    # The search is deterministic (seeded IK restarts) and takes seconds: an examination run again on the same
+    # head (a resumed or repeated run in one process) asks the same question and gets the answer kept on the head.
+    key = ("base placement", _setup_key(setup), tuple(sides), patient_position, float(min_margin),
+           None if world_T_base_mm is None else np.asarray(world_T_base_mm, float).tobytes(), options,
+           tuple(tuple(_pose_key(p) for p in seq) for seq in (plan_poses or ())))
+    found = anatomy.derived(key, lambda: _place_base(setup, anatomy, sides, patient_position, min_margin,
+                                                     world_T_base_mm, options, plan_poses))
+    found.world_T_base_mm.setflags(write=False)  # shared by every asker: read, never changed in place
+    return setup.with_base(found.world_T_base_mm), found
+
+
+def _setup_key(setup: RobotSetup) -> tuple:
+    """What of a robot decides where its base goes: the arm, its mount, its home configuration, its joint limits."""
+    return (setup.arm, setup.urdf, setup.flange_frame, setup.flange_T_tip_m.tobytes(), setup.q_home.tobytes(),
+            setup.q_lower.tobytes(), setup.q_upper.tobytes())
+
+
+def _pose_key(pose: ScopePose) -> bytes:
+    return np.concatenate([pose.position_mm, pose.shaft_axis, pose.roll_up, [pose.optics_deg]]).tobytes()
+
+
+def _place_base(setup: RobotSetup, anatomy, sides, patient_position: str, min_margin: float, world_T_base_mm,
+                options: IKOptions, plan_poses) -> BasePlacement:
+    """:func:`place_base`'s search, uncached; returns the placement (the base is its ``world_T_base_mm``)."""
     poses = [p for side in sides for p in representative_poses(anatomy, side, setup.endoscope.optics_deg)]
     passes = [list(seq) for seq in (plan_poses or ()) if len(seq)]
     n_plan = sum(len(seq) for seq in passes)
@@ -267,8 +291,8 @@ def place_base(setup: RobotSetup, anatomy, *, sides=("left", "right"), patient_p
     if world_T_base_mm is not None:
         s = setup.with_base(world_T_base_mm)
         reached, margin, manip = score(s)
-        return s, BasePlacement(s.world_T_base_mm, "given by the user", reached, total, margin,
-                                reached == total and margin >= min_margin, 0, manip, n_plan)
+        return BasePlacement(s.world_T_base_mm, "given by the user", reached, total, margin,
+                             reached == total and margin >= min_margin, 0, manip, n_plan)
     ranked = []
     candidates = candidate_bases(anatomy, patient_position)
     for T, where in candidates:
@@ -285,5 +309,5 @@ def place_base(setup: RobotSetup, anatomy, *, sides=("left", "right"), patient_p
             finalists.append(((reached, min(margin, COMFORTABLE_MARGIN), manip), s, where, (reached, margin, manip)))
         ranked = sorted(finalists, key=lambda r: r[0], reverse=True)
     _, s, where, (reached, margin, manip) = ranked[0]
-    return s, BasePlacement(s.world_T_base_mm, where, reached, total, margin,
-                            reached == total and margin >= min_margin, len(candidates), manip, n_plan)
+    return BasePlacement(s.world_T_base_mm, where, reached, total, margin,
+                         reached == total and margin >= min_margin, len(candidates), manip, n_plan)
