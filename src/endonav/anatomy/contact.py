@@ -104,11 +104,16 @@ class SafetyModel:
         radius_mm : float
             Shaft radius.
         """
+        return float(np.sum(self.contact_force_samples_n(indentation_mm, mucosa_mm, radius_mm, length_mm)))
+
+    def contact_force_samples_n(self, indentation_mm, mucosa_mm, radius_mm: float, length_mm) -> np.ndarray:
+        """Each contact sample's share of :meth:`contact_force_n`, N, shape (M,): the thin layer's
+        ``(4/3)·(E/t)·d·sqrt(2·r·d)`` per mm of shaft (module docstring) times the sample's length."""
         d = np.clip(np.asarray(indentation_mm, dtype=float), 0.0, None)
         t = np.maximum(np.asarray(mucosa_mm, dtype=float), 0.1)  # a vanishing layer is bone's business
         e = self.mucosa_modulus_kpa * 1e-3  # N/mm²
         per_mm = (4.0 / 3.0) * (e / t) * d * np.sqrt(2.0 * radius_mm * d)
-        return float(np.sum(per_mm * np.asarray(length_mm, dtype=float)))
+        return per_mm * np.asarray(length_mm, dtype=float)
 
     def to_json(self) -> dict:
         return {**asdict(self), "sources": dict(SAFETY_SOURCES)}
@@ -436,11 +441,11 @@ def shaft_contact(anatomy, model: SafetyModel | None, axis_points_mm, radius_mm:
         tg = g[touching]
         order = np.argsort(tg, kind="stable")
         tg = tg[order]
-        d_t, t_t, l_t = delta[touching][order], mucosa[touching][order], L[touching][order]
+        f_t = model.contact_force_samples_n(delta[touching][order], mucosa[touching][order], r, L[touching][order])
         starts = np.flatnonzero(np.r_[True, tg[1:] != tg[:-1]])
         ends = np.r_[starts[1:], len(tg)]
-        for a, b in zip(starts, ends):
-            force[tg[a]] = model.contact_force_n(d_t[a:b], t_t[a:b], r, l_t[a:b])
+        for a, b in zip(starts, ends):  # each shaft's sum as contact_force_n takes it (np.sum of its samples)
+            force[tg[a]] = float(np.sum(f_t[a:b]))
 
     names = {int(i): structure_name(base, int(i)) for i in np.unique(sid[touching])}
     structures = tuple(sorted(set(names.values())))
