@@ -7,7 +7,10 @@ Passes: the straight insertion test passes of both nostrils of the demo head
 ≤ 1 mm / 1° between poses as execution does; with ``--planner`` also the
 planner's trajectories to the left/right choana (``plan_pass``: entry, to the choana, exit), and with ``--exam DIR`` the
 three passes per side an ``endonav exam --out DIR`` run planned.
-Prints a markdown table (CPU time = process time, wall = elapsed).
+Prints a markdown table (CPU time = process time, wall = elapsed). The timing is run twice: as endonav
+evaluates TOPP-RA's solution (all samples at once) and with toppra's own ``ParametrizeConstAccel`` (one
+sample at a time) in its place, the peer implementation of the same parametrization; both must give the
+same duration.
 """
 
 from __future__ import annotations
@@ -31,6 +34,19 @@ def _timed(fn, repeat=1):
         walls.append(time.perf_counter() - w)
         cpus.append(time.process_time() - c)
     return out, float(np.median(cpus)), float(np.median(walls))
+
+
+def _with_toppras_parametrizer(fn):
+    """``fn()`` with toppra's ParametrizeConstAccel evaluating the solution instead of endonav's."""
+    import endonav.robot.timing as timing
+    from toppra.parametrizer import ParametrizeConstAccel
+
+    ours = timing._ConstAccelTiming
+    timing._ConstAccelTiming = ParametrizeConstAccel
+    try:
+        return fn()
+    finally:
+        timing._ConstAccelTiming = ours
 
 
 def main() -> None:
@@ -93,12 +109,16 @@ def main() -> None:
         per_solve_ms = 1e3 * (time.process_time() - w) / (len(targets) - 1)
         _, cpu_cold, wall_cold = _timed(lambda: solve_ik_cold(setup, targets[len(targets) // 2], data=data))
         traj, cpu_topp, wall_topp = _timed(lambda: time_parameterize(setup, ik.q))
+        peer, cpu_peer, _ = _timed(lambda: _with_toppras_parametrizer(lambda: time_parameterize(setup, ik.q)))
+        if peer.duration != traj.duration or not np.array_equal(peer.q, traj.q):
+            raise SystemExit(f"{name}: toppra's parametrizer gives another trajectory ({peer.duration} s against "
+                             f"{traj.duration} s)")
         mon = SafetyMonitor(head, side, Endoscope(), setup.q_lower, setup.q_upper,
                             setup.velocity_limit, setup.joint_names)
         log, cpu_exec, wall_exec = _timed(lambda: execute(setup, traj, mon))
         rows.append((name, len(poses), len(dense), 1e3 * cpu_ik / len(dense), per_solve_ms,
                      float(ik.iterations[1:].mean()), 1e3 * cpu_ik, 1e3 * cpu_cold, cpu_topp,
-                     traj.duration, cpu_exec, len(log.times), log.completed))
+                     cpu_peer, traj.duration, cpu_exec, len(log.times), log.completed))
 
     cpu = "unknown"
     try:
@@ -113,12 +133,12 @@ def main() -> None:
           f"placement search over {placement.candidates} bases: {wall_place:.2f} s wall ({cpu_place:.2f} s CPU).\n")
     print("CPU times (process time; the machine is shared, wall times are several times larger).\n")
     print("| pass | planned poses | dense poses | IK ms/pose (trajectory loop) | one warm DLS solve ms | "
-          "mean iterations | IK total ms per pass | cold-start solve ms | TOPP-RA s | execution time s | "
-          "execute+monitor s (100 Hz) | steps | completed |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+          "mean iterations | IK total ms per pass | cold-start solve ms | TOPP-RA s | TOPP-RA s, toppra's parametrizer | "
+          "execution time s | execute+monitor s (100 Hz) | steps | completed |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]:.3f} | {r[4]:.3f} | {r[5]:.2f} | {r[6]:.0f} | {r[7]:.1f} | "
-              f"{r[8]:.2f} | {r[9]:.1f} | {r[10]:.2f} | {r[11]} | {'yes' if r[12] else 'NO'} |")
+              f"{r[8]:.2f} | {r[9]:.2f} | {r[10]:.1f} | {r[11]:.2f} | {r[12]} | {'yes' if r[13] else 'NO'} |")
 
 
 if __name__ == "__main__":
