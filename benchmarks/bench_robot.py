@@ -55,6 +55,7 @@ def main() -> None:
     ap.add_argument("--exam", help="also time the passes planned in an exam directory (<side>/pass_<k>/plan.json)")
     args = ap.parse_args()
 
+    from endonav.anatomy.contact import DEFAULT_SAFETY
     from endonav.anatomy.phantom import generate_phantom
     from endonav.endoscope.scope import Endoscope
     from endonav.robot.ik import solve_ik, solve_ik_cold, solve_trajectory
@@ -113,8 +114,9 @@ def main() -> None:
         if peer.duration != traj.duration or not np.array_equal(peer.q, traj.q):
             raise SystemExit(f"{name}: toppra's parametrizer gives another trajectory ({peer.duration} s against "
                              f"{traj.duration} s)")
+        # the examination's tissue-aware monitor (mucosa may be pressed within limits, bone never)
         mon = SafetyMonitor(head, side, Endoscope(), setup.q_lower, setup.q_upper,
-                            setup.velocity_limit, setup.joint_names)
+                            setup.velocity_limit, setup.joint_names, safety_model=DEFAULT_SAFETY)
         log, cpu_exec, wall_exec = _timed(lambda: execute(setup, traj, mon))
         rows.append((name, len(poses), len(dense), 1e3 * cpu_ik / len(dense), per_solve_ms,
                      float(ik.iterations[1:].mean()), 1e3 * cpu_ik, 1e3 * cpu_cold, cpu_topp,
