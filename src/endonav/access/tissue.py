@@ -95,6 +95,11 @@ def tissue_view(anatomy, model: SafetyModel = DEFAULT_SAFETY, slack_mm: float = 
 
 
 
+def view_slack_mm(anatomy) -> float:
+    """The slack of a tissue view (:func:`tissue_view`: the default, or more with a robust margin), mm."""
+    return float(getattr(anatomy, "slack_mm", DEFAULT_SLACK_MM))
+
+
 def planning_limits(anatomy) -> SafetyModel | None:
     """The limits a leg planned on ``anatomy`` must keep when judged by a check instead of the field.
 
@@ -105,7 +110,7 @@ def planning_limits(anatomy) -> SafetyModel | None:
     tissue = getattr(anatomy, "tissue_of", None)
     if tissue is None:
         return None
-    model, slack = tissue[1], float(getattr(anatomy, "slack_mm", DEFAULT_SLACK_MM))
+    model, slack = tissue[1], view_slack_mm(anatomy)
     return dataclasses.replace(model, hard_clearance_mm=model.hard_clearance_mm + slack,
                                max_indentation_mm=max(0.0, model.max_indentation_mm - slack))
 
@@ -125,5 +130,5 @@ def contact_estimate_mm(anatomy, radius_mm: float, clearance_mm) -> np.ndarray:
     if tissue is None:
         return np.zeros(clearance.shape)
     max_ind = tissue[1].max_indentation_mm
-    free_at = radius_mm + max_ind + PLANNER_MARGIN_MM - 0.1  # the slack of tissue_view's default
+    free_at = radius_mm + max_ind + PLANNER_MARGIN_MM - view_slack_mm(anatomy)
     return np.clip(free_at - clearance, 0.0, max_ind)
