@@ -140,3 +140,35 @@ def test_spec_forms(tmp_path):
     assert [(h.name, h.sides, h.labelmap) for h in got] == [
         ("a", ("left", "right"), None), ("a-2", ("right",), None), ("phantom-0", None, None),
         ("c", None, "nasalseg")]
+
+
+def test_a_server_that_is_not_dask_is_named_so(capsys, tmp_path):
+    """Something answers, but not as Dask does (an HTTP server): a one-line error saying so, within seconds."""
+    import threading
+
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen(4)
+
+        def answer():  # every connection (the reachability probe's, then the handshake's)
+            while True:
+                try:
+                    conn, _ = server.accept()
+                except OSError:  # closed: the test is over
+                    return
+                with conn:
+                    conn.settimeout(2.0)
+                    try:
+                        conn.recv(1024)
+                        conn.sendall(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n" * 4)
+                    except OSError:
+                        pass
+
+        threading.Thread(target=answer, daemon=True).start()
+        address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+        t0 = time.monotonic()
+        rc, out, err = run_cli(capsys, "cohort", "--heads", "phantom:0", "--out", tmp_path / "study",
+                               "--scheduler", address)
+        assert time.monotonic() - t0 < 10
+    one_line_error(rc, err, f"--scheduler {address}: what answered there is not a Dask scheduler")
+    assert not (tmp_path / "study").exists()

@@ -362,13 +362,19 @@ def check_scheduler(address: str, timeout_s: float = 5.0) -> dict:
         finally:
             comm.abort()
 
+    not_dask = (f"--scheduler {text}: what answered there is not a Dask scheduler ({{}}); expected the address "
+                "'dask scheduler' prints, e.g. tcp://10.0.0.5:8786")
     try:
         reply = asyncio.run(asyncio.wait_for(identity(), left))
-    except Exception as exc:  # noqa: BLE001 - refused, timed out, unresolvable host, not a Dask server
+    except (OSError, asyncio.TimeoutError, TimeoutError) as exc:  # refused, timed out, unresolvable host
         why = str(exc).splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise EndoNavError(unreachable.format(why)) from None
+    except Exception as exc:  # noqa: BLE001 - a server that is not Dask's: its reply does not parse
+        # (an HTTP server's first bytes read as a Dask frame length ask for exabytes: MemoryError)
+        raise EndoNavError(not_dask.format(f"its reply could not be read: {type(exc).__name__}")) from None
     if not isinstance(reply, dict) or reply.get("type") != "Scheduler":
-        raise EndoNavError(f"--scheduler {text}: what answered there is not a Dask scheduler")
+        raise EndoNavError(not_dask.format(f"it says it is a {reply.get('type')!r}" if isinstance(reply, dict)
+                                           else "its reply is not a Dask message"))
     return reply
 
 
