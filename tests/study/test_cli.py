@@ -81,16 +81,22 @@ def test_unreachable_scheduler_fails_fast(capsys, tmp_path, address):
     assert not (tmp_path / "study").exists()
 
 
+def _cohort_at(capsys, tmp_path, server):
+    """``endonav cohort`` with ``--scheduler`` at the listening ``server``; checks it ends within 10 s.
+    Returns (rc, stderr, address)."""
+    address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    t0 = time.monotonic()
+    rc, _, err = run_cli(capsys, "cohort", "--heads", "phantom:0", "--out", tmp_path / "study", "--scheduler", address)
+    assert time.monotonic() - t0 < 10
+    return rc, err, address
+
+
 def test_silent_scheduler_times_out_within_10_s(capsys, tmp_path):
     """Something listens but never answers: the connection timeout ends the wait."""
     with socket.socket() as server:
         server.bind(("127.0.0.1", 0))
         server.listen(4)
-        address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
-        t0 = time.monotonic()
-        rc, out, err = run_cli(capsys, "cohort", "--heads", "phantom:0", "--out", tmp_path / "study",
-                               "--scheduler", address)
-        assert time.monotonic() - t0 < 10
+        rc, err, address = _cohort_at(capsys, tmp_path, server)
     one_line_error(rc, err, f"--scheduler {address}")
 
 
@@ -165,10 +171,6 @@ def test_a_server_that_is_not_dask_is_named_so(capsys, tmp_path):
                         pass
 
         threading.Thread(target=answer, daemon=True).start()
-        address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
-        t0 = time.monotonic()
-        rc, out, err = run_cli(capsys, "cohort", "--heads", "phantom:0", "--out", tmp_path / "study",
-                               "--scheduler", address)
-        assert time.monotonic() - t0 < 10
+        rc, err, address = _cohort_at(capsys, tmp_path, server)
     one_line_error(rc, err, f"--scheduler {address}: what answered there is not a Dask scheduler")
     assert not (tmp_path / "study").exists()
