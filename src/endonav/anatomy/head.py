@@ -74,8 +74,7 @@ def _entry_key(path: Path) -> tuple | None:
         return None
 
 
-def _remember(path: Path, anatomy: Anatomy) -> None:
-    key = _entry_key(path)
+def _remember(key: tuple | None, anatomy: Anatomy) -> None:
     if key is not None:
         _loaded[key] = anatomy
         _loaded.move_to_end(key)
@@ -138,7 +137,7 @@ def phantom_head(seed: int, *, cache: bool = True, progress=None, congestion: fl
             return _loaded[key]
         try:
             anatomy = load_head(path)
-            _remember(path, anatomy)
+            _remember(key, anatomy)
             return anatomy
         except EndoNavError:
             pass  # a damaged cache entry is regenerated below
@@ -157,7 +156,7 @@ def phantom_head(seed: int, *, cache: bool = True, progress=None, congestion: fl
                 shutil.rmtree(path, ignore_errors=True)  # a damaged entry of our own cache
             save_head(anatomy, path)
             _prune_stale(path)
-            _remember(path, anatomy)
+            _remember(_entry_key(path), anatomy)
         except (EndoNavError, OSError):
             pass  # the cache is an optimisation only (read-only home, concurrent writer)
     return anatomy

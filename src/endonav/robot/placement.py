@@ -252,11 +252,13 @@ def place_base(setup: RobotSetup, anatomy, *, sides=("left", "right"), patient_p
     for side in sides:
         if side not in anatomy.nostrils:
             raise EndoNavError(f"the anatomy has no {side} nostril; it has {sorted(anatomy.nostrils)}")
+    from endonav.robot.reach import pose_key
+
     # The search is deterministic (seeded IK restarts) and takes seconds: an examination run again on the same
     # head (a resumed or repeated run in one process) asks the same question and gets the answer kept on the head.
     key = ("base placement", _setup_key(setup), tuple(sides), patient_position, float(min_margin),
            None if world_T_base_mm is None else np.asarray(world_T_base_mm, float).tobytes(), options,
-           tuple(tuple(_pose_key(p) for p in seq) for seq in (plan_poses or ())))
+           tuple(tuple(pose_key(p) for p in seq) for seq in (plan_poses or ())))
     found = anatomy.derived(key, lambda: _place_base(setup, anatomy, sides, patient_position, min_margin,
                                                      world_T_base_mm, options, plan_poses))
     found.world_T_base_mm.setflags(write=False)  # shared by every asker: read, never changed in place
@@ -267,10 +269,6 @@ def _setup_key(setup: RobotSetup) -> tuple:
     """What of a robot decides where its base goes: the arm, its mount, its home configuration, its joint limits."""
     return (setup.arm, setup.urdf, setup.flange_frame, setup.flange_T_tip_m.tobytes(), setup.q_home.tobytes(),
             setup.q_lower.tobytes(), setup.q_upper.tobytes())
-
-
-def _pose_key(pose: ScopePose) -> bytes:
-    return np.concatenate([pose.position_mm, pose.shaft_axis, pose.roll_up, [pose.optics_deg]]).tobytes()
 
 
 def _place_base(setup: RobotSetup, anatomy, sides, patient_position: str, min_margin: float, world_T_base_mm,

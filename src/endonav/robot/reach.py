@@ -195,7 +195,8 @@ def arm_reach(setup: RobotSetup, options: ReachOptions | None = None) -> ArmReac
     return ArmReach(setup, options or ReachOptions())
 
 
-def _pose_key(pose: ScopePose) -> tuple:
+def pose_key(pose: ScopePose) -> tuple:
+    """A tip pose as the arm sees it, as a cache key: its frame to 1e-6 mm (the optics do not move the arm)."""
     return tuple(np.round(pose.world_T_tip[:3, :].ravel(), 6))
 
 
@@ -222,7 +223,7 @@ def _placement_solves(reach: ArmReach) -> dict:
 
 def reach_pose(reach: ArmReach, pose: ScopePose) -> IKResult:
     """Cold IK of one pose with the planning margin (cached by pose); ``converged`` says whether it is held."""
-    key = _pose_key(pose)
+    key = pose_key(pose)
     if key not in reach.poses:
         shared = _placement_solves(reach)
         r = shared.get(key)
