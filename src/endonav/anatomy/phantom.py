@@ -1132,7 +1132,10 @@ def _lateral_tissue(g: _Design, b: _SideBlock, sweep: _ITSweep, it: np.ndarray, 
     slit = (p.inferior_meatus_mm[i_side] * opening)[None, :, None].astype(np.float32)
     in_it = ((sweep.t >= 0.0) & (sweep.t <= 1.0))[None, :, None]
     common = b.sept[None] + np.float32(p.common_meatus_mm[i_side])
-    lateral = in_it & (b.ell > common + 0.3) & (b.Z < np.float32(p.mt_bottom_mm + 1.0))
+    # Along the tail the turbinate tapers off the lateral wall and the passage widens into the choana (the
+    # nasopharyngeal meatus): the wall's tissue stays lateral of the tapering turbinate's medial face.
+    face = np.where(sweep.t >= 0.5, b.walls.W_lo - sweep.width, -np.inf)[None, :, None].astype(np.float32)
+    lateral = in_it & (b.ell > np.maximum(common + 0.3, face)) & (b.Z < np.float32(p.mt_bottom_mm + 1.0))
     p0, p1 = passage
     floor = _segment_distance(b.X, b.Y, b.Z, p0, p1) <= p.floor_passage_radius_mm
     tissue = lateral & (to_it > slit) & (to_mt > np.float32(MT_SLIT_MM)) & ~floor
