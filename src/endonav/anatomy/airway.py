@@ -108,6 +108,10 @@ OUTPUT_MARGIN_MM = 10.0
 FACE_AIR_MM = 25.0
 """Outside air in front of the nostrils in the derived head's grid (the entry starts up to 10 mm out)."""
 
+SMALL_PIECE_SHARE = 0.3
+"""A piece of bulging tissue smaller than this share of the largest joins the turbinate whose depth range
+covers it, not the one nearest in height."""
+
 NOSTRIL_AREA_FRACTION = 0.5
 """The nostril opening is where the vestibule's section first reaches this fraction of its widest:
 a label closed at the skin tapers in front of it (the rim and skin), which becomes outside air."""
@@ -886,12 +890,33 @@ def _turbinates_and_meatus(labels, A, side, xs, x, y, z, j_end, sp, derived, war
     if not big:
         warnings.append(f"no {side} turbinates: the tissue bulging into the {side} passage is too small")
         return
-    # pieces at about the same height are one turbinate (a turbinate's rows need not join face to face)
-    zc = {k: float(np.average(z, weights=np.bincount(np.nonzero(comp == k)[2], minlength=len(z)))) for k in big}
+    # Large pieces at about the same height are one turbinate (a turbinate's rows need not join face to face).
+    # A small piece continues the ridge whose depth range covers it: turbinates are long along depth, and a
+    # fragment behind one turbinate's end but beside another's body (a tapering tail, the wall above it)
+    # belongs to the latter even when its height is nearer the former's.
+    zc, yr = {}, {}
+    for k in big:
+        _, jj, kk = np.nonzero(comp == k)
+        zc[k] = float(z[kk].mean())
+        yr[k] = (float(y[jj].min()), float(y[jj].max()))
+    core = [k for k in big if sizes[k - 1] >= SMALL_PIECE_SHARE * sizes[big[0] - 1]]
     groups: list[list[int]] = []
-    for k in sorted(big, key=lambda k: zc[k]):
+    for k in sorted(core, key=lambda k: zc[k]):
         if groups and zc[k] - np.mean([zc[g] for g in groups[-1]]) < 8.0:
             groups[-1].append(k)
+        else:
+            groups.append([k])
+    for k in (k for k in big if k not in core):
+        lo, hi = yr[k]
+        covered = [(min(hi, max(yr[g][1] for g in grp)) - max(lo, min(yr[g][0] for g in grp))) / max(hi - lo, 0.5)
+                   for grp in groups]
+        best = int(np.argmax(covered))
+        if covered[best] >= 0.5:
+            groups[best].append(k)
+            continue
+        near = int(np.argmin([abs(zc[k] - np.mean([zc[g] for g in grp])) for grp in groups]))
+        if abs(zc[k] - np.mean([zc[g] for g in groups[near]])) < 8.0:
+            groups[near].append(k)
         else:
             groups.append([k])
     groups.sort(key=lambda g: -sum(sizes[k - 1] for k in g))

@@ -163,6 +163,9 @@ IT_WIDTHS_MM = (12.4, 13.4, 11.9)
 MT_HEIGHTS_MM = (13.1, 9.7, 6.1)
 MM_GAPS_MM = (2.3, 3.0, 4.4)
 
+#: Fraction of the inferior turbinate's length behind which its tail tapers off the lateral wall.
+TAIL_TAPER_T = 0.72
+
 #: Lean of the inferior turbinate's cross-section (its free medial part lower than the attachment), degrees.
 IT_TILT_DEG = 15.0
 #: Vertical semi-axis of the leaning cross-section / half the turbinate height (keeps its height about
@@ -1006,8 +1009,8 @@ def _it_sweep(g: _Design, side: Side, b: _SideBlock) -> _ITSweep:
     env = np.ones_like(t_it)
     head = t_it < 0.12
     env[head] = np.sqrt(np.clip(1.0 - (1.0 - t_it[head] / 0.12) ** 2, 0.0, 1.0))
-    tail = t_it > 0.72
-    env[tail] = np.sqrt(np.clip(1.0 - ((t_it[tail] - 0.72) / 0.28) ** 2, 0.0, 1.0))
+    tail = t_it > TAIL_TAPER_T
+    env[tail] = np.sqrt(np.clip(1.0 - ((t_it[tail] - TAIL_TAPER_T) / (1.0 - TAIL_TAPER_T)) ** 2, 0.0, 1.0))
     env[(t_it < 0) | (t_it > 1)] = 0.0
     w_eff = np.maximum(w_it * env, 1e-3)
     # Bulbous head, tapering tail.
@@ -1133,9 +1136,11 @@ def _lateral_tissue(g: _Design, b: _SideBlock, sweep: _ITSweep, it: np.ndarray, 
     in_it = ((sweep.t >= 0.0) & (sweep.t <= 1.0))[None, :, None]
     common = b.sept[None] + np.float32(p.common_meatus_mm[i_side])
     # Along the tail the turbinate tapers off the lateral wall and the passage widens into the choana (the
-    # nasopharyngeal meatus): the wall's tissue stays lateral of the tapering turbinate's medial face.
-    face = np.where(sweep.t >= 0.5, b.walls.W_lo - sweep.width, -np.inf)[None, :, None].astype(np.float32)
-    lateral = in_it & (b.ell > np.maximum(common + 0.3, face)) & (b.Z < np.float32(p.mt_bottom_mm + 1.0))
+    # nasopharyngeal meatus): the wall's tissue gives way laterally as far as the turbinate's face recedes.
+    tail = (sweep.t > TAIL_TAPER_T) & (sweep.env > 0)
+    recede = np.where(tail, sweep.width * (1.0 / np.maximum(sweep.env, 1e-3) - 1.0), 0.0)
+    lateral = in_it & (b.ell > common + 0.3 + recede[None, :, None].astype(np.float32))
+    lateral &= b.Z < np.float32(p.mt_bottom_mm + 1.0)
     p0, p1 = passage
     floor = _segment_distance(b.X, b.Y, b.Z, p0, p1) <= p.floor_passage_radius_mm
     tissue = lateral & (to_it > slit) & (to_mt > np.float32(MT_SLIT_MM)) & ~floor
