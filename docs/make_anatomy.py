@@ -611,6 +611,10 @@ def summary_numbers(data) -> dict:
         n[f"{tag}_valve_in"] = sum(1 for v in values(data, c, fig("valve_area_cm2")) if in_range("valve_area_cm2", v))
         n[f"{tag}_narrow_depth"] = stats(c, fig("narrowest_depth_mm"))
         n[f"{tag}_narrow_area"] = stats(c, fig("narrowest_area_cm2"))
+        elsewhere = lambda k: (lambda s: None if s["figures"]["valve_is_narrowest"] else s["figures"][k])
+        n[f"{tag}_narrow_else_depth"] = stats(c, elsewhere("narrowest_depth_mm"))
+        n[f"{tag}_narrow_else_area"] = stats(c, elsewhere("narrowest_area_cm2"))
+        n[f"{tag}_valve_else"] = stats(c, elsewhere("valve_area_cm2"))
         n[f"{tag}_dip_area"] = stats(c, fig("it_dip_area_cm2"))
     p0 = data["phantom"]["0"][0]["left"]
     d0, r0 = np.asarray(p0["profile"]["depth_mm"]), np.asarray(p0["profile"]["max_radius_mm"])
@@ -705,13 +709,17 @@ def discussion(data, n, figures) -> str:
         f"{f2(n['r_vol'])} mL (inside 5–12 mL in {n['r_vol_in']}/{N}; about 8 mL by CT), the mean section "
         f"20–60 mm {f2(n['r_mean'])} cm² ({N - n['r_below_mean_ref']}/{N} at or above 0.8 cm²), the middle meatus "
         f"{f1(n['r_mm'])} mm ({n['r_middle_meatus_width_mm_below']}/{N} below 1 mm) and the cleft "
-        f"{f1(n['r_cleft'])} mm ({n['r_olfactory_cleft_width_mm_below']}/{N} below 1 mm). What does not match: "
-        f"the narrowest section at rest is the valve in only {n['r_narrowest_yes']}/{N} sides; elsewhere it lies "
-        f"in the last millimetres before the choana, {f0(n['r_narrow_depth'])} mm in, {f2(n['r_narrow_area'])} "
-        f"cm². The phantom's posterior passage is narrow already decongested (0.8–1.1 cm² in its last 10 mm in "
-        f"seeds 0–2) against 1.42 ± 0.44 cm² at rest at the turbinates' posterior ends (Gomes 2008, CSA3), and "
-        f"the turbinate tails swell most (MRI 2012): the decongested phantom's shape, not the swelling, would "
-        f"have to change.")
+        f"{f1(n['r_cleft'])} mm ({n['r_olfactory_cleft_width_mm_below']}/{N} below 1 mm). The narrowest section "
+        f"at rest is the valve in {n['r_narrowest_yes']}/{N} sides (decongested in {n['d_narrowest_yes']}/{N}): "
+        f"behind the turbinates' posterior dip the passage widens into the choana, the inferior turbinate's tail "
+        f"tapering off the lateral wall (since 2026-12-17; before, the lateral wall's tissue filled what the tail "
+        f"gave up, the passage narrowed to 0.8–1.1 cm² in its last 10 mm decongested and the valve was the "
+        f"narrowest section at rest in 2/{N} sides).")
+    if n["r_narrowest_yes"] < N:
+        swelling += (f" Where it is not ({N - n['r_narrowest_yes']} sides), a long inferior turbinate whose "
+                     f"swollen tail reaches the choana narrows the last millimetres before it: "
+                     f"{f0(n['r_narrow_else_depth'])} mm in, {f2(n['r_narrow_else_area'])} cm², against "
+                     f"{f2(n['r_valve_else'])} cm² at their valves.")
     if below > N / 2:
         swelling += (" The cross-section references are acoustic rhinometry of noses that were not decongested, "
                      "so the swelling looks too large where the turbinates lie (20–60 mm); the volume alone cannot "
