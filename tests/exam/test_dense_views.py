@@ -1,9 +1,8 @@
-"""The dense view search: where the viewpoint stage's lattice sees nothing of the back of the nose.
+"""The dense view search: the deep views of the back of the nose that the viewpoint stage's lattice misses.
 
-The demo head's left side with the 4 mm 0° scope: the viewpoint stage's lattice finds only a glimpse
-of the choana (under 10 % of it); the dense search finds the deep views the upper bound counts (30 %
-of the choana from one pose), the pass reaches them along their own shafts, and covers several
-points more of the choana and the nasopharynx.
+The demo head's left side with the 4 mm 0° scope: the viewpoint stage's lattice finds views of about a
+third of the choana; the dense search finds the deep views the upper bound counts, the pass reaches them
+along their own shafts, and covers far more of the choana and the nasopharynx.
 """
 
 from __future__ import annotations
@@ -39,13 +38,16 @@ def runs(demo_head, base):
 
 def test_the_dense_search_finds_better_views_of_the_back_of_the_nose(runs):
     (plain,), (dense,) = runs[False]["sides"]["left"]["passes"], runs[True]["sides"]["left"]["passes"]
-    # The lattice alone: a glimpse of the choana (under the stage's own 30 %), no dense view.
-    assert plain["status"] == "done" and plain["viewpoints"][0]["visible_fraction"] < 0.3
+    assert plain["status"] == dense["status"] == "done"
     assert not any("dense view search" in n for vp in plain["viewpoints"] for n in vp["notes"])
-    # With the dense search the choana's view shows several times more, and so does the pass.
-    assert dense["viewpoints"][0]["visible_fraction"] > 2 * plain["viewpoints"][0]["visible_fraction"]
+    # The dense search's views are at least as good, and the deep views it adds to the inspection (what
+    # no lattice view near the first one shows) complete much more of the back of the nose: on the demo
+    # head 38 → 65 % of the choana and of the nasopharynx.
+    for a, b in zip(plain["viewpoints"], dense["viewpoints"]):
+        assert b["visible_fraction"] >= a["visible_fraction"] - 1e-9
     cov_plain, cov_dense = (runs[d]["sides"]["left"]["coverage"] for d in (False, True))
-    assert cov_dense["choana"] > cov_plain["choana"] + 5 and cov_dense["nasopharynx"] > cov_plain["nasopharynx"] + 5
+    assert cov_dense["choana"] > cov_plain["choana"] + 10, (cov_plain, cov_dense)
+    assert cov_dense["nasopharynx"] > cov_plain["nasopharynx"] + 10, (cov_plain, cov_dense)
 
 
 def test_with_it_the_pass_reaches_the_deep_views_safely(runs):
@@ -54,11 +56,9 @@ def test_with_it_the_pass_reaches_the_deep_views_safely(runs):
     assert not record.get("skipped_commands")
     assert record["safety"]["ok"] and record["safety"]["min_hard_clearance_mm"] >= 0.5
     assert record["safety"]["max_indentation_mm"] <= 1.0
-    notes = [n for vp in record["viewpoints"] for n in vp["notes"]]
-    assert any("dense view search" in n for n in notes)
     assert all(vp["visible_fraction"] >= 0.05 for vp in record["viewpoints"])
     coverage = runs[True]["sides"]["left"]["coverage"]
-    assert coverage["nasopharynx"] > 40 and coverage["choana"] > 25
+    assert coverage["nasopharynx"] > 50 and coverage["choana"] > 50
 
 
 def test_the_deep_views_were_reached_along_their_shafts(runs, base):

@@ -1,8 +1,9 @@
 """Direct legs: two nearby views the free-space graph does not join, reached straight from one to the other.
 
-The dense view search's poses of the demo head's right Eustachian tube (4 mm 30° scope) lie deep behind
-the choana on a line the voxel graph does not resolve; the posterior pass left its extra views there out
-("not reachable from the right nostril") until a leg could go straight between two of them. A direct leg is accepted only where the project's own
+The dense view search's poses of the demo head's left Eustachian tube (4 mm 30° scope) lie deep behind
+the choana, some on lines the voxel graph does not resolve (2 of its first 40 pairs joined straight); the
+posterior pass left extra views there out ("not reachable from the nostril") until a leg could go straight
+between two of them. A direct leg is accepted only where the project's own
 safety check passes it, judged here again with independent numbers.
 """
 
@@ -21,7 +22,7 @@ from endonav.planning.safety import check_trajectory
 from tests.planning.deep_views import dense_poses
 
 SCOPE = scope_from_spec("4.0/30")
-SIDE = "right"
+SIDE = "left"
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +41,7 @@ def _pairs(poses, lo_mm, hi_mm):
 def test_a_direct_leg_joins_two_deep_views_the_graph_does_not(deep_poses):
     view, poses = deep_poses
     joined = []
-    for a, b in _pairs(poses, 1.0, DIRECT_LEG_MAX_MM)[:12]:
+    for a, b in _pairs(poses, 1.0, DIRECT_LEG_MAX_MM)[:40]:
         try:
             joined.append((a, b, plan_direct(view, SIDE, a, b, SCOPE, label="to:b")))
         except EndoNavError as exc:
@@ -95,7 +96,7 @@ def test_a_robust_margin_is_kept_by_the_direct_legs_too(deep_poses, demo_head):
     robust = tissue_view(demo_head, DEFAULT_SAFETY, slack_mm=DEFAULT_SLACK_MM + 0.5)
     assert robust.slack_mm == pytest.approx(0.6) and view.slack_mm == pytest.approx(DEFAULT_SLACK_MM)
     near_bone = []
-    for a, b in _pairs(poses, 1.0, DIRECT_LEG_MAX_MM)[:12]:
+    for a, b in _pairs(poses, 1.0, DIRECT_LEG_MAX_MM)[:40]:
         try:
             leg = plan_direct(view, SIDE, a, b, SCOPE, label="to:b")
         except EndoNavError:

@@ -72,10 +72,12 @@ def _flange_distance_mm(setup, pose) -> float:
 
 def _bad_setup():
     """The well placed arm moved so its shoulder is on the line from the free view's flange through the entry's,
-    the free view's flange 3 mm beyond its reach: the entry is held, the best view and the way to it are not."""
+    the free view's flange 0.5 mm beyond its reach: the entry is held, the best view and the way to it are not."""
     view, _, _, free, setup = _case()
     entry = entry_axis(side_context(view, SIDE, SCOPE, PlannerConfig().clearance_mm(SCOPE)))
-    return _base_just_short_of(setup, free.pose, toward=entry.inside), entry
+    # Half a millimetre short: further out, every view of the turbinate that the viewpoint stage finds lies
+    # beyond the reach too (the turbinate's views lie along the entry's line), and the view is refused.
+    return _base_just_short_of(setup, free.pose, short_mm=0.5, toward=entry.inside), entry
 
 
 def test_a_badly_placed_base_makes_the_viewpoint_one_the_arm_holds_and_say_so():

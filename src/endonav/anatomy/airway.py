@@ -109,8 +109,8 @@ FACE_AIR_MM = 25.0
 """Outside air in front of the nostrils in the derived head's grid (the entry starts up to 10 mm out)."""
 
 SMALL_PIECE_SHARE = 0.3
-"""A piece of bulging tissue smaller than this share of the largest joins the turbinate whose depth range
-covers it, not the one nearest in height."""
+"""A piece of bulging tissue smaller than this share of the largest, grouped by height with a turbinate
+whose depth range does not cover it, moves to one whose range does (:func:`_regroup_small_pieces`)."""
 
 NOSTRIL_AREA_FRACTION = 0.5
 """The nostril opening is where the vestibule's section first reaches this fraction of its widest:
@@ -861,6 +861,38 @@ def _vestibule(labels, passage, side, y, j_front, sp, derived, warnings) -> None
                   f"the nostril, {float(area[j_v]):.0f} mm²)"}
 
 
+def _regroup_small_pieces(groups: list[list[int]], big: list[int], sizes: np.ndarray, zc: dict, yr: dict) -> None:
+    """Move a small piece of bulging tissue to the turbinate whose depth range covers it, in place.
+
+    Turbinates are long along depth. A small piece (under :data:`SMALL_PIECE_SHARE` of the largest)
+    lying behind the end of the turbinate it was grouped with by height, but beside the body of
+    another within 12 mm of its height (a tapering tail, the wall above it), belongs to the latter.
+    """
+    def span(grp, without=None):
+        ks = [g for g in grp if g != without]
+        return (min(yr[g][0] for g in ks), max(yr[g][1] for g in ks)) if ks else None
+
+    def covered(k, rng):
+        if rng is None:
+            return 0.0
+        lo, hi = yr[k]
+        return max(0.0, min(hi, rng[1]) - max(lo, rng[0])) / max(hi - lo, 0.5)
+
+    largest = sizes[big[0] - 1]
+    for k in big:
+        if sizes[k - 1] >= SMALL_PIECE_SHARE * largest:
+            continue
+        home = next(grp for grp in groups if k in grp)
+        if covered(k, span(home, without=k)) >= 0.5:
+            continue
+        for grp in groups:
+            if grp is not home and covered(k, span(grp)) >= 0.5 and abs(zc[k] - np.mean([zc[g] for g in grp])) < 12.0:
+                home.remove(k)
+                grp.append(k)
+                break
+    groups[:] = [grp for grp in groups if grp]
+
+
 def _turbinates_and_meatus(labels, A, side, xs, x, y, z, j_end, sp, derived, warnings) -> None:
     """Turbinate tissue bulging from the lateral wall and the meatus air lateral to it, for one side."""
     s = _SIGN[side]
@@ -890,35 +922,19 @@ def _turbinates_and_meatus(labels, A, side, xs, x, y, z, j_end, sp, derived, war
     if not big:
         warnings.append(f"no {side} turbinates: the tissue bulging into the {side} passage is too small")
         return
-    # Large pieces at about the same height are one turbinate (a turbinate's rows need not join face to face).
-    # A small piece continues the ridge whose depth range covers it: turbinates are long along depth, and a
-    # fragment behind one turbinate's end but beside another's body (a tapering tail, the wall above it)
-    # belongs to the latter even when its height is nearer the former's.
+    # Pieces at about the same height are one turbinate (a turbinate's rows need not join face to face).
     zc, yr = {}, {}
     for k in big:
         _, jj, kk = np.nonzero(comp == k)
         zc[k] = float(z[kk].mean())
         yr[k] = (float(y[jj].min()), float(y[jj].max()))
-    core = [k for k in big if sizes[k - 1] >= SMALL_PIECE_SHARE * sizes[big[0] - 1]]
     groups: list[list[int]] = []
-    for k in sorted(core, key=lambda k: zc[k]):
+    for k in sorted(big, key=lambda k: zc[k]):
         if groups and zc[k] - np.mean([zc[g] for g in groups[-1]]) < 8.0:
             groups[-1].append(k)
         else:
             groups.append([k])
-    for k in (k for k in big if k not in core):
-        lo, hi = yr[k]
-        covered = [(min(hi, max(yr[g][1] for g in grp)) - max(lo, min(yr[g][0] for g in grp))) / max(hi - lo, 0.5)
-                   for grp in groups]
-        best = int(np.argmax(covered))
-        if covered[best] >= 0.5:
-            groups[best].append(k)
-            continue
-        near = int(np.argmin([abs(zc[k] - np.mean([zc[g] for g in grp])) for grp in groups]))
-        if abs(zc[k] - np.mean([zc[g] for g in groups[near]])) < 8.0:
-            groups[near].append(k)
-        else:
-            groups.append([k])
+    _regroup_small_pieces(groups, big, sizes, zc, yr)
     groups.sort(key=lambda g: -sum(sizes[k - 1] for k in g))
     groups = sorted(groups[:2], key=lambda g: np.mean([zc[k] for k in g]))
     z_floor_side = float(z[np.nonzero(side_air)[2]].min())
