@@ -219,7 +219,8 @@ def test_at_rest_the_valve_is_the_narrowest_section_in_nearly_every_side():
     turbinates widens into the choana (the references' posterior dip, 1.42 ± 0.44 cm² at 58.5 mm, is a local
     minimum, and the choana is among the widest parts). Allowed elsewhere in at most 4 of 40 sides: a long
     inferior turbinate whose swollen tail reaches the choana can narrow the last millimetres before it
-    (seeds 7 and 17 right, 0.40–0.46 cm² there against their 0.54–0.59 cm² valves)."""
+    (seed 6 left, seed 7 both sides, seed 17 right: 0.45–0.57 cm² 64–69 mm in, against 0.54–0.60 cm² at
+    their valves)."""
     elsewhere = [(seed, side, r["narrowest_depth_mm"]) for seed in SEEDS
                  for side, r in _resting_figures(seed).items() if not 12.0 <= r["narrowest_depth_mm"] <= 30.0]
     assert len(elsewhere) <= 4, elsewhere
