@@ -33,6 +33,13 @@ STRUCTURES = ("nasal_cavity", "middle_turbinate", "middle_meatus", "inferior_tur
               "nasopharynx", "septum", "inferior_meatus", "choana")
 
 
+
+#: Which phantom the recorded study examined (said on the page until the study is run again).
+PHANTOM_NOTE = ("The heads of this study and of its robustness rows are the phantom as it was before the inferior "
+                "turbinate's tail tapered off the lateral wall (2026-12-17, `3aeeabf`: the passage now widens into "
+                "the choana; docs/anatomy.md). The study has not been run again since, so its figures are of the "
+                "narrower posterior passage (docs/results.md shows what the change did to four heads).")
+
 def read_rows(study: Path) -> list[dict]:
     """The study's table as a list of row dicts (``cohort.parquet``)."""
     import pyarrow.parquet as pq
@@ -276,7 +283,8 @@ def main() -> None:
              f"Recorded {today} on {platform.processor() or platform.machine()}, 2 cores, Python "
              f"{platform.python_version()}" + (f", commit `{a.commit}`" if a.commit else "") + "."
              + (f" Command: `{a.command}`." if a.command else ""), "",
-             "Made by `docs/make_cohort.py` from the study's own files (`cohort.parquet`, `cohort.json`).", ""]
+             "Made by `docs/make_cohort.py` from the study's own files (`cohort.parquet`, `cohort.json`).", "",
+             PHANTOM_NOTE, ""]
     lines += study_sections(a.study, rows, state)
     if a.robust is not None:
         lines += robustness_section(a.robust)
