@@ -35,10 +35,9 @@ STRUCTURES = ("nasal_cavity", "middle_turbinate", "middle_meatus", "inferior_tur
 
 
 #: Which phantom the recorded study examined (said on the page until the study is run again).
-PHANTOM_NOTE = ("The heads of this study and of its robustness rows are the phantom as it was before the inferior "
-                "turbinate's tail tapered off the lateral wall (2026-12-17, `3aeeabf`: the passage now widens into "
-                "the choana; docs/anatomy.md). The study has not been run again since, so its figures are of the "
-                "narrower posterior passage (docs/results.md shows what the change did to four heads).")
+PHANTOM_NOTE = ("The study's heads are the phantom whose inferior turbinate's tail tapers off the lateral wall, so "
+                "that the passage widens into the choana (2026-12-17, `3aeeabf`; docs/anatomy.md). The robustness "
+                "rows were recorded before that change, on the narrower posterior passage, and were not run again.")
 
 def read_rows(study: Path) -> list[dict]:
     """The study's table as a list of row dicts (``cohort.parquet``)."""
