@@ -57,6 +57,8 @@ def _figures(head, side) -> dict:
     i_min = np.flatnonzero(inner)[np.argmin(area[inner])]
     mid = (depth >= 20.0) & (depth <= 60.0)
     return {
+        "voxels": int(air.sum()),
+        "choana_front_mm": float(choana_front),
         "volume_ml": air.sum() * voxel_ml,
         "mean_20_60_cm2": float(area[mid].mean()),
         "narrowest_depth_mm": float(depth[i_min]),
@@ -174,10 +176,9 @@ def _resting_figures(seed: int) -> dict:
         ids = [head.entry(s, side).id for s in SIDE_AIR]
         f0 = _side_figures(seed, side)
         area1, depth = _side_profile(resting, head, side), f0["depth"]
-        choana = head.labels == head.entry("choana", side).id
-        inner = (depth >= 8.0) & (depth < depth[choana.any(axis=(0, 2))].min())
+        inner = (depth >= 8.0) & (depth < f0["choana_front_mm"])
         out[side] = {
-            "voxels0": int(np.isin(head.labels, ids).sum()), "voxels1": int(np.isin(resting, ids).sum()),
+            "voxels0": f0["voxels"], "voxels1": int(np.isin(resting, ids).sum()),
             "area0": f0["area"], "area1": area1, "depth": depth,
             "narrowest_depth_mm": float(depth[np.flatnonzero(inner)[np.argmin(area1[inner])]]),
         }

@@ -119,9 +119,14 @@ def test_a_pass_none_of_whose_commands_can_be_served_is_refused_with_every_reaso
 
 
 def test_the_cli_exits_1_naming_each_command_left_out(tmp_path, capsys, graph_legs_only, monkeypatch):
-    # A fresh head, as a command line gets it: the head object this module's other tests examined holds what
-    # their examinations cached (with it the pocket is reached through the graph).
-    monkeypatch.setenv("ENDONAV_NO_CACHE", "1")
+    # A fresh head object, as a command line gets it (read from the disk cache, which round-trips the
+    # generator exactly): the one this module's other tests examined holds what their examinations cached
+    # (with it the pocket is reached through the graph).
+    import collections
+
+    import endonav.anatomy.head as head_module
+
+    monkeypatch.setattr(head_module, "_loaded", collections.OrderedDict())
     proto = tmp_path / "p.yaml"
     proto.write_text(yaml.safe_dump({"name": "floor", "passes": [{"name": "floor", "commands": [
         "inspect the inferior meatus", "inspect the septum"]}]}))
