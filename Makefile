@@ -20,7 +20,7 @@ demo: install
 	$(BIN)/endonav demo --out out/demo; rc=$$?; if [ $$rc -eq 1 ]; then echo "demo finished; passes or commands left undone are listed above"; elif [ $$rc -ne 0 ]; then exit $$rc; fi
 
 test: install
-	$(BIN)/python -m pytest -q -p no:cacheprovider
+	$(BIN)/python -m pytest -q -p no:cacheprovider -n 2 --dist loadfile
 
 bench: install
 	$(BIN)/python benchmarks/run_all.py

@@ -6,7 +6,9 @@ import pytest
 from endonav.access.context import side_context
 from endonav.access.freespace import free_space
 from endonav.access.shafts import (
+    node_shafts,
     orientation_proposals,
+    probe_nodes,
     shaft_proposals,
     shaft_proposals_batch,
 )
@@ -222,3 +224,20 @@ def test_outer_shaft_leaving_the_volume_is_judged_inside_it_only(head):
                       for q, a in zip(p, axes)])
     assert clear.sum() > 50
     assert face_clear(side_context(head, "left", SCOPE, D_MIN), p[clear], axes[clear]).all()
+
+
+def test_what_a_denser_shaft_search_found_does_not_open_nodes_to_a_sparser_one(head, tips):
+    """Reachability is kept per count of opening points: the planner's lazy A* (few points) must not use
+    nodes that only the upper bound's denser search (many points) reached, or a second examination on the
+    same anatomy would plan otherwise than a fresh one."""
+    ctx = side_context(head, "left", SCOPE, D_MIN)
+    fs = ctx.free_space
+    nodes = np.unique(fs.kdtree.query(tips["left"])[1])
+    dense = node_shafts(ctx, nodes, 48)
+    probe_nodes(ctx, nodes, 3)
+    sparse = shaft_proposals_batch(ctx, fs.nodes_mm[nodes], 3)
+    reached_dense = np.array([len(a) > 0 for a in dense])
+    reached_sparse = np.array([len(p) > 0 for p in sparse])
+    assert (reached_dense & ~reached_sparse).any()  # the two searches differ at some node
+    np.testing.assert_array_equal(ctx.shaft_status(3)[nodes], np.where(reached_sparse, 1, -1))
+    np.testing.assert_array_equal(ctx.shaft_status(48)[nodes], np.where(reached_dense, 1, 0))

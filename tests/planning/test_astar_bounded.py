@@ -93,18 +93,24 @@ def test_reachability_matches_connected_components(fs):
 
 def _smoothed_by_the_loop(ang, lim, sweeps):
     ang = ang.copy()
-    for _ in range(sweeps):
+    for done in range(sweeps):
         if np.abs(np.diff(ang)).max() <= lim:
-            break
+            return ang, done
         ang[1:-1] = 0.5 * ang[1:-1] + 0.25 * (ang[:-2] + ang[2:])
-    return ang
+    return ang, sweeps
 
 
 @pytest.mark.parametrize("sweeps", [1, 5, 33, 2000])
-def test_blockwise_roll_smoothing_is_the_loop_bit_for_bit(sweeps):
+def test_closed_form_roll_smoothing_is_the_loop(sweeps):
+    """The transform gives the sweeps' state, and after as many sweeps: one more or fewer than the loop
+    would be off by far more than the tolerance (each sweep moves the rolls by up to a quarter of a step)."""
     rng = np.random.default_rng(sweeps)
     for _ in range(40):
         n = int(rng.integers(3, 80))
         ang = np.unwrap(rng.uniform(-3, 3, n) * rng.choice([0.01, 1.0, 5.0]))
         lim = math.radians(0.5 * rng.choice([15.0, 1.0]))
-        assert np.array_equal(_laplacian_smoothed(ang, lim, sweeps), _smoothed_by_the_loop(ang, lim, sweeps))
+        expected, done = _smoothed_by_the_loop(ang, lim, sweeps)
+        got = _laplacian_smoothed(ang, lim, sweeps)
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9)
+        if 0 < done < sweeps:  # one sweep fewer would not do
+            assert np.abs(np.diff(_laplacian_smoothed(ang, lim, done - 1))).max() > lim

@@ -35,8 +35,11 @@ class _NodeShafts:
     """Per free-space node: whether a straight shaft reaches it, and the shafts found (mutable, owned here)."""
 
     def __init__(self, n_nodes: int):
-        # 0 not yet known, 1 a straight shaft through the nostril reaches the node, −1 none does
-        self.status = np.zeros(n_nodes, dtype=np.int8)
+        self.n_nodes = n_nodes
+        # n_proposals → per node: 0 not yet known, 1 a straight shaft through the nostril reaches it, −1 none
+        # does. Kept per count of opening points: what a denser search found must not open a node to a
+        # search with fewer points, or a second examination on the same anatomy would plan differently.
+        self.status: dict[int, np.ndarray] = {}
         self.axes: dict[int, dict[int, np.ndarray]] = {}  # n_proposals → node → shaft axes (K, 3)
 
 
@@ -75,14 +78,15 @@ class SideContext:
                round(float(self.grid_step_mm), 6))
         return self.anatomy.derived(key, lambda: _NodeShafts(self.free_space.n_nodes))
 
-    @property
-    def shaft_status(self) -> np.ndarray:
+    def shaft_status(self, n_proposals: int) -> np.ndarray:
         """Per free-space node: 0 unknown, 1 a straight shaft reaches it, −1 none does, shape (N,).
 
         Filled lazily by :func:`~endonav.access.shafts.probe_nodes` and
-        :func:`~endonav.access.shafts.node_shafts`; the planner blocks the −1 nodes.
+        :func:`~endonav.access.shafts.node_shafts` with ``n_proposals`` opening points
+        per node; the planner blocks the −1 nodes.
         """
-        return self._shafts.status
+        shafts = self._shafts
+        return shafts.status.setdefault(int(n_proposals), np.zeros(shafts.n_nodes, dtype=np.int8))
 
     @property
     def shaft_axes_cache(self) -> dict[int, dict[int, np.ndarray]]:

@@ -324,7 +324,7 @@ def orientation_proposals(ctx: SideContext, p_tip_mm, n_max: int = 64, prev_roll
 def probe_nodes(ctx: SideContext, nodes: np.ndarray, n_proposals: int) -> None:
     """Find out, for the free-space nodes not yet known, whether any straight shaft through the nostril reaches them.
 
-    The answers go into ``ctx.shaft_status`` (1 reached, −1 not).
+    The answers go into ``ctx.shaft_status(n_proposals)`` (1 reached, −1 not).
 
     Parameters
     ----------
@@ -333,7 +333,7 @@ def probe_nodes(ctx: SideContext, nodes: np.ndarray, n_proposals: int) -> None:
     n_proposals : int
         Opening points tested per node.
     """
-    status = ctx.shaft_status
+    status = ctx.shaft_status(n_proposals)
     unknown = nodes[status[nodes] == 0]
     if len(unknown):
         props = shaft_proposals_batch(ctx, ctx.free_space.nodes_mm[unknown], n_proposals)
@@ -359,7 +359,7 @@ def node_shafts(ctx: SideContext, nodes, n_proposals: int) -> list[np.ndarray]:
     todo = sorted({n for n in nodes if n not in per})
     if todo:
         props = shaft_proposals_batch(ctx, ctx.free_space.nodes_mm[todo], n_proposals)
-        status = ctx.shaft_status
+        status = ctx.shaft_status(n_proposals)
         for n, pr in zip(todo, props):
             per[n] = pr.shaft_axes
             if len(pr):  # what is known is shared with the planner's lazy reachability

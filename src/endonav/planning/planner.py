@@ -30,6 +30,7 @@ from dataclasses import asdict, dataclass, field
 from typing import NamedTuple
 
 import numpy as np
+from scipy import fft
 
 from endonav.access.clearance import certified_min_sdf, face_clear
 from endonav.access.context import SideContext, side_context
@@ -260,43 +261,74 @@ def _smooth_rolls(poses: list[ScopePose], max_step_deg: float, turns: int = 0) -
     return out
 
 
-def _laplacian_smoothed(ang: np.ndarray, lim: float, max_sweeps: int, block: int = 32) -> np.ndarray:
-    """Jacobi sweeps ``a[1:-1] ← ½ a[1:-1] + ¼ (a[:-2] + a[2:])`` (ends pinned) until no step exceeds ``lim``.
+_FEW_SWEEPS = 16  # run as sweeps: cheaper than the transforms for legs that need only a few
 
-    The same sweeps, in the same arithmetic, as checking before each one (at most ``max_sweeps``)::
+
+def _laplacian_smoothed(ang: np.ndarray, lim: float, max_sweeps: int) -> np.ndarray:
+    """``k`` Jacobi sweeps ``a[1:-1] ← ½ a[1:-1] + ¼ (a[:-2] + a[2:])`` (ends pinned), ``k`` the fewest after
+    which no step exceeds ``lim`` (at most ``max_sweeps``).
+
+    The sweeps as they would be run, checking before each one::
 
         for _ in range(max_sweeps):
             if np.abs(np.diff(ang)).max() <= lim:
                 break
             ang[1:-1] = 0.5 * ang[1:-1] + 0.25 * (ang[:-2] + ang[2:])
 
-    but ``block`` states at a time into one array, their steps checked together (the loop above
-    spends most of its time in the per-sweep check and temporaries, a few hundred sweeps a leg).
+    The first :data:`_FEW_SWEEPS` are run so; beyond them (an angled scope's rolls need hundreds)
+    the state is computed in closed form, to rounding: a sweep leaves the line between the ends
+    alone and scales the sine modes of the rest (DST-I, orthonormal) by ``½ + ½ cos(π j / (m + 1))``.
+    Each new step is a convex combination of the old ones (``¼, ½, ¼``, or ``¾, ¼`` at an end),
+    so the largest step never grows with ``k``, and the fewest sweeps is found by doubling and
+    bisection (``benchmarks/bench_roll_smoothing.py``).
+
+    Parameters
+    ----------
+    ang : ndarray, shape (n,)
+    lim : float
+    max_sweeps : int
+
+    Returns
+    -------
+    ndarray, shape (n,)
     """
+    ang = np.array(ang, dtype=float)
     n = len(ang)
-    done = 0
-    cur = np.array(ang, dtype=float)
-    tmp = np.empty(max(n - 2, 0))
-    while done < max_sweeps:
-        b = min(block, max_sweeps - done)
-        states = np.empty((b, n))
-        states[0] = cur
-        states[1:, 0], states[1:, -1] = cur[0], cur[-1]
-        inner = states[:, 1:-1]
-        for j in range(1, b):
-            prev = states[j - 1]
-            np.add(prev[:-2], prev[2:], out=tmp)
-            np.multiply(0.25, tmp, out=tmp)
-            np.multiply(0.5, prev[1:-1], out=inner[j])
-            np.add(inner[j], tmp, out=inner[j])
-        hit = np.flatnonzero(np.abs(np.diff(states, axis=1)).max(axis=1) <= lim)
-        if len(hit):
-            return states[int(hit[0])]
-        last = states[-1]
-        cur = last.copy()
-        cur[1:-1] = 0.5 * last[1:-1] + 0.25 * (last[:-2] + last[2:])
-        done += b
-    return cur
+    if n < 3:
+        return ang
+    for _ in range(min(_FEW_SWEEPS, max_sweeps)):
+        if np.abs(np.diff(ang)).max() <= lim:
+            return ang
+        ang[1:-1] = 0.5 * ang[1:-1] + 0.25 * (ang[:-2] + ang[2:])
+    left = int(max_sweeps) - _FEW_SWEEPS
+    if left <= 0 or np.abs(np.diff(ang)).max() <= lim:
+        return ang
+    m = n - 2
+    line = np.linspace(ang[0], ang[-1], n)
+    modes = fft.dst(ang[1:-1] - line[1:-1], type=1, norm="ortho")
+    gain = 0.5 + 0.5 * np.cos(np.pi * np.arange(1, m + 1) / (m + 1))
+
+    def after(k: int) -> np.ndarray:
+        out = line.copy()
+        out[1:-1] += fft.dst(modes * gain ** k, type=1, norm="ortho")
+        return out
+
+    fails, passes = 0, 1  # invariant: ``fails`` more sweeps leave a step over ``lim``; is ``passes`` enough?
+    while True:
+        state = after(passes)
+        if np.abs(np.diff(state)).max() <= lim:
+            break
+        if passes >= left:
+            return state
+        fails, passes = passes, min(2 * passes, left)
+    while passes - fails > 1:  # now ``passes`` sweeps are enough and ``fails`` are not
+        mid = (fails + passes) // 2
+        s = after(mid)
+        if np.abs(np.diff(s)).max() <= lim:
+            passes, state = mid, s
+        else:
+            fails = mid
+    return state
 
 
 def _densify(poses: list[ScopePose], max_step_deg: float) -> list[ScopePose]:
@@ -390,12 +422,12 @@ def _shaft_reachable_path(ctx: SideContext, n_proposals: int, p0: np.ndarray, p1
     """A* path whose nodes a straight shaft through the nostril can reach (lazy, cached per node).
 
     Nodes on the path are tested with the orientation proposals (results kept
-    in ``ctx.shaft_status``); a path through an unreachable node blocks it and
+    in ``ctx.shaft_status(n_proposals)``); a path through an unreachable node blocks it and
     the untested nodes within ``probe_radius_mm`` of it are tested too, then
     A* runs again.
     """
     anatomy, side, fs = ctx.anatomy, ctx.side, ctx.free_space
-    status = ctx.shaft_status
+    status = ctx.shaft_status(n_proposals)
 
     def probe(nodes: np.ndarray) -> None:
         probe_nodes(ctx, nodes, n_proposals)
