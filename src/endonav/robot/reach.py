@@ -14,7 +14,11 @@ joint trajectory that realises it:
   from several start configurations (the scope is outside the face at the
   start of a pass, where the arm may change configuration freely); the start
   whose path keeps the largest joint-limit margin wins. A pose that no start
-  reaches raises :class:`UnreachablePose` naming the *planned* pose.
+  reaches raises :class:`UnreachablePose` naming the *planned* pose;
+* :func:`refine_joint_path` — where the joint spline through the solutions (what the
+  robot runs) takes the tip more than :data:`MAX_SPLINE_DEVIATION_MM` off the path
+  (near a singular configuration), more solutions between them: the joint path a plan
+  carries keeps to its poses as the execution check then verifies.
 
 Planned configurations keep :attr:`ReachOptions.limit_margin_rad` from every
 joint limit, wider than execution's own clamp, so execution of the planned
@@ -43,13 +47,44 @@ from endonav.robot.ik import (
     solve_ik_cold,
     step_to,
 )
-from endonav.robot.model import RobotSetup, orthonormal, world_pose_to_base_m
+from endonav.robot.model import RobotSetup, forward_kinematics_mm, orthonormal, world_pose_to_base_m
+from endonav.robot.timing import joint_spline
 
-__all__ = ["ArmReach", "JointPath", "MAX_JOINT_STEP_RAD", "ReachOptions", "UnreachablePose", "arm_reach", "densify",
-           "extend_path", "follow_poses", "manipulability", "reach_pose"]
+__all__ = ["ArmReach", "JointPath", "MAX_JOINT_STEP_RAD", "MAX_SPLINE_DEVIATION_MM", "ReachOptions", "UnreachablePose",
+           "arm_reach", "densify", "extend_path", "follow_poses", "manipulability", "reach_pose", "refine_joint_path",
+           "spline_deviation_mm"]
 
 #: Pose trajectories are densified to at most this tip step / rotation step before IK.
 DENSIFY_MM, DENSIFY_DEG = 1.0, 1.0
+
+#: The joint spline through a joint path (what the robot runs, :func:`endonav.robot.timing.joint_spline`) keeps
+#: its tip this close to the path of the poses solved for, mm (:func:`refine_joint_path`): half the execution
+#: check's limit (:data:`endonav.sim.spline_check.MAX_DEVIATION_MM`, 0.5 mm), the rest left for what the
+#: samples here miss. Most paths stay within 0.15 mm; near a singular configuration the joints turn far per
+#: degree of the scope and the spline between two IK solutions strays (phantom 80: 0.73 mm between dense
+#: poses 0.9° apart, the smallest singular value of the tip Jacobian a tenth of its neighbours').
+MAX_SPLINE_DEVIATION_MM = 0.25
+#: Points of the spline judged between two consecutive configurations (the execution check judges every
+#: 100 Hz control step: 5 to 20 of them per dense step).
+SPLINE_SAMPLES = 8
+#: A dense step is halved at most this many times (to 1/64) before the spline is taken as unable to follow it.
+MAX_HALVINGS = 6
+#: Segments before the join judged again when a path is extended: the old end of the spline changes shape
+#: there, the change fading about fourfold per knot.
+REJUDGED_SEGMENTS = 4
+
+
+def _pose_between(a: ScopePose, b: ScopePose, t: float, w: np.ndarray | None = None) -> ScopePose:
+    """The pose a fraction ``t`` of the way from ``a`` to ``b``: tip linearly, orientation by slerp.
+
+    ``w``, shape (3,): the rotation from ``a`` to ``b`` (``log3``, in ``a``'s frame) when the caller has it.
+    """
+    Ra = a.world_T_tip[:3, :3]
+    if w is None:
+        w = pin.log3(orthonormal(Ra.T @ b.world_T_tip[:3, :3]))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = Ra @ pin.exp3(w * t), (1 - t) * a.position_mm + t * b.position_mm
+    return ScopePose.from_matrix(T, b.optics_deg)
 
 
 def densify(poses: list[ScopePose], max_step_mm: float = DENSIFY_MM,
@@ -74,11 +109,7 @@ def densify(poses: list[ScopePose], max_step_mm: float = DENSIFY_MM,
         n = int(np.ceil(max(np.linalg.norm(b.position_mm - a.position_mm) / max_step_mm,
                             np.rad2deg(np.linalg.norm(w)) / max_step_deg, 1.0)))
         for k in range(1, n):
-            t = k / n
-            R = Ra @ pin.exp3(w * t)
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = R, (1 - t) * a.position_mm + t * b.position_mm
-            out.append(ScopePose.from_matrix(T, b.optics_deg))
+            out.append(_pose_between(a, b, k / n, w))
             src.append(i)
         out.append(b)
         src.append(i)
@@ -245,6 +276,134 @@ def manipulability(setup: RobotSetup, q: np.ndarray, data: pin.Data | None = Non
     return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
 
 
+def spline_deviation_mm(setup: RobotSetup, q: np.ndarray, p_path_mm: np.ndarray, first: int = 0,
+                        data: pin.Data | None = None) -> np.ndarray:
+    """How far the joint spline through ``q`` takes the tip from the path between consecutive configurations.
+
+    The spline is the one the robot runs (:func:`endonav.robot.timing.joint_spline`); at
+    :data:`SPLINE_SAMPLES` points between each two configurations its tip (forward kinematics)
+    is measured from the segment of the path between their two poses. The distance from the
+    whole path (what the execution check measures) is at most that.
+
+    Parameters
+    ----------
+    setup : RobotSetup
+    q : ndarray, shape (N, nq)
+        Joint path, one configuration per pose.
+    p_path_mm : ndarray, shape (N, 3)
+        The tip positions of the poses ``q`` was solved for (world mm).
+    first : int
+        Segments before this one are not measured (their value is 0).
+    data : pinocchio.Data, optional
+
+    Returns
+    -------
+    ndarray, shape (N - 1,)
+        Per segment (configuration ``i`` to ``i + 1``), the largest distance found, mm.
+    """
+    out = np.zeros(max(len(q) - 1, 0))
+    kept, u, spline = joint_spline(setup, q, data)
+    if spline is None:
+        return out
+    # a waypoint that does not move is not a knot of the spline: the segment that moves ends at the next knot
+    a, b = kept[:-1], kept[1:]
+    judged = b > first
+    a, b, u0, du = a[judged], b[judged], u[:-1][judged], np.diff(u)[judged]
+    if not len(a):
+        return out
+    t = np.arange(1, SPLINE_SAMPLES + 1) / (SPLINE_SAMPLES + 1)
+    p_mm = forward_kinematics_mm(setup, spline((u0[:, None] + t[None] * du[:, None]).ravel()), data)[:, :3, 3]
+    p_mm = p_mm.reshape(len(a), SPLINE_SAMPLES, 3)
+    start, chord = p_path_mm[a][:, None], (p_path_mm[b] - p_path_mm[a])[:, None]
+    along = np.clip(np.sum((p_mm - start) * chord, axis=2) / np.maximum(np.sum(chord * chord, axis=2), 1e-12), 0, 1)
+    out[b - 1] = np.linalg.norm(p_mm - (start + along[..., None] * chord), axis=2).max(axis=1)
+    return out
+
+
+def refine_joint_path(setup: RobotSetup, poses, source_index: np.ndarray, ik: IKTrajectory, options: IKOptions,
+                      data: pin.Data | None = None, first: int = 0, tolerance_mm: float = MAX_SPLINE_DEVIATION_MM
+                      ) -> tuple[list, np.ndarray, IKTrajectory, np.ndarray]:
+    """The joint path with IK solutions added where its spline strays from the path of its poses.
+
+    Poses 1 mm / 1° apart (:func:`densify`) are close enough for the joint spline almost
+    everywhere, but near a singular configuration a degree of the scope turns the joints far
+    and the spline between two solutions takes the tip off the path. Where
+    :func:`spline_deviation_mm` exceeds ``tolerance_mm`` the step is halved: the pose halfway
+    (as :func:`densify` interpolates) is solved from the configuration halfway in joint space,
+    so the new solution lies between its neighbours, and the spline is judged again.
+
+    Parameters
+    ----------
+    setup : RobotSetup
+    poses : sequence of ScopePose
+        The poses ``ik`` solved (densified), length N.
+    source_index : ndarray of int, shape (N,)
+        For each pose, the planned pose it ends at.
+    ik : IKTrajectory
+        One configuration per pose.
+    options : IKOptions
+        Of the solves that made ``ik`` (its joint-limit margin).
+    data : pinocchio.Data, optional
+    first : int
+        Segments before this one were judged already (a path being extended): not judged again.
+    tolerance_mm : float
+
+    Returns
+    -------
+    poses : list of ScopePose
+    source_index : ndarray of int
+        A pose added ends at the planned pose its segment ends at.
+    ik : IKTrajectory
+    kept : ndarray of int, shape (N,)
+        Where each given configuration is in the result (unchanged when nothing was added).
+
+    Raises
+    ------
+    UnreachablePose
+        The spline strays still with the step halved :data:`MAX_HALVINGS` times, or a pose halfway
+        has no solution between its neighbours (``index``: the planned pose the segment ends at).
+    """
+    data = data or setup.model.createData()
+    poses, src = list(poses), np.asarray(source_index)
+    q, iters, e_mm, e_deg = ik.q, ik.iterations, ik.error_mm, ik.error_deg
+    kept = np.arange(len(q))
+
+    def strays(deviation_mm: float) -> str:
+        return (f"cannot be followed by the arm's joint spline: it takes the tip {deviation_mm:.2f} mm off the path "
+                f"(limit {tolerance_mm:.2f} mm)")
+
+    for halving in range(MAX_HALVINGS + 1):
+        dev = spline_deviation_mm(setup, q, np.array([p.position_mm for p in poses]), first, data)
+        bad = np.flatnonzero(dev > tolerance_mm)
+        if not len(bad):
+            break
+        worst = int(bad[np.argmax(dev[bad])])
+        if halving == MAX_HALVINGS:
+            raise UnreachablePose(int(src[worst + 1]), f"{strays(dev[worst])} with poses 1/{2 ** MAX_HALVINGS} of a "
+                                                       f"dense step apart (manipulability "
+                                                       f"{manipulability(setup, q[worst], data):.4f})")
+        added = []
+        for i in bad:
+            mid = _pose_between(poses[i], poses[i + 1], 0.5)
+            r = solve_ik(setup, world_pose_to_base_m(setup, mid), 0.5 * (q[i] + q[i + 1]), options, data)
+            step = max(np.abs(r.q - q[i]).max(), np.abs(q[i + 1] - r.q).max())
+            if not r.converged or step > MAX_JOINT_STEP_RAD:  # no solution between the two: not one branch
+                raise UnreachablePose(int(src[i + 1]), f"{strays(dev[i])} and the pose halfway has no IK solution "
+                                                       f"between its neighbours (residual {r.error_mm:.2f} mm, "
+                                                       f"joint step {step:.2f} rad)")
+            added.append((mid, r))
+        at = bad + 1  # each new configuration goes before the end of its segment
+        for i, (mid, _) in zip(at[::-1], added[::-1]):
+            poses.insert(int(i), mid)
+        src = np.insert(src, at, src[at])
+        q = np.insert(q, at, [r.q for _, r in added], axis=0)
+        iters = np.insert(iters, at, [r.iterations for _, r in added])
+        e_mm = np.insert(e_mm, at, [r.error_mm for _, r in added])
+        e_deg = np.insert(e_deg, at, [r.error_deg for _, r in added])
+        kept = kept + np.searchsorted(at, kept, side="right")
+    return poses, src, IKTrajectory(q, iters, e_mm, e_deg), kept
+
+
 @dataclass(frozen=True, eq=False)
 class JointPath:
     """The joint trajectory that realises a planned pose trajectory (what execution runs).
@@ -252,7 +411,8 @@ class JointPath:
     Attributes
     ----------
     poses : tuple of ScopePose
-        The planned poses densified (what IK solved), length M.
+        The planned poses densified (what IK solved), length M; more densely where the joint
+        spline needed it (:func:`refine_joint_path`).
     source_index : ndarray of int, shape (M,)
         For each dense pose, the planned pose it ends at.
     ik : IKTrajectory
@@ -260,7 +420,7 @@ class JointPath:
     min_margin : float
         Smallest joint-limit margin along it (fraction of each joint's range).
     min_manipulability : float
-        Smallest manipulability along it (:func:`manipulability`).
+        Smallest manipulability along it (:func:`manipulability`, at every configuration).
     start : str
         Which start configuration it came from (``"previous pass"``, ``"cold k"``).
     time_s : float
@@ -319,6 +479,9 @@ def _follow_from(setup: RobotSetup, targets: list, q0: np.ndarray, options: IKOp
 
 def follow_poses(reach: ArmReach, poses: list[ScopePose], q_start: np.ndarray | None = None) -> JointPath:
     """The joint trajectory of a pass: densified poses, sequential IK from the best start.
+
+    Where the joint spline between two solutions strays from the path, solutions are added
+    (:func:`refine_joint_path`), so the path may hold more poses than :func:`densify` gives.
 
     Parameters
     ----------
@@ -384,9 +547,11 @@ def follow_poses(reach: ArmReach, poses: list[ScopePose], q_start: np.ndarray | 
         raise UnreachablePose(int(src[n]), f"is out of the arm's reach from every start configuration tried "
                                            f"(residual {r.error_mm:.2f} mm, {r.error_deg:.2f}°; joint limits "
                                            f"kept {opts.limit_margin_rad:.2f} rad away)")
-    q = np.array([s[0] for s in qs])
-    manip = min(manipulability(setup, qi, reach.data) for qi in q[:: max(1, len(q) // 50)])
-    ik = IKTrajectory(q, np.array([s[1] for s in qs]), np.array([s[2] for s in qs]), np.array([s[3] for s in qs]))
+    ik = IKTrajectory(np.array([s[0] for s in qs]), np.array([s[1] for s in qs]), np.array([s[2] for s in qs]),
+                      np.array([s[3] for s in qs]))
+    dense, src, ik, _ = refine_joint_path(setup, dense, src, ik, ik_opts, reach.data)
+    # every configuration: the least dexterous one is a single dense pose near a singular configuration
+    manip = min(manipulability(setup, qi, reach.data) for qi in ik.q)
     return JointPath(tuple(dense), src, ik, float(margin), manip, name, time.perf_counter() - t0)
 
 
@@ -402,7 +567,8 @@ def extend_path(reach: ArmReach, path: JointPath | None, poses: list[ScopePose],
 
     ``poses[0]`` is dropped when its tip is where ``path`` ends, as
     :meth:`PoseTrajectory.concat` drops it, so the result is the joint path of the
-    joined trajectory.
+    joined trajectory. Its spline is judged from :data:`REJUDGED_SEGMENTS` segments
+    before the join on, solutions added where it strays (:func:`refine_joint_path`).
 
     Parameters
     ----------
@@ -440,13 +606,21 @@ def extend_path(reach: ArmReach, path: JointPath | None, poses: list[ScopePose],
         raise UnreachablePose(int(src[n]) - 1 + skip, "is out of the arm's reach along the path (joint limits "
                                                       f"kept {reach.options.limit_margin_rad:.2f} rad away, no "
                                                       f"joint step over {MAX_JOINT_STEP_RAD} rad)")
-    q = np.array([s[0] for s in sols[1:]])
-    margin = float(_margins(setup, q).min()) if len(q) else np.inf
-    ik = IKTrajectory(np.concatenate([path.q, q]), np.concatenate([path.ik.iterations, [s[1] for s in sols[1:]]]),
+    ik = IKTrajectory(np.concatenate([path.q, [s[0] for s in sols[1:]]]),
+                      np.concatenate([path.ik.iterations, [s[1] for s in sols[1:]]]),
                       np.concatenate([path.ik.error_mm, [s[2] for s in sols[1:]]]),
                       np.concatenate([path.ik.error_deg, [s[3] for s in sols[1:]]]))
     offset = int(path.source_index.max())
-    manip = min([path.min_manipulability] + [manipulability(setup, qi, reach.data) for qi in q[:: max(1, len(q) // 20)]])
-    joined = JointPath(path.poses + tuple(dense[1:]), np.concatenate([path.source_index, offset + src[1:]]), ik,
-                       min(path.min_margin, margin), manip, path.start, path.time_s + time.perf_counter() - t0)
+    n_before = len(path.q)
+    try:
+        poses_j, src_j, ik, kept = refine_joint_path(
+            setup, path.poses + tuple(dense[1:]), np.concatenate([path.source_index, offset + src[1:]]), ik, ik_opts,
+            reach.data, first=max(0, n_before - REJUDGED_SEGMENTS))
+    except UnreachablePose as exc:  # name the pose of ``poses``
+        raise UnreachablePose(max(0, exc.index - offset - 1 + skip), exc.reason) from None
+    q = ik.q[kept[n_before - 1] + 1:]  # the new stretch, with what was added to its first segment
+    margin = float(_margins(setup, q).min()) if len(q) else np.inf
+    manip = min([path.min_manipulability] + [manipulability(setup, qi, reach.data) for qi in q])
+    joined = JointPath(tuple(poses_j), src_j, ik, min(path.min_margin, margin), manip, path.start,
+                       path.time_s + time.perf_counter() - t0)
     return joined, margin

@@ -13,6 +13,10 @@ TOPP-RA checks constraints at grid points only, so the result is sampled at
 the control rate, interpolated 4x finer and checked by forward kinematics; if
 it overshoots a limit anywhere, time is stretched uniformly until it does not
 (``stats["time_stretch"]``, typically 1.00-1.05).
+
+Timing sets how fast the joint spline is run, not where it goes: :func:`joint_spline`
+is that spline, for judging where the tip goes between the waypoints before it is timed
+(:func:`endonav.robot.reach.refine_joint_path`).
 """
 
 from __future__ import annotations
@@ -147,6 +151,67 @@ def tip_speeds(setup: RobotSetup, times: np.ndarray, q: np.ndarray) -> tuple[np.
     T = forward_kinematics_mm(setup, q)
     dt = np.diff(times)
     return np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1) / dt, _rotation_angles_deg(T) / dt
+
+
+def _spline_knots(world_T_tip_mm: np.ndarray, q_path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The waypoints the joint spline passes through and its path parameter there.
+
+    Parameters
+    ----------
+    world_T_tip_mm : ndarray, shape (N, 4, 4)
+        Tip frames of ``q_path`` (forward kinematics).
+    q_path : ndarray, shape (N, nq)
+
+    Returns
+    -------
+    kept : ndarray of int, shape (K,)
+        The waypoints kept: those that do not move from the one before are dropped (TOPP-RA
+        needs a strictly increasing path parameter); the first is always kept.
+    u : ndarray, shape (K,)
+        The path parameter at them, from 0 to 1 (``[0.0]`` for a single waypoint).
+    """
+    T = world_T_tip_mm
+    ds = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
+    dth = _rotation_angles_deg(T) if len(T) > 1 else np.zeros(0)
+    dq = np.abs(np.diff(q_path, axis=0)).max(axis=1) if len(q_path) > 1 else np.zeros(0)
+    kept = np.flatnonzero(np.concatenate([[True], (ds > 1e-6) | (dth > 1e-5) | (dq > 1e-7)]))
+    if len(kept) < 2:
+        return kept, np.zeros(1)
+    T, q = T[kept], q_path[kept]
+    ds = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
+    # Path parameter: tip travel plus rotation (1 mm ~ 1°), plus a little joint motion so it always grows.
+    u = np.concatenate([[0.0], np.cumsum(ds + _rotation_angles_deg(T) + 1e-3 * np.abs(np.diff(q, axis=0)).sum(1))])
+    return kept, u / u[-1]
+
+
+def joint_spline(setup: RobotSetup, q_path: np.ndarray, data: pin.Data | None = None):
+    """The joint spline :func:`time_parameterize` times: where the robot's joints go between waypoints.
+
+    Timing changes only how fast the spline is run, not where it goes, so the tip path of
+    an executed trajectory is this spline's (its 100 Hz samples lie on it).
+
+    Parameters
+    ----------
+    setup : RobotSetup
+    q_path : ndarray, shape (N, nq)
+        Joint waypoints (consecutive IK solutions).
+    data : pinocchio.Data, optional
+
+    Returns
+    -------
+    kept : ndarray of int, shape (K,)
+        The waypoints the spline passes through, in order (a waypoint that does not move from the
+        one before is dropped).
+    u : ndarray, shape (K,)
+        The path parameter at them, 0 to 1.
+    spline : scipy.interpolate.CubicSpline or None
+        ``q(u)``, shape (nq,) per value; None when fewer than two waypoints are kept.
+    """
+    from scipy.interpolate import CubicSpline
+
+    q_path = np.atleast_2d(np.asarray(q_path, dtype=float))
+    kept, u = _spline_knots(forward_kinematics_mm(setup, q_path, data), q_path)
+    return kept, u, (CubicSpline(u, q_path[kept], axis=0) if len(kept) > 1 else None)
 
 
 class _TipAugmentedPath:
@@ -291,12 +356,8 @@ def time_parameterize(setup: RobotSetup, q_path: np.ndarray, limits: SpeedLimits
         raise EndoNavError(f"control rate {rate_hz} Hz must be positive")
     q_path = np.atleast_2d(np.asarray(q_path, dtype=float))
     T = forward_kinematics_mm(setup, q_path)
-    ds = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
-    dth = _rotation_angles_deg(T)
-    dq = np.abs(np.diff(q_path, axis=0)).max(axis=1) if len(q_path) > 1 else np.zeros(0)
-    # Drop waypoints that do not move (TOPP-RA needs a strictly increasing path parameter).
-    keep = np.concatenate([[True], (ds > 1e-6) | (dth > 1e-5) | (dq > 1e-7)])
-    q_path, T = q_path[keep], T[keep]
+    kept, u = _spline_knots(T, q_path)
+    q_path, T = q_path[kept], T[kept]
     names = tuple(setup.joint_names)
     if len(q_path) < 2:
         times = np.array([0.0])
@@ -304,9 +365,6 @@ def time_parameterize(setup: RobotSetup, q_path: np.ndarray, limits: SpeedLimits
                                {"duration_s": 0.0, "limits": limits.to_json()})
     ds = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
     dth = _rotation_angles_deg(T)
-    # Path parameter: tip travel plus rotation (1 mm ~ 1°), plus a little joint motion so it always grows.
-    u = np.concatenate([[0.0], np.cumsum(ds + dth + 1e-3 * np.abs(np.diff(q_path, axis=0)).sum(1))])
-    u /= u[-1]
     path = _TipAugmentedPath(setup, u, q_path)
     nq = q_path.shape[1]
     n_grid = int(np.clip(8 * len(u), 100, 8000))

@@ -31,7 +31,13 @@ from endonav.errors import EndoNavError, InternalCheckError, PassInfeasible
 from endonav.robot.ik import IKOptions, IKTrajectory, UnreachablePose, solve_trajectory
 from endonav.robot.model import RobotSetup, load_robot
 from endonav.robot.placement import BasePlacement, place_base
-from endonav.robot.reach import DENSIFY_DEG, DENSIFY_MM, JointPath, densify  # noqa: F401  (densify: re-exported)
+from endonav.robot.reach import (  # noqa: F401  (densify: re-exported)
+    DENSIFY_DEG,
+    DENSIFY_MM,
+    JointPath,
+    densify,
+    refine_joint_path,
+)
 from endonav.robot.timing import JointTrajectory, SpeedLimits, time_parameterize
 from endonav.robot.trajectory import load_plan
 from endonav.sim.execute import DEFAULT_RATE_HZ, ExecutionLog, execute
@@ -131,15 +137,18 @@ def run_pass(setup: RobotSetup, anatomy, poses: list[ScopePose], side: Side, *, 
         contact statistics and the model.
     joint_path : JointPath, optional
         The joint trajectory planning found for these poses
-        (:func:`endonav.robot.reach.follow_poses`): executed as planned, no IK here.
+        (:func:`endonav.robot.reach.follow_poses`): executed as planned, no IK here. Without it the
+        densified poses are solved here, with solutions added where the joint spline strays from
+        the path, as planning adds them (:func:`endonav.robot.reach.refine_joint_path`).
 
     Raises
     ------
     EndoNavError
         When the anatomy has no ``side`` nostril.
     PassInfeasible
-        When IK cannot reach a pose or only by changing the arm's configuration (stage ``"ik"``;
-        names the planned pose index and the residual or the joint step), or when the timed joint
+        When IK cannot reach a pose or only by changing the arm's configuration, or the joint spline
+        cannot follow the path even with more solutions (stage ``"ik"``; names the planned pose index
+        and the residual, the joint step or the spline's distance from the path), or when the timed joint
         spline leaves the planned path or breaks the safety limits (stage ``"execution check"``,
         raised before anything moves; names the time, the distance from the plan and the margin).
     """
@@ -159,6 +168,12 @@ def run_pass(setup: RobotSetup, anatomy, poses: list[ScopePose], side: Side, *, 
             ik = solve_trajectory(setup, dense, q_start, ik_options)
         except UnreachablePose as exc:  # name the planned pose, not the dense one
             reason = f"planned pose {src[exc.index]} {exc.reason}"
+            raise PassInfeasible(f"{name or side + ' pass'}: {reason}", "ik", reason) from None
+        try:
+            # more solutions where the joint spline between two would take the tip off the path (as planning does)
+            dense, src, ik, _ = refine_joint_path(setup, dense, src, ik, ik_options)
+        except UnreachablePose as exc:  # it names the planned pose
+            reason = f"planned pose {exc.index} {exc.reason}"
             raise PassInfeasible(f"{name or side + ' pass'}: {reason}", "ik", reason) from None
         ik_time = time.perf_counter() - t0
     nostril = monitor.nostril

@@ -14,7 +14,11 @@ the tip poses by forward kinematics and judges them:
   :data:`MAX_DEVIATION_MM` of the polyline of the (dense) poses the joint path
   was solved for. Normal passes stay within about 0.13 mm (the demo head's
   passes); the spline of a change of IK branch between two dense poses (phantom 91)
-  goes 6.5 mm off (the monitor stopped it 1.8 mm off, 0.49 mm from bone);
+  goes 6.5 mm off (the monitor stopped it 1.8 mm off, 0.49 mm from bone), and near a
+  singular configuration the spline between two dense solutions of one branch went
+  0.73 mm off (phantom 80). Planning now keeps the spline within half this limit or
+  refuses the leg (:func:`endonav.robot.reach.refine_joint_path`, its own measure);
+  this check verifies it independently;
 * safety: the samples are thinned so consecutive tips and shaft axes are at
   most :data:`THIN_MM` / :data:`THIN_DEG` apart (the shaft's place is what the
   measure judges; a roll about it changes nothing), keeping every sample more than
