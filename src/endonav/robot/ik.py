@@ -28,7 +28,7 @@ import pinocchio as pin
 
 from endonav.endoscope.scope import ScopePose
 from endonav.errors import EndoNavError
-from endonav.robot.model import MM_PER_M, RobotSetup, world_pose_to_base_m
+from endonav.robot.model import MM_PER_M, RobotSetup, world_poses_to_base_m
 
 #: Largest joint step between neighbouring poses (at most 1 mm / 1° apart, as ``reach.DENSIFY_MM`` /
 #: ``DENSIFY_DEG`` densify them) that still follows the path; normal steps are under 0.1 rad. A larger one
@@ -420,7 +420,7 @@ def solve_trajectory(setup: RobotSetup, poses: list[ScopePose], q_start: np.ndar
     if len(poses) == 0:
         raise EndoNavError("pose trajectory is empty; expected at least one pose")
     data = setup.model.createData()
-    targets = [world_pose_to_base_m(setup, p) for p in poses]
+    targets = world_poses_to_base_m(setup, poses)
     first = solve_ik(setup, targets[0], q_start, options, data) if q_start is not None else None
     if first is None or not first.converged:
         first = solve_ik_cold(setup, targets[0], options, data)

@@ -4,7 +4,8 @@ Units and frames
 ----------------
 pinocchio works in **metres** in the robot's ``base`` frame; the anatomy works
 in **millimetres** in the patient's RAS ``world`` frame. The conversion happens
-in exactly one place, :func:`world_pose_to_base_m` / :func:`base_m_to_world_pose`,
+in exactly one place, :func:`world_poses_to_base_m` (and its one-pose form
+:func:`world_pose_to_base_m`) / :func:`base_m_to_world_pose`,
 and variable names carry the unit (``p_tip_mm``, ``p_m``).
 
 * ``world_T_base_mm``: where the robot base sits in the world (rotation and a
@@ -417,13 +418,34 @@ def orthonormal(R: np.ndarray) -> np.ndarray:
 
 def world_pose_to_base_m(setup: RobotSetup, pose: ScopePose) -> pin.SE3:
     """A scope pose in world mm as the tip target in the robot base frame (metres)."""
-    world_T_tip_mm = pose.world_T_tip
+    return world_poses_to_base_m(setup, [pose])[0]
+
+
+def world_poses_to_base_m(setup: RobotSetup, poses) -> list[pin.SE3]:
+    """:func:`world_pose_to_base_m` of many poses at once (the targets of a leg's sequential IK).
+
+    Parameters
+    ----------
+    setup : RobotSetup
+    poses : sequence of ScopePose, length M
+
+    Returns
+    -------
+    list of pinocchio.SE3, length M
+    """
+    if not len(poses):
+        return []
+    z = np.array([p.shaft_axis for p in poses], dtype=float)  # (M, 3): the tip frame's columns, as ScopePose builds it
+    y = -np.array([p.roll_up for p in poses], dtype=float)
+    p_world_mm = np.array([p.position_mm for p in poses], dtype=float)
+    world_R_tip = np.stack([np.cross(y, z), y, z], axis=2)  # (M, 3, 3)
     W = setup.world_T_base_mm
-    R = W[:3, :3].T @ world_T_tip_mm[:3, :3]
-    p_tip_base_mm = W[:3, :3].T @ (world_T_tip_mm[:3, 3] - W[:3, 3])
-    if np.abs(R.T @ R - np.eye(3)).max() > 1e-12:  # a hand-made roll_up may be slightly off
-        R = orthonormal(R)
-    return pin.SE3(R, p_tip_base_mm / MM_PER_M)
+    base_R_tip = np.einsum("ji,mjk->mik", W[:3, :3], world_R_tip)
+    p_base_m = (p_world_mm - W[:3, 3]) @ W[:3, :3] / MM_PER_M
+    off = np.abs(np.einsum("mji,mjk->mik", base_R_tip, base_R_tip) - np.eye(3)).max(axis=(1, 2)) > 1e-12
+    for m in np.flatnonzero(off):  # a hand-made roll_up may be slightly off
+        base_R_tip[m] = orthonormal(base_R_tip[m])
+    return [pin.SE3(R, t) for R, t in zip(base_R_tip, p_base_m)]
 
 
 def base_m_to_world_T_tip_mm(setup: RobotSetup, base_T_tip_m: pin.SE3) -> np.ndarray:

@@ -39,7 +39,7 @@ from endonav.robot.ik import (
     substeps,
     tip_T_flange_m,
 )
-from endonav.robot.model import RobotSetup, world_pose_to_base_m
+from endonav.robot.model import RobotSetup, world_poses_to_base_m
 
 #: Smallest joint-limit margin (fraction of each joint's range) a good placement keeps.
 DEFAULT_MIN_MARGIN = 0.05
@@ -135,7 +135,7 @@ def evaluate_base(setup: RobotSetup, poses: list[ScopePose], options: IKOptions 
     Stops early (returning what it has) after ``max_failures`` unreachable poses.
     """
     data = setup.model.createData()
-    targets = [world_pose_to_base_m(setup, p) for p in poses]
+    targets = world_poses_to_base_m(setup, poses)
     shoulder, reach = flange_reach_m(setup)
     tip_T_flange = tip_T_flange_m(setup)
     from endonav.robot.reach import manipulability

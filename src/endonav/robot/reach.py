@@ -47,7 +47,13 @@ from endonav.robot.ik import (
     solve_ik_cold,
     step_to,
 )
-from endonav.robot.model import RobotSetup, forward_kinematics_mm, orthonormal, world_pose_to_base_m
+from endonav.robot.model import (
+    RobotSetup,
+    forward_kinematics_mm,
+    orthonormal,
+    world_pose_to_base_m,
+    world_poses_to_base_m,
+)
 from endonav.robot.timing import joint_spline
 
 __all__ = ["ArmReach", "JointPath", "MAX_JOINT_STEP_RAD", "MAX_SPLINE_DEVIATION_MM", "ReachOptions", "UnreachablePose",
@@ -101,18 +107,40 @@ def densify(poses: list[ScopePose], max_step_mm: float = DENSIFY_MM,
         For each dense pose, the planned pose it ends at (the planned poses
         themselves are kept).
     """
-    out, src = [poses[0]], [0]
+    if len(poses) < 2:
+        return list(poses), np.zeros(len(poses), dtype=np.int64)
+    frames = [p.world_T_tip for p in poses]
+    world_R_tip = np.array([T[:3, :3] for T in frames])  # (P, 3, 3)
+    p_mm = np.array([T[:3, 3] for T in frames])
+    # per step: the rotation from one planned pose to the next (in the first's frame) and how many parts
+    w = np.array([pin.log3(orthonormal(Ra.T @ Rb)) for Ra, Rb in zip(world_R_tip[:-1], world_R_tip[1:])])
+    angle = np.linalg.norm(w, axis=1)
+    n = np.ceil(np.maximum.reduce([np.linalg.norm(np.diff(p_mm, axis=0), axis=1) / max_step_mm,
+                                   np.rad2deg(angle) / max_step_deg, np.ones(len(w))])).astype(np.int64)
+    # the poses between, all steps at once: step i gets k / n_i for k = 1 … n_i − 1
+    step = np.repeat(np.arange(len(w)), n - 1)
+    k = np.arange(len(step)) - np.repeat(np.cumsum(n - 1) - (n - 1), n - 1) + 1
+    t = k / n[step]
+    between = [None] * len(step)
+    if len(step):
+        # slerp as Ra · exp3(w t) (Rodrigues, as pinocchio's exp3): θ = |w| t about w / |w|
+        u = w[step] / np.where(angle[step] > 1e-12, angle[step], 1.0)[:, None]
+        theta = angle[step] * t
+        K = np.zeros((len(step), 3, 3))
+        K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -u[:, 2], u[:, 1], -u[:, 0]
+        K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = u[:, 2], -u[:, 1], u[:, 0]
+        rel = np.eye(3) + np.sin(theta)[:, None, None] * K + (1 - np.cos(theta))[:, None, None] * (K @ K)
+        R = world_R_tip[step] @ rel
+        p_between = (1 - t)[:, None] * p_mm[step] + t[:, None] * p_mm[step + 1]
+        optics = [poses[i + 1].optics_deg for i in step.tolist()]
+        # the tip frame's z is the shaft, its −y the roll reference (ScopePose.world_T_tip)
+        between = [ScopePose(p_between[j], R[j, :, 2].copy(), -R[j, :, 1], float(optics[j])) for j in range(len(step))]
+    out, src, j = [poses[0]], [0], 0
     for i in range(1, len(poses)):
-        a, b = poses[i - 1], poses[i]
-        Ra, Rb = a.world_T_tip[:3, :3], b.world_T_tip[:3, :3]
-        w = pin.log3(orthonormal(Ra.T @ Rb))
-        n = int(np.ceil(max(np.linalg.norm(b.position_mm - a.position_mm) / max_step_mm,
-                            np.rad2deg(np.linalg.norm(w)) / max_step_deg, 1.0)))
-        for k in range(1, n):
-            out.append(_pose_between(a, b, k / n, w))
-            src.append(i)
-        out.append(b)
-        src.append(i)
+        out.extend(between[j:j + n[i - 1] - 1])
+        j += n[i - 1] - 1
+        out.append(poses[i])
+        src.extend([i] * int(n[i - 1]))
     return out, np.array(src)
 
 
@@ -510,7 +538,7 @@ def follow_poses(reach: ArmReach, poses: list[ScopePose], q_start: np.ndarray | 
     setup, opts = reach.setup, reach.options
     ik_opts = opts.ik_options()
     dense, src = densify(list(poses))
-    targets = [world_pose_to_base_m(setup, p) for p in dense]
+    targets = world_poses_to_base_m(setup, dense)
     starts: list[tuple[str, np.ndarray]] = []
     if q_start is not None:
         starts.append(("previous pass", np.asarray(q_start, dtype=float)))
@@ -600,7 +628,7 @@ def extend_path(reach: ArmReach, path: JointPath | None, poses: list[ScopePose],
     last = path.poses[-1]
     skip = 1 if np.allclose(poses[0].position_mm, last.position_mm) else 0
     dense, src = densify([last, *poses[skip:]])
-    targets = [world_pose_to_base_m(setup, p) for p in dense]
+    targets = world_poses_to_base_m(setup, dense)
     n, sols, _ = _follow_from(setup, targets, path.q[-1], ik_opts, reach.data, -np.inf)
     if n < len(targets):
         raise UnreachablePose(int(src[n]) - 1 + skip, "is out of the arm's reach along the path (joint limits "
