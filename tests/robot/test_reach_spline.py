@@ -22,6 +22,7 @@ from endonav.robot.ik import MAX_JOINT_STEP_RAD, IKOptions, solve_trajectory
 from endonav.robot.model import forward_kinematics_mm, load_arm
 from endonav.robot.reach import (
     MAX_SPLINE_DEVIATION_MM,
+    SPLINE_CONTEXT,
     ReachOptions,
     arm_reach,
     densify,
@@ -119,3 +120,20 @@ def test_a_path_that_keeps_to_its_poses_is_left_as_it_is():
     assert len(refined) == len(dense) and all(a is b for a, b in zip(refined, dense))
     assert np.array_equal(refined_src, src) and np.array_equal(kept, np.arange(len(dense)))
     assert np.array_equal(refined_ik.q, ik.q)
+
+
+def test_judging_from_a_segment_on_fits_the_spline_near_it_and_finds_what_the_whole_spline_does(near_singular):
+    """An extended path is judged from a few segments before the join (``first``) with the spline fitted
+    from SPLINE_CONTEXT knots before it, not through the whole pass: the same deviations, to microns, as
+    the spline through every configuration (measured here with the robot's own timed spline)."""
+    setup, poses, q_start = near_singular
+    dense, _ = densify(poses)
+    ik = solve_trajectory(setup, dense, q_start, ReachOptions().ik_options())
+    p_mm = np.array([p.position_mm for p in dense])
+    whole = spline_deviation_mm(setup, ik.q, p_mm)
+    first = SPLINE_CONTEXT + 5
+    assert first + 3 < len(whole)
+    windowed = spline_deviation_mm(setup, ik.q, p_mm, first)
+    assert np.all(windowed[:first] == 0)
+    np.testing.assert_allclose(windowed[first:], whole[first:], rtol=0, atol=1e-3)
+    assert whole[first:].max() > MAX_DEVIATION_MM  # the singular stretch lies in what was judged

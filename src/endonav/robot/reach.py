@@ -56,9 +56,9 @@ from endonav.robot.model import (
 )
 from endonav.robot.timing import joint_spline
 
-__all__ = ["ArmReach", "JointPath", "MAX_JOINT_STEP_RAD", "MAX_SPLINE_DEVIATION_MM", "ReachOptions", "UnreachablePose",
-           "arm_reach", "densify", "extend_path", "follow_poses", "manipulability", "reach_pose", "refine_joint_path",
-           "spline_deviation_mm"]
+__all__ = ["ArmReach", "JointPath", "MAX_JOINT_STEP_RAD", "MAX_SPLINE_DEVIATION_MM", "ReachOptions", "SPLINE_CONTEXT",
+           "UnreachablePose", "arm_reach", "densify", "extend_path", "follow_poses", "manipulability", "reach_pose",
+           "refine_joint_path", "spline_deviation_mm"]
 
 #: Pose trajectories are densified to at most this tip step / rotation step before IK.
 DENSIFY_MM, DENSIFY_DEG = 1.0, 1.0
@@ -78,6 +78,11 @@ MAX_HALVINGS = 6
 #: Segments before the join judged again when a path is extended: the old end of the spline changes shape
 #: there, the change fading about fourfold per knot.
 REJUDGED_SEGMENTS = 4
+#: Configurations before the first segment judged that the spline is fitted through (:func:`spline_deviation_mm`):
+#: a cubic spline's dependence on a knot fades about fourfold per knot, so beyond 8 the stretch judged is the
+#: whole path's spline to 1e-4 of the change (microns at the tip), and an extended path is judged in time
+#: that does not grow with the length of the pass.
+SPLINE_CONTEXT = 8
 
 
 def _pose_between(a: ScopePose, b: ScopePose, t: float, w: np.ndarray | None = None) -> ScopePose:
@@ -321,7 +326,8 @@ def spline_deviation_mm(setup: RobotSetup, q: np.ndarray, p_path_mm: np.ndarray,
     p_path_mm : ndarray, shape (N, 3)
         The tip positions of the poses ``q`` was solved for (world mm).
     first : int
-        Segments before this one are not measured (their value is 0).
+        Segments before this one are not measured (their value is 0); the spline is fitted
+        from :data:`SPLINE_CONTEXT` configurations before it on.
     data : pinocchio.Data, optional
 
     Returns
@@ -330,6 +336,10 @@ def spline_deviation_mm(setup: RobotSetup, q: np.ndarray, p_path_mm: np.ndarray,
         Per segment (configuration ``i`` to ``i + 1``), the largest distance found, mm.
     """
     out = np.zeros(max(len(q) - 1, 0))
+    lo = max(0, int(first) - SPLINE_CONTEXT)
+    if lo:  # the spline through the stretch from SPLINE_CONTEXT knots before ``first`` on
+        out[lo:] = spline_deviation_mm(setup, q[lo:], p_path_mm[lo:], first - lo, data)
+        return out
     kept, u, spline = joint_spline(setup, q, data)
     if spline is None:
         return out
