@@ -88,3 +88,33 @@ def timed(side: str):
     from endonav.robot.timing import time_parameterize
 
     return time_parameterize(placed()[0], ik_solution(side).q)
+
+
+def distance_to_polyline(p_mm, vertices_mm):
+    """Exact distance of points (T, 3) from a polyline (M, 3), segment by segment, shape (T,)."""
+    import numpy as np
+
+    p_mm, vertices_mm = np.asarray(p_mm, dtype=float), np.asarray(vertices_mm, dtype=float)
+    best = np.full(len(p_mm), np.inf)
+    for a, b in zip(vertices_mm[:-1], vertices_mm[1:]):
+        ab = b - a
+        t = np.clip((p_mm - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(p_mm - (a + t[:, None] * ab), axis=1))
+    return best
+
+
+def pose_case(path):
+    """A recorded case of tests/data (a cohort's poses with the arm that planned them):
+    (robot set-up on the examination's base, the poses, the planned configuration at the first)."""
+    import json
+
+    import numpy as np
+
+    from endonav.endoscope.catalogue import scope_from_spec
+    from endonav.endoscope.scope import ScopePose
+    from endonav.robot.model import load_arm
+
+    d = json.loads(Path(path).read_text())
+    setup = load_arm(d["arm"], endoscope=scope_from_spec(d["scope"])).with_base(np.array(d["world_T_base_mm"]))
+    poses = [ScopePose.from_matrix(np.vstack([T, [0.0, 0.0, 0.0, 1.0]])) for T in d["world_T_tip_mm"]]
+    return setup, poses, np.array(d["q_start"])

@@ -7,18 +7,16 @@ tests/planning/test_pass_joint_steps.py, planned before planning refused such st
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from endonav.endoscope.catalogue import scope_from_spec
-from endonav.endoscope.scope import ScopePose
 from endonav.robot.ik import MAX_JOINT_STEP_RAD, UnreachablePose, solve_trajectory
-from endonav.robot.model import forward_kinematics_mm, load_arm
+from endonav.robot.model import forward_kinematics_mm
 from endonav.robot.reach import MAX_JOINT_STEP_RAD as REACH_MAX_JOINT_STEP_RAD
+from tests.robot import robot_cases
 
 FLIP = Path(__file__).resolve().parents[1] / "data" / "branch_flip_phantom91.json"
 
@@ -26,10 +24,7 @@ FLIP = Path(__file__).resolve().parents[1] / "data" / "branch_flip_phantom91.jso
 @pytest.fixture(scope="module")
 def flip():
     """(robot set-up, the poses with the flip between the last two, the planned configuration at the first)."""
-    d = json.loads(FLIP.read_text())
-    setup = load_arm(d["arm"], endoscope=scope_from_spec(d["scope"])).with_base(np.array(d["world_T_base_mm"]))
-    poses = [ScopePose.from_matrix(np.vstack([T, [0.0, 0.0, 0.0, 1.0]])) for T in d["world_T_tip_mm"]]
-    return setup, poses, np.array(d["q_start"])
+    return robot_cases.pose_case(FLIP)
 
 
 def test_the_guard_is_one_limit_for_planning_and_execution():

@@ -1,7 +1,7 @@
 """The joint path planning hands to execution keeps the robot's joint spline on the planned path.
 
 The poses are real: planned poses 101-105 of phantom 80's left nasal-cavity pass (scope 4.0/0, the
-examination's robot base; tests/robot/data/near_singular_phantom80.json), where the scope pivots from its
+examination's robot base; tests/data/near_singular_phantom80.json), where the scope pivots from its
 third septum view toward the roof, the tip nearly still, and the arm passes close to a singular
 configuration. Every dense pose was reached on one branch (joint steps under 0.14 rad), yet the spline
 through the IK solutions took the tip 0.73 mm off the planned path, and the execution check refused the
@@ -10,16 +10,14 @@ pass (limit 0.5 mm). Planning now adds solutions where the spline strays.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from endonav.endoscope.catalogue import scope_from_spec
 from endonav.endoscope.scope import ScopePose
 from endonav.robot.ik import MAX_JOINT_STEP_RAD, IKOptions, solve_trajectory
-from endonav.robot.model import forward_kinematics_mm, load_arm
+from endonav.robot.model import forward_kinematics_mm
 from endonav.robot.reach import (
     MAX_SPLINE_DEVIATION_MM,
     SPLINE_CONTEXT,
@@ -36,33 +34,20 @@ from endonav.robot.timing import time_parameterize
 from endonav.sim.spline_check import MAX_DEVIATION_MM
 from tests.robot import robot_cases
 
-NEAR_SINGULAR = Path(__file__).resolve().parent / "data" / "near_singular_phantom80.json"
-
-
-def _distance_to_polyline(p_mm: np.ndarray, vertices_mm: np.ndarray) -> np.ndarray:
-    """Exact distance of points (T, 3) from a polyline (M, 3), segment by segment, shape (T,)."""
-    best = np.full(len(p_mm), np.inf)
-    for a, b in zip(vertices_mm[:-1], vertices_mm[1:]):
-        ab = b - a
-        t = np.clip((p_mm - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-        best = np.minimum(best, np.linalg.norm(p_mm - (a + t[:, None] * ab), axis=1))
-    return best
+NEAR_SINGULAR = Path(__file__).resolve().parents[1] / "data" / "near_singular_phantom80.json"
 
 
 def _executed_deviation_mm(setup, q: np.ndarray, poses: list[ScopePose]) -> float:
     """Largest distance of the tip of the timed joint path, at 100 Hz, from the polyline of ``poses``."""
     trajectory = time_parameterize(setup, q)
     tip_mm = forward_kinematics_mm(setup, trajectory.sample(np.arange(0.0, trajectory.duration, 0.01))[0])[:, :3, 3]
-    return float(_distance_to_polyline(tip_mm, np.array([p.position_mm for p in poses])).max())
+    return float(robot_cases.distance_to_polyline(tip_mm, np.array([p.position_mm for p in poses])).max())
 
 
 @pytest.fixture(scope="module")
 def near_singular():
     """(robot set-up, the planned poses, the planned configuration at the first)."""
-    d = json.loads(NEAR_SINGULAR.read_text())
-    setup = load_arm(d["arm"], endoscope=scope_from_spec(d["scope"])).with_base(np.array(d["world_T_base_mm"]))
-    poses = [ScopePose.from_matrix(np.vstack([T, [0.0, 0.0, 0.0, 1.0]])) for T in d["world_T_tip_mm"]]
-    return setup, poses, np.array(d["q_start"])
+    return robot_cases.pose_case(NEAR_SINGULAR)
 
 
 def test_the_spline_is_kept_within_half_the_execution_checks_limit():
@@ -93,7 +78,7 @@ def test_a_planned_path_past_a_singular_configuration_runs_on_its_path(near_sing
     # solutions were added between the dense poses, on the path: each planned pose ends where it did
     assert len(dense) < len(path.poses) <= len(dense) + 12
     assert int(path.source_index.max()) + 1 == len(poses) and np.all(np.diff(path.source_index) >= 0)
-    assert _distance_to_polyline(np.array([p.position_mm for p in path.poses]),
+    assert robot_cases.distance_to_polyline(np.array([p.position_mm for p in path.poses]),
                                  np.array([p.position_mm for p in dense])).max() < 1e-9
     T = forward_kinematics_mm(setup, path.q)
     assert np.linalg.norm(T[:, :3, 3] - [p.position_mm for p in path.poses], axis=1).max() < 0.02

@@ -26,16 +26,6 @@ from endonav.sim.run import densify, run_pass
 from endonav.sim.spline_check import MAX_DEVIATION_MM, OFF_PATH_MM, POLYLINE_STEP_MM, THIN_DEG, THIN_MM, check_spline
 
 
-def _distance_to_polyline(p_mm: np.ndarray, vertices_mm: np.ndarray) -> np.ndarray:
-    """Exact distance of points (T, 3) from a polyline (M, 3), segment by segment, shape (T,)."""
-    best = np.full(len(p_mm), np.inf)
-    for a, b in zip(vertices_mm[:-1], vertices_mm[1:]):
-        ab = b - a
-        t = np.clip((p_mm - a) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
-        best = np.minimum(best, np.linalg.norm(p_mm - (a + t[:, None] * ab), axis=1))
-    return best
-
-
 @pytest.fixture(scope="module")
 def insertion():
     """(planned poses, the joint path of their densified poses)."""
@@ -67,7 +57,7 @@ def test_the_planned_spline_runs_and_its_margins_are_recorded(run, insertion):
     assert check.ok and not check.failures
     # the check sampled the control steps that then ran
     assert np.array_equal(check.times_s, run.log.times)
-    exact = _distance_to_polyline(run.log.p_tip_mm, np.array([p.position_mm for p in path.poses]))
+    exact = robot_cases.distance_to_polyline(run.log.p_tip_mm, np.array([p.position_mm for p in path.poses]))
     assert np.all(check.deviation_mm >= exact - 1e-9) and np.all(check.deviation_mm <= exact + POLYLINE_STEP_MM / 2)
     assert check.max_deviation_mm == pytest.approx(exact.max(), abs=POLYLINE_STEP_MM / 2)
     assert check.max_deviation_mm < MAX_DEVIATION_MM / 3  # a good joint path follows its poses closely
@@ -108,7 +98,7 @@ def test_a_joint_space_detour_is_refused_before_anything_moves(setup, insertion,
     assert not check.ok and check.reason == info.value.reason
     times = check.times_s
     tip_mm = forward_kinematics_mm(setup, trajectory.sample(times)[0])[:, :3, 3]
-    exact = _distance_to_polyline(tip_mm, np.array([p.position_mm for p in path.poses]))
+    exact = robot_cases.distance_to_polyline(tip_mm, np.array([p.position_mm for p in path.poses]))
     assert 0.5 < exact.max() < 1.5 and float(found.group(2)) == pytest.approx(exact.max(), abs=0.011)
     assert float(found.group(1)) == pytest.approx(times[np.argmax(exact)], abs=0.011)
     assert set(np.flatnonzero(exact > OFF_PATH_MM + POLYLINE_STEP_MM)) <= set(check.judged)  # all judged off the path
