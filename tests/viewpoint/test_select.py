@@ -212,7 +212,9 @@ def test_unseeable_target_is_a_clear_error_not_a_pose():
 @pytest.mark.parametrize("structure", ["middle_turbinate", "middle_meatus"])
 def test_what_a_4mm_scope_cannot_reach_is_a_clear_error(structure, side):
     """The middle turbinate and its meatus lie above the inferior turbinate, beyond slits a 4 mm shaft does not
-    enter: no feasible pose of the demo head sees them, and the error says how little the best one saw."""
+    enter: the viewpoint stage's search finds no pose that sees 30 % of them, and the error says how little the best
+    one saw. (Not that no pose sees them: the bound's search finds poses in slivers along the clearance limit that see
+    about 6 % of the middle turbinate, which the examination's dense view search offers as a fallback.)"""
     vp = _viewpoint(0, structure, side)
     assert isinstance(vp, NotVisibleError), vp
     msg = str(vp)

@@ -31,11 +31,23 @@ stages, each adding tip positions with all their shafts:
    from the new finds while it keeps finding (:data:`REFINE_ROUNDS_PER_STEP`),
    then halved; the search stops when a new step adds less than
    :data:`REFINE_MIN_GAIN` percentage points to every structure (or after
-   :data:`REFINE_LEVELS` halvings).
+   :data:`REFINE_LEVELS` halvings);
+4. **near misses**: a structure the search has not found yet (less than
+   :data:`NEAR_MISS_FOUND` of it seen) is also refined around its own near
+   misses, the tips (:data:`NEAR_MISS_SEEDS` per structure and stage) that have
+   most of its unseen samples facing them inside a pose's aperture yet do not
+   see them (occluded, or only through refused shafts), casting to those
+   near-missed samples only, down to :data:`NEAR_MISS_LEVELS` halvings even when
+   the refinement around finds stops sooner. Its views may lie in slivers along
+   the clearance limit that neither the lattice nor the boundary layers hold, and
+   refinement around finds reaches them only when another structure's finds
+   happen to pass by: without this the bound of a structure would depend on
+   which others are searched with it.
 
 Stages after the lattice cast only to the samples they can still change: the
 unseen ones within :data:`FRONTIER_MM` of a seen one (newly revealed surface
-borders surface already seen) and the rare ones.
+borders surface already seen) and the rare ones; the boundary stage also to the
+near-missed samples of the structures not found yet.
 
 Nostril points: ``n_proposals`` stands for the opening points of
 :func:`~endonav.access.shafts.opening_samples` for ``n``, ``n/2``, ``n/4`` …
@@ -100,6 +112,19 @@ REFINE_RARE = 4
 REFINE_MIN_GAIN = 0.25
 #: Nostril points double with every halving of the refinement step, up to this factor times ``n_proposals``.
 REFINE_PROPOSALS_FACTOR = 4
+#: Per structure and stage, this many tips with the most near misses of it seed the refinement (see
+#: :func:`_near_miss_seeds`): on the demo head's right side (4 mm 0° scope) the middle turbinate is seen only
+#: from tips 0.44–0.71 mm off the 1 mm lattice, within 0.02 mm of the clearance limit, while the nearest
+#: lattice tip has 55 % of it in its aperture, all occluded.
+NEAR_MISS_SEEDS = 4
+#: A tip near-misses a structure when it has at least this fraction of its samples in view but does not see them.
+NEAR_MISS_MIN_FRACTION = 0.05
+#: Near misses seed a structure's refinement (and its near-missed samples join the frontier) while the search
+#: sees less than this fraction of it: once found, the refinement spreads from its finds (seeding from every
+#: structure's near misses tripled the rays of the demo head's bound, 23 → 70 s, for no structure's gain).
+NEAR_MISS_FOUND = 0.05
+#: Near misses seed the refinement down to this many halvings of the step (finer, only finds do).
+NEAR_MISS_LEVELS = 3
 #: Stages after the lattice cast to the unseen samples within this distance of a seen one (and the rare ones), mm.
 FRONTIER_MM = 4.0
 #: The prescreen's iso-surface lies this far below ``d_min``: a shaft the exact test accepts never crosses it.
@@ -492,10 +517,54 @@ class _Observations:
         self.rays = 0
         self.certified = 0
         self.refused = 0
+        # Near misses: an unseen sample a tip faces within range and has inside a pose's aperture (the
+        # cone prefilter) that it does not see: occluded, outside every exact aperture or behind refused shafts.
+        self.structure = np.asarray(samples.structure, dtype=np.int64)
+        self.n_structures = max(len(samples.keys), int(self.structure.max(initial=-1)) + 1)
+        self.missed = np.zeros(n, dtype=bool)  # near-missed by some tip and not seen then
+        self._misses = []  # per chunk: keys ``gid * n_structures + structure`` and their near-missed samples
 
     @property
     def observed(self) -> np.ndarray:
         return self.count > 0
+
+    def _near(self, gid: np.ndarray, bi: np.ndarray, si: np.ndarray) -> None:
+        """Record near misses: position ``gid[bi]`` did not see unseen sample ``si``.
+
+        Parameters
+        ----------
+        gid : ndarray of int, shape (B,)
+            Global ids of the chunk's positions.
+        bi, si : ndarray of int, shape (V,)
+            Position in the chunk and sample of each pair not seen (distinct pairs).
+        """
+        keep = self.count[si] == 0
+        if not keep.any():
+            return
+        bi, si = bi[keep], si[keep]
+        self.missed[si] = True
+        S = self.n_structures
+        n = np.bincount(bi * S + self.structure[si], minlength=len(gid) * S)  # linear in the pairs
+        k = np.flatnonzero(n)
+        self._misses.append((gid[k // S] * S + k % S, n[k]))
+
+    def take_near_misses(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The near misses recorded since the last call, per (position, structure).
+
+        Returns
+        -------
+        gid, structure, n : ndarray of int, shape (R,)
+            Global position id, structure index, its unseen samples that position near-missed.
+        """
+        if not self._misses:
+            z = np.zeros(0, dtype=np.int64)
+            return z, z, z
+        keys = np.concatenate([k for k, _ in self._misses])
+        n = np.concatenate([c for _, c in self._misses])
+        self._misses = []
+        keys, inv = np.unique(keys, return_inverse=True)
+        n = np.bincount(inv, weights=n).astype(np.int64)
+        return keys // self.n_structures, keys % self.n_structures, n
 
     def add(self, shafts: _Shafts, scope, n_rolls: int, pos_base: int, todo_mask: np.ndarray | None = None) -> None:
         """Observe the samples still counted under ``cap`` (and in ``todo_mask``) from every candidate pose.
@@ -546,6 +615,7 @@ class _Observations:
             return
         free = self.caster.unoccluded(Pc[bi], S[mi], _TOLERANCE_MM)
         self.rays += len(bi)
+        self._near(pos_base + pos, bi[~free], todo[mi[~free]])  # in view but occluded
         bi, mi = bi[free], mi[free]
         if not len(bi):
             return
@@ -587,6 +657,7 @@ class _Observations:
                 self.refused += int((~ok).sum())
             good = status[sh] == 1
             done[live[good]], best[live[good]], cam[live[good]] = True, kb[live[good]], pc[good]
+        self._near(pos_base + pos, bi[~done], todo[mi[~done]])  # unoccluded, but outside the apertures or refused
         bi, mi, poses, cam, best = bi[done], mi[done], poses[done], cam[done], best[done]
         if not len(bi):
             return
@@ -730,17 +801,18 @@ def upper_bound_search(anatomy, side: Side, samples, scope, intrinsics, step_mm:
     all_level = []  # its boundary layer (NaN: a lattice tip)
     stages = []
 
-    def stage(kind, s, n, P, frontier, level):
+    def stage(kind, s, n, P, todo, level):
         """Search tips ``P`` (on the boundary layer ``φ = d_min + level``, NaN: anywhere) with ``n`` nostril points.
 
-        Returns the seeds of the next refinement.
+        Casts to the samples ``todo`` names (:func:`_frontier`; None: all). Returns the seeds of
+        the next refinement: around finds, and around near misses (:func:`_near_miss_seeds`).
         """
         t_search = time.perf_counter()
         shafts = _candidate_shafts(anatomy, side, scope, d_min, P, n) if len(P) else _no_shafts()
         all_level.append(np.asarray(level, dtype=float)[shafts.source])
         t_vis = time.perf_counter()
         before, rays0, base = obs.observed.copy(), obs.rays, sum(len(a) for a in all_pos)
-        obs.add(shafts, scope, n_rolls, base, _frontier(samples, obs) if frontier else None)
+        obs.add(shafts, scope, n_rolls, base, None if todo is None else _frontier(samples, obs, todo))
         all_pos.append(shafts.positions)
         new = obs.observed & ~before
         gained = np.bincount(structure[new], minlength=len(n_per)) / n_per * 100.0
@@ -759,49 +831,108 @@ def upper_bound_search(anatomy, side: Side, samples, scope, intrinsics, step_mm:
         ids = obs.observers[rare].ravel()
         if kind != "lattice":
             ids = np.concatenate([ids, obs.w_id[new]])
-        return np.unique(ids[ids >= base])
+        return np.unique(ids[ids >= base]), _near_miss_seeds(obs, n_per, base)
 
     L = lattice_positions(anatomy, side, d_min, step)
-    seeds = [stage("lattice", step, n0, L, False, np.full(len(L), np.nan))]
+    seeds, near = map(list, zip(stage("lattice", step, n0, L, None, np.full(len(L), np.nan))))
     if boundary:
         B = [boundary_positions(anatomy, side, d_min, e, step * BOUNDARY_SPACING) for e in BOUNDARY_OFFSETS_MM]
         levels_b = np.concatenate([np.full(len(b), e) for b, e in zip(B, BOUNDARY_OFFSETS_MM)])
-        seeds.append(stage("boundary", step * BOUNDARY_SPACING, n0, np.concatenate(B), True, levels_b))
+        found, found_near = stage("boundary", step * BOUNDARY_SPACING, n0, np.concatenate(B), "boundary", levels_b)
+        seeds.append(found)
+        near.append(found_near)
     searched = set()
-    unit = step / 2 ** (levels + 3)
-    lev, rounds, at_step = 1, 0, []
-    while lev <= levels:
-        ids = np.unique(np.concatenate(seeds))
-        tips, tip_level = np.concatenate(all_pos)[ids], np.concatenate(all_level)[ids]
+    # A structure the search has not found is searched for around its near misses, down to
+    # NEAR_MISS_LEVELS halvings even when the refinement itself stops sooner: its views may lie in
+    # slivers along the clearance limit that no lattice and no refinement from other finds reaches.
+    near_levels = NEAR_MISS_LEVELS if levels > 0 else 0
+    unit = step / 2 ** (max(levels, near_levels) + 3)
+    none = np.zeros(0, dtype=np.int64)
+    lev, rounds, at_step, near_step = 1, 0, [], []
+    while lev <= max(levels, near_levels):
         h = step / 2 ** lev
         n_lev = min(n0 * REFINE_PROPOSALS_FACTOR, n0 * 2 ** lev)
-        C, C_level = _children(anatomy, side, d_min, tips, tip_level, h)
-        keys = [(k, n_lev) for k in map(tuple, np.round(C / unit).astype(np.int64))]
-        fresh = [i for i, key in enumerate(keys) if key not in searched]
-        searched.update(keys)
-        if not fresh and not at_step:
+        gain, found, found_near, searched_any = 0.0, [none], [none], False
+        # the refinement around finds (frontier samples), then around near misses (their near-missed samples)
+        for todo, from_ids in (("frontier", seeds if lev <= levels else []),
+                               ("near", near if lev <= near_levels else [])):
+            ids = np.unique(np.concatenate([none, *from_ids]))
+            if not len(ids):
+                continue
+            tips, tip_level = np.concatenate(all_pos)[ids], np.concatenate(all_level)[ids]
+            C, C_level = _children(anatomy, side, d_min, tips, tip_level, h)
+            keys = [(k, n_lev) for k in map(tuple, np.round(C / unit).astype(np.int64))]
+            fresh = [i for i, key in enumerate(keys) if key not in searched]
+            searched.update(keys)
+            if not fresh:
+                continue
+            f, f_near = stage("refine", h, n_lev, C[fresh], todo, C_level[fresh])
+            gain, searched_any = max(gain, stages[-1]["gain_pts"]), True
+            found.append(f)
+            found_near.append(f_near)
+        if not searched_any and not at_step:
             break
-        found = stage("refine", h, n_lev, C[fresh], True, C_level[fresh]) if fresh else np.zeros(0, dtype=np.int64)
-        gain = stages[-1]["gain_pts"] if fresh else 0.0
+        found, found_near = np.unique(np.concatenate(found)), np.unique(np.concatenate(found_near))
         at_step.append(found)
+        near_step.append(found_near)
         rounds += 1
-        if gain >= REFINE_MIN_GAIN and rounds < REFINE_ROUNDS_PER_STEP and len(found):
-            seeds = [found]  # spread at this step from the tips that found something
+        if gain >= REFINE_MIN_GAIN and rounds < REFINE_ROUNDS_PER_STEP and len(found) + len(found_near):
+            seeds, near = [found], [found_near]  # spread at this step from the tips that found something
             continue
-        if gain < REFINE_MIN_GAIN and rounds == 1:
-            break  # a finer step found nothing: the search has converged
-        seeds, lev, rounds, at_step = at_step, lev + 1, 0, []  # refine around every tip that found something
+        descend = lev < near_levels and any(len(x) for x in near_step)
+        if gain < REFINE_MIN_GAIN and rounds == 1 and not descend:
+            break  # a finer step found nothing (and no near miss is left to descend from): converged
+        # refine around every tip that found something, and the best near misses
+        seeds, near, lev, rounds, at_step, near_step = at_step, near_step, lev + 1, 0, [], []
     cov = CoverageMap(samples, obs.observed.copy(), obs.weight.copy(), obs.certified * n_rolls)
     return BoundSearch(cov, stages, time.perf_counter() - t0, step, n0, obs.certified, obs.refused,
                        float(scope.optics_deg), obs.w_pos, obs.w_shaft, obs.w_roll)
 
 
-def _frontier(samples, obs: _Observations) -> np.ndarray:
-    """Samples a later stage can change: unseen within :data:`FRONTIER_MM` of a seen one, and the rare seen ones."""
+def _unfound(obs: _Observations, n_per: np.ndarray) -> np.ndarray:
+    """Per structure (shape (S,)): the search sees less than :data:`NEAR_MISS_FOUND` of its samples."""
+    return np.bincount(obs.structure[obs.observed], minlength=len(n_per)) < NEAR_MISS_FOUND * n_per
+
+
+def _near_miss_seeds(obs: _Observations, n_per: np.ndarray, base: int) -> np.ndarray:
+    """Global ids of the tips (from ``base`` on) with the most near misses of each structure (refinement seeds).
+
+    Per structure, the :data:`NEAR_MISS_SEEDS` tips that near-missed the most of its
+    unseen samples, at least :data:`NEAR_MISS_MIN_FRACTION` of them (see :class:`_Observations`).
+
+    Parameters
+    ----------
+    obs : _Observations
+        Its near misses since the last call are taken.
+    n_per : ndarray of int, shape (S,)
+        Samples per structure.
+    """
+    gid, st, n = obs.take_near_misses()
+    keep = (gid >= base) & (n >= NEAR_MISS_MIN_FRACTION * n_per[st]) & _unfound(obs, n_per)[st]
+    gid, st, n = gid[keep], st[keep], n[keep]
+    order = np.lexsort((-n, st))  # by structure, most near misses first
+    gid, st = gid[order], st[order]
+    rank = np.arange(len(st)) - np.searchsorted(st, st)
+    return np.unique(gid[rank < NEAR_MISS_SEEDS])
+
+
+def _frontier(samples, obs: _Observations, kind: str = "frontier") -> np.ndarray:
+    """Samples a later stage can change, shape (N,) bool.
+
+    ``frontier``: the unseen within :data:`FRONTIER_MM` of a seen one and the rare seen
+    ones; ``near``: the unseen near-missed samples of the structures not found yet (what a
+    tip had in view: a neighbour of it may see them); ``boundary``: both.
+    """
     from scipy.spatial import cKDTree
 
     seen = obs.observed
+    near = obs.missed & ~seen & _unfound(obs, np.maximum(np.bincount(obs.structure, minlength=obs.n_structures), 1))[
+        obs.structure]
+    if kind == "near":
+        return near
     mask = (obs.count > 0) & (obs.count <= REFINE_RARE)
+    if kind == "boundary":
+        mask |= near
     unseen = np.flatnonzero(~seen)
     if seen.any() and len(unseen):
         d, _ = cKDTree(samples.points_mm[seen]).query(samples.points_mm[unseen], distance_upper_bound=FRONTIER_MM)

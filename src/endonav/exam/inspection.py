@@ -58,7 +58,13 @@ Eustachian tube 52 → 68 %, the nasopharynx 68 → 89 %, the nasal cavity 45 �
 (21.8 → 36.4 s); phantom 3 left, 30°, the tube 34 → 70 % with two refinements (the
 bound: 68.5 %); demo right, 4 mm 0°, the tube 49 → 60 % (4.5 → 4.3 s). A 2 mm
 lattice steps over the slits the views of the back of the nose come from; a
-second refinement (0.375 mm) added 0–4 points at 1.2–2.6× the time."""
+second refinement (0.375 mm) added 0–4 points at 1.2–2.6× the time.
+
+A target the search has not found is refined around its near misses below the one
+level (:data:`~endonav.evaluation.upper_bound.NEAR_MISS_LEVELS`): on the demo head's
+right side with the 4 mm scope that finds the middle turbinate's views, in slivers along
+the clearance limit (no candidate → one pose that sees 5.2 % of it; 5.5 → 7.3 s CPU for
+the side's search, 2026-12-17)."""
 
 
 INSIDE_NOSE_MM = 2.0
