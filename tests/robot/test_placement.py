@@ -42,9 +42,16 @@ def test_user_base_far_away_is_reported_not_ok(robot):
 def test_the_same_question_on_the_same_head_is_answered_once(robot, monkeypatch):
     # A repeated or resumed examination in one process asks for the base again: the deterministic search
     # runs once per head and question; another question (other stops, one side) is searched anew.
+    from collections import OrderedDict
+
+    import endonav.anatomy.head as head_mod
     import endonav.robot.placement as placement_mod
 
-    head = robot_cases.phantom_head(0)
+    # A head object of its own, read from the disk cache: the session's shared one may have been asked
+    # these questions already by the tests that ran before this one in the same process.
+    monkeypatch.setattr(head_mod, "_loaded", OrderedDict())
+    head = head_mod.phantom_head(0)
+    assert head is not robot_cases.phantom_head(0)
     first, placement = place_base(robot, head)
     searches = []
     search = placement_mod._place_base
