@@ -85,17 +85,42 @@ REJUDGED_SEGMENTS = 4
 SPLINE_CONTEXT = 8
 
 
-def _pose_between(a: ScopePose, b: ScopePose, t: float, w: np.ndarray | None = None) -> ScopePose:
-    """The pose a fraction ``t`` of the way from ``a`` to ``b``: tip linearly, orientation by slerp.
+def _poses_between(world_R_a: np.ndarray, p_a_mm: np.ndarray, p_b_mm: np.ndarray, w: np.ndarray, t: np.ndarray,
+                   optics_deg) -> list[ScopePose]:
+    """Poses fractions ``t`` of the way from poses ``a`` to ``b``: tip linearly, orientation by slerp.
 
-    ``w``, shape (3,): the rotation from ``a`` to ``b`` (``log3``, in ``a``'s frame) when the caller has it.
+    The slerp is ``R_a · exp3(w t)`` (Rodrigues' formula, as pinocchio's ``exp3``), all at once.
+
+    Parameters
+    ----------
+    world_R_a : ndarray, shape (K, 3, 3)
+        The tip frames' rotations at ``a``.
+    p_a_mm, p_b_mm : ndarray, shape (K, 3)
+        The tips at ``a`` and ``b``.
+    w : ndarray, shape (K, 3)
+        The rotation from ``a`` to ``b`` (``log3``, in ``a``'s frame).
+    t : ndarray, shape (K,)
+    optics_deg : sequence of float, length K
+        Each pose's optics (``b``'s).
     """
+    angle = np.linalg.norm(w, axis=1)
+    u = w / np.where(angle > 1e-12, angle, 1.0)[:, None]
+    theta = angle * t
+    K = np.zeros((len(t), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -u[:, 2], u[:, 1], -u[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = u[:, 2], -u[:, 1], u[:, 0]
+    R = world_R_a @ (np.eye(3) + np.sin(theta)[:, None, None] * K + (1 - np.cos(theta))[:, None, None] * (K @ K))
+    p_mm = (1 - t)[:, None] * p_a_mm + t[:, None] * p_b_mm
+    # the tip frame's z is the shaft, its −y the roll reference (ScopePose.world_T_tip)
+    return [ScopePose(p_mm[j], R[j, :, 2].copy(), -R[j, :, 1], float(optics_deg[j])) for j in range(len(t))]
+
+
+def _pose_between(a: ScopePose, b: ScopePose, t: float) -> ScopePose:
+    """The pose a fraction ``t`` of the way from ``a`` to ``b``, as :func:`densify` interpolates."""
     Ra = a.world_T_tip[:3, :3]
-    if w is None:
-        w = pin.log3(orthonormal(Ra.T @ b.world_T_tip[:3, :3]))
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = Ra @ pin.exp3(w * t), (1 - t) * a.position_mm + t * b.position_mm
-    return ScopePose.from_matrix(T, b.optics_deg)
+    w = pin.log3(orthonormal(Ra.T @ b.world_T_tip[:3, :3]))
+    return _poses_between(Ra[None], a.position_mm[None], b.position_mm[None], w[None], np.array([t]),
+                          [b.optics_deg])[0]
 
 
 def densify(poses: list[ScopePose], max_step_mm: float = DENSIFY_MM,
@@ -126,20 +151,8 @@ def densify(poses: list[ScopePose], max_step_mm: float = DENSIFY_MM,
     step = np.repeat(np.arange(len(w)), n - 1)
     k = np.arange(len(step)) - np.repeat(np.cumsum(n - 1) - (n - 1), n - 1) + 1
     t = k / n[step]
-    between = [None] * len(step)
-    if len(step):
-        # slerp as Ra · exp3(w t) (Rodrigues, as pinocchio's exp3): θ = |w| t about w / |w|
-        u = w[step] / np.where(angle[step] > 1e-12, angle[step], 1.0)[:, None]
-        theta = angle[step] * t
-        K = np.zeros((len(step), 3, 3))
-        K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -u[:, 2], u[:, 1], -u[:, 0]
-        K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = u[:, 2], -u[:, 1], u[:, 0]
-        rel = np.eye(3) + np.sin(theta)[:, None, None] * K + (1 - np.cos(theta))[:, None, None] * (K @ K)
-        R = world_R_tip[step] @ rel
-        p_between = (1 - t)[:, None] * p_mm[step] + t[:, None] * p_mm[step + 1]
-        optics = [poses[i + 1].optics_deg for i in step.tolist()]
-        # the tip frame's z is the shaft, its −y the roll reference (ScopePose.world_T_tip)
-        between = [ScopePose(p_between[j], R[j, :, 2].copy(), -R[j, :, 1], float(optics[j])) for j in range(len(step))]
+    between = _poses_between(world_R_tip[step], p_mm[step], p_mm[step + 1], w[step], t,
+                             [poses[i + 1].optics_deg for i in step.tolist()])
     out, src, j = [poses[0]], [0], 0
     for i in range(1, len(poses)):
         out.extend(between[j:j + n[i - 1] - 1])
