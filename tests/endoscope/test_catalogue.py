@@ -202,7 +202,7 @@ def test_exam_examines_with_the_scope_and_records_it(capsys, tmp_path):
                                                                   "commands": ["go to the choana"]}]}))
     out = tmp_path / "exam"
     rc, _, err = run_cli(capsys, "exam", "--head", "demo", "--out", out, "--sides", "right", "--protocol", proto,
-                         "--no-upper-bound", "--scope", "2.7/30", "--json")
+                         "--no-upper-bound", "--view-search", "light", "--scope", "2.7/30", "--json")
     assert rc in (0, 1), err  # 1: a pass the robot could not serve (recorded), not a refused option
     state = json.loads((out / "exam.json").read_text())
     assert {k: state["scope"][k] for k in ("diameter_mm", "optics_deg")} == {"diameter_mm": 2.7, "optics_deg": 30}

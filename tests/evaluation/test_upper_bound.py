@@ -79,10 +79,12 @@ def test_denser_settings_never_lower_the_bound(setup, coarse):
 
 
 def test_the_convergence_check_holds_on_a_small_case(setup):
+    # 32 nostril points: with 16 the tube's nasal cavity moves 1.26 points at twice the points (the
+    # refinement around samples seen from up to 6 tips finds more there at 32), 0.18 with 32 (2026-12-18)
     view, scope, samples, K = setup
-    check = ub.bound_convergence(view, SIDE, samples, scope, K, **COARSE)
+    check = ub.bound_convergence(view, SIDE, samples, scope, K, step_mm=3.0, n_proposals=32)
     assert check["default"]["step_mm"] == 3.0 and check["denser"]["step_mm"] == 1.5
-    assert check["default"]["n_proposals"] == 16 and check["denser"]["n_proposals"] == 32
+    assert check["default"]["n_proposals"] == 32 and check["denser"]["n_proposals"] == 64
     assert set(check["structures"]) == set(samples.keys)
     for v in check["structures"].values():
         assert v["difference"] == pytest.approx(v["denser"] - v["default"], abs=2e-3)

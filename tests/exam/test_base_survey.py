@@ -16,7 +16,7 @@ from endonav.exam.run import ExamConfig, Examination, examination_viewpoint
 from endonav.planning.command_pass import choose_stops
 from endonav.robot.placement import COMFORTABLE_MARGIN, evaluate_base, place_base
 
-CONFIG = ExamConfig(upper_bound=False, save_frames=0)
+CONFIG = ExamConfig(upper_bound=False, save_frames=0, view_search="light")
 
 
 @pytest.fixture(scope="module")

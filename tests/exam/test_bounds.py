@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
+import threading
 
 import numpy as np
 import pytest
@@ -51,6 +52,32 @@ def test_failures_come_back_as_they_were_raised():
         bounds.result("right")
 
 
+def test_a_side_started_in_line_is_computed_by_the_caller_the_others_in_children():
+    bounds = BoundsInBackground()
+    bounds.start({"left": lambda: os.getpid()}, in_line=True)
+    bounds.start({"right": lambda: os.getpid()})
+    assert bounds.result("right")[0] != PARENT
+    assert bounds.result("left")[0] == PARENT
+    assert bounds.result("left")[0] == PARENT  # computed once, kept
+
+
+def _in_line_in_daemon(queue):
+    bounds = BoundsInBackground()
+    bounds.start({"left": lambda: threading.get_ident()}, in_line=True)
+    bounds.start({"right": lambda: threading.get_ident()})
+    queue.put((bounds.mode, bounds.result("left")[0] == threading.get_ident(),
+               bounds.result("right")[0] != threading.get_ident()))
+
+
+def test_in_a_daemonic_process_the_side_in_line_is_not_left_to_the_thread():
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    worker = ctx.Process(target=_in_line_in_daemon, args=(queue,), daemon=True)
+    worker.start()
+    assert queue.get(timeout=60) == ("thread", True, True)
+    worker.join(timeout=10)
+
+
 def _die_in_child():
     if os.getpid() != PARENT:
         os._exit(3)  # the child dies without a word
@@ -80,8 +107,9 @@ def test_a_daemonic_process_computes_in_a_thread():
 
 
 def test_the_examination_bound_is_the_same_beside_the_passes(tmp_path, demo_head):
+    # dense views of their own: the bound is evaluation only, waited for after the passes (in line) or not
     config = ExamConfig(upper_bound=True, upper_bound_step_mm=3.0, upper_bound_proposals=16, save_frames=0,
-                        extra_views=0)
+                        extra_views=0, view_search="light")
     protocol = Protocol("one", (ExamPass("floor", ("inspect the inferior turbinate",)),))
     runs = {}
     before = _blas_threads()

@@ -12,6 +12,7 @@ from endonav.cli.main import main
 @pytest.mark.parametrize("args, match", [
     (["exam", "--out", "{tmp}/x", "--sides", "up"], "--sides 'up'"),
     (["exam", "--out", "{tmp}/x", "--scope", "5/10"], "--scope must be DIAMETER/ANGLE"),
+    (["exam", "--out", "{tmp}/x", "--view-search", "fast"], "--view-search 'fast': expected bound or light"),
     (["exam", "--out", "{tmp}/x", "--protocol", "{tmp}/none.yaml"], "does not exist"),
     (["exam", "--out", "{tmp}/x", "--head", "phantom:abc"], "phantom seed"),
     (["report", "{tmp}"], "no exam.json"),
@@ -31,7 +32,7 @@ def test_short_exam_writes_results_and_report(tmp_path, capsys, demo_head):
                                                                    "commands": ["look at the eustachian tube"]}]}))
     out = tmp_path / "exam"
     assert main(["exam", "--head", "demo", "--out", str(out), "--sides", "right", "--protocol", str(proto),
-                 "--no-upper-bound", "--json"]) == 0
+                 "--no-upper-bound", "--view-search", "light", "--json"]) == 0
     printed = capsys.readouterr()
     assert "error:" not in printed.err  # every pass done: exit 0 and nothing left undone to name
     state = json.loads(printed.out)
@@ -69,7 +70,8 @@ def test_a_30_degree_exam_goes_on_past_the_passes_it_cannot_do_and_exits_1(tmp_p
     from tests.cli_checks import run_cli
 
     out = tmp_path / "exam"
-    argv = ["exam", "--head", "demo", "--sides", "left", "--scope", "30", "--out", out, "--no-upper-bound"]
+    argv = ["exam", "--head", "demo", "--sides", "left", "--scope", "30", "--out", out, "--no-upper-bound",
+            "--view-search", "light"]
     rc, stdout, err = run_cli(capsys, *argv)
     state = json.loads((out / "exam.json").read_text())
     passes = state["sides"]["left"]["passes"]

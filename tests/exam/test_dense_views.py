@@ -21,7 +21,8 @@ PASS = ExamPass("posterior", ("go to the choana", "inspect the nasopharynx"))
 
 
 def _run(head, out, dense: bool):
-    config = ExamConfig(upper_bound=False, save_frames=0, extra_views=2, dense_views=dense)
+    # with the dense views, the bound too: they come from one search (ExamConfig.view_search)
+    config = ExamConfig(upper_bound=dense, save_frames=0, extra_views=2, dense_views=dense)
     return Examination(head, "demo", out, ("left",), Protocol("posterior", (PASS,)), scope=SCOPE, config=config,
                        warn=lambda m: None).run()
 
@@ -111,7 +112,8 @@ def test_a_lattice_viewpoints_extra_views_come_from_the_dense_poses_too(demo_hea
 
     scope = scope_from_spec("4.0/30")
     exam = Examination(demo_head, "demo", tmp_path, ("left",), None, scope,
-                       ExamConfig(upper_bound=False, save_frames=0, extra_views=8), warn=lambda m: None)
+                       ExamConfig(upper_bound=False, save_frames=0, extra_views=8, view_search="light"),
+                       warn=lambda m: None)
     objectives, viewpoints, _, _ = exam.plan_pass("left", ExamPass("tube", ("inspect the Eustachian tube",)))
     vp = viewpoints[0]
     assert vp.region.get("kind") != "dense view search"  # the lattice's own viewpoint
@@ -125,9 +127,41 @@ def test_a_lattice_viewpoints_extra_views_come_from_the_dense_poses_too(demo_hea
             out |= observe_samples(caster, target.points_mm, target.normals, p.world_T_camera, K).observed
         return out.mean()
 
-    dense = dense_candidates(exam.plan_anatomy, "left", target, scope, K)
+    dense = dense_candidates(exam.plan_anatomy, "left", target, scope, K, exam.view_source)
     chosen = exam.extra_views("left", objectives[0], vp.pose)
     lattice_only = extra_views(exam.plan_anatomy, "left", target, vp.pose, scope, caster, K, n_extra=8,
                                up=-exam.scene.cavity("left").axis("RF"))
     assert any(any(p is d for d in dense) for p in chosen)
     assert seen([vp.pose] + chosen) > seen([vp.pose] + lattice_only) + 0.3  # measured: 84 % against 33 %
+
+
+def test_what_the_bound_sees_and_the_pass_missed_has_a_candidate_view(runs, base, demo_head):
+    """The dense views are the witness poses of the bound's own search: every sample the bound counts and
+    the examination did not see is seen from one of the poses the examination could have taken."""
+    from endonav.anatomy.ontology import structure_key
+    from endonav.camera.rays import caster_for
+    from endonav.endoscope.calibration import CameraIntrinsics
+    from endonav.endoscope.scope import world_T_cameras
+    from endonav.evaluation.coverage import CoverageMap
+    from endonav.exam.inspection import dense_candidates
+    from endonav.exam.run import side_samples
+    from endonav.viewpoint.scoring import target_surface
+
+    exam = Examination(demo_head, "demo", base / "again", ("left",), Protocol("posterior", (PASS,)), scope=SCOPE,
+                       config=ExamConfig(upper_bound=True, save_frames=0, extra_views=2), warn=lambda m: None)
+    bound, seen = (np.load(base / "True" / "left" / f"{f}.npz")["observed"] for f in ("upper_bound", "coverage"))
+    samples = side_samples(demo_head, "left")
+    K = CameraIntrinsics.default()
+    checked = 0
+    for name in ("choana", "nasopharynx"):
+        key = structure_key(name, "left") if name == "choana" else name
+        target = target_surface(demo_head, key, exam.scene.structure(name, "left").facing_vector)
+        cands = dense_candidates(exam.plan_anatomy, "left", target, SCOPE, K, exam.view_source)
+        idx = samples.of(key)
+        missed = idx[bound[idx] & ~seen[idx]]
+        assert len(cands) > 20 and len(missed) > 0, (name, len(cands), len(missed))
+        union = CoverageMap(samples.subset(np.isin(np.arange(len(samples)), missed)))
+        union.add_views(caster_for(demo_head), world_T_cameras(cands), K)
+        assert union.observed.mean() > 0.97, (name, union.observed.mean())
+        checked += len(missed)
+    assert checked > 20

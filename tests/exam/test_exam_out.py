@@ -19,7 +19,7 @@ from endonav.exam.run import ExamConfig, Examination, check_exam_out
 from endonav.exam.state import exam_files, remove_exam_files
 from tests.cli_checks import one_line_error, run_cli
 
-FAST = ExamConfig(upper_bound=False, save_frames=0)
+FAST = ExamConfig(upper_bound=False, save_frames=0, view_search="light")
 PASSES = [("first", ["inspect the choana"]), ("second", ["inspect the nasopharynx"])]
 
 
@@ -217,7 +217,8 @@ def test_cli_prints_the_rerun_warning(capsys, tmp_path, demo_head, fake_passes, 
     monkeypatch.setattr(reporting, "make_report", lambda out, anatomy, **kw: (out / "report.md", out / "report.html"))
     out = tmp_path / "E"
     proto = write_protocol(tmp_path / "p.yaml")
-    argv = ["exam", "--out", out, "--sides", "left", "--protocol", proto, "--no-upper-bound", "--json"]
+    argv = ["exam", "--out", out, "--sides", "left", "--protocol", proto, "--no-upper-bound", "--view-search", "light",
+            "--json"]
     assert run_cli(capsys, *argv)[0] == 0
     (out / "left" / "coverage.npz").unlink()
     rc, stdout, err = run_cli(capsys, *argv, "--resume")

@@ -22,7 +22,7 @@ from endonav.robot.reach import ReachOptions, densify
 
 @pytest.mark.parametrize("spec, arm", [("2.7/30", "auto"), ("2.7/30", "panda")])
 def test_a_demo_examination_hands_no_unreachable_pose_to_execution(tmp_path, demo_head, spec, arm):
-    cfg = ExamConfig(upper_bound=False, save_frames=0, extra_views=2)
+    cfg = ExamConfig(upper_bound=False, save_frames=0, extra_views=2, view_search="light")
     exam = Examination(demo_head, "demo", tmp_path, ("left",), scope=scope_from_spec(spec), config=cfg, arm=arm)
     state = exam.run()
     passes = state["sides"]["left"]["passes"]

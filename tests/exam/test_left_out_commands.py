@@ -24,7 +24,7 @@ from endonav.exam.protocol import ExamPass, Protocol
 from endonav.exam.run import ExamConfig, Examination
 from endonav.exam.state import commands_left_out
 
-FAST = ExamConfig(upper_bound=False, save_frames=0, extra_views=0)
+FAST = ExamConfig(upper_bound=False, save_frames=0, extra_views=0, view_search="light")
 SCOPE = scope_from_spec("4.0/0")
 
 
@@ -131,7 +131,7 @@ def test_the_cli_exits_1_naming_each_command_left_out(tmp_path, capsys, graph_le
     proto.write_text(yaml.safe_dump({"name": "floor", "passes": [{"name": "floor", "commands": [
         "inspect the inferior meatus", "inspect the septum"]}]}))
     code = main(["exam", "--head", "phantom:2", "--out", str(tmp_path / "x"), "--sides", "left", "--scope", "4.0/0",
-                 "--protocol", str(proto), "--no-upper-bound"])
+                 "--protocol", str(proto), "--no-upper-bound", "--view-search", "light"])
     err = capsys.readouterr().err
     assert code == 1
     assert "error: left pass 1 (floor) done without 'inspect the inferior meatus' (planning):" in err

@@ -20,7 +20,7 @@ from endonav.evaluation.report import passes_rows
 from endonav.exam.protocol import ExamPass, Protocol
 from endonav.exam.run import ExamConfig, Examination
 
-FAST = ExamConfig(upper_bound=False, save_frames=0, extra_views=0)
+FAST = ExamConfig(upper_bound=False, save_frames=0, extra_views=0, view_search="light")
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from endonav.exam.protocol import load_protocol
 from endonav.exam.run import ExamConfig, Examination
 from endonav.exam.state import left_undone
 
-FAST = ExamConfig(upper_bound=False, save_frames=1)
+FAST = ExamConfig(upper_bound=False, save_frames=1, view_search="light")
 
 
 def write_protocol(path, passes):

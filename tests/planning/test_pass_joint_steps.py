@@ -23,7 +23,7 @@ from endonav.robot.reach import MAX_JOINT_STEP_RAD
 def test_the_cohorts_branch_flip_is_never_planned():
     head = phantom_head(91)
     exam = Examination(head, "phantom:91", tempfile.mkdtemp(), ("left", "right"), load_protocol(),
-                       scope=scope_from_spec("4.0/0"), config=ExamConfig(upper_bound=False, save_frames=0),
+                       scope=scope_from_spec("4.0/0"), config=ExamConfig(upper_bound=False, save_frames=0, view_search="light"),
                        warn=lambda m: None)
     exam.prepare("left")
     try:

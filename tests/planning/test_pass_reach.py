@@ -115,7 +115,7 @@ def test_an_examination_with_a_bad_base_does_what_the_arm_can_and_refuses_the_re
 
     protocol = Protocol("bad base", (ExamPass("inferior turbinate", ("inspect the inferior turbinate",)),
                                      ExamPass("entry", ("advance slightly",))))
-    config = ExamConfig(upper_bound=False, save_frames=0, extra_views=0)
+    config = ExamConfig(upper_bound=False, save_frames=0, extra_views=0, view_search="light")
     # The best view out of reach: the view the arm holds is taken instead, and the pass says so.
     bad, _ = _bad_setup()
     state = Examination(phantom_head(0), "demo", tmp_path / "view", (SIDE,), protocol, SCOPE, config, robot=bad).run()

@@ -7,8 +7,9 @@ import pytest
 from endonav.exam.protocol import ExamPass, Protocol
 from endonav.exam.run import ExamConfig
 
+# the dense views of their own light search, not the upper bound's (a search of 15-30 s per side)
 TINY_CONFIG = ExamConfig(upper_bound=False, save_frames=0, extra_views=0, arm_in_planning=False,
-                         sample_spacing_mm=2.0, frame_fps=0.5)
+                         sample_spacing_mm=2.0, frame_fps=0.5, view_search="light")
 TINY_PROTOCOL = Protocol("tiny", (ExamPass("nasal cavity", ("inspect the inferior turbinate",)),), "test")
 SIDES = ("left",)
 

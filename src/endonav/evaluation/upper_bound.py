@@ -106,8 +106,12 @@ DEFAULT_PROPOSALS = 64
 REFINE_LEVELS = 8
 #: Rounds at one refinement step while they keep finding samples (the search spreads from the finds).
 REFINE_ROUNDS_PER_STEP = 3
-#: A sample seen from at most this many positions marks its observers for refinement.
-REFINE_RARE = 4
+#: A sample seen from at most this many positions marks its observers for refinement. It was 4 until the
+#: convergence check failed on the demo head's right side with the 2.7 mm scope (2026-12-18): the Eustachian
+#: tube 72.9 % at the defaults, 74.3 % at half the step and twice the points, the choana 75.9 / 77.1 %. With 6
+#: the defaults give 74.3 % (denser 75.0 %) and every structure moves by at most 0.69 points, in the same time
+#: (18.5 s); 8 gave 75.0 % too but took 60 % longer.
+REFINE_RARE = 6
 #: Refinement stops when a round adds less than this many percentage points to every structure.
 REFINE_MIN_GAIN = 0.25
 #: Nostril points double with every halving of the refinement step, up to this factor times ``n_proposals``.

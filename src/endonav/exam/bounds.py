@@ -1,11 +1,13 @@
-"""The visibility upper bound of each side, computed beside the passes.
+"""The visibility upper bound's search of each side, computed beside the passes.
 
-The bound (:func:`~endonav.evaluation.upper_bound.visibility_upper_bound`) is
-evaluation, not planning: no pass waits for it, and it is the longest single
-computation of an examination (about 12 s per side on the demo head). It runs
-on the other core while the main process plans and executes the passes, and a
-side's entry gets its bound when that side's passes are done. Same inputs, same
-code, same result as computing it afterwards: only *when* it is computed changes.
+The search (:func:`~endonav.evaluation.upper_bound.upper_bound_search`) is the
+longest single computation of an examination (15–30 s per side on the demo
+head). It gives the side's bound (evaluation: no pass needs it) and, by default,
+the dense views the examination chooses from (``ExamConfig.view_search``: the
+side's preparation waits for it). It runs in the background, one side per child,
+so the second side's search uses the other core while the first side's
+preparation waits and its passes are planned and executed. Same inputs, same
+code, same result as computing it in line: only *when* it is computed changes.
 
 Where it runs
 -------------
@@ -42,6 +44,7 @@ class _Job:
     value: object = None
     error: BaseException | None = None
     seconds: float = 0.0
+    started: bool = False  # in thread mode: computed by the background thread (not in line)
 
 
 def concurrency_mode(background: bool) -> str:
@@ -95,12 +98,16 @@ class BoundsInBackground:
         self._jobs: dict[Side, _Job] = {}
         self._pipes: list = []  # (connection, child process, sides it owes), process mode
 
-    def start(self, jobs: dict[Side, Callable[[], object]]) -> None:
-        """Start computing ``jobs`` (side -> ``compute()``, in order) beside the caller; sides already started are kept."""
+    def start(self, jobs: dict[Side, Callable[[], object]], in_line: bool = False) -> None:
+        """Start computing ``jobs`` (side -> ``compute()``, in order) beside the caller; sides already started are kept.
+
+        ``in_line``: only register them, to be computed in the caller when asked for (the
+        caller would wait for them anyway: its core computes one while the children do the rest).
+        """
         new = [_Job(side, compute) for side, compute in jobs.items() if side not in self._jobs]
         for job in new:
             self._jobs[job.side] = job
-        if not new or self.mode == "inline":
+        if not new or self.mode == "inline" or in_line:
             return
         if self.mode == "process":
             for stream in (sys.stdout, sys.stderr):  # else the child flushes a copy of what is buffered
@@ -115,6 +122,8 @@ class BoundsInBackground:
             send.close()  # the child holds the sending end: EOF here means it is gone
             self._pipes.append((receive, child, {job.side for job in new}))
             return
+        for job in new:
+            job.started = True
         threading.Thread(target=lambda: [_compute(job) for job in new], name="endonav-upper-bound",
                          daemon=True).start()
 
@@ -155,8 +164,8 @@ class BoundsInBackground:
         job = self._jobs[side]
         if self.mode == "process" and not job.done.is_set():
             self._receive(side)
-        if self.mode != "thread" and not job.done.is_set():
-            _compute(job)  # inline, or the child could not answer
+        if not job.done.is_set() and (self.mode != "thread" or not job.started):
+            _compute(job)  # in line, or the child could not answer
         job.done.wait()
         if job.error is not None:
             if isinstance(job.error, EndoNavError):

@@ -23,7 +23,7 @@ def _sides(text: str) -> tuple[str, ...]:
 
 def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], scope: float, resume: bool,
                  labelmap: Optional[str] = None, upper_bound: bool = True, fresh: bool = False,
-                 arm: str = "auto") -> dict:
+                 arm: str = "auto", view_search: str = "bound") -> dict:
     """The body of ``endonav exam`` (also used by ``endonav demo``).
 
     Everything the user gave is checked before the head is loaded: the sides,
@@ -43,6 +43,8 @@ def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], sco
 
     side_list = _sides(sides)
     endoscope = scope_from_spec(scope, "--scope")
+    if view_search not in ("bound", "light"):
+        raise EndoNavError(f"--view-search {view_search!r}: expected bound or light")
     from endonav.robot.model import arm_for
 
     arm_for(arm, endoscope.optics_deg)  # a bad --arm before any work
@@ -66,8 +68,8 @@ def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], sco
         def warn(msg: str) -> None:
             bar.console.print(f"warning: {msg}", markup=False, highlight=False, soft_wrap=True)
 
-        exam = Examination(anatomy, head, out, side_list, proto, endoscope, ExamConfig(upper_bound=upper_bound),
-                           say, warn=warn, arm=arm)
+        config = ExamConfig(upper_bound=upper_bound, view_search=view_search)
+        exam = Examination(anatomy, head, out, side_list, proto, endoscope, config, say, warn=warn, arm=arm)
         pictures = {}
 
         def draw():  # while the last side's upper bound is computed: the pictures need the passes only
@@ -153,17 +155,24 @@ def register(app: typer.Typer) -> None:
         fresh: bool = typer.Option(False, "--fresh", help="Replace the examination in --out (removes the files "
                                    "it wrote, nothing else)."),
         labelmap: Optional[str] = typer.Option(None, "--labelmap", help="Label map for a label-volume --head."),
-        no_upper_bound: bool = typer.Option(False, "--no-upper-bound", help="Skip the visibility upper bound."),
+        no_upper_bound: bool = typer.Option(
+            False, "--no-upper-bound",
+            help="Do not record the visibility upper bound (its search still runs: the dense views come from it)."),
         json_out: bool = typer.Option(False, "--json", help="Print exam.json instead of tables."),
         arm: str = typer.Option("auto", "--arm", help="Robot: panda (bare arm), panda+roll (with a motorized "
                                 "scope-roll adapter on the flange) or auto (the adapter for angled optics)."),
+        view_search: str = typer.Option(
+            "bound", "--view-search",
+            help="Where the dense views come from: bound (the upper bound's own search: the views the bound "
+                 "counts, 15-30 s per side) or light (a lighter search of their own, 4-7 s per side, fewer)."),
     ) -> None:
         """Run the structured three-pass examination: interpret, plan, execute, evaluate, report.
 
         A pass the head, scope or robot cannot serve is recorded as refused or failed and the
         examination goes on; the exit code is then 1 (0: every pass done, 2: a mistake in the options).
         """
-        state = run_exam_cli(head, out, sides, protocol, scope, resume, labelmap, not no_upper_bound, fresh, arm)
+        state = run_exam_cli(head, out, sides, protocol, scope, resume, labelmap, not no_upper_bound, fresh, arm,
+                             view_search)
         if json_out:
             print(json.dumps(state, indent=1))
         else:

@@ -14,6 +14,13 @@ once per head and side (:func:`~endonav.evaluation.upper_bound.feasible_poses`
 caches it), so choosing views costs one batched ray cast per structure, to
 the samples the viewpoint missed only and from the poses that have enough of
 them in view.
+
+The dense view search adds deep candidates (:func:`dense_candidates`). In an
+examination they are the witness poses of the side's visibility-upper-bound
+search, and the views are scored on the samples coverage is counted on (each
+has its witness there): every surface sample the bound counts can be seen
+from a candidate, so what the examination misses of the bound it misses in
+choosing, not in searching.
 """
 
 from __future__ import annotations
@@ -60,6 +67,13 @@ bound: 68.5 %); demo right, 4 mm 0°, the tube 49 → 60 % (4.5 → 4.3 s). A 2 
 lattice steps over the slits the views of the back of the nose come from; a
 second refinement (0.375 mm) added 0–4 points at 1.2–2.6× the time.
 
+By default the examination takes the witness poses of the side's upper-bound search
+instead (:func:`use_side_search`, ``ExamConfig.view_search="bound"``), which has the bound's
+settings: with this light search its candidates fell short of the bound (the demo head's left
+middle turbinate with the 2.7 mm scope: 27.1 % seen by every candidate together against a
+bound of 30.8 %, the examination 26.1 %), and those cells stayed under 90 % of it however
+many next-best views a pass took (16 views: 27.4 %).
+
 A target the search has not found is refined around its near misses below the one
 level (:data:`~endonav.evaluation.upper_bound.NEAR_MISS_LEVELS`): on the demo head's
 right side with the 4 mm scope that finds the middle turbinate's views, in slivers along
@@ -80,31 +94,70 @@ def candidate_poses(anatomy, side: Side, scope, up=None, around_mm=None, radius_
                           around_mm=around_mm, radius_mm=radius_mm, inside_nose_mm=INSIDE_NOSE_MM, up=up)
 
 
-def _dense_key(side: Side, target, scope) -> tuple:
+LIGHT = "light"
+"""The ``source`` of :func:`dense_candidates` that is the lighter search of :data:`DENSE_SEARCH` on the target's
+own samples (run when first asked); any other source names a side search registered by :func:`use_side_search`."""
+
+
+def _dense_key(side: Side, target, scope, source) -> tuple:
     # by structure: the extra views of a structure look up the candidates its viewpoint's search found
-    return ("dense_candidates", side, round(float(scope.radius_mm), 6), float(scope.optics_deg), target.key)
+    return ("dense_candidates", side, round(float(scope.radius_mm), 6), float(scope.optics_deg), target.key, source)
 
 
-def dense_candidates(anatomy, side: Side, target, scope, intrinsics) -> list[ScopePose]:
-    """Feasible poses that see ``target``, from the upper bound's search on its samples (:data:`DENSE_SEARCH`).
+def dense_candidates(anatomy, side: Side, target, scope, intrinsics, source=LIGHT) -> list[ScopePose]:
+    """Feasible poses that see ``target``, from an upper-bound search: witness poses of its seen samples.
 
     Every pose is one the bound counts: its shaft certified by the viewpoint stage's
     own test (clearance along it, the nostril crossing, the face), the target sample it
     witnesses seen by the project's visibility code. Cached on the anatomy per side,
-    scope and target.
+    scope, target and source.
 
     Parameters
     ----------
     target : TargetSurface
-        Cached by its structure key: the search runs on the samples of the first target asked.
+        Cached by its structure key: a light search runs on the samples of the first target asked.
+    source : str or tuple
+        The name of a side's search registered with :func:`use_side_search`, or :data:`LIGHT` (the
+        search of :data:`DENSE_SEARCH` on the target's samples, run here once). Where no such side
+        search was registered (a caller outside an examination, or a search that found no feasible
+        pose), the light search.
 
     Returns
     -------
     list of ScopePose
         The distinct witness poses (empty when no feasible pose sees any sample).
     """
+    held = anatomy.__dict__.get("_derived", {})
+    key = _dense_key(side, target, scope, source)
+    if source != LIGHT and key in held:
+        return held[key]
     prepare_dense_candidates(anatomy, side, [target], scope, intrinsics)  # a search of its own, once
-    return anatomy.derived(_dense_key(side, target, scope), list)
+    return anatomy.__dict__["_derived"][_dense_key(side, target, scope, LIGHT)]
+
+
+def use_side_search(anatomy, side: Side, targets, scope, found, source) -> None:
+    """Register a side's own search as the :func:`dense_candidates` of ``targets`` under ``source``.
+
+    The examination's search is the visibility upper bound's, on its coverage samples
+    (:mod:`endonav.exam.run`): one search gives both the bound and the views to choose
+    from, so every sample the bound counts has a witness pose the examination may take.
+    A target's candidates are the distinct witness poses of its structure's seen samples
+    (tips inside the nose only, as :func:`prepare_dense_candidates`'s).
+
+    Parameters
+    ----------
+    targets : sequence of TargetSurface
+    found : BoundSearch
+        From :func:`~endonav.evaluation.upper_bound.upper_bound_search`, on samples whose
+        structure keys are the targets' keys.
+    source : hashable
+        What the search was (the examination uses its settings); not :data:`LIGHT`.
+    """
+    samples, observed = found.coverage.samples, found.coverage.observed
+    held = anatomy.__dict__.setdefault("_derived", {})
+    for t in targets:
+        idx = samples.of(t.key)
+        held[_dense_key(side, t, scope, source)] = _witnesses(anatomy, side, found, idx[observed[idx]])
 
 
 def prepare_dense_candidates(anatomy, side: Side, targets, scope, intrinsics) -> None:
@@ -117,7 +170,7 @@ def prepare_dense_candidates(anatomy, side: Side, targets, scope, intrinsics) ->
     from endonav.evaluation.samples import SurfaceSamples
 
     held = anatomy.__dict__.get("_derived", {})
-    todo = [t for t in targets if _dense_key(side, t, scope) not in held]
+    todo = [t for t in targets if _dense_key(side, t, scope, LIGHT) not in held]
     if not todo:
         return
     structure = np.concatenate([np.full(len(t.points_mm), j) for j, t in enumerate(todo)])
@@ -126,7 +179,7 @@ def prepare_dense_candidates(anatomy, side: Side, targets, scope, intrinsics) ->
     found = upper_bound_search(anatomy, side, samples, scope, intrinsics, **DENSE_SEARCH)
     for j, t in enumerate(todo):
         seen = np.flatnonzero(found.coverage.observed & (structure == j))
-        anatomy.derived(_dense_key(side, t, scope), lambda seen=seen: _witnesses(anatomy, side, found, seen))
+        anatomy.derived(_dense_key(side, t, scope, LIGHT), lambda seen=seen: _witnesses(anatomy, side, found, seen))
 
 
 def _witnesses(anatomy, side: Side, found, seen: np.ndarray) -> list[ScopePose]:
@@ -144,7 +197,7 @@ def _witnesses(anatomy, side: Side, found, seen: np.ndarray) -> list[ScopePose]:
 
 
 def dense_viewpoint(anatomy, side: Side, objective, target, scope, caster, intrinsics, min_fraction: float,
-                    reachable=None):
+                    reachable=None, source=LIGHT):
     """The best view of ``target`` among :func:`dense_candidates`, as a :class:`~endonav.viewpoint.select.Viewpoint`.
 
     The pose that sees the largest fraction of the target's samples (the viewpoint
@@ -163,7 +216,7 @@ def dense_viewpoint(anatomy, side: Side, objective, target, scope, caster, intri
     from endonav.viewpoint.select import Viewpoint, ViewpointConfig
 
     t0 = time.perf_counter()
-    cands = dense_candidates(anatomy, side, target, scope, intrinsics)
+    cands = dense_candidates(anatomy, side, target, scope, intrinsics, source)
     fraction = np.zeros(0)
     if cands:
         T = world_T_cameras(cands)
@@ -179,11 +232,12 @@ def dense_viewpoint(anatomy, side: Side, objective, target, scope, caster, intri
         ctx = side_context(anatomy, side, scope, ViewpointConfig().clearance_mm(scope))  # the stage's own
         notes = (f"found by the dense view search ({len(cands)} feasible poses that see it; the viewpoint "
                  "stage's lattice found no better)",)
+        setting = DENSE_SEARCH if source == LIGHT else {"search": "the upper bound's", **dict(source[1:])}
         if passed:
             notes += (f"{passed} better views out of the arm's reach passed over",)
         nan = float("nan")
         return Viewpoint(cands[i], objective.to_json(), nan, nan, nan, float(fraction[i]), len(cands), len(cands),
-                         {"kind": "dense view search", **DENSE_SEARCH}, certify_pose(ctx, cands[i]),
+                         {"kind": "dense view search", **setting}, certify_pose(ctx, cands[i]),
                          time.perf_counter() - t0, notes, len(cands))
     best = 100 * float(fraction.max()) if len(fraction) else 0.0
     raise NotVisibleError(f"the dense view search finds no pose that sees {100 * min_fraction:.0f}% of "

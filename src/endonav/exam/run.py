@@ -89,7 +89,8 @@ class ExamConfig:
     frame_fps : float
         Camera frames per second of executed time used for coverage.
     upper_bound : bool
-        Compute the visibility upper bound per side (dense feasible poses).
+        Record the visibility upper bound per side (dense feasible poses). Its search runs
+        without it too when the dense views come from it (``view_search="bound"``).
     upper_bound_step_mm : float
         Spacing of the upper bound's lattice of tip positions (its search then
         adds wall-hugging tips and refines; see
@@ -117,6 +118,16 @@ class ExamConfig:
         structure's samples, :func:`endonav.exam.inspection.dense_candidates`) and take the
         view that shows more. Its poses are candidates of every structure's extra views: deep
         views the lattice near the viewpoint does not have (those no graph leg reaches are left out).
+    view_search : {"bound", "light"}
+        Which searches the dense views come from. ``"light"``: a search of their own on the target
+        structures' samples (:data:`endonav.exam.inspection.DENSE_SEARCH`). ``"bound"`` (default): those
+        poses and the witness poses of the side's visibility-upper-bound search itself
+        (:func:`~endonav.evaluation.upper_bound.upper_bound_search` on the coverage samples at
+        ``upper_bound_step_mm`` and ``upper_bound_proposals``, run once for both), so every sample the
+        bound counts has a pose the examination may take; the side's preparation waits for that
+        search. The light search alone steps over part of what the bound's finds: on the demo head with
+        the 2.7 mm scope every candidate together saw 27.1 % of the left middle turbinate against a bound
+        of 30.8 %, and the examination covered 26.1 % (2026-12-18).
     arm_in_planning : bool
         Plan with the arm: viewpoints and extra views the arm can hold, legs it
         can follow, the joint trajectory solved in planning and executed as
@@ -139,6 +150,7 @@ class ExamConfig:
     extra_views: int = 8
     extra_view_min_gain: float = 0.01
     dense_views: bool = True
+    view_search: str = "bound"
     arm_in_planning: bool = True
     planning_margin_mm: float = 0.0
 
@@ -302,6 +314,16 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
     return max(found, key=lambda vp: vp.visible_fraction)  # the lattice's view unless the dense one shows more
 
 
+def view_source(config: ExamConfig):
+    """The ``source`` of :func:`~endonav.exam.inspection.dense_candidates` that ``config.view_search`` names."""
+    from endonav.exam.inspection import LIGHT
+
+    if config.view_search == "light":
+        return LIGHT
+    return ("upper bound search", ("step_mm", float(config.upper_bound_step_mm)),
+            ("n_proposals", int(config.upper_bound_proposals)))
+
+
 def _dense_viewpoint(anatomy, scene, objective, scope, config: ExamConfig, intrinsics, reachable):
     """:func:`~endonav.exam.inspection.dense_viewpoint` of a structure objective.
 
@@ -318,7 +340,8 @@ def _dense_viewpoint(anatomy, scene, objective, scope, config: ExamConfig, intri
     node = scene.structure(objective.structure, side)
     target = target_surface(anatomy, structure_key(objective.structure, side), node.facing_vector)
     return dense_viewpoint(anatomy, side, objective, target, scope, caster_for(anatomy),
-                           intrinsics or CameraIntrinsics.default(), config.min_visible_fraction, reachable)
+                           intrinsics or CameraIntrinsics.default(), config.min_visible_fraction, reachable,
+                           view_source(config))
 
 
 def _objective_key(objective) -> str:
@@ -443,6 +466,8 @@ class Examination:
 
         self.arm_name = robot.arm if robot is not None else arm_for(arm, self.scope.optics_deg)
         self.config = config or ExamConfig()
+        if self.config.view_search not in ("bound", "light"):
+            raise EndoNavError(f"view search must be 'bound' or 'light', got {self.config.view_search!r}")
         self.say = progress or (lambda msg: None)
         self.warn = warn or (lambda msg: print(f"warning: {msg}", file=sys.stderr))
         self.intrinsics = CameraIntrinsics.default()
@@ -455,6 +480,7 @@ class Examination:
         # The survey's viewpoints and extra views, reused by planning where the arm holds them:
         # key -> (result or NotVisibleError, seconds it took); _ahead_s sums the seconds reused by a pass.
         self._chosen, self._ahead_s = {}, 0.0
+        self._samples = {}  # side -> its coverage samples
         self.placement_s = None
         # The upper bound is evaluation: computed beside the passes (endonav.exam.bounds), same result.
         self._bounds = BoundsInBackground(bound_in_background)
@@ -496,7 +522,10 @@ class Examination:
         return coverage, None
 
     def samples(self, side: Side):
-        return side_samples(self.anatomy, side, self.config.sample_spacing_mm)
+        """The side's coverage samples (:func:`side_samples`), computed once."""
+        if side not in self._samples:
+            self._samples[side] = side_samples(self.anatomy, side, self.config.sample_spacing_mm)
+        return self._samples[side]
 
     def robot(self):
         """The robot holding the scope, its base placed once for the whole examination.
@@ -617,9 +646,10 @@ class Examination:
 
         The SDF, the free-space graph, the shafts of the whole-airway lattice
         (and of the finer lattice next-best views are chosen from), the dense
-        view candidates of every target structure (one search for the side,
-        :func:`~endonav.exam.inspection.prepare_dense_candidates`) and the
-        ray caster are built once per head and side (and cached on the
+        view candidates of every target structure (the witness poses of the
+        side's upper-bound search, waited for here, or with ``view_search="light"``
+        a search of their own, :func:`~endonav.exam.inspection.prepare_dense_candidates`)
+        and the ray caster are built once per head and side (and cached on the
         anatomy), like the scene graph: they are reported as ``preparation_s``
         of the side, not as planning time of whichever pass happens to come first.
 
@@ -667,11 +697,37 @@ class Examination:
         import endonav.command.interpret  # noqa: F401  (module loading is not planning either)
         import endonav.planning.pass_plan  # noqa: F401
         from endonav.exam.inspection import candidate_poses
-        from endonav.viewpoint.scoring import target_surface
 
         # The rest is only cached ahead: what fails there fails again in (and refuses) the pass that needs it.
-        whole = []  # each target's whole surface (extra views, the dense view search)
-        for name, info in STRUCTURES.items():  # surface samples of every target (viewpoints, extra views)
+        whole = self._targets(side)
+        if self.config.dense_views:  # the dense view candidates of every target: one search for the side
+            from endonav.exam.inspection import prepare_dense_candidates, use_side_search
+
+            try:
+                if self.config.view_search == "bound":
+                    self._start_bounds([side], here=side)  # the bound's own search: here unless started beside
+                    found, _ = self._bounds.result(side)
+                    use_side_search(self.plan_anatomy, side, whole, self.scope, found, self.view_source)
+                else:
+                    prepare_dense_candidates(self.plan_anatomy, side, whole, self.scope, self.intrinsics)
+            except EndoNavError:
+                pass  # no feasible pose at all: the viewpoint stage says so where it matters
+        if self.config.extra_views > 0:  # the lattice next-best views are chosen from
+            try:
+                candidate_poses(self.plan_anatomy, side, self.scope, up=-self.scene.cavity(side).axis("RF"))
+            except EndoNavError:
+                pass
+        return space_s + time.perf_counter() - t0
+
+    def _targets(self, side: Side) -> list:
+        """Each target structure's whole surface (extra views, the dense view search), cached with the anatomy.
+
+        The side's facing parts are cached too (viewpoints ask for them).
+        """
+        from endonav.viewpoint.scoring import target_surface
+
+        whole = []
+        for name, info in STRUCTURES.items():
             key = structure_key(name, side if info.sided else None)
             if info.target and key in self.anatomy.wall.keys:
                 facing = self.scene.structure(name, side).facing_vector
@@ -682,19 +738,7 @@ class Examination:
                         continue
                     if not kw:
                         whole.append(target)
-        if self.config.dense_views:  # the dense view candidates of every target: one search for the side
-            from endonav.exam.inspection import prepare_dense_candidates
-
-            try:
-                prepare_dense_candidates(self.plan_anatomy, side, whole, self.scope, self.intrinsics)
-            except EndoNavError:
-                pass  # no feasible pose at all: the viewpoint stage says so where it matters
-        if self.config.extra_views > 0:  # the lattice next-best views are chosen from
-            try:
-                candidate_poses(self.plan_anatomy, side, self.scope, up=-self.scene.cavity(side).axis("RF"))
-            except EndoNavError:
-                pass
-        return space_s + time.perf_counter() - t0
+        return whole
 
     # ----------------------------------------------------------- one pass
     def plan_pass(self, side: Side, exam_pass, q_start=None, skipped: list | None = None):
@@ -796,10 +840,22 @@ class Examination:
         if self.config.dense_views:  # the deep views of the dense search: what no lattice view near ``first`` shows
             from endonav.exam.inspection import dense_candidates
 
-            more = dense_candidates(self.plan_anatomy, side, target, self.scope, self.intrinsics)
+            more = dense_candidates(self.plan_anatomy, side, target, self.scope, self.intrinsics, self.view_source)
+            if self.config.view_search == "bound":  # scored on the samples coverage counts: theirs are the witnesses
+                target = self._coverage_target(side, target)
         return extra_views(self.plan_anatomy, side, target, first, self.scope, self.caster, self.intrinsics,
                            n_extra=self.config.extra_views, min_gain=self.config.extra_view_min_gain, up=up,
                            reachable=reachable, more=more)
+
+    def _coverage_target(self, side: Side, target):
+        """``target`` on the side's coverage samples of its structure (``target`` itself when it has none)."""
+        from endonav.viewpoint.scoring import TargetSurface
+
+        samples = self.samples(side)
+        idx = samples.of(target.key)
+        if not len(idx):
+            return target
+        return TargetSurface(target.key, samples.points_mm[idx], samples.normals[idx], target.facing)
 
     def run_pass(self, side: Side, k: int, exam_pass, coverage: CoverageMap, q_start):
         """Plan, execute and observe pass ``k`` (1-based); returns (pass record, last joint state).
@@ -889,9 +945,25 @@ class Examination:
             render_view(self.anatomy, frames[i], self.intrinsics).save_png(d / f"frame_{j}.png", legend=False)
 
     # ----------------------------------------------------------- all
-    def _start_bounds(self, sides) -> None:
-        """Start the sides' visibility upper bounds beside the passes (see :mod:`endonav.exam.bounds`)."""
-        from endonav.evaluation.upper_bound import visibility_upper_bound
+    @property
+    def _searches_sides(self) -> bool:
+        """Whether each side gets the upper bound's search (for the bound, or as the source of its dense views)."""
+        return self.config.upper_bound or (self.config.dense_views and self.config.view_search == "bound")
+
+    @property
+    def view_source(self):
+        """The ``source`` of :func:`~endonav.exam.inspection.dense_candidates` this examination's dense views come from."""
+        return view_source(self.config)
+
+    def _start_bounds(self, sides, here=None) -> None:
+        """Start the sides' upper-bound searches beside the passes (see :mod:`endonav.exam.bounds`).
+
+        Each gives a :class:`~endonav.evaluation.upper_bound.BoundSearch` on the side's coverage
+        samples: the side's bound, and with ``view_search="bound"`` its dense view candidates.
+        ``here``: a side whose preparation is about to wait for its search; it is computed in this
+        process when asked for (the others in children, on the other core).
+        """
+        from endonav.evaluation.upper_bound import upper_bound_search
 
         for side in sides:  # the free space the bound searches, built once here (a child inherits it)
             try:
@@ -899,11 +971,12 @@ class Examination:
             except PassInfeasible:
                 pass  # the bound says the same, as the side's failure
 
-        def bound(side, samples):
-            return lambda: visibility_upper_bound(self.plan_anatomy, side, samples, self.scope, self.intrinsics,
-                                                  step_mm=self.config.upper_bound_step_mm,
-                                                  n_proposals=self.config.upper_bound_proposals)
-        self._bounds.start({side: bound(side, self.samples(side)) for side in sides})
+        def search(side, samples):
+            return lambda: upper_bound_search(self.plan_anatomy, side, samples, self.scope, self.intrinsics,
+                                              step_mm=self.config.upper_bound_step_mm,
+                                              n_proposals=self.config.upper_bound_proposals)
+        for side in sides:  # one child each, but the side this process would wait for
+            self._bounds.start({side: search(side, self.samples(side))}, in_line=side == here)
 
     def run(self, resume: bool = False, fresh: bool = False, meanwhile: Callable[[], object] | None = None) -> dict:
         """Run (or resume) the whole examination; returns the content of ``exam.json``.
@@ -971,8 +1044,10 @@ class Examination:
             q = None
             unprepared = None  # why this side cannot be examined with this scope at all
             if done < len(self.protocol.passes):
-                if self.config.upper_bound:  # every side's bound started first (it needs their free space only)
-                    self._start_bounds([s for s in self.sides if "upper_bound" not in state["sides"].get(s, {})])
+                if self._searches_sides:  # every side's search started first (it needs their free space only)
+                    waits = side if self.config.dense_views and self.config.view_search == "bound" else None
+                    self._start_bounds([s for s in self.sides if "upper_bound" not in state["sides"].get(s, {})],
+                                       here=waits)
                 try:
                     entry["preparation_s"] = round(self.prepare(side), 3)
                 except PassInfeasible as exc:
@@ -1014,16 +1089,16 @@ class Examination:
                 self.say(f"{side}: visibility upper bound (dense feasible poses)")
                 t_wait = time.perf_counter()
                 try:
-                    bound, bound_s = self._bounds.result(side)
+                    found, _ = self._bounds.result(side)
                     waited_s = time.perf_counter() - t_wait
                 except EndoNavError as exc:  # no feasible pose at all: the report shows no bound for the side
                     self.warn(f"{side}: no visibility upper bound: {str(exc).splitlines()[0]}")
                 else:
-                    bound = bound.merged(coverage)  # the examination's own poses are feasible poses too
+                    bound = found.coverage.merged(coverage)  # the examination's own poses are feasible poses too
                     bound.save(self.out / side / "upper_bound.npz")
                     entry["upper_bound"] = _by_structure(bound.coverage())
                     # where the time goes: the bound's own seconds, and what of them the passes did not hide
-                    entry["upper_bound_s"] = round(bound_s, 3)
+                    entry["upper_bound_s"] = round(found.seconds, 3)
                     entry["upper_bound_wait_s"] = round(waited_s, 3)
             _atomic_write_json(path, state)
         state["complete"] = True

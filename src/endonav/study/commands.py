@@ -150,7 +150,9 @@ def register(app: typer.Typer) -> None:
                                               "local cluster (default: the number of CPUs)."),
         scope: str = scope_option(),
         sides: str = typer.Option("left,right", "--sides", help="Nostrils to examine: left, right or left,right."),
-        no_upper_bound: bool = typer.Option(False, "--no-upper-bound", help="Skip the visibility upper bound."),
+        no_upper_bound: bool = typer.Option(
+            False, "--no-upper-bound",
+            help="Do not record the visibility upper bound (its search still runs: the dense views come from it)."),
         arm: str = typer.Option("auto", "--arm", help="Robot: panda, panda+roll or auto (see endonav exam)."),
         trials: Optional[int] = typer.Option(None, "--trials", metavar="K", help="Robustness trials per head: the "
                                              "plan executed in K perturbed true patients (see the errors below)."),
