@@ -119,15 +119,15 @@ class ExamConfig:
         view that shows more. Its poses are candidates of every structure's extra views: deep
         views the lattice near the viewpoint does not have (those no graph leg reaches are left out).
     view_search : {"bound", "light"}
-        Which searches the dense views come from. ``"light"``: a search of their own on the target
-        structures' samples (:data:`endonav.exam.inspection.DENSE_SEARCH`). ``"bound"`` (default): those
-        poses and the witness poses of the side's visibility-upper-bound search itself
-        (:func:`~endonav.evaluation.upper_bound.upper_bound_search` on the coverage samples at
-        ``upper_bound_step_mm`` and ``upper_bound_proposals``, run once for both), so every sample the
-        bound counts has a pose the examination may take; the side's preparation waits for that
-        search. The light search alone steps over part of what the bound's finds: on the demo head with
-        the 2.7 mm scope every candidate together saw 27.1 % of the left middle turbinate against a bound
-        of 30.8 %, and the examination covered 26.1 % (2026-12-18).
+        Which search the dense views come from. ``"bound"`` (default): the witness poses of the
+        side's visibility-upper-bound search itself (:func:`~endonav.evaluation.upper_bound.upper_bound_search`
+        on the coverage samples at ``upper_bound_step_mm`` and ``upper_bound_proposals``, run once for
+        both), so every sample the bound counts has a pose the examination may take; next-best views are
+        then scored on those samples, and the side's preparation waits for the search. ``"light"``: a
+        search of their own on the target structures' samples (:data:`endonav.exam.inspection.DENSE_SEARCH`,
+        a quarter of the time), which steps over part of what the bound's finds: on the demo head with the
+        2.7 mm scope every candidate together saw 27.1 % of the left middle turbinate against a bound of
+        30.8 %, and the examination covered 26.1 % (2026-12-18).
     arm_in_planning : bool
         Plan with the arm: viewpoints and extra views the arm can hold, legs it
         can follow, the joint trajectory solved in planning and executed as
@@ -482,7 +482,8 @@ class Examination:
         self._chosen, self._ahead_s = {}, 0.0
         self._samples = {}  # side -> its coverage samples
         self.placement_s = None
-        # The upper bound is evaluation: computed beside the passes (endonav.exam.bounds), same result.
+        # The upper bound's search: the dense views' source and the bound, in this process or beside it
+        # (endonav.exam.bounds), same result.
         self._bounds = BoundsInBackground(bound_in_background)
         from endonav.outputs import check_output_dir
 
@@ -720,9 +721,9 @@ class Examination:
         return space_s + time.perf_counter() - t0
 
     def _targets(self, side: Side) -> list:
-        """Each target structure's whole surface (extra views, the dense view search), cached with the anatomy.
+        """Each target structure's whole surface (extra views, the dense view search); samples cached on the anatomy.
 
-        The side's facing parts are cached too (viewpoints ask for them).
+        The side's facing parts are sampled and cached too (viewpoints ask for them).
         """
         from endonav.viewpoint.scoring import target_surface
 
@@ -952,7 +953,7 @@ class Examination:
 
     @property
     def view_source(self):
-        """The ``source`` of :func:`~endonav.exam.inspection.dense_candidates` this examination's dense views come from."""
+        """The :func:`~endonav.exam.inspection.dense_candidates` source of this examination's dense views."""
         return view_source(self.config)
 
     def _start_bounds(self, sides, here=None) -> None:
