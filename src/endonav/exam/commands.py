@@ -39,12 +39,11 @@ def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], sco
     from endonav.endoscope.catalogue import scope_from_spec
     from endonav.exam.protocol import load_protocol
     from endonav.exam.reporting import draw_pictures, make_report
-    from endonav.exam.run import ExamConfig, Examination, check_exam_out
+    from endonav.exam.run import ExamConfig, Examination, check_exam_out, check_view_search
 
     side_list = _sides(sides)
     endoscope = scope_from_spec(scope, "--scope")
-    if view_search not in ("bound", "light"):
-        raise EndoNavError(f"--view-search {view_search!r}: expected bound or light")
+    check_view_search(view_search, "--view-search")
     from endonav.robot.model import arm_for
 
     arm_for(arm, endoscope.optics_deg)  # a bad --arm before any work

@@ -314,6 +314,16 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
     return max(found, key=lambda vp: vp.visible_fraction)  # the lattice's view unless the dense one shows more
 
 
+VIEW_SEARCHES = ("bound", "light")
+"""The values of ``ExamConfig.view_search``."""
+
+
+def check_view_search(value: str, option: str = "view search") -> None:
+    """Raise :class:`~endonav.errors.EndoNavError` unless ``value`` is one of :data:`VIEW_SEARCHES`."""
+    if value not in VIEW_SEARCHES:
+        raise EndoNavError(f"{option} {value!r}: expected {' or '.join(VIEW_SEARCHES)}")
+
+
 def view_source(config: ExamConfig):
     """The ``source`` of :func:`~endonav.exam.inspection.dense_candidates` that ``config.view_search`` names."""
     from endonav.exam.inspection import LIGHT
@@ -466,8 +476,7 @@ class Examination:
 
         self.arm_name = robot.arm if robot is not None else arm_for(arm, self.scope.optics_deg)
         self.config = config or ExamConfig()
-        if self.config.view_search not in ("bound", "light"):
-            raise EndoNavError(f"view search must be 'bound' or 'light', got {self.config.view_search!r}")
+        check_view_search(self.config.view_search)
         self.say = progress or (lambda msg: None)
         self.warn = warn or (lambda msg: print(f"warning: {msg}", file=sys.stderr))
         self.intrinsics = CameraIntrinsics.default()
@@ -705,7 +714,7 @@ class Examination:
             from endonav.exam.inspection import prepare_dense_candidates, use_side_search
 
             try:
-                if self.config.view_search == "bound":
+                if self._views_from_bound:
                     self._start_bounds([side], here=side)  # the bound's own search: here unless started beside
                     found, _ = self._bounds.result(side)
                     use_side_search(self.plan_anatomy, side, whole, self.scope, found, self.view_source)
@@ -842,7 +851,7 @@ class Examination:
             from endonav.exam.inspection import dense_candidates
 
             more = dense_candidates(self.plan_anatomy, side, target, self.scope, self.intrinsics, self.view_source)
-            if self.config.view_search == "bound":  # scored on the samples coverage counts: theirs are the witnesses
+            if self._views_from_bound:  # scored on the samples coverage counts: theirs are the witnesses
                 target = self._coverage_target(side, target)
         return extra_views(self.plan_anatomy, side, target, first, self.scope, self.caster, self.intrinsics,
                            n_extra=self.config.extra_views, min_gain=self.config.extra_view_min_gain, up=up,
@@ -947,9 +956,14 @@ class Examination:
 
     # ----------------------------------------------------------- all
     @property
+    def _views_from_bound(self) -> bool:
+        """Whether the dense views come from the side's upper-bound search (its preparation waits for it)."""
+        return self.config.dense_views and self.config.view_search == "bound"
+
+    @property
     def _searches_sides(self) -> bool:
         """Whether each side gets the upper bound's search (for the bound, or as the source of its dense views)."""
-        return self.config.upper_bound or (self.config.dense_views and self.config.view_search == "bound")
+        return self.config.upper_bound or self._views_from_bound
 
     @property
     def view_source(self):
@@ -1046,9 +1060,8 @@ class Examination:
             unprepared = None  # why this side cannot be examined with this scope at all
             if done < len(self.protocol.passes):
                 if self._searches_sides:  # every side's search started first (it needs their free space only)
-                    waits = side if self.config.dense_views and self.config.view_search == "bound" else None
                     self._start_bounds([s for s in self.sides if "upper_bound" not in state["sides"].get(s, {})],
-                                       here=waits)
+                                       here=side if self._views_from_bound else None)
                 try:
                     entry["preparation_s"] = round(self.prepare(side), 3)
                 except PassInfeasible as exc:
