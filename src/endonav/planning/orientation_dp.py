@@ -138,9 +138,9 @@ def select_orientations(candidates: list[np.ndarray], baseline: np.ndarray, w_lo
     back: list[np.ndarray] = []
     for i in range(1, n):
         pair = w_loc * angle_between(candidates[i - 1], candidates[i]) ** 2  # (K_{i-1}, K_i)
-        if forbidden and i in forbidden:
-            for a, b in forbidden[i]:
-                pair[a, b] = np.inf
+        if forbidden and forbidden.get(i):
+            ab = np.array(list(forbidden[i]), dtype=np.intp).reshape(-1, 2)
+            pair[ab[:, 0], ab[:, 1]] = np.inf
         total = cost[:, None] + pair
         arg = np.argmin(total, axis=0)
         back.append(arg)

@@ -618,7 +618,7 @@ def _lazy_dp(ctx: SideContext, wps: np.ndarray, cands: _PoseCandidates, start: S
     """The DP with lazily forbidden transitions.
 
     A chosen transition whose interpolated shaft dips below ``d_min`` is
-    forbidden and the programme re-solved (checked with the proposals' own
+    forbidden (with every roll of the same two shafts) and the programme re-solved (checked with the proposals' own
     certified sampler; the independent safety check comes after).
 
     Parameters
@@ -640,6 +640,7 @@ def _lazy_dp(ctx: SideContext, wps: np.ndarray, cands: _PoseCandidates, start: S
     baseline = _baseline(wps, start, goal)
     forbidden: dict[int, set] = {}
     excluded: dict[int, set] = {}
+    shafts = [_shaft_groups(z) for z in cands.shaft_axes]
     for _ in range(max_rounds):
         try:
             choice = select_orientations(cands.forward, baseline, cfg.w_loc, cfg.w_goal, forbidden, excluded,
@@ -658,8 +659,20 @@ def _lazy_dp(ctx: SideContext, wps: np.ndarray, cands: _PoseCandidates, start: S
         if not bad:
             return choice, -1
         for i in bad:
-            forbidden.setdefault(i, set()).add((int(choice.indices[i - 1]), int(choice.indices[i])))
+            # The transition test reads the shafts only: every roll of the same two shafts fails it too
+            # (with angled optics, one at a time took up to 36 rounds per shaft pair).
+            a = shafts[i - 1][int(choice.indices[i - 1])]
+            b = shafts[i][int(choice.indices[i])]
+            forbidden.setdefault(i, set()).update((int(x), int(y)) for x in a for y in b)
     return None, int(bad[0]) if bad else 1
+
+
+def _shaft_groups(shaft_axes: np.ndarray) -> list[np.ndarray]:
+    """Per candidate, the indices of the candidates with the same shaft axis (its rolls), shape (K,) of arrays."""
+    _, inverse = np.unique(np.asarray(shaft_axes).reshape(-1, 3), axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    members = {int(g): np.flatnonzero(inverse == g) for g in np.unique(inverse)}
+    return [members[int(g)] for g in inverse]
 
 
 def _dense_proposals(ctx: SideContext, dense: dict, p_tip: np.ndarray, n_proposals: int):
