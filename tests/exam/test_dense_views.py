@@ -165,3 +165,96 @@ def test_what_the_bound_sees_and_the_pass_missed_has_a_candidate_view(runs, base
         assert union.observed.mean() > 0.97, (name, union.observed.mean())
         checked += len(missed)
     assert checked > 20
+
+
+def _exam_with_the_bound(demo_head, base, config=None):
+    """An examination of the demo's left side on the plan anatomy whose bound search ``runs`` registered."""
+    return Examination(demo_head, "demo", base / "asked", ("left",), Protocol("posterior", (PASS,)), scope=SCOPE,
+                       config=config or ExamConfig(upper_bound=True, save_frames=0, extra_views=2),
+                       warn=lambda m: None)
+
+
+def _objective(exam, command):
+    from endonav.command.interpret import interpret
+
+    (objective,) = interpret(command, exam.scene, side="left")
+    return objective
+
+
+def test_a_structure_the_bounds_poses_together_barely_see_is_refused_without_a_search(runs, base, demo_head,
+                                                                                       monkeypatch):
+    """The left middle meatus with the 4 mm scope: every witness pose of the bound's search together sees under
+    3 % of it (cast here to its samples), so no pose can see the 5 % a viewpoint needs. The examination says so
+    with that figure instead of running the viewpoint stage's search twice to find out; that search, run here,
+    finds nothing either."""
+    from endonav.camera.rays import caster_for
+    from endonav.errors import NotVisibleError
+    from endonav.evaluation.visibility import observe_samples
+    from endonav.exam import run as exam_run
+    from endonav.exam.inspection import dense_candidates
+    from endonav.viewpoint import select
+    from endonav.viewpoint.scoring import target_surface
+
+    exam = _exam_with_the_bound(demo_head, base)
+    objective = _objective(exam, "inspect the middle meatus")
+    node = exam.scene.structure("middle_meatus", "left")
+    target = target_surface(exam.plan_anatomy, "middle_meatus_left", node.facing_vector, side="left")
+    poses = dense_candidates(exam.plan_anatomy, "left", target, SCOPE, exam.intrinsics, exam.view_source)
+    seen = np.zeros(len(target.points_mm), dtype=bool)
+    for p in poses:
+        seen |= observe_samples(caster_for(exam.plan_anatomy), target.points_mm, target.normals, p.world_T_camera,
+                                exam.intrinsics).observed
+    assert seen.mean() < exam.config.min_visible_fraction - exam_run.BOUND_SLACK, seen.mean()
+    asked = []
+    real = select.target_viewpoint
+    monkeypatch.setattr(select, "target_viewpoint", lambda *a, **k: asked.append(a) or real(*a, **k))
+    with pytest.raises(NotVisibleError, match="cannot be seen well from any feasible pose") as refused:
+        exam_run.examination_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, None, exam.config,
+                                       exam.intrinsics)
+    assert not asked
+    said = float(re_search(r"together sees ([0-9.]+)%", str(refused.value)))
+    assert abs(said - 100 * seen.mean()) < 0.06, (said, seen.mean())
+    with pytest.raises(NotVisibleError):
+        real(exam.plan_anatomy, exam.scene, objective, SCOPE, None,
+             select.ViewpointConfig(min_visible_fraction=exam.config.min_visible_fraction), exam.intrinsics)
+
+
+def re_search(pattern, text):
+    import re
+
+    found = re.search(pattern, text)
+    assert found, text
+    return found.group(1)
+
+
+def test_a_dense_view_that_sees_the_preferred_share_is_taken_without_the_lower_search(runs, base, demo_head,
+                                                                                       monkeypatch):
+    """Where the viewpoint stage finds no view of the preferred share and a witness pose of the bound's search
+    sees that much, the dense view is taken without the stage's second search at the lower threshold. The nasopharynx from the left
+    with the 4 mm scope, the preferred share set just under what its best dense view sees, 57 % (the stage, asked
+    for that share here, finds none)."""
+    import dataclasses
+
+    from endonav.errors import NotVisibleError
+    from endonav.exam import run as exam_run
+    from endonav.viewpoint import select
+
+    exam = _exam_with_the_bound(demo_head, base)
+    objective = _objective(exam, "inspect the nasopharynx")
+    dense = exam_run._dense_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, exam.config, exam.intrinsics,
+                                      None)
+    config = dataclasses.replace(exam.config, preferred_visible_fraction=dense.visible_fraction - 1e-3)
+    assert config.preferred_visible_fraction > exam.config.preferred_visible_fraction
+    with pytest.raises(NotVisibleError):
+        select.target_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, None,
+                                select.ViewpointConfig(min_visible_fraction=config.preferred_visible_fraction),
+                                exam.intrinsics)
+    asked = []
+    real = select.target_viewpoint
+    monkeypatch.setattr(select, "target_viewpoint", lambda *a, **k: asked.append(a[5].min_visible_fraction)
+                        or real(*a, **k))
+    vp = exam_run.examination_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, None, config,
+                                        exam.intrinsics)
+    assert vp.region.get("kind") == "dense view search"
+    assert vp.visible_fraction == pytest.approx(dense.visible_fraction)
+    assert asked == [config.preferred_visible_fraction]  # the stage's search at the preferred share only

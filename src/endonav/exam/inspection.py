@@ -135,6 +135,40 @@ def dense_candidates(anatomy, side: Side, target, scope, intrinsics, source=LIGH
     return anatomy.__dict__["_derived"][_dense_key(side, target, scope, LIGHT)]
 
 
+def seen_by_side_search(anatomy, side: Side, target, scope, intrinsics, source) -> float | None:
+    """Fraction of ``target``'s samples that the registered side search's witness poses see together.
+
+    Every pose of the side's visibility-upper-bound search that sees some of the
+    structure (its :func:`dense_candidates`) is cast to ``target``'s samples; the
+    union of what they see bounds what any single feasible pose sees, to within the
+    search's convergence (a point of coverage, ``endonav.evaluation.upper_bound``).
+    Cached on the anatomy per side, scope, source and target samples.
+
+    Returns
+    -------
+    float or None
+        None when no side search is registered under ``source`` (:func:`use_side_search`;
+        a light search is not run for this).
+    """
+    held = anatomy.__dict__.get("_derived", {})
+    if source == LIGHT or _dense_key(side, target, scope, source) not in held:
+        return None
+    digest = hash((target.points_mm.tobytes(), target.normals.tobytes()))
+
+    def union() -> float:
+        from endonav.camera.rays import caster_for
+
+        cands = held[_dense_key(side, target, scope, source)]
+        if not cands or not len(target.points_mm):
+            return 0.0
+        T = world_T_cameras(cands)
+        in_view, _ = in_view_batch(target.points_mm, target.normals, T, intrinsics)
+        return float(unoccluded_in_view(caster_for(anatomy), target.points_mm, T, in_view).any(axis=0).mean())
+
+    return anatomy.derived(("seen_by_side_search", *_dense_key(side, target, scope, source), digest,
+                            intrinsics), union)
+
+
 def use_side_search(anatomy, side: Side, targets, scope, found, source) -> None:
     """Register a side's own search as the :func:`dense_candidates` of ``targets`` under ``source``.
 

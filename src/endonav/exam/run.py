@@ -281,9 +281,17 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
     """The viewpoint an examination (or the web viewer) takes for an objective.
 
     One that sees ``config.preferred_visible_fraction`` of the target (the
-    viewpoint stage's own threshold) where any feasible pose does; else the
-    best view there is, down to ``config.min_visible_fraction``. With
-    ``reachable`` (``ScopePose -> bool``), only poses the arm holds.
+    viewpoint stage's own threshold) where the viewpoint stage finds one; else
+    the dense view search's best where that sees as much (without the stage's
+    second search, at the lower threshold); else the better of the two,
+    down to ``config.min_visible_fraction``. With ``reachable``
+    (``ScopePose -> bool``), only poses the arm holds.
+
+    With the dense views from the upper bound's search, a threshold that every pose of that
+    search together does not reach (less :data:`BOUND_SLACK`) is not searched for: a search
+    that cannot succeed went through every stage of the viewpoint stage's cascade, twice
+    where neither threshold is reached (the middle meatus on phantom 1 with the 2.7 mm scope:
+    1.3 s of the examination's 7.4 s of viewpoint search, 2026-12-18).
 
     Returns
     -------
@@ -291,12 +299,28 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
     """
     from endonav.viewpoint.select import ViewpointConfig, target_viewpoint
 
-    try:
-        return target_viewpoint(anatomy, scene, objective, scope, current,
-                                ViewpointConfig(min_visible_fraction=config.preferred_visible_fraction), intrinsics,
-                                reachable)
-    except NotVisibleError:
-        pass
+    seen = _seen_by_bound(anatomy, scene, objective, scope, config, intrinsics)
+    if seen is None or seen >= config.preferred_visible_fraction - BOUND_SLACK:
+        try:
+            return target_viewpoint(anatomy, scene, objective, scope, current,
+                                    ViewpointConfig(min_visible_fraction=config.preferred_visible_fraction),
+                                    intrinsics, reachable)
+        except NotVisibleError:
+            pass
+    if seen is not None and seen < config.min_visible_fraction - BOUND_SLACK:
+        side = objective.side
+        raise NotVisibleError(
+            f"the {objective.structure.replace('_', ' ')} ({side}) cannot be seen well from any feasible pose: "
+            f"every pose of the visibility upper bound's search through the {side} nostril together sees "
+            f"{100 * seen:.1f}% of it ({100 * config.min_visible_fraction:.0f}% needed)")
+    dense = None
+    if objective.kind == "structure" and config.dense_views:
+        try:
+            dense = _dense_viewpoint(anatomy, scene, objective, scope, config, intrinsics, reachable)
+        except NotVisibleError:
+            pass
+        if dense is not None and dense.visible_fraction >= config.preferred_visible_fraction:
+            return dense  # as much as the stage was asked for: no second search, at the lower threshold
     found, why = [], None
     try:
         found.append(target_viewpoint(anatomy, scene, objective, scope, current,
@@ -304,14 +328,36 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
                                       reachable))
     except NotVisibleError as exc:
         why = exc
-    if objective.kind == "structure" and config.dense_views:
-        try:
-            found.append(_dense_viewpoint(anatomy, scene, objective, scope, config, intrinsics, reachable))
-        except NotVisibleError:
-            pass
+    if dense is not None:
+        found.append(dense)
     if not found:
         raise why
     return max(found, key=lambda vp: vp.visible_fraction)  # the lattice's view unless the dense one shows more
+
+
+BOUND_SLACK = 0.02
+"""How far under a threshold what the upper bound's poses see together must be for the viewpoint stage's search
+for that threshold to be skipped (:func:`examination_viewpoint`): twice the bound's convergence tolerance (its
+search is denser than the viewpoint stage's lattice, so a pose the lattice finds sees no more, to within it)."""
+
+
+def _seen_by_bound(anatomy, scene, objective, scope, config: ExamConfig, intrinsics) -> float | None:
+    """What every pose of the side's upper-bound search together sees of a structure objective's target.
+
+    The viewpoint stage's target (the structure's samples facing the side). None unless the
+    dense views are the bound's (``view_search="bound"``) and its search is registered for the side
+    (:func:`~endonav.exam.inspection.seen_by_side_search`), and for objectives that are no structure.
+    """
+    if objective.kind != "structure" or not config.dense_views or config.view_search != "bound":
+        return None
+    from endonav.exam.inspection import seen_by_side_search
+    from endonav.viewpoint.scoring import target_surface
+
+    side = objective.side
+    node = scene.structure(objective.structure, side)
+    target = target_surface(anatomy, structure_key(objective.structure, side), node.facing_vector, side=side)
+    return seen_by_side_search(anatomy, side, target, scope, intrinsics or scope.intrinsics,
+                               view_source(config))
 
 
 VIEW_SEARCHES = ("bound", "light")
