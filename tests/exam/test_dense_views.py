@@ -181,30 +181,22 @@ def _objective(exam, command):
     return objective
 
 
-def test_a_structure_the_bounds_poses_together_barely_see_is_refused_without_a_search(runs, base, demo_head,
-                                                                                       monkeypatch):
-    """The left middle meatus with the 4 mm scope: every witness pose of the bound's search together sees under
-    3 % of it (cast here to its samples), so no pose can see the 5 % a viewpoint needs. The examination says so
-    with that figure instead of running the viewpoint stage's search twice to find out; that search, run here,
-    finds nothing either."""
-    from endonav.camera.rays import caster_for
+def test_a_structure_whose_bound_is_under_the_needed_share_is_refused_without_a_search(runs, base, demo_head,
+                                                                                          monkeypatch):
+    """The left middle meatus with the 4 mm scope: its visibility upper bound (the share of its samples any pose
+    of the bound's search sees, read here from the examination's saved bound) is under 3 %, so no pose can see
+    the 5 % a viewpoint needs. The examination says so with that figure instead of running the viewpoint stage's
+    search twice to find out; that search, run here, finds nothing either."""
     from endonav.errors import NotVisibleError
-    from endonav.evaluation.visibility import observe_samples
     from endonav.exam import run as exam_run
-    from endonav.exam.inspection import dense_candidates
+    from endonav.exam.run import side_samples
     from endonav.viewpoint import select
-    from endonav.viewpoint.scoring import target_surface
 
     exam = _exam_with_the_bound(demo_head, base)
     objective = _objective(exam, "inspect the middle meatus")
-    node = exam.scene.structure("middle_meatus", "left")
-    target = target_surface(exam.plan_anatomy, "middle_meatus_left", node.facing_vector, side="left")
-    poses = dense_candidates(exam.plan_anatomy, "left", target, SCOPE, exam.intrinsics, exam.view_source)
-    seen = np.zeros(len(target.points_mm), dtype=bool)
-    for p in poses:
-        seen |= observe_samples(caster_for(exam.plan_anatomy), target.points_mm, target.normals, p.world_T_camera,
-                                exam.intrinsics).observed
-    assert seen.mean() < exam.config.min_visible_fraction - exam_run.BOUND_SLACK, seen.mean()
+    bound = np.load(base / "True" / "left" / "upper_bound.npz")["observed"]
+    share = bound[side_samples(demo_head, "left").of("middle_meatus_left")].mean()
+    assert share < exam.config.min_visible_fraction - exam_run.BOUND_SLACK, share
     asked = []
     real = select.target_viewpoint
     monkeypatch.setattr(select, "target_viewpoint", lambda *a, **k: asked.append(a) or real(*a, **k))
@@ -212,8 +204,8 @@ def test_a_structure_the_bounds_poses_together_barely_see_is_refused_without_a_s
         exam_run.examination_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, None, exam.config,
                                        exam.intrinsics)
     assert not asked
-    said = float(re_search(r"together sees ([0-9.]+)%", str(refused.value)))
-    assert abs(said - 100 * seen.mean()) < 0.06, (said, seen.mean())
+    said = float(re_search(r"upper bound through the left nostril is ([0-9.]+)%", str(refused.value)))
+    assert abs(said - 100 * share) < 0.06, (said, share)
     with pytest.raises(NotVisibleError):
         real(exam.plan_anatomy, exam.scene, objective, SCOPE, None,
              select.ViewpointConfig(min_visible_fraction=exam.config.min_visible_fraction), exam.intrinsics)

@@ -99,9 +99,9 @@ LIGHT = "light"
 own samples (run when first asked); any other source names a side search registered by :func:`use_side_search`."""
 
 
-def _dense_key(side: Side, target, scope, source) -> tuple:
+def _dense_key(side: Side, key: str, scope, source) -> tuple:
     # by structure: the extra views of a structure look up the candidates its viewpoint's search found
-    return ("dense_candidates", side, round(float(scope.radius_mm), 6), float(scope.optics_deg), target.key, source)
+    return ("dense_candidates", side, round(float(scope.radius_mm), 6), float(scope.optics_deg), key, source)
 
 
 def dense_candidates(anatomy, side: Side, target, scope, intrinsics, source=LIGHT) -> list[ScopePose]:
@@ -128,45 +128,22 @@ def dense_candidates(anatomy, side: Side, target, scope, intrinsics, source=LIGH
         The distinct witness poses (empty when no feasible pose sees any sample).
     """
     held = anatomy.__dict__.get("_derived", {})
-    key = _dense_key(side, target, scope, source)
+    key = _dense_key(side, target.key, scope, source)
     if source != LIGHT and key in held:
         return held[key]
     prepare_dense_candidates(anatomy, side, [target], scope, intrinsics)  # a search of its own, once
-    return anatomy.__dict__["_derived"][_dense_key(side, target, scope, LIGHT)]
+    return anatomy.__dict__["_derived"][_dense_key(side, target.key, scope, LIGHT)]
 
 
-def seen_by_side_search(anatomy, side: Side, target, scope, intrinsics, source) -> float | None:
-    """Fraction of ``target``'s samples that the registered side search's witness poses see together.
+def side_search_share(anatomy, side: Side, key: str, scope, source) -> float | None:
+    """The share of structure ``key`` that the side search registered under ``source`` sees: its bound.
 
-    Every pose of the side's visibility-upper-bound search that sees some of the
-    structure (its :func:`dense_candidates`) is cast to ``target``'s samples; the
-    union of what they see bounds what any single feasible pose sees, to within the
-    search's convergence (a point of coverage, ``endonav.evaluation.upper_bound``).
-    Cached on the anatomy per side, scope, source and target samples.
-
-    Returns
-    -------
-    float or None
-        None when no side search is registered under ``source`` (:func:`use_side_search`;
-        a light search is not run for this).
+    The fraction of the structure's coverage samples some pose of the side's
+    visibility-upper-bound search sees (:func:`use_side_search` records it); no pose sees
+    more of the structure, to within the search's convergence. None when no such search
+    is registered (a light search is not run for this).
     """
-    held = anatomy.__dict__.get("_derived", {})
-    if source == LIGHT or _dense_key(side, target, scope, source) not in held:
-        return None
-    digest = hash((target.points_mm.tobytes(), target.normals.tobytes()))
-
-    def union() -> float:
-        from endonav.camera.rays import caster_for
-
-        cands = held[_dense_key(side, target, scope, source)]
-        if not cands or not len(target.points_mm):
-            return 0.0
-        T = world_T_cameras(cands)
-        in_view, _ = in_view_batch(target.points_mm, target.normals, T, intrinsics)
-        return float(unoccluded_in_view(caster_for(anatomy), target.points_mm, T, in_view).any(axis=0).mean())
-
-    return anatomy.derived(("seen_by_side_search", *_dense_key(side, target, scope, source), digest,
-                            intrinsics), union)
+    return anatomy.__dict__.get("_derived", {}).get(("side_search_share", *_dense_key(side, key, scope, source)))
 
 
 def use_side_search(anatomy, side: Side, targets, scope, found, source) -> None:
@@ -191,7 +168,9 @@ def use_side_search(anatomy, side: Side, targets, scope, found, source) -> None:
     held = anatomy.__dict__.setdefault("_derived", {})
     for t in targets:
         idx = samples.of(t.key)
-        held[_dense_key(side, t, scope, source)] = _witnesses(anatomy, side, found, idx[observed[idx]])
+        held[_dense_key(side, t.key, scope, source)] = _witnesses(anatomy, side, found, idx[observed[idx]])
+        if len(idx):
+            held[("side_search_share", *_dense_key(side, t.key, scope, source))] = float(observed[idx].mean())
 
 
 def prepare_dense_candidates(anatomy, side: Side, targets, scope, intrinsics) -> None:
@@ -204,7 +183,7 @@ def prepare_dense_candidates(anatomy, side: Side, targets, scope, intrinsics) ->
     from endonav.evaluation.samples import SurfaceSamples
 
     held = anatomy.__dict__.get("_derived", {})
-    todo = [t for t in targets if _dense_key(side, t, scope, LIGHT) not in held]
+    todo = [t for t in targets if _dense_key(side, t.key, scope, LIGHT) not in held]
     if not todo:
         return
     structure = np.concatenate([np.full(len(t.points_mm), j) for j, t in enumerate(todo)])
@@ -213,7 +192,7 @@ def prepare_dense_candidates(anatomy, side: Side, targets, scope, intrinsics) ->
     found = upper_bound_search(anatomy, side, samples, scope, intrinsics, **DENSE_SEARCH)
     for j, t in enumerate(todo):
         seen = np.flatnonzero(found.coverage.observed & (structure == j))
-        anatomy.derived(_dense_key(side, t, scope, LIGHT), lambda seen=seen: _witnesses(anatomy, side, found, seen))
+        anatomy.derived(_dense_key(side, t.key, scope, LIGHT), lambda seen=seen: _witnesses(anatomy, side, found, seen))
 
 
 def _witnesses(anatomy, side: Side, found, seen: np.ndarray) -> list[ScopePose]:

@@ -287,8 +287,8 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
     down to ``config.min_visible_fraction``. With ``reachable``
     (``ScopePose -> bool``), only poses the arm holds.
 
-    With the dense views from the upper bound's search, a threshold that every pose of that
-    search together does not reach (less :data:`BOUND_SLACK`) is not searched for: a search
+    With the dense views from the upper bound's search, a threshold a sided structure's bound
+    does not reach (less :data:`BOUND_SLACK`) is not searched for: a search
     that cannot succeed went through every stage of the viewpoint stage's cascade, twice
     where neither threshold is reached (the middle meatus on phantom 1 with the 2.7 mm scope:
     1.3 s of the examination's 7.4 s of viewpoint search, 2026-12-18).
@@ -299,7 +299,7 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
     """
     from endonav.viewpoint.select import ViewpointConfig, target_viewpoint
 
-    seen = _seen_by_bound(anatomy, scene, objective, scope, config, intrinsics)
+    seen = _bound_share(anatomy, objective, scope, config)
     if seen is None or seen >= config.preferred_visible_fraction - BOUND_SLACK:
         try:
             return target_viewpoint(anatomy, scene, objective, scope, current,
@@ -311,8 +311,8 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
         side = objective.side
         raise NotVisibleError(
             f"the {objective.structure.replace('_', ' ')} ({side}) cannot be seen well from any feasible pose: "
-            f"every pose of the visibility upper bound's search through the {side} nostril together sees "
-            f"{100 * seen:.1f}% of it ({100 * config.min_visible_fraction:.0f}% needed)")
+            f"its visibility upper bound through the {side} nostril is {100 * seen:.1f}% (every pose of the "
+            f"bound's search together; {100 * config.min_visible_fraction:.0f}% needed)")
     dense = None
     if objective.kind == "structure" and config.dense_views:
         try:
@@ -336,28 +336,27 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
 
 
 BOUND_SLACK = 0.02
-"""How far under a threshold what the upper bound's poses see together must be for the viewpoint stage's search
-for that threshold to be skipped (:func:`examination_viewpoint`): twice the bound's convergence tolerance (its
-search is denser than the viewpoint stage's lattice, so a pose the lattice finds sees no more, to within it)."""
+"""How far under a threshold a structure's visibility upper bound must be for the viewpoint stage's search for
+that threshold to be skipped (:func:`examination_viewpoint`): twice the bound's convergence tolerance (its search
+is denser than the viewpoint stage's lattice, so a pose the lattice finds sees no more, to within it; the bound
+is on the coverage samples, the stage's share on its own target samples of the same surface)."""
 
 
-def _seen_by_bound(anatomy, scene, objective, scope, config: ExamConfig, intrinsics) -> float | None:
-    """What every pose of the side's upper-bound search together sees of a structure objective's target.
+def _bound_share(anatomy, objective, scope, config: ExamConfig) -> float | None:
+    """The visibility upper bound of a sided structure objective's structure, from the side's registered search.
 
-    The viewpoint stage's target (the structure's samples facing the side). None unless the
-    dense views are the bound's (``view_search="bound"``) and its search is registered for the side
-    (:func:`~endonav.exam.inspection.seen_by_side_search`), and for objectives that are no structure.
+    None unless the dense views are the bound's (``view_search="bound"``) and its search is
+    registered for the side (:func:`~endonav.exam.inspection.side_search_share`), and for
+    objectives that are no sided structure: a shared one (the septum, the nasopharynx) is
+    seen through one nostril only in part, and the viewpoint stage's target is that part.
     """
-    if objective.kind != "structure" or not config.dense_views or config.view_search != "bound":
+    if (objective.kind != "structure" or not config.dense_views or config.view_search != "bound"
+            or not STRUCTURES[objective.structure].sided):
         return None
-    from endonav.exam.inspection import seen_by_side_search
-    from endonav.viewpoint.scoring import target_surface
+    from endonav.exam.inspection import side_search_share
 
     side = objective.side
-    node = scene.structure(objective.structure, side)
-    target = target_surface(anatomy, structure_key(objective.structure, side), node.facing_vector, side=side)
-    return seen_by_side_search(anatomy, side, target, scope, intrinsics or scope.intrinsics,
-                               view_source(config))
+    return side_search_share(anatomy, side, structure_key(objective.structure, side), scope, view_source(config))
 
 
 VIEW_SEARCHES = ("bound", "light")
