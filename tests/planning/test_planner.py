@@ -170,3 +170,22 @@ def test_the_signed_roll_angle_is_the_rotation_that_carries_one_roll_to_the_othe
     # row by row, as the planner turns a whole pass's rolls at once
     rows = _signed_angle(np.stack([a, b]), np.stack([b, a]), np.stack([z, z]))
     assert rows == pytest.approx([angle, -angle], abs=1e-9)
+
+
+def test_a_bad_transition_is_forbidden_for_every_roll_of_its_two_shafts():
+    """The lazy DP's transition test reads the shafts only, so each roll of the same shaft shares its verdict:
+    ``_same_shaft`` finds them among candidates enumerated per roll, also after some were left out (the arm)."""
+    from endonav.endoscope.frames import roll_candidates
+    from endonav.planning.planner import _same_shaft
+
+    rng = np.random.default_rng(3)
+    shafts = rng.normal(size=(5, 3))
+    shafts /= np.linalg.norm(shafts, axis=1, keepdims=True)
+    z, _ = roll_candidates(shafts, 6)
+    held = np.ones(len(z), dtype=bool)
+    held[[1, 8, 9, 29]] = False  # rolls the arm cannot hold
+    z = z[held]
+    owner = np.repeat(np.arange(5), 6)[held]
+    for k in range(len(z)):
+        same = _same_shaft(z, k)
+        assert np.array_equal(same, np.flatnonzero(owner == owner[k]))

@@ -640,7 +640,6 @@ def _lazy_dp(ctx: SideContext, wps: np.ndarray, cands: _PoseCandidates, start: S
     baseline = _baseline(wps, start, goal)
     forbidden: dict[int, set] = {}
     excluded: dict[int, set] = {}
-    shafts = [_shaft_groups(z) for z in cands.shaft_axes]
     for _ in range(max_rounds):
         try:
             choice = select_orientations(cands.forward, baseline, cfg.w_loc, cfg.w_goal, forbidden, excluded,
@@ -661,18 +660,15 @@ def _lazy_dp(ctx: SideContext, wps: np.ndarray, cands: _PoseCandidates, start: S
         for i in bad:
             # The transition test reads the shafts only: every roll of the same two shafts fails it too
             # (with angled optics, one at a time took up to 36 rounds per shaft pair).
-            a = shafts[i - 1][int(choice.indices[i - 1])]
-            b = shafts[i][int(choice.indices[i])]
+            a = _same_shaft(cands.shaft_axes[i - 1], int(choice.indices[i - 1]))
+            b = _same_shaft(cands.shaft_axes[i], int(choice.indices[i]))
             forbidden.setdefault(i, set()).update((int(x), int(y)) for x in a for y in b)
     return None, int(bad[0]) if bad else 1
 
 
-def _shaft_groups(shaft_axes: np.ndarray) -> list[np.ndarray]:
-    """Per candidate, the indices of the candidates with the same shaft axis (its rolls), shape (K,) of arrays."""
-    _, inverse = np.unique(np.asarray(shaft_axes).reshape(-1, 3), axis=0, return_inverse=True)
-    inverse = inverse.ravel()
-    members = {int(g): np.flatnonzero(inverse == g) for g in np.unique(inverse)}
-    return [members[int(g)] for g in inverse]
+def _same_shaft(shaft_axes: np.ndarray, k: int) -> np.ndarray:
+    """Indices of the candidates whose shaft axis is candidate ``k``'s (its rolls: the same rows), shape (R,)."""
+    return np.flatnonzero((shaft_axes == shaft_axes[k]).all(axis=1))
 
 
 def _dense_proposals(ctx: SideContext, dense: dict, p_tip: np.ndarray, n_proposals: int):
