@@ -618,8 +618,9 @@ def _lazy_dp(ctx: SideContext, wps: np.ndarray, cands: _PoseCandidates, start: S
     """The DP with lazily forbidden transitions.
 
     A chosen transition whose interpolated shaft dips below ``d_min`` is
-    forbidden (with every roll of the same two shafts) and the programme re-solved (checked with the proposals' own
-    certified sampler; the independent safety check comes after).
+    forbidden, with every roll of the same two shafts, and the programme
+    re-solved (checked with the proposals' own certified sampler; the
+    independent safety check comes after).
 
     Parameters
     ----------
