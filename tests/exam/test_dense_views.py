@@ -204,14 +204,14 @@ def test_a_structure_whose_bound_is_under_the_needed_share_is_refused_without_a_
         exam_run.examination_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, None, exam.config,
                                        exam.intrinsics)
     assert not asked
-    said = float(re_search(r"upper bound through the left nostril is ([0-9.]+)%", str(refused.value)))
+    said = float(_re_search(r"upper bound through the left nostril is ([0-9.]+)%", str(refused.value)))
     assert abs(said - 100 * share) < 0.06, (said, share)
     with pytest.raises(NotVisibleError):
         real(exam.plan_anatomy, exam.scene, objective, SCOPE, None,
              select.ViewpointConfig(min_visible_fraction=exam.config.min_visible_fraction), exam.intrinsics)
 
 
-def re_search(pattern, text):
+def _re_search(pattern, text):
     import re
 
     found = re.search(pattern, text)
@@ -222,9 +222,9 @@ def re_search(pattern, text):
 def test_a_dense_view_that_sees_the_preferred_share_is_taken_without_the_lower_search(runs, base, demo_head,
                                                                                        monkeypatch):
     """Where the viewpoint stage finds no view of the preferred share and a witness pose of the bound's search
-    sees that much, the dense view is taken without the stage's second search at the lower threshold. The nasopharynx from the left
-    with the 4 mm scope, the preferred share set just under what its best dense view sees, 57 % (the stage, asked
-    for that share here, finds none)."""
+    sees that much, the dense view is taken without the stage's second search at the lower threshold. The
+    nasopharynx from the left with the 4 mm scope, the preferred share set just under what its best dense view
+    sees, 57 % (the stage, asked for that share here, finds none)."""
     import dataclasses
 
     from endonav.errors import NotVisibleError

@@ -172,9 +172,10 @@ def test_the_signed_roll_angle_is_the_rotation_that_carries_one_roll_to_the_othe
     assert rows == pytest.approx([angle, -angle], abs=1e-9)
 
 
-def test_a_bad_transition_is_forbidden_for_every_roll_of_its_two_shafts():
-    """The lazy DP's transition test reads the shafts only, so each roll of the same shaft shares its verdict:
-    ``_same_shaft`` finds them among candidates enumerated per roll, also after some were left out (the arm)."""
+def test_the_rolls_of_a_shaft_are_found_among_candidates_the_arm_thinned():
+    """The lazy DP's transition test reads the shafts only, so a bad transition is forbidden for each roll of the
+    same two shafts: ``_same_shaft`` finds those rolls among candidates enumerated per roll, also after some were
+    left out (the arm)."""
     from endonav.endoscope.frames import roll_candidates
     from endonav.planning.planner import _same_shaft
 
