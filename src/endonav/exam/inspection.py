@@ -104,6 +104,11 @@ def _dense_key(side: Side, key: str, scope, source) -> tuple:
     return ("dense_candidates", side, round(float(scope.radius_mm), 6), float(scope.optics_deg), key, source)
 
 
+def _share_key(side: Side, key: str, scope, source) -> tuple:
+    # beside a structure's candidates: the share of it the side search sees (its bound)
+    return ("side_search_share", *_dense_key(side, key, scope, source))
+
+
 def dense_candidates(anatomy, side: Side, target, scope, intrinsics, source=LIGHT) -> list[ScopePose]:
     """Feasible poses that see ``target``, from an upper-bound search: witness poses of its seen samples.
 
@@ -143,7 +148,7 @@ def side_search_share(anatomy, side: Side, key: str, scope, source) -> float | N
     more of the structure, to within the search's convergence. None when no such search
     is registered (a light search is not run for this).
     """
-    return anatomy.__dict__.get("_derived", {}).get(("side_search_share", *_dense_key(side, key, scope, source)))
+    return anatomy.__dict__.get("_derived", {}).get(_share_key(side, key, scope, source))
 
 
 def use_side_search(anatomy, side: Side, targets, scope, found, source) -> None:
@@ -170,7 +175,7 @@ def use_side_search(anatomy, side: Side, targets, scope, found, source) -> None:
         idx = samples.of(t.key)
         held[_dense_key(side, t.key, scope, source)] = _witnesses(anatomy, side, found, idx[observed[idx]])
         if len(idx):
-            held[("side_search_share", *_dense_key(side, t.key, scope, source))] = float(observed[idx].mean())
+            held[_share_key(side, t.key, scope, source)] = float(observed[idx].mean())
 
 
 def prepare_dense_candidates(anatomy, side: Side, targets, scope, intrinsics) -> None:
