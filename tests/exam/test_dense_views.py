@@ -250,3 +250,49 @@ def test_a_dense_view_that_sees_the_preferred_share_is_taken_without_the_lower_s
     assert vp.region.get("kind") == "dense view search"
     assert vp.visible_fraction == pytest.approx(dense.visible_fraction)
     assert asked == [config.preferred_visible_fraction]  # the stage's search at the preferred share only
+
+
+def test_next_best_views_are_chosen_on_what_the_bound_sees(runs, base, demo_head):
+    """The left inferior turbinate with the 4 mm scope: about a fifth of it can be seen from any feasible
+    pose (its bound). Its next-best views are chosen on the samples the bound's search sees, so a view that
+    adds 1 % of what can be seen is taken though it adds a fifth of a percent of the whole. Chosen on all of
+    the structure's samples, as before, the views stop where each adds under 1 % of the whole, and together
+    see less of it (measured: 8 views against 3, 18.6 % of the turbinate against 16.0 %, its bound 19.6 %)."""
+    from endonav.camera.rays import caster_for
+    from endonav.evaluation.visibility import observe_samples
+    from endonav.exam import run as exam_run
+    from endonav.exam.inspection import dense_candidates, extra_views
+    from endonav.exam.run import side_samples
+    from endonav.viewpoint.scoring import TargetSurface, target_surface
+
+    exam = _exam_with_the_bound(demo_head, base, ExamConfig(upper_bound=True, save_frames=0, extra_views=8))
+    key, objective = "inferior_turbinate_left", _objective(exam, "inspect the inferior turbinate")
+    samples = side_samples(demo_head, "left")
+    idx = samples.of(key)
+    saved = np.load(base / "True" / "left" / "upper_bound.npz")["observed"]  # the search's, with the pass's own
+    covered = np.load(base / "True" / "left" / "coverage.npz")["observed"]
+    target = target_surface(demo_head, key, exam.scene.structure("inferior_turbinate", "left").facing_vector)
+    chosen_on = exam._coverage_target("left", target)
+    rows = {tuple(p) for p in chosen_on.points_mm.tolist()}
+    on = idx[[tuple(p) in rows for p in samples.points_mm[idx].tolist()]]
+    assert len(on) == len(chosen_on.points_mm) and 0.1 < len(on) / len(idx) < 0.5, (len(on), len(idx))
+    assert saved[on].all()  # every sample chosen on is in the bound
+    assert covered[idx[saved[idx] & ~np.isin(idx, on)]].all()  # the rest of the bound: what the pass itself saw
+
+    first = exam_run.examination_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, None, exam.config,
+                                           exam.intrinsics).pose
+    caster, K = caster_for(demo_head), exam.intrinsics
+    now = exam.extra_views("left", objective, first)
+    whole = TargetSurface(key, samples.points_mm[idx], samples.normals[idx], target.facing)
+    before = extra_views(exam.plan_anatomy, "left", whole, first, SCOPE, caster, K, n_extra=8, min_gain=0.01,
+                         up=-exam.scene.cavity("left").axis("RF"),
+                         more=dense_candidates(exam.plan_anatomy, "left", target, SCOPE, K, exam.view_source))
+
+    def seen(views):
+        out = np.zeros(len(idx), dtype=bool)
+        for p in [first, *views]:
+            out |= observe_samples(caster, whole.points_mm, whole.normals, p.world_T_camera, K).observed
+        return out.mean()
+
+    assert len(now) > len(before), (len(now), len(before))
+    assert seen(now) > seen(before) + 0.01, (seen(now), seen(before))

@@ -109,6 +109,11 @@ def _share_key(side: Side, key: str, scope, source) -> tuple:
     return ("side_search_share", *_dense_key(side, key, scope, source))
 
 
+def _seen_key(side: Side, key: str, scope, source) -> tuple:
+    # beside the share: which of the structure's coverage samples the side search sees
+    return ("side_search_seen", *_dense_key(side, key, scope, source))
+
+
 def dense_candidates(anatomy, side: Side, target, scope, intrinsics, source=LIGHT) -> list[ScopePose]:
     """Feasible poses that see ``target``, from an upper-bound search: witness poses of its seen samples.
 
@@ -151,6 +156,16 @@ def side_search_share(anatomy, side: Side, key: str, scope, source) -> float | N
     return anatomy.__dict__.get("_derived", {}).get(_share_key(side, key, scope, source))
 
 
+def side_search_seen(anatomy, side: Side, key: str, scope, source) -> np.ndarray | None:
+    """The coverage samples of structure ``key`` that some pose of the side search under ``source`` sees.
+
+    Indices into the samples the search ran on (the examination's coverage samples of the
+    side), shape (M,), read-only; None when no such search is registered. The rest of the
+    structure no feasible pose sees, to within the search's convergence: no view can gain it.
+    """
+    return anatomy.__dict__.get("_derived", {}).get(_seen_key(side, key, scope, source))
+
+
 def use_side_search(anatomy, side: Side, targets, scope, found, source) -> None:
     """Register a side's own search as the :func:`dense_candidates` of ``targets`` under ``source``.
 
@@ -173,7 +188,10 @@ def use_side_search(anatomy, side: Side, targets, scope, found, source) -> None:
     held = anatomy.__dict__.setdefault("_derived", {})
     for t in targets:
         idx = samples.of(t.key)
-        held[_dense_key(side, t.key, scope, source)] = _witnesses(anatomy, side, found, idx[observed[idx]])
+        seen = idx[observed[idx]]
+        seen.setflags(write=False)
+        held[_dense_key(side, t.key, scope, source)] = _witnesses(anatomy, side, found, seen)
+        held[_seen_key(side, t.key, scope, source)] = seen
         if len(idx):
             held[_share_key(side, t.key, scope, source)] = float(observed[idx].mean())
 

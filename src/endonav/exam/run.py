@@ -111,7 +111,9 @@ class ExamConfig:
         paper's single viewpoint per objective).
     extra_view_min_gain : float
         An extra view is added only while it shows at least this fraction
-        of the structure that the views before it did not.
+        of the structure that the views before it did not: of the part some
+        feasible pose sees, when the views come from the bound's search
+        (``view_search="bound"``), else of the whole structure.
     dense_views : bool
         Where no viewpoint of the viewpoint stage sees ``preferred_visible_fraction`` of a
         structure, also search the feasible poses densely (the upper bound's search on the
@@ -896,18 +898,32 @@ class Examination:
             from endonav.exam.inspection import dense_candidates
 
             more = dense_candidates(self.plan_anatomy, side, target, self.scope, self.intrinsics, self.view_source)
-            if self._views_from_bound:  # scored on the samples coverage counts: theirs are the witnesses
+            if self._views_from_bound:  # scored on the samples coverage counts that the bound's poses see
                 target = self._coverage_target(side, target)
         return extra_views(self.plan_anatomy, side, target, first, self.scope, self.caster, self.intrinsics,
                            n_extra=self.config.extra_views, min_gain=self.config.extra_view_min_gain, up=up,
                            reachable=reachable, more=more)
 
     def _coverage_target(self, side: Side, target):
-        """``target`` on the side's coverage samples of its structure (``target`` itself when it has none)."""
+        """``target`` on the side's coverage samples of its structure that some pose of the bound's search sees.
+
+        Those are what a view can gain (every other sample no feasible pose sees), and each has
+        a witness among the candidates. So the next-best views are chosen on them, and their
+        ``extra_view_min_gain`` is a fraction of what can be seen: with 1 %, of a turbinate
+        whose bound is 25 %, a view that adds a quarter of a percent of the whole. Chosen on all
+        of the structure's samples, the views stopped where each adds less than 1 % of the
+        whole, though together they add several points (phantom 2, 30° scope, the nasal
+        cavity: 88 and 85 % of its bound, 94 and 89 % chosen on what can be seen). Where no
+        search is registered, or it sees none of the structure, all its coverage samples
+        (``target`` itself when it has none).
+        """
+        from endonav.exam.inspection import side_search_seen
         from endonav.viewpoint.scoring import TargetSurface
 
         samples = self.samples(side)
-        idx = samples.of(target.key)
+        idx = side_search_seen(self.plan_anatomy, side, target.key, self.scope, self.view_source)
+        if idx is None or not len(idx):
+            idx = samples.of(target.key)
         if not len(idx):
             return target
         return TargetSurface(target.key, samples.points_mm[idx], samples.normals[idx], target.facing)
