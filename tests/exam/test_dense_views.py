@@ -296,3 +296,33 @@ def test_next_best_views_are_chosen_on_what_the_bound_sees(runs, base, demo_head
 
     assert len(now) > len(before), (len(now), len(before))
     assert seen(now) > seen(before) + 0.01, (seen(now), seen(before))
+
+
+def test_a_refusal_names_what_the_dense_search_and_the_bound_see(runs, base, demo_head):
+    """Where neither the viewpoint stage nor the dense view search finds a pose that sees the needed share,
+    the refusal says what the dense search's best pose and the bound's poses together see, not only the
+    stage's best (which reads 0 % where its lattice misses the slits the views come from). The left
+    Eustachian tube with the 4 mm scope, the needed share set just over what its best dense view sees."""
+    import dataclasses
+
+    from endonav.errors import NotVisibleError
+    from endonav.exam import run as exam_run
+    from endonav.exam.run import side_samples
+
+    exam = _exam_with_the_bound(demo_head, base)
+    objective = _objective(exam, "inspect the Eustachian tube")
+    dense = exam_run._dense_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, exam.config, exam.intrinsics,
+                                      None)
+    need = dense.visible_fraction + 0.01
+    config = dataclasses.replace(exam.config, min_visible_fraction=need, preferred_visible_fraction=need + 0.05)
+    with pytest.raises(NotVisibleError) as refused:
+        exam_run.examination_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, None, config,
+                                       exam.intrinsics)
+    message = str(refused.value)
+    assert "\n" not in message and "cannot be seen well from any feasible pose" in message, message
+    best = float(_re_search(r"dense view search finds no pose that sees \d+% of eustachian tube left \(best ([0-9.]+)%",
+                            message))
+    assert best == pytest.approx(100 * dense.visible_fraction, abs=0.06)
+    together = float(_re_search(r"bound's search together sees ([0-9.]+)%", message))
+    saved = np.load(base / "True" / "left" / "upper_bound.npz")["observed"]  # the search's, with the pass's own
+    assert best < together <= 100 * saved[side_samples(demo_head, "left").of("eustachian_tube_left")].mean() + 0.06

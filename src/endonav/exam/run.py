@@ -298,6 +298,13 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
     Returns
     -------
     Viewpoint
+
+    Raises
+    ------
+    NotVisibleError
+        No feasible pose sees ``config.min_visible_fraction``: the message gives the sided
+        structure's bound where that is under it, else the stage's best view, the dense view
+        search's best pose and the bound.
     """
     from endonav.viewpoint.select import ViewpointConfig, target_viewpoint
 
@@ -315,12 +322,12 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
             f"the {objective.structure.replace('_', ' ')} ({side}) cannot be seen well from any feasible pose: "
             f"its visibility upper bound through the {side} nostril is {100 * seen:.1f}% (every pose of the "
             f"bound's search together; {100 * config.min_visible_fraction:.0f}% needed)")
-    dense = None
+    dense, dense_why = None, None
     if objective.kind == "structure" and config.dense_views:
         try:
             dense = _dense_viewpoint(anatomy, scene, objective, scope, config, intrinsics, reachable)
-        except NotVisibleError:
-            pass
+        except NotVisibleError as exc:
+            dense_why = exc
         if dense is not None and dense.visible_fraction >= config.preferred_visible_fraction:
             return dense  # as much as the stage was asked for: no second search, at the lower threshold
     found, why = [], None
@@ -333,7 +340,11 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
     if dense is not None:
         found.append(dense)
     if not found:
-        raise why
+        if dense_why is None:
+            raise why
+        # the stage's lattice may find nothing where the dense search's best pose sees a little: say both
+        bound = "" if seen is None else f"; every pose of the bound's search together sees {100 * seen:.1f}%"
+        raise NotVisibleError(f"{why}; {dense_why}{bound}") from None
     return max(found, key=lambda vp: vp.visible_fraction)  # the lattice's view unless the dense one shows more
 
 
