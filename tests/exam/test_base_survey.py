@@ -70,3 +70,26 @@ def test_planning_with_the_arm_chooses_what_the_survey_chose_where_the_arm_holds
         for a, b in zip(fresh, surveyed[1:-1]):
             np.testing.assert_allclose(a.position_mm, b.position_mm, atol=1e-9)
             np.testing.assert_allclose(a.shaft_axis, b.shaft_axis, atol=1e-9)
+
+
+def test_a_pass_planned_again_counts_each_surveyed_answer_once(exam, monkeypatch):
+    # The middle pass leaves out its meatus (no pose sees it) and is planned again with the turbinate:
+    # the retry reuses the turbinate's surveyed viewpoint from memory, so its seconds count once.
+    side = "left"
+    exam.survey(side)
+    middle = next(p for p in exam.protocol.passes if p.name.startswith("middle"))
+    calls = []
+    original = Examination._ahead
+
+    def spy(self, key, reachable, compute, fits):
+        calls.append((key, key in self._chosen))
+        return original(self, key, reachable, compute, fits)
+
+    monkeypatch.setattr(Examination, "_ahead", spy)
+    skipped = []
+    objectives, _, _, planning_s = exam.plan_pass(side, middle, None, skipped)
+    assert [d["command"] for d in skipped] == ["inspect the middle meatus"]
+    reused = [key for key, hit in calls if hit]
+    assert len(reused) > len(set(reused))  # the retry asked again for what the first attempt used
+    assert exam._ahead_s == pytest.approx(sum(exam._chosen[k][1] for k in set(reused)))
+    assert planning_s >= exam._ahead_s

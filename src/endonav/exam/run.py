@@ -545,8 +545,9 @@ class Examination:
         self._prepared = {}  # side -> seconds the preparation took, or the PassInfeasible it raised
         self._space = {}  # side -> seconds of its free-space part (all the bound needs), or the PassInfeasible
         # The survey's viewpoints and extra views, reused by planning where the arm holds them:
-        # key -> (result or NotVisibleError, seconds it took); _ahead_s sums the seconds reused by a pass.
-        self._chosen, self._ahead_s = {}, 0.0
+        # key -> (result or NotVisibleError, seconds it took); _ahead_s sums the seconds reused by a pass,
+        # each key's once (_ahead_keys: those counted in this pass).
+        self._chosen, self._ahead_s, self._ahead_keys = {}, 0.0, set()
         self._samples = {}  # side -> its coverage samples
         self.placement_s = None
         # The upper bound's search: the dense views' source and the bound, in this process or beside it
@@ -672,7 +673,11 @@ class Examination:
         """
         hit = self._chosen.get(key)
         if hit is not None and (reachable is None or isinstance(hit[0], NotVisibleError) or fits(hit[0])):
-            self._ahead_s += hit[1]  # planning work done ahead of the pass is the pass's planning time
+            # Planning work done ahead of the pass is the pass's planning time, once: a pass planned again
+            # without a command it had to leave out reuses the others' answers in memory, at no cost.
+            if key not in self._ahead_keys:
+                self._ahead_keys.add(key)
+                self._ahead_s += hit[1]
             if isinstance(hit[0], NotVisibleError):
                 raise hit[0]
             return hit[0]
@@ -859,7 +864,7 @@ class Examination:
                 why = "; ".join(f"command {d['command']!r}: {d['reason']}" for d in left_out)
                 raise PassInfeasible(f"{where}: {why}", stages.pop() if len(stages) == 1 else stage, why)
 
-        t0, self._ahead_s = time.perf_counter(), 0.0
+        t0, self._ahead_s, self._ahead_keys = time.perf_counter(), 0.0, set()
         while True:
             try:
                 done = plan_commands(
