@@ -10,8 +10,9 @@ still pending is counted as such, never guessed. ``--robust`` adds the
 robustness table of a study run with ``--trials`` (its ``robustness.json``);
 ``--throughput`` the heads-per-hour measurement of
 ``benchmarks/bench_cohort_throughput.py``. The study files behind ``docs/cohort.md`` are kept in
-``docs/data/`` (``--study docs/data/cohort100 --robust docs/data/robust --throughput
-docs/data/cohort_throughput.json`` re-makes the page).
+``docs/data/`` (``--study docs/data/cohort_bound --robust docs/data/robust --throughput
+docs/data/cohort_throughput.json`` re-makes the page; ``docs/data/cohort100`` is the earlier 100-head study,
+without the bound, that the page's notes compare with).
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ STRUCTURES = ("nasal_cavity", "middle_turbinate", "middle_meatus", "inferior_tur
 
 
 
+#: The structures docs/results.md counts cells of (the paper's evaluated six).
+EVALUATED = STRUCTURES[:6]
+
 #: Which phantom the recorded study examined (said on the page until the study is run again).
 PHANTOM_NOTE = ("The study's heads are the phantom whose inferior turbinate's tail tapers off the lateral wall, so "
                 "that the passage widens into the choana (2026-12-17, `3aeeabf`; docs/anatomy.md). The robustness "
@@ -50,8 +54,8 @@ def _nice(name: str) -> str:
     return name.replace("_", " ")
 
 
-def final_coverage(rows: list[dict]) -> dict[str, list[float]]:
-    """Per structure, the coverage of each nominal head × side after its last pass (percent)."""
+def final_rows(rows: list[dict]) -> list[dict]:
+    """The last pass's row of each nominal head × side (its coverage and bound are the whole examination's)."""
     last: dict[tuple, dict] = {}
     for r in rows:
         if r["trial"] != 0 or r["status"] == "error":
@@ -59,13 +63,53 @@ def final_coverage(rows: list[dict]) -> dict[str, list[float]]:
         key = (r["head"], r["side"])
         if key not in last or r["pass_index"] > last[key]["pass_index"]:
             last[key] = r
+    return list(last.values())
+
+
+def final_coverage(rows: list[dict]) -> dict[str, list[float]]:
+    """Per structure, the coverage of each nominal head × side after its last pass (percent)."""
     out = {s: [] for s in STRUCTURES}
-    for r in last.values():
+    for r in final_rows(rows):
         for s in STRUCTURES:
             v = r.get(f"coverage_{s}")
             if v is not None and not np.isnan(v):
                 out[s].append(float(v))
     return out
+
+
+def bound_lines(rows: list[dict]) -> list[str]:
+    """Coverage against the visibility upper bound per structure (empty when the study ran without the bound)."""
+    last = final_rows(rows)
+    if not any(r.get(f"upper_bound_{s}") is not None and not np.isnan(r[f"upper_bound_{s}"])
+               for r in last for s in STRUCTURES if f"upper_bound_{s}" in r):
+        return []
+    lines = ["### Coverage against the visibility upper bound", "",
+             "Per head side, coverage divided by the side's visibility upper bound (the union of the views of "
+             "every feasible pose of the bound's converged search, with the examination's own poses), for the "
+             "sides where the bound is above 0. Target: 90 % of the bound.", "",
+             "| structure | bound mean (%) | coverage / bound, mean | median | min | sides ≥ 90 % of bound |",
+             "|---|---|---|---|---|---|"]
+    met = total = met6 = total6 = 0
+    for s in STRUCTURES:
+        if not any(f"upper_bound_{s}" in r for r in last):  # the table has bounds of the evaluated ones only
+            continue
+        pairs = [(r.get(f"coverage_{s}"), r.get(f"upper_bound_{s}")) for r in last]
+        pairs = [(c, b) for c, b in pairs if c is not None and b is not None and not np.isnan(c) and not np.isnan(b)]
+        bounds = np.array([b for _, b in pairs], float)
+        ratio = np.array([c / b for c, b in pairs if b > 0], float)
+        if not len(ratio):
+            lines.append(f"| {_nice(s)} | {bounds.mean():.1f} | – | – | – | 0 of 0 |" if len(bounds) else
+                         f"| {_nice(s)} | – | – | – | – | 0 of 0 |")
+            continue
+        n_met = int((ratio >= 0.9 - 1e-9).sum())
+        met, total = met + n_met, total + len(ratio)
+        if s in EVALUATED:
+            met6, total6 = met6 + n_met, total6 + len(ratio)
+        lines.append(f"| {_nice(s)} | {bounds.mean():.1f} | {100 * ratio.mean():.0f} % | {100 * np.median(ratio):.0f} % "
+                     f"| {100 * ratio.min():.0f} % | {n_met} of {len(ratio)} |")
+    lines += ["", f"Structure × side cells at ≥ 90 % of their bound: **{met} of {total}**; of the six structures "
+              f"docs/results.md evaluates (nasal cavity to nasopharynx), **{met6} of {total6}**.", ""]
+    return lines
 
 
 def _stats(v) -> str:
@@ -139,6 +183,7 @@ def study_sections(study: Path, rows: list[dict], state: dict) -> list[str]:
     for s in STRUCTURES:
         lines.append(f"| {_nice(s)} " + _stats(cov[s]))
     lines.append("")
+    lines += bound_lines(rows)
 
     done = [r for r in passes if r["status"] == "done"]
     ind = np.array([r["max_indentation_mm"] for r in done if r["max_indentation_mm"] is not None], float)
