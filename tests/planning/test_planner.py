@@ -190,3 +190,24 @@ def test_the_rolls_of_a_shaft_are_found_among_candidates_the_arm_thinned():
     for k in range(len(z)):
         same = _same_shaft(z, k)
         assert np.array_equal(same, np.flatnonzero(owner == owner[k]))
+
+
+def test_a_leg_with_no_smooth_orientation_sequence_gives_up_within_the_round_budget(tube, scope0, goal, monkeypatch):
+    """Fault injection: every sequence the DP chooses has a bad transition, so none is ever accepted. The lazy DP
+    stops after LAZY_DP_ROUNDS rounds per refinement (it used to run 200, about 2 s for a leg that fails anyway)."""
+    import endonav.planning.planner as planner
+
+    ent = entry_axis(side_context(tube, "left", scope0, D_MIN))
+    solves = []
+    real = planner.select_orientations
+
+    def counted(*args, **kw):
+        solves.append(1)
+        return real(*args, **kw)
+
+    monkeypatch.setattr(planner, "select_orientations", counted)
+    monkeypatch.setattr(planner, "_bad_transitions", lambda ctx, wps, axes, indices: [1])
+    with pytest.raises(EndoNavError, match="no smooth orientation sequence"):
+        plan_to_pose(tube, "left", ent.inside, goal, scope0)
+    assert 0 < len(solves) <= 6 * planner.LAZY_DP_ROUNDS
+    assert planner.LAZY_DP_ROUNDS <= 20

@@ -613,14 +613,24 @@ def _baseline(wps: np.ndarray, start: ScopePose, goal: ScopePose) -> np.ndarray:
     return baseline_directions(start.forward, goal.forward, frac)
 
 
+#: Rounds of the lazy DP (solve, forbid the bad transitions, solve again) before the waypoints are refined.
+#: A leg that gets a sequence gets it in one or two rounds (all 163 solves that did on phantom 17 left with the
+#: 4 mm scope, phantom 1 left with the 2.7 mm and the demo's left side with the 30°, 2026-12-18); one that does
+#: not ran all 200 the bound used to allow in each of its six refinements, about 2 s per leg (phantom 17 left:
+#: 28 s of failing DP in one nasal-cavity pass, for next-best views no leg reaches either way).
+LAZY_DP_ROUNDS = 20
+
+
 def _lazy_dp(ctx: SideContext, wps: np.ndarray, cands: _PoseCandidates, start: ScopePose, goal: ScopePose,
-             cfg: PlannerConfig, max_rounds: int = 200, holds=None) -> tuple[OrientationChoice | None, int]:
+             cfg: PlannerConfig, max_rounds: int = LAZY_DP_ROUNDS, holds=None
+             ) -> tuple[OrientationChoice | None, int]:
     """The DP with lazily forbidden transitions.
 
     A chosen transition whose interpolated shaft dips below ``d_min`` is
     forbidden, with every roll of the same two shafts, and the programme
     re-solved (checked with the proposals' own certified sampler; the
-    independent safety check comes after).
+    independent safety check comes after), at most ``max_rounds`` times
+    (:data:`LAZY_DP_ROUNDS`).
 
     Parameters
     ----------
