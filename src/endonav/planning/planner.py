@@ -617,8 +617,11 @@ def _baseline(wps: np.ndarray, start: ScopePose, goal: ScopePose) -> np.ndarray:
 #: A leg that gets a sequence gets it in one or two rounds (all 163 solves that did on phantom 17 left with the
 #: 4 mm scope, phantom 1 left with the 2.7 mm and the demo's left side with the 30°, 2026-12-18); one that does
 #: not ran all 200 the bound used to allow in each of its six refinements, about 2 s per leg (phantom 17 left:
-#: 28 s of failing DP in one nasal-cavity pass, for next-best views no leg reaches either way).
+#: 28 s of failing DP in one nasal-cavity pass, for next-best views no leg reaches either way). A leg planned
+#: again with every pose one the arm holds (``strict_arm``) keeps the former bound: each of its rounds may also
+#: exclude the poses the arm does not hold, and how many it needs was not measured.
 LAZY_DP_ROUNDS = 20
+STRICT_ARM_DP_ROUNDS = 200
 
 
 def _lazy_dp(ctx: SideContext, wps: np.ndarray, cands: _PoseCandidates, start: ScopePose, goal: ScopePose,
@@ -758,7 +761,8 @@ def _choose_orientations(ctx: SideContext, wps: np.ndarray, props: list, cands: 
     dense: dict[tuple, object] = {}  # denser proposals by rounded tip position, across refinements
     holds = arm.reachable if (arm is not None and strict_arm) else None
     for _refine in range(6):
-        choice, stuck = _lazy_dp(ctx, wps, cands, start, goal, cfg, holds=holds)
+        choice, stuck = _lazy_dp(ctx, wps, cands, start, goal, cfg, holds=holds,
+                                 max_rounds=LAZY_DP_ROUNDS if holds is None else STRICT_ARM_DP_ROUNDS)
         if choice is not None:
             return wps, cands, choice
         i = max(1, min(stuck, len(wps) - 1))
