@@ -1,4 +1,5 @@
-"""A* on a tissue view with the cost-to-goal computed out to a bound: the same search as with the whole field.
+"""A* on a tissue view with the cost-to-goal computed out to a bound: the same search as with the whole field
+(with blocked nodes, scipy's Dijkstra round them: the same least cost).
 
 Also the reachability test that cuts short a search for a goal the blocked nodes cut off, and the
 blockwise Laplacian roll smoothing against the loop it replaces. Real constructors (the two-corridor
@@ -62,7 +63,15 @@ def test_bounded_search_is_the_whole_field_search(fs, monkeypatch, check_after):
             assert "not connected" in str(exc)
             n_cut += 1
             continue
-        assert astar.astar_nodes(fs, s, t, blocked) == ref  # nodes, cost and expansions
+        got = astar.astar_nodes(fs, s, t, blocked)
+        if blocked is None:
+            assert got == ref  # nodes, cost and expansions
+        else:  # Dijkstra round the blocked nodes: the least cost, on a path of unblocked edges that costs it
+            nodes, cost, _ = got
+            assert cost == pytest.approx(ref[1], rel=1e-12, abs=1e-9)
+            assert nodes[0] == s and nodes[-1] == t and not blocked[nodes].any()
+            c = fs.cost_graph
+            assert sum(c[u, v] for u, v in zip(nodes[:-1], nodes[1:])) == pytest.approx(cost, rel=1e-12)
         n_paths += 1
     assert n_paths > 20 and n_cut > 0
 

@@ -767,7 +767,9 @@ class Examination:
     def _prepare(self, side: Side) -> float:
         space_s = self.prepare_space(side)
         t0 = time.perf_counter()
-        import endonav.command.interpret  # noqa: F401  (module loading is not planning either)
+        import scipy.interpolate  # noqa: F401  (module loading is not planning either: the arm's joint spline, 0.09 s)
+
+        import endonav.command.interpret  # noqa: F401
         import endonav.planning.pass_plan  # noqa: F401
         from endonav.exam.inspection import candidate_poses
 

@@ -94,19 +94,67 @@ def astar_nodes(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None
     # costs less than its length, so the cost is at least the Euclidean distance: the first bound is a
     # little more than that, enough for all but detours.
     limit = _FIRST_BOUND_FACTOR * float(np.linalg.norm(fs.nodes_mm[start] - fs.nodes_mm[goal])) + _FIRST_BOUND_MM
+    # Blocked nodes loosen the heuristic: a search that expands more than a leg's usual few dozen nodes
+    # is probably flooding the region behind them, and goes round them by Dijkstra instead.
+    budget = _BLOCKED_BUDGET if blocked is not None and np.any(blocked) else None
     while True:
         h, limit = _cost_to_goal(fs, goal, limit)
         if h[start] <= limit:  # else the cost is beyond the bound already (h[start] is a lower bound of it)
             # equal priorities: the node nearer the goal first (dives along one least-cost path)
-            nodes, cost, expanded = _astar(fs, start, goal, blocked, h, -1.0)
+            found = _astar(fs, start, goal, blocked, h, -1.0, budget)
+            if found is None:
+                return _around_blocked(fs, start, goal, blocked, limit)
+            nodes, cost, expanded = found
             if cost <= limit:
                 return nodes, cost, expanded
         limit = 2.0 * limit if limit < _WHOLE_FIELD_MM else float("inf")
 
 
-def _astar(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None, h: list, sign: float
-           ) -> tuple[list[int], float, int]:
-    """The A* loop of :func:`astar_nodes` with heuristic ``h`` (list, (N,)); ``sign`` orders equal priorities."""
+def _around_blocked(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray, limit: float
+                    ) -> tuple[list[int], float, int]:
+    """The least-cost path of :func:`astar_nodes` where blocked nodes stop A*: scipy's Dijkstra from ``start``.
+
+    Blocked nodes make the unblocked cost-to-goal a loose heuristic: behind a blocked wall A*
+    expanded up to 30 k nodes in Python (0.3 s; phantom 1, 2.7 mm scope, a leg detouring round
+    nodes no straight shaft reaches), where it usually expands a few dozen. Here the edges into
+    blocked nodes cost ``inf`` and the search runs in C out to ``limit``, doubled until the goal
+    is within it (each search is exact out to its bound): 5–15 ms on a 36 k-node graph.
+
+    Returns
+    -------
+    nodes : list of int
+    cost_mm : float
+    expanded : int
+        Nodes the last search settled.
+    """
+    from scipy.sparse import csr_matrix
+
+    closed = np.array(blocked, dtype=bool)
+    closed[start] = False
+    g = fs.cost_graph
+    weights = g.data.copy()
+    weights[closed[g.indices]] = np.inf
+    cut = csr_matrix((weights, g.indices, g.indptr), shape=g.shape)
+    while not closed[goal]:
+        dist, pred = csgraph.dijkstra(cut, directed=True, indices=start, limit=limit, return_predecessors=True)
+        if np.isfinite(dist[goal]):
+            path = [goal]
+            while path[-1] != start:
+                path.append(int(pred[path[-1]]))
+            return path[::-1], float(dist[goal]), int(np.isfinite(dist).sum())
+        if limit == float("inf"):
+            break
+        limit = 2.0 * limit if limit < _WHOLE_FIELD_MM else float("inf")
+    raise EndoNavError("the goal is not connected to the start in the free space; "
+                       "expected both in the same airway")
+
+
+def _astar(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None, h: list, sign: float,
+           budget: int | None = None) -> tuple[list[int], float, int] | None:
+    """The A* loop of :func:`astar_nodes` with heuristic ``h`` (list, (N,)); ``sign`` orders equal priorities.
+
+    None when it would expand more than ``budget`` nodes (given).
+    """
     indptr, indices, weights = fs.adjacency_lists
     inf = float("inf")
     n = fs.n_nodes
@@ -124,6 +172,8 @@ def _astar(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None, h: 
         gu = g[u]
         closed[u] = 1
         expanded += 1
+        if budget is not None and expanded > budget:
+            return None
         if expanded == _REACH_CHECK_AFTER and not _reachable(fs, start, goal, blocked):
             break  # the goal is cut off: A* would expand everything it can reach to find that out
         if u == goal:
@@ -145,6 +195,7 @@ def _astar(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None, h: 
 
 
 _REACH_CHECK_AFTER = 1024  # expansions after which A* asks whether the goal can be reached at all (legs: < 100)
+_BLOCKED_BUDGET = 256  # expansions after which a search on a tissue view with blocked nodes goes round them by Dijkstra
 
 
 def _reachable(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None) -> bool:
