@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dposv
 
 from endonav.endoscope.scope import ScopePose
 from endonav.errors import EndoNavError
@@ -137,8 +138,6 @@ def _limits(setup: RobotSetup, margin: float) -> tuple[np.ndarray, np.ndarray]:
     return setup.q_lower + margin, setup.q_upper - margin
 
 
-#: ``J J^T + λ I`` of the damped pseudo-inverse (6-D task).
-_EYE6 = np.eye(6)
 
 
 def _solver_constants(setup: RobotSetup, margin: float) -> tuple:
@@ -159,6 +158,12 @@ def _solver_constants(setup: RobotSetup, margin: float) -> tuple:
 def _norm3(v: np.ndarray) -> float:
     """Euclidean norm of a 3-vector: ``np.linalg.norm``'s value (sqrt of the dot), without its checks."""
     return math.sqrt(float(v @ v))
+
+
+def _spd_solve(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``A⁻¹ b`` for a symmetric positive definite ``A`` (6, 6) by LAPACK's Cholesky solve; least squares if it is not."""
+    _, x, info = dposv(A, b)
+    return x if info == 0 else np.linalg.lstsq(A, b, rcond=None)[0]
 
 
 def solve_ik(setup: RobotSetup, target_m: pin.SE3, q0: np.ndarray, options: IKOptions = IKOptions(),
@@ -188,7 +193,8 @@ def solve_ik(setup: RobotSetup, target_m: pin.SE3, q0: np.ndarray, options: IKOp
         pin.forwardKinematics(model, data, q)
         tip_M_target = pin.updateFramePlacement(model, data, fid).actInv(target_m)
         err = pin.log6(tip_M_target).vector  # (v, w) in the tip frame
-        err_p, err_r = _norm3(err[:3]), _norm3(err[3:])
+        e0, e1, e2, e3, e4, e5 = err.tolist()  # the two norms from Python floats: faster than on the array
+        err_p, err_r = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2), math.sqrt(e3 * e3 + e4 * e4 + e5 * e5)
         if err_p < tol_m and err_r < tol_rad:
             return IKResult(q, True, it, err_p * MM_PER_M, math.degrees(err_r))
         # Give up when the error has stopped shrinking (stuck at a limit or out of reach).
@@ -203,17 +209,23 @@ def solve_ik(setup: RobotSetup, target_m: pin.SE3, q0: np.ndarray, options: IKOp
         # can be, so a configuration clear of every limit takes the step once, with every joint.
         at_limit = ((q <= lo_edge) | (q >= hi_edge)).any()
         lam = options.damping + 1e-3 * min(err_p ** 2 + err_r ** 2, 1e-4)
+        far = err_p > 10 * tol_m or err_r > 10 * tol_rad
         Ja, active = J, None  # active None: every joint (J * 1, exactly J)
         for _ in range(3):
-            J_pinv = Ja.T @ np.linalg.inv(Ja @ Ja.T + lam * _EYE6)  # damped pseudo-inverse, (nv, 6)
-            # Null space: move the redundancy toward mid-range, harder the closer a joint is to a limit.
-            # (Only while far from converged: damping leaks a little of it into the task.)
-            dq = J_pinv @ err
-            if err_p > 10 * tol_m or err_r > 10 * tol_rad:
+            # The damped pseudo-inverse Jaᵀ (Ja Jaᵀ + λI)⁻¹ applied by a Cholesky solve (the matrix is
+            # positive definite for λ > 0): a third of the time of forming the inverse.
+            A = Ja @ Ja.T
+            A.flat[::7] += lam
+            if far:
+                # Null space: move the redundancy toward mid-range, harder the closer a joint is to a limit.
+                # (Only while far from converged: damping leaks a little of it into the task.)
                 z = -options.nullspace_gain * ((q - mid) / half_range) ** 3
                 if active is not None:
                     z = z * active
-                dq += z - J_pinv @ (Ja @ z)
+                x = _spd_solve(A, np.stack([err, Ja @ z], axis=1))
+                dq = Ja.T @ (x[:, 0] - x[:, 1]) + z
+            else:
+                dq = Ja.T @ _spd_solve(A, err)
             if not at_limit:
                 break
             if active is None:
