@@ -103,22 +103,23 @@ def astar_nodes(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None
             # equal priorities: the node nearer the goal first (dives along one least-cost path)
             found = _astar(fs, start, goal, blocked, h, -1.0, budget)
             if found is None:
-                return _around_blocked(fs, start, goal, blocked, limit)
+                return _around_blocked(fs, start, goal, blocked)
             nodes, cost, expanded = found
             if cost <= limit:
                 return nodes, cost, expanded
         limit = 2.0 * limit if limit < _WHOLE_FIELD_MM else float("inf")
 
 
-def _around_blocked(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray, limit: float
-                    ) -> tuple[list[int], float, int]:
+def _around_blocked(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray) -> tuple[list[int], float, int]:
     """The least-cost path of :func:`astar_nodes` where blocked nodes stop A*: scipy's Dijkstra from ``start``.
 
     Blocked nodes make the unblocked cost-to-goal a loose heuristic: behind a blocked wall A*
     expanded up to 30 k nodes in Python (0.3 s; phantom 1, 2.7 mm scope, a leg detouring round
     nodes no straight shaft reaches), where it usually expands a few dozen. Here the edges into
-    blocked nodes cost ``inf`` and the search runs in C out to ``limit``, doubled until the goal
-    is within it (each search is exact out to its bound): 5–15 ms on a 36 k-node graph.
+    blocked nodes cost ``inf`` and one search runs in C over the whole graph: about 15 ms on a
+    36 k-node graph (3 ms of it making the graph). Such a leg's cost was 5–10 times the first
+    bound of :func:`astar_nodes`, so a search out to a bound doubled until the goal is within it
+    ran 4–5 times (26 ms).
 
     Returns
     -------
@@ -135,16 +136,13 @@ def _around_blocked(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray, l
     weights = g.data.copy()
     weights[closed[g.indices]] = np.inf
     cut = csr_matrix((weights, g.indices, g.indptr), shape=g.shape)
-    while not closed[goal]:
-        dist, pred = csgraph.dijkstra(cut, directed=True, indices=start, limit=limit, return_predecessors=True)
+    if not closed[goal]:
+        dist, pred = csgraph.dijkstra(cut, directed=True, indices=start, return_predecessors=True)
         if np.isfinite(dist[goal]):
             path = [goal]
             while path[-1] != start:
                 path.append(int(pred[path[-1]]))
             return path[::-1], float(dist[goal]), int(np.isfinite(dist).sum())
-        if limit == float("inf"):
-            break
-        limit = 2.0 * limit if limit < _WHOLE_FIELD_MM else float("inf")
     raise EndoNavError("the goal is not connected to the start in the free space; "
                        "expected both in the same airway")
 
@@ -153,7 +151,7 @@ def _astar(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None, h: 
            budget: int | None = None) -> tuple[list[int], float, int] | None:
     """The A* loop of :func:`astar_nodes` with heuristic ``h`` (list, (N,)); ``sign`` orders equal priorities.
 
-    None when it would expand more than ``budget`` nodes (given).
+    None when it would expand ``budget`` nodes (given) or more.
     """
     indptr, indices, weights = fs.adjacency_lists
     inf = float("inf")
@@ -172,7 +170,7 @@ def _astar(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None, h: 
         gu = g[u]
         closed[u] = 1
         expanded += 1
-        if budget is not None and expanded > budget:
+        if budget is not None and expanded >= budget:
             return None
         if expanded == _REACH_CHECK_AFTER and not _reachable(fs, start, goal, blocked):
             break  # the goal is cut off: A* would expand everything it can reach to find that out
@@ -195,7 +193,9 @@ def _astar(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None, h: 
 
 
 _REACH_CHECK_AFTER = 1024  # expansions after which A* asks whether the goal can be reached at all (legs: < 100)
-_BLOCKED_BUDGET = 256  # expansions after which a search on a tissue view with blocked nodes goes round them by Dijkstra
+# Expansions after which a search on a tissue view with blocked nodes goes round them by Dijkstra (about as long
+# as that Dijkstra takes; where A* would ask whether the goal can be reached, which the Dijkstra answers too).
+_BLOCKED_BUDGET = _REACH_CHECK_AFTER
 
 
 def _reachable(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None) -> bool:
