@@ -39,10 +39,16 @@ def test_the_cost_graph_is_symmetric(fs):
     assert fs.edge_cost is not None and fs.cost_graph_is_symmetric
 
 
-@pytest.mark.parametrize("check_after", [astar._REACH_CHECK_AFTER, 8])
-def test_bounded_search_is_the_whole_field_search(fs, monkeypatch, check_after):
-    # check_after 8: the reachability test cuts short every long search (this graph is small)
+@pytest.mark.parametrize("check_after, budget", [(astar._REACH_CHECK_AFTER, astar._BLOCKED_BUDGET), (8, 10**9),
+                                                  (astar._REACH_CHECK_AFTER, 4)])
+def test_bounded_search_is_the_whole_field_search(fs, monkeypatch, check_after, budget):
+    # check_after 8: the reachability test cuts short every long search (this graph is small);
+    # budget 4: every search with blocked nodes goes round them by Dijkstra (astar._around_blocked)
     monkeypatch.setattr(astar, "_REACH_CHECK_AFTER", check_after)
+    monkeypatch.setattr(astar, "_BLOCKED_BUDGET", budget)
+    calls = []
+    around = astar._around_blocked
+    monkeypatch.setattr(astar, "_around_blocked", lambda *a: calls.append(a) or around(*a))
     rng = np.random.default_rng(3)
     n_paths = n_cut = 0
     for trial in range(60):
@@ -74,6 +80,7 @@ def test_bounded_search_is_the_whole_field_search(fs, monkeypatch, check_after):
             assert sum(c[u, v] for u, v in zip(nodes[:-1], nodes[1:])) == pytest.approx(cost, rel=1e-12)
         n_paths += 1
     assert n_paths > 20 and n_cut > 0
+    assert (len(calls) > 10) == (budget == 4)  # the fallback ran where it was meant to
 
 
 def test_a_kept_field_is_reused_and_grown_only_when_needed(fs):
