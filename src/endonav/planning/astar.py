@@ -19,7 +19,10 @@ costs more: the search is then exactly the one with the whole field, see
 raises costs, so it is admissible, and as a shortest-path distance it is
 consistent. Either way the first time the goal is popped its cost is the
 least graph cost; :func:`graph_distance` (scipy's Dijkstra on the same costs)
-is the reference the tests compare against.
+is the reference the tests compare against. Blocked nodes (ones no straight
+shaft reaches, :mod:`~endonav.planning.planner`) loosen that heuristic: a
+search on a tissue view that expands a thousand nodes goes round them by one
+scipy Dijkstra instead (:func:`_around_blocked`), the same least cost.
 """
 
 from __future__ import annotations
@@ -94,8 +97,8 @@ def astar_nodes(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray | None
     # costs less than its length, so the cost is at least the Euclidean distance: the first bound is a
     # little more than that, enough for all but detours.
     limit = _FIRST_BOUND_FACTOR * float(np.linalg.norm(fs.nodes_mm[start] - fs.nodes_mm[goal])) + _FIRST_BOUND_MM
-    # Blocked nodes loosen the heuristic: a search that expands more than a leg's usual few dozen nodes
-    # is probably flooding the region behind them, and goes round them by Dijkstra instead.
+    # Blocked nodes loosen the heuristic: a search that expands a thousand nodes (a leg takes a few dozen)
+    # is flooding the region behind them, and goes round them by Dijkstra instead.
     budget = _BLOCKED_BUDGET if blocked is not None and np.any(blocked) else None
     while True:
         h, limit = _cost_to_goal(fs, goal, limit)
@@ -126,7 +129,7 @@ def _around_blocked(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray) -
     nodes : list of int
     cost_mm : float
     expanded : int
-        Nodes the last search settled.
+        Nodes the search reached.
     """
     from scipy.sparse import csr_matrix
 

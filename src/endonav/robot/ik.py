@@ -138,8 +138,6 @@ def _limits(setup: RobotSetup, margin: float) -> tuple[np.ndarray, np.ndarray]:
     return setup.q_lower + margin, setup.q_upper - margin
 
 
-
-
 def _solver_constants(setup: RobotSetup, margin: float) -> tuple:
     """What every solve with this arm and limit margin needs, computed once per arm (its kinematic cache).
 
