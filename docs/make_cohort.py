@@ -27,16 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
+from endonav.evaluation.report import EVALUATED  # the structures docs/results.md counts cells of
+
 DOCS = Path(__file__).resolve().parent
 SIDES = ("left", "right")
 #: Structures shown, in the report's order (the evaluated six, then the others the table holds).
-STRUCTURES = ("nasal_cavity", "middle_turbinate", "middle_meatus", "inferior_turbinate", "eustachian_tube",
-              "nasopharynx", "septum", "inferior_meatus", "choana")
+STRUCTURES = EVALUATED + ("septum", "inferior_meatus", "choana")
 
 
-
-#: The structures docs/results.md counts cells of (the paper's evaluated six).
-EVALUATED = STRUCTURES[:6]
 
 #: Which phantom the recorded study examined (said on the page until the study is run again).
 PHANTOM_NOTE = ("The study's heads are the phantom whose inferior turbinate's tail tapers off the lateral wall, so "

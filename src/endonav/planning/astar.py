@@ -31,7 +31,7 @@ import heapq
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import csgraph
+from scipy.sparse import csgraph, csr_matrix
 
 from endonav.access.freespace import FreeSpace, project_to_graph
 from endonav.errors import EndoNavError
@@ -131,15 +131,13 @@ def _around_blocked(fs: FreeSpace, start: int, goal: int, blocked: np.ndarray) -
     expanded : int
         Nodes the search reached.
     """
-    from scipy.sparse import csr_matrix
-
     closed = np.array(blocked, dtype=bool)
     closed[start] = False
-    g = fs.cost_graph
-    weights = g.data.copy()
-    weights[closed[g.indices]] = np.inf
-    cut = csr_matrix((weights, g.indices, g.indptr), shape=g.shape)
     if not closed[goal]:
+        g = fs.cost_graph
+        weights = g.data.copy()
+        weights[closed[g.indices]] = np.inf
+        cut = csr_matrix((weights, g.indices, g.indptr), shape=g.shape)
         dist, pred = csgraph.dijkstra(cut, directed=True, indices=start, return_predecessors=True)
         if np.isfinite(dist[goal]):
             path = [goal]
