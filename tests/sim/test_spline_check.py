@@ -23,7 +23,7 @@ from endonav.robot.timing import time_parameterize
 from endonav.sim.execute import execute
 from endonav.sim.monitor import SafetyMonitor
 from endonav.sim.run import densify, run_pass
-from endonav.sim.spline_check import MAX_DEVIATION_MM, OFF_PATH_MM, POLYLINE_STEP_MM, THIN_DEG, THIN_MM, check_spline
+from endonav.sim.spline_check import MAX_DEVIATION_MM, POLYLINE_STEP_MM, check_spline
 
 
 @pytest.fixture(scope="module")
@@ -71,16 +71,15 @@ def test_the_planned_spline_runs_and_its_margins_are_recorded(run, insertion):
     assert js["max_indentation_mm"] == check.max_indentation_mm
 
 
-def test_the_judged_samples_are_thinned_to_half_a_millimetre_and_one_degree_of_shaft(run):
+def test_every_control_step_is_judged_as_the_monitor_judges_it(run):
+    """The check judges the tip frame of every control step (nothing thinned, nothing interpolated): its
+    least hard clearance is the monitor's, found at the same step. (Thinned to 0.5 mm / 1° of shaft, it
+    stepped over the closest step of a cohort pass: 0.539 mm judged, 0.494 mm executed.)"""
     check = run.execution_check
-    T = run.log.world_T_tip_mm
-    step_mm = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1).max()  # one control step of travel
-    p, shaft = T[check.judged, :3, 3], T[check.judged, :3, 2]
-    assert check.judged[0] == 0 and check.judged[-1] == len(T) - 1
-    assert np.linalg.norm(np.diff(p, axis=0), axis=1).max() <= THIN_MM + step_mm + 1e-9
-    turn_deg = np.degrees(np.arccos(np.clip(np.sum(shaft[:-1] * shaft[1:], axis=1), -1, 1)))
-    assert turn_deg.max() <= THIN_DEG + 0.2  # 10 °/s at most: 0.1° a control step
-    assert len(check.judged) < len(T) / 5
+    assert check.safety.n_poses == check.safety.n_samples == len(run.log.times)
+    assert check.min_hard_clearance_mm == pytest.approx(run.contact["min_hard_clearance_mm"], abs=0.005)
+    # the check names the step before a sample's (its segment), one control step early at most
+    assert run.contact["min_hard_clearance_step"] - check.safety.worst["hard_clearance"] in (0, 1)
 
 
 def test_a_joint_space_detour_is_refused_before_anything_moves(setup, insertion, detour):
@@ -101,7 +100,6 @@ def test_a_joint_space_detour_is_refused_before_anything_moves(setup, insertion,
     exact = robot_cases.distance_to_polyline(tip_mm, np.array([p.position_mm for p in path.poses]))
     assert 0.5 < exact.max() < 1.5 and float(found.group(2)) == pytest.approx(exact.max(), abs=0.011)
     assert float(found.group(1)) == pytest.approx(times[np.argmax(exact)], abs=0.011)
-    assert set(np.flatnonzero(exact > OFF_PATH_MM + POLYLINE_STEP_MM)) <= set(check.judged)  # all judged off the path
     # the tissue limits break there too, and the monitor alone would have stopped the scope only after
     # it had travelled most of the way in, near bone
     assert any("hard clearance" in f for f in check.failures[1:])
@@ -113,7 +111,7 @@ def test_a_joint_space_detour_is_refused_before_anything_moves(setup, insertion,
 
 def test_a_roll_about_the_shaft_is_judged_by_where_the_shaft_is(setup, insertion):
     """An angled scope turned about its shaft on the roll adapter, in place (as at a viewpoint), turns many
-    degrees between two judged samples and moves no part of the shaft: the spline passes, its tip on the
+    degrees and moves no part of the shaft: the spline passes, its tip on the
     planned path throughout. (The plan's 15° orientation-step rule refused such passes before.)"""
     from endonav.robot.ik import solve_trajectory
     from endonav.robot.model import load_arm
@@ -131,8 +129,7 @@ def test_a_roll_about_the_shaft_is_judged_by_where_the_shaft_is(setup, insertion
     check = check_spline(arm, robot_cases.planning_head(0), "left", arm.endoscope, trajectory,
                          list(path.poses), 100.0)
     frames = forward_kinematics_mm(arm, trajectory.sample(check.times_s)[0])
-    roll_deg = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", frames[check.judged[:-1], :3, 0],
-                                                      frames[check.judged[1:], :3, 0]), -1, 1)))
-    assert roll_deg.max() > 15.0  # far more than a plan may turn between two poses
+    roll_deg = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", frames[:-1, :3, 0], frames[1:, :3, 0]), -1, 1)))
+    assert roll_deg.sum() > 60.0  # far more than a plan may turn between two poses
     assert check.ok, check.failures
     assert check.max_deviation_mm < MAX_DEVIATION_MM / 3

@@ -299,7 +299,8 @@ def check_trajectory(anatomy, side: Side, poses, scope, clearance_mm: float, *,
 
     P = np.array([p.position_mm for p in poses], dtype=float).reshape(-1, 3)
     A = np.array([p.shaft_axis for p in poses], dtype=float).reshape(-1, 3)
-    R = np.array([p.world_T_tip[:3, :3] for p in poses], dtype=float).reshape(-1, 3, 3)
+    # the tip frames' y axes (−roll_up); x = y × z is formed for all poses at once below
+    Y = -np.array([p.roll_up for p in poses], dtype=float).reshape(-1, 3)
     # m_i samples on segment i (poses i → i+1) at t = 1/m_i … 1, all segments at once
     d = np.linalg.norm(np.diff(P, axis=0), axis=1)
     ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", A[:-1], A[1:]), -1, 1)))
@@ -309,8 +310,11 @@ def check_trajectory(anatomy, side: Side, poses, scope, clearance_mm: float, *,
     T = np.concatenate([P[:1], P[seg_s] + t[:, None] * (P[seg_s + 1] - P[seg_s])])
     X = np.concatenate([A[:1], _slerp_rows(A[seg_s], A[seg_s + 1], t)])
     seg = np.concatenate([np.zeros(1, dtype=int), seg_s])
-    # rotation angle between consecutive tip frames: trace(R_iᵀ R_i+1) = Σ R_i ∘ R_i+1
-    cos_step = (np.einsum("nij,nij->n", R[:-1], R[1:]) - 1) / 2
+    # rotation angle between consecutive tip frames R = [x y z]: trace(R_iᵀ R_i+1) = x_i·x_i+1 + y_i·y_i+1 + z_i·z_i+1
+    Xf = np.cross(Y, A)
+    trace = np.einsum("ij,ij->i", Xf[:-1], Xf[1:]) + np.einsum("ij,ij->i", Y[:-1], Y[1:]) \
+        + np.einsum("ij,ij->i", A[:-1], A[1:])
+    cos_step = (trace - 1) / 2
     steps = np.concatenate([[0.0], np.degrees(np.arccos(np.clip(cos_step, -1, 1)))])
 
     phi_tip = anatomy.sdf_at(T)

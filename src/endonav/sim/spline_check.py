@@ -19,17 +19,17 @@ the tip poses by forward kinematics and judges them:
   0.73 mm off (phantom 80). Planning now keeps the spline within half this limit or
   refuses the leg (:func:`endonav.robot.reach.refine_joint_path`, its own measure);
   this check verifies it independently;
-* safety: the samples are thinned so consecutive tips and shaft axes are at
-  most :data:`THIN_MM` / :data:`THIN_DEG` apart (the shaft's place is what the
-  measure judges; a roll about it changes nothing), keeping every sample more than
-  :data:`OFF_PATH_MM` from the plan (off the path the spline curves on its
-  own and every control step of it is judged), and the kept poses are judged
-  by ``check_trajectory`` with the execution monitor's limits
+* safety: every control step is judged, as the monitor will judge it, by
+  ``check_trajectory`` with the execution monitor's limits
   (:class:`~endonav.sim.monitor.SafetyLimits`): in tissue mode the contact
   limits of the safety model (indentation, hard clearance, force), else the
   shaft clearance; the nostril rim, the face and the side's airway as the
   check judges them (not the plan's orientation-step rule: a roll about the
-  shaft between two thinned samples moves no part of it).
+  shaft between two control steps moves no part of it). The control steps
+  used to be thinned to 0.5 mm / 1° of shaft: on phantom 72 that stepped over
+  the step closest to bone (0.539 mm judged, 0.494 mm executed, the limit
+  0.5 mm). Judging every step takes about 0.5 s for the 11 000 steps of a
+  110 s pass (0.1 s thinned), less than the monitor's own run over them.
 
 The measures are the check's own (no new geometry here); the monitor still
 checks every control step while the pass runs.
@@ -54,15 +54,11 @@ from endonav.sim.monitor import SafetyLimits
 
 #: Largest distance of the executed tip from the planned path, mm.
 MAX_DEVIATION_MM = 0.5
-#: The control samples judged for safety are at most this far apart in tip travel (mm) and shaft direction (deg).
-THIN_MM, THIN_DEG = 0.5, 1.0
-#: Samples farther than this from the planned path (mm) are all judged.
-OFF_PATH_MM = 0.1
 #: The planned polyline is resampled at this spacing (mm) to measure the deviation: the deviation found is
 #: at most half of it more than the exact distance to the polyline (never less).
 POLYLINE_STEP_MM = 0.02
 
-#: How :func:`check_trajectory` names the pose of a failure: here a pose is a judged control sample.
+#: How :func:`check_trajectory` names the pose of a failure: here a pose is a control step.
 _POSE_REF = re.compile(r" (?:near|at) pose (\d+)")
 
 
@@ -78,11 +74,9 @@ class SplineCheck:
         The control step times (what :func:`~endonav.sim.execute.execute` runs).
     deviation_mm : ndarray, shape (T,)
         Distance of the tip at each control step from the planned path.
-    judged : ndarray of int, shape (K,)
-        The control steps judged for safety (thinned).
     deviation_limit_mm : float
     safety : SafetyReport
-        :func:`~endonav.planning.safety.check_trajectory` of the judged tip poses.
+        :func:`~endonav.planning.safety.check_trajectory` of the tip poses of every control step.
     failures : tuple of str
         One line per failure, naming the time, the distance from the plan and the margin broken.
     time_s : float
@@ -92,7 +86,6 @@ class SplineCheck:
     ok: bool
     times_s: np.ndarray
     deviation_mm: np.ndarray
-    judged: np.ndarray
     deviation_limit_mm: float
     safety: SafetyReport
     failures: tuple[str, ...]
@@ -127,7 +120,7 @@ class SplineCheck:
         s = self.safety.to_json()
         out = {"ok": self.ok, "max_deviation_mm": self.max_deviation_mm,
                "max_deviation_time_s": self.max_deviation_time_s, "deviation_limit_mm": self.deviation_limit_mm,
-               "samples": int(len(self.times_s)), "judged": int(len(self.judged)),
+               "samples": int(len(self.times_s)),
                "min_shaft_clearance_mm": s["min_shaft_clearance_mm"],
                "max_nostril_excess_mm": s["max_nostril_excess_mm"], "failures": list(self.failures),
                "time_s": round(self.time_s, 4)}
@@ -160,34 +153,6 @@ def path_deviation_mm(p_tip_mm: np.ndarray, p_path_mm: np.ndarray) -> np.ndarray
     return cKDTree(p_line_mm).query(p_tip_mm)[0]
 
 
-def thin_samples(world_T_tip_mm: np.ndarray, keep: np.ndarray) -> np.ndarray:
-    """Indices of tip frames whose tips and shaft axes are at most :data:`THIN_MM` / :data:`THIN_DEG` (plus one
-    step) apart, and ``keep``.
-
-    Parameters
-    ----------
-    world_T_tip_mm : ndarray, shape (T, 4, 4)
-        Consecutive tip frames.
-    keep : ndarray of bool, shape (T,)
-        Samples kept in any case.
-
-    Returns
-    -------
-    ndarray of int, shape (K,)
-        Sorted; the first and the last sample included.
-    """
-    p_mm, shaft = world_T_tip_mm[:, :3, 3], world_T_tip_mm[:, :3, 2]
-    travel_mm = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p_mm, axis=0), axis=1))])
-    # the shaft's direction, not the roll about it: a roll leaves the shaft where it is
-    cos = np.clip(np.einsum("ij,ij->i", shaft[:-1], shaft[1:]), -1.0, 1.0)
-    turn_deg = np.concatenate([[0.0], np.cumsum(np.degrees(np.arccos(cos)))])
-    # a sample is kept where it enters the next THIN_MM of tip travel or THIN_DEG of shaft turn
-    cell = np.stack([np.floor(travel_mm / THIN_MM), np.floor(turn_deg / THIN_DEG)], axis=1)
-    new = np.concatenate([[True], (np.diff(cell, axis=0) != 0).any(axis=1)])
-    new[-1] = True
-    return np.flatnonzero(new | keep)
-
-
 def check_spline(setup: RobotSetup, anatomy, side: Side, scope: Endoscope, trajectory: JointTrajectory,
                  planned: list[ScopePose], rate_hz: float, limits: SafetyLimits = SafetyLimits(),
                  safety_model: SafetyModel | None = None) -> SplineCheck:
@@ -218,19 +183,18 @@ def check_spline(setup: RobotSetup, anatomy, side: Side, scope: Endoscope, traje
     times_s = control_times(trajectory.duration, rate_hz)
     world_T_tip_mm = forward_kinematics_mm(setup, np.atleast_2d(trajectory.sample(times_s)[0]))
     deviation_mm = path_deviation_mm(world_T_tip_mm[:, :3, 3], np.array([p.position_mm for p in planned]))
-    judged = thin_samples(world_T_tip_mm, deviation_mm > OFF_PATH_MM)
     model = safety_model or tissue_base(anatomy)[1]
     # forward kinematics gives orthonormal frames: the poses are built without re-normalizing
-    poses = [ScopePose(T[:3, 3], T[:3, 2], -T[:3, 1], scope.optics_deg) for T in world_T_tip_mm[judged]]
+    poses = [ScopePose(T[:3, 3], T[:3, 2], -T[:3, 1], scope.optics_deg) for T in world_T_tip_mm]
     report = check_trajectory(
         anatomy, side, poses, scope,
         scope.radius_mm + (0.0 if model is not None else limits.clearance_margin_mm),
-        position_step_mm=THIN_MM, angle_step_deg=THIN_DEG, shaft_step_mm=limits.shaft_step_mm,
+        # a control step moves less than the check's interpolation steps (0.2 mm, 0.5°): none is subdivided
+        shaft_step_mm=limits.shaft_step_mm,
         tolerance_mm=limits.contact_tolerance_mm if model is not None else 0.0,
         face_check_mm=limits.external_check_mm, safety=model,
         # The plan's smoothness rule (a frame step between planned poses) is not a measure of the executed
-        # shaft: the samples are thinned along the shaft's place, so a roll about the shaft (an angled scope
-        # turned on its adapter) spans many degrees between two of them and moves nothing.
+        # shaft: a roll about the shaft (an angled scope turned on its adapter) moves no part of it.
         max_orientation_step_deg=np.inf)
     failures = []
     k = int(np.argmax(deviation_mm))
@@ -242,8 +206,8 @@ def check_spline(setup: RobotSetup, anatomy, side: Side, scope: Endoscope, traje
         if ref is None:  # not located (the tip leaving the airway)
             failures.append(f"the executed scope fails the safety check: {line}")
             continue
-        i = judged[min(int(ref.group(1)), len(judged) - 1)]
+        i = min(int(ref.group(1)), len(times_s) - 1)
         failures.append(f"at t = {times_s[i]:.2f} s, {deviation_mm[i]:.2f} mm from the planned path, the "
                         f"executed scope fails the safety check: {_POSE_REF.sub('', line)}")
-    return SplineCheck(not failures, times_s, deviation_mm, judged, MAX_DEVIATION_MM, report, tuple(failures),
+    return SplineCheck(not failures, times_s, deviation_mm, MAX_DEVIATION_MM, report, tuple(failures),
                        time.perf_counter() - t0)
