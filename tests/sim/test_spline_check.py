@@ -82,6 +82,27 @@ def test_every_control_step_is_judged_as_the_monitor_judges_it(run):
     assert run.contact["min_hard_clearance_step"] - check.safety.worst["hard_clearance"] in (0, 1)
 
 
+def test_the_check_judges_the_limits_exactly_where_the_monitor_allows_its_slack(setup, run, insertion):
+    """A hard-clearance limit just above what the spline keeps: the monitor's 0.01 mm slack would let the pass
+    run, the check before it refuses it, naming the time and the clearance."""
+    from endonav.anatomy.contact import SafetyModel, tissue_base
+
+    _, path = insertion
+    view = robot_cases.planning_head(0)
+    least = run.contact["min_hard_clearance_mm"]
+    model = dataclasses.replace(tissue_base(view)[1] or SafetyModel(), hard_clearance_mm=least + 0.008)
+    check = check_spline(setup, view, "left", setup.endoscope, run.trajectory, list(path.poses), 100.0,
+                         safety_model=model)
+    assert not check.ok and check.min_hard_clearance_mm == pytest.approx(least, abs=0.005)
+    # (the indentation allowed, mucosa less the hard clearance, is judged exactly too)
+    assert any(re.match(r"at t = \d+\.\d\d s, \d\.\d\d mm from the planned path, the executed scope fails "
+                        r"the safety check: hard clearance 0\.\d\d mm < 0\.\d\d mm", f) for f in check.failures), \
+        check.failures
+    mon = SafetyMonitor(view, "left", setup.endoscope, setup.q_lower, setup.q_upper, setup.velocity_limit,
+                        setup.joint_names, safety_model=model)
+    assert execute(setup, run.trajectory, mon).stop is None  # within the monitor's slack
+
+
 def test_a_joint_space_detour_is_refused_before_anything_moves(setup, insertion, detour):
     poses, path = insertion
     view = robot_cases.planning_head(0)

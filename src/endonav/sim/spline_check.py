@@ -30,6 +30,11 @@ the tip poses by forward kinematics and judges them:
   the step closest to bone (0.539 mm judged, 0.494 mm executed, the limit
   0.5 mm). Judging every step takes about 0.5 s for the 11 000 steps of a
   110 s pass (0.1 s thinned), less than the monitor's own run over them.
+  In tissue mode the limits are judged exactly, without the monitor's
+  ``contact_tolerance_mm``: that slack keeps a running pass from being stopped
+  on a sampling difference, but before anything moves a pass that comes nearer
+  than ``hard_clearance_mm`` to bone by the measure (phantom 72's 0.4947 mm)
+  is refused, not run.
 
 The measures are the check's own (no new geometry here); the monitor still
 checks every control step while the pass runs.
@@ -171,7 +176,7 @@ def check_spline(setup: RobotSetup, anatomy, side: Side, scope: Endoscope, traje
     rate_hz : float
         The control rate execution runs at.
     limits : SafetyLimits
-        The monitor's limits (shaft sampling, clearance margin, slack, face length).
+        The monitor's limits (shaft sampling, clearance margin, face length; not its slack).
     safety_model : SafetyModel, optional
         Tissue mode with these limits (default: the model of a tissue view, else none).
 
@@ -191,7 +196,7 @@ def check_spline(setup: RobotSetup, anatomy, side: Side, scope: Endoscope, traje
         scope.radius_mm + (0.0 if model is not None else limits.clearance_margin_mm),
         # a control step moves less than the check's interpolation steps (0.2 mm, 0.5°): none is subdivided
         shaft_step_mm=limits.shaft_step_mm,
-        tolerance_mm=limits.contact_tolerance_mm if model is not None else 0.0,
+        tolerance_mm=0.0,  # the limits exactly (module docstring); the monitor keeps its slack
         face_check_mm=limits.external_check_mm, safety=model,
         # The plan's smoothness rule (a frame step between planned poses) is not a measure of the executed
         # shaft: a roll about the shaft (an angled scope turned on its adapter) moves no part of it.
