@@ -283,7 +283,7 @@ def dense_viewpoint(anatomy, side: Side, objective, target, scope, caster, intri
 
 def extra_views(anatomy, side: Side, target, first: ScopePose, scope, caster, intrinsics, n_extra: int = 2,
                 min_gain: float = 0.01, radius_mm: float = 22.0, up=None, reachable=None,
-                more=()) -> list[ScopePose]:
+                more=(), enough: float = 1.0) -> list[ScopePose]:
     """Up to ``n_extra`` poses that add the most unseen target surface to the view from ``first``.
 
     Parameters
@@ -298,6 +298,9 @@ def extra_views(anatomy, side: Side, target, first: ScopePose, scope, caster, in
         ``ScopePose -> bool``: a pose the arm cannot hold is passed over for the next best.
     more : sequence of ScopePose
         Candidates beyond the lattice's (the examination passes the dense view search's).
+    enough : float
+        Stop once ``first`` and the poses chosen show this fraction of the samples (1: only
+        ``n_extra`` and ``min_gain`` stop).
     """
     if n_extra <= 0:
         return []
@@ -321,7 +324,8 @@ def extra_views(anatomy, side: Side, target, first: ScopePose, scope, caster, in
     got = np.zeros(len(unseen), dtype=bool)
     chosen = []
     held = np.ones(len(useful), dtype=bool)  # not yet found out of the arm's reach
-    while len(chosen) < n_extra:
+    have = int(seen.sum())
+    while len(chosen) < n_extra and have + int(got.sum()) < enough * len(pts):
         gain = np.where(held, (vis & ~got).sum(1), -1)
         if not len(gain):
             break

@@ -109,6 +109,14 @@ class ExamConfig:
     extra_views : int
         Most next-best views added after each structure viewpoint (0: the
         paper's single viewpoint per objective).
+    extra_view_enough : float
+        Views are added until the viewpoint and they show this fraction of the
+        structure (of the part some feasible pose sees, with ``view_search="bound"``),
+        at most ``extra_views`` of them, each adding ``extra_view_min_gain``. The
+        examination covers a few points less than its views show (the views of a
+        turbinate showing 91 % of what can be seen covered 89 % of its bound; phantom
+        3 left, 30° scope): 96 % puts the covered share over 90 % of the bound where the
+        candidates allow. Before, at most 8 views, each adding 1 %.
     extra_view_min_gain : float
         An extra view is added only while it shows at least this fraction
         of the structure that the views before it did not: of the part some
@@ -149,8 +157,9 @@ class ExamConfig:
     save_frames: int = 6
     preferred_visible_fraction: float = 0.3
     min_visible_fraction: float = 0.05
-    extra_views: int = 8
-    extra_view_min_gain: float = 0.01
+    extra_views: int = 14
+    extra_view_enough: float = 0.96
+    extra_view_min_gain: float = 0.005
     dense_views: bool = True
     view_search: str = "bound"
     arm_in_planning: bool = True
@@ -920,6 +929,7 @@ class Examination:
                 target = self._coverage_target(side, target)
         return extra_views(self.plan_anatomy, side, target, first, self.scope, self.caster, self.intrinsics,
                            n_extra=self.config.extra_views, min_gain=self.config.extra_view_min_gain, up=up,
+                           enough=self.config.extra_view_enough,
                            reachable=reachable, more=more)
 
     def _coverage_target(self, side: Side, target):
