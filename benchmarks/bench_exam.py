@@ -311,7 +311,8 @@ def main(argv=None) -> int:
              "hugging the wall and adaptive refinement, each tip with its shafts through 64 nostril points; and "
              "the examination's own poses; see docs/benchmarks.md for its convergence). The examination chooses its "
              "next-best views from that same search's witness poses (`ExamConfig.view_search`), so what it misses "
-             "of the bound it misses in choosing 8 views per structure, not in searching; mean ± SD is "
+             "of the bound it misses in choosing at most 14 views per structure (added until they show 96 % of "
+             "what can be seen), not in searching; mean ± SD is "
              "over all cells, including the zeros of passes left undone. The paper's column is its Table II mean "
              "over three CT specimens (its coverage is against surgeon-registered surfaces, ours against phantom "
              "surfaces, so the comparison is of magnitude, not like for like)."), "",

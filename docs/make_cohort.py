@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from endonav.evaluation.report import EVALUATED  # the structures docs/results.md counts cells of
+from endonav.study.trials import robust_margin_mm
 
 DOCS = Path(__file__).resolve().parent
 SIDES = ("left", "right")
@@ -38,8 +39,8 @@ STRUCTURES = EVALUATED + ("septum", "inferior_meatus", "choana")
 
 #: Which phantom the recorded study examined (said on the page until the study is run again).
 PHANTOM_NOTE = ("The study's heads are the phantom whose inferior turbinate's tail tapers off the lateral wall, so "
-                "that the passage widens into the choana (2026-12-17, `3aeeabf`; docs/anatomy.md). The robustness "
-                "rows were recorded before that change, on the narrower posterior passage, and were not run again.")
+                "that the passage widens into the choana (2026-12-17, `3aeeabf`; docs/anatomy.md), the robustness "
+                "rows too (run again 2026-12-18 on `a6bdb75`).")
 
 def read_rows(study: Path) -> list[dict]:
     """The study's table as a list of row dicts (``cohort.parquet``)."""
@@ -266,10 +267,9 @@ def robustness_section(robust: Path) -> list[str]:
         "independent code, as the robot would perform the plan blind to the error. `--robust` re-plans "
         "every head with its free space shrunk by the margin "
         f"k_reg·σ_reg + k_cal·σ_cal + x·(largest swelling) (k_reg = {data.get('k_registration')}, "
-        f"k_cal = {data.get('k_calibration')}, the largest swelling 1.3 mm, the inferior turbinate's at full "
-        "congestion in the mucosa model these rows ran with (1.0 mm since the swelling was calibrated on acoustic "
-        "rhinometry, `30c0f2a`, after these rows: the congestion rows are of the earlier model): the scope keeps "
-        "that much more from mucosa and bone; "
+        f"k_cal = {data.get('k_calibration')}, the largest swelling {robust_margin_mm(0, 0, 1):g} mm, the "
+        "inferior turbinate's at full congestion in the mucosa model): the scope keeps that much more from "
+        "mucosa and bone; "
         "`endonav.study.trials.robust_margin_mm`). Probabilities are per trial (a trial: one head side's whole "
         "examination); trials of sides whose plan executes nothing count as unharmed.", "",
         "| σ_reg (mm) | σ_cal (mm) | congestion change | plan | share of passes executed | "
