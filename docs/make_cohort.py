@@ -40,7 +40,7 @@ STRUCTURES = EVALUATED + ("septum", "inferior_meatus", "choana")
 #: Which phantom the recorded study examined (said on the page until the study is run again).
 PHANTOM_NOTE = ("The study's heads are the phantom whose inferior turbinate's tail tapers off the lateral wall, so "
                 "that the passage widens into the choana (2026-12-17, `3aeeabf`; docs/anatomy.md), the robustness "
-                "rows too (run again 2026-12-18 on `a6bdb75`).")
+                "rows too (run again 2026-12-18 on `a6bdb75`, all but the combined row).")
 
 def read_rows(study: Path) -> list[dict]:
     """The study's table as a list of row dicts (``cohort.parquet``)."""
