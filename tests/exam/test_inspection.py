@@ -58,7 +58,7 @@ def test_views_stop_once_they_show_enough_of_the_structure(turbinate):
     assert len(every) >= 3, len(every)
     # in the greedy order (the tour reorders them): each next view is the one adding most
     order, left = [], list(every)
-    sub = turbinate["target"].thinned(SELECTION_SAMPLES)
+    assert len(turbinate["target"].thinned(SELECTION_SAMPLES).points_mm) > 50  # fractions of enough samples
     while left:
         gains = [_seen_fractions(turbinate, order + [p])[-1] for p in left]
         order.append(left.pop(int(np.argmax(gains))))
@@ -72,4 +72,3 @@ def test_views_stop_once_they_show_enough_of_the_structure(turbinate):
     # already shown: no view at all; and the cap still holds
     assert extra_views(**turbinate, n_extra=14, min_gain=0.01, enough=fractions[0]) == []
     assert len(extra_views(**turbinate, n_extra=1, min_gain=0.01)) == 1
-    assert len(sub.points_mm) > 50
