@@ -67,6 +67,28 @@ def test_fk_many_equals_fk_one(robot):
     assert np.isclose(many[0][2, 3], 590.3 - 225.0, atol=1.0)
 
 
+@pytest.mark.parametrize("arm", ["panda", "panda+roll"])
+def test_fk_of_many_configurations_is_pinocchios_frame_by_frame(arm):
+    """A batch of configurations (multiplied out together) gives each one's tip frame as pinocchio's own
+    forward kinematics does, on a placed base, with the roll adapter's eighth joint too."""
+    from endonav.robot.model import BATCH_FK_MIN, load_arm
+
+    base = np.eye(4)
+    c, s_ = np.cos(-0.4), np.sin(-0.4)
+    base[:3, :3] = [[c, 0, s_], [0, 1, 0], [-s_, 0, c]]
+    base[:3, 3] = [300.0, -450.0, -350.0]
+    setup = load_arm(arm).with_base(base)
+    rng = np.random.default_rng(3)
+    qs = rng.uniform(setup.q_lower, setup.q_upper, (BATCH_FK_MIN + 5, setup.model.nq))
+    batch = forward_kinematics_mm(setup, qs)
+    data = setup.model.createData()
+    for q, T in zip(qs, batch):
+        pin.framesForwardKinematics(setup.model, data, q)
+        want = data.oMf[setup.tip_frame_id].homogeneous
+        want[:3, 3] *= 1000.0
+        assert np.allclose(T, base @ want, rtol=0, atol=1e-9)
+
+
 def test_bad_urdf_and_flange_are_user_errors(tmp_path):
     with pytest.raises(EndoNavError, match="does not exist"):
         load_robot(tmp_path / "nope.urdf")

@@ -71,15 +71,23 @@ def test_the_planned_spline_runs_and_its_margins_are_recorded(run, insertion):
     assert js["max_indentation_mm"] == check.max_indentation_mm
 
 
-def test_every_control_step_is_judged_as_the_monitor_judges_it(run):
+def test_every_control_step_is_judged_as_the_monitor_judges_it(setup, run):
     """The check judges the tip frame of every control step (nothing thinned, nothing interpolated): its
-    least hard clearance is the monitor's, found at the same step. (Thinned to 0.5 mm / 1° of shaft, it
-    stepped over the closest step of a cohort pass: 0.539 mm judged, 0.494 mm executed.)"""
+    least hard clearance is the monitor's, and the monitor measures it at the step the check names.
+    (Thinned to 0.5 mm / 1° of shaft, it stepped over the closest step of a cohort pass: 0.539 mm judged,
+    0.494 mm executed.)"""
     check = run.execution_check
     assert check.safety.n_poses == check.safety.n_samples == len(run.log.times)
     assert check.min_hard_clearance_mm == pytest.approx(run.contact["min_hard_clearance_mm"], abs=0.005)
-    # the check names the step before a sample's (its segment), one control step early at most
-    assert run.contact["min_hard_clearance_step"] - check.safety.worst["hard_clearance"] in (0, 1)
+    # The check names the step before a sample's (its segment), one control step early at most. (Not
+    # compared with the monitor's step: this pass comes as near bone at two places 5 s apart, and which of
+    # them is nearer by a micron depends on the rounding of the forward kinematics.)
+    k = check.safety.worst["hard_clearance"]
+    steps = np.arange(k, min(k + 2, len(run.log.times)))
+    mon = SafetyMonitor(robot_cases.planning_head(0), "left", setup.endoscope, setup.q_lower, setup.q_upper,
+                        setup.velocity_limit, setup.joint_names)
+    assert mon.check_steps(steps, run.log.times[steps], run.log.q[steps], run.log.world_T_tip_mm[steps]) is None
+    assert mon.contact_stats()["min_hard_clearance_mm"] == pytest.approx(check.min_hard_clearance_mm, abs=0.005)
 
 
 def test_the_check_judges_the_limits_exactly_where_the_monitor_allows_its_slack(setup, run, insertion):

@@ -469,8 +469,64 @@ def tip_placement_m(setup: RobotSetup, data: pin.Data, q: np.ndarray) -> pin.SE3
     return pin.updateFramePlacement(setup.model, data, setup.tip_frame_id)
 
 
+#: From this many configurations on, :func:`forward_kinematics_mm` multiplies the chain out for all of them at
+#: once (a few long vector operations per joint) instead of asking pinocchio one configuration at a time: 3x faster on
+#: the 80 000 samples a timed pass is checked at, slower on a handful.
+BATCH_FK_MIN = 256
+
+
+def _z_chain(setup: RobotSetup):
+    """The arm's kinematic chain as constants for batched forward kinematics, or None.
+
+    Returns ``(joints, tip)``: per joint its placement in its parent as a (3, 4) ``[R | t]`` (t in mm),
+    and the tip frame's in the last joint. None unless the model is a serial chain of revolute
+    joints about their own z axes (the Panda's and the roll adapter's), one coordinate each, in
+    order, with the tip frame on the last joint. Kept in the arm's kinematic cache.
+    """
+    cache = setup.kinematic_cache
+    if "z_chain" not in cache:
+        m = setup.model
+        tip = m.frames[setup.tip_frame_id]
+        serial = (m.nq == m.nv == m.njoints - 1 and tip.parentJoint == m.njoints - 1
+                  and all(m.parents[j] == j - 1 and m.joints[j].idx_q == j - 1
+                          and m.joints[j].shortname() == "JointModelRZ" for j in range(1, m.njoints)))
+
+        def rt(M):
+            return np.column_stack([M.rotation, M.translation * MM_PER_M])
+
+        cache["z_chain"] = ([rt(m.jointPlacements[j]) for j in range(1, m.njoints)], rt(tip.placement)) \
+            if serial else None
+    return cache["z_chain"]
+
+
+def _batched_fk_mm(world_T_base_mm: np.ndarray, chain, qs: np.ndarray) -> np.ndarray:
+    """World tip frames (mm) of configurations ``qs`` (N, nq) along a :func:`_z_chain`, shape (N, 4, 4)."""
+    joints, tip = chain
+    n = len(qs)
+    c, s = np.cos(qs.T), np.sin(qs.T)  # (nq, N)
+    # Frames as (3, 3, N) and (3, N) arrays: each product below is a few long vector operations.
+    R = np.empty((3, 3, n))
+    R[:] = world_T_base_mm[:3, :3, None]
+    p = np.empty((3, n))
+    p[:] = world_T_base_mm[:3, 3, None]
+    for k, M in enumerate(joints):
+        # the joint's frame before it turns, R·[R_k | t_k], as (4 columns, 3 rows, N); then its turn about z
+        A = np.tensordot(M, R, axes=([0], [1]))
+        p += A[3]
+        R = np.stack([c[k] * A[0] + s[k] * A[1], c[k] * A[1] - s[k] * A[0], A[2]], axis=1)
+    A = np.tensordot(tip, R, axes=([0], [1]))
+    out = np.zeros((n, 4, 4))
+    out[:, :3, :3] = A[:3].transpose(2, 1, 0)
+    out[:, :3, 3] = (A[3] + p).T
+    out[:, 3, 3] = 1.0
+    return out
+
+
 def forward_kinematics_mm(setup: RobotSetup, q: np.ndarray, data: pin.Data | None = None) -> np.ndarray:
     """World tip frames (mm) for one or many joint configurations.
+
+    Many configurations of a serial chain of z revolutes (the Panda, with or without the roll
+    adapter) are multiplied out together (:data:`BATCH_FK_MIN`); otherwise pinocchio solves each.
 
     Parameters
     ----------
@@ -480,8 +536,11 @@ def forward_kinematics_mm(setup: RobotSetup, q: np.ndarray, data: pin.Data | Non
     -------
     ndarray, shape (4, 4) or (N, 4, 4)
     """
-    data = data or setup.model.createData()
     qs = np.atleast_2d(np.asarray(q, dtype=float))
+    chain = _z_chain(setup) if len(qs) >= BATCH_FK_MIN else None
+    if chain is not None:
+        return _batched_fk_mm(setup.world_T_base_mm, chain, qs)
+    data = data or setup.model.createData()
     model, fid = setup.model, setup.tip_frame_id
     base_T_tip = np.empty((len(qs), 4, 4))
     for i, qi in enumerate(qs):  # only pinocchio in the loop: the frame change is done for all at once

@@ -399,10 +399,12 @@ def time_parameterize(setup: RobotSetup, q_path: np.ndarray, limits: SpeedLimits
         lim = np.column_stack([TOPPRA_SAFETY * tip_grid * factor,
                                TOPPRA_SAFETY * limits.angular_deg_s * factor])
 
-        def vlim(s_, lim=lim):
-            i = int(round(float(s_) * (n_grid - 1)))
-            v = np.concatenate([v_joint, lim[min(max(i, 0), n_grid - 1)]])
-            return np.column_stack([-v, v])
+        # the (dof, 2) bounds at every grid point made at once: TOPP-RA asks for them one point at a time
+        v = np.concatenate([np.broadcast_to(v_joint, (n_grid, len(v_joint))), lim], axis=1)
+        table = np.stack([-v, v], axis=2)
+
+        def vlim(s_, table=table):
+            return table[min(max(int(round(float(s_) * (n_grid - 1))), 0), n_grid - 1)]
 
         pc_vel = constraint.JointVelocityConstraintVarying(vlim)
         instance = algo.TOPPRA([pc_vel, pc_acc], path, gridpoints=grid, parametrizer="ParametrizeConstAccel")
