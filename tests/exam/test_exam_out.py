@@ -51,8 +51,9 @@ def fake_passes(monkeypatch):
 
 def examination(demo_head, out, tmp_path, warnings=None, sides=("left",)):
     proto = load_protocol(write_protocol(tmp_path / "p.yaml"))
+    # in line: the stand-in passes count in this process (a later side run ahead would count in a child)
     return Examination(demo_head, "demo", out, sides, proto, config=FAST,
-                       warn=None if warnings is None else warnings.append)
+                       warn=None if warnings is None else warnings.append, bound_in_background=False)
 
 
 def finished_exam(out):

@@ -87,14 +87,22 @@ class _Unsent(Exception):
 class BoundsInBackground:
     """Upper bounds computed beside the caller, asked for by side (see module docstring).
 
+    Any per-side work can run so (the examination runs a later side's passes beside the first
+    side's the same way, :meth:`~endonav.exam.run.Examination._start_sides_ahead`).
+
     Parameters
     ----------
     background : bool
         False: each bound is computed when it is asked for, in the caller's thread.
+    name : str
+        The child process's name.
+    what : str
+        What is computed, as a failure names it ("the left upper bound failed: ...").
     """
 
-    def __init__(self, background: bool = True):
+    def __init__(self, background: bool = True, name: str = "endonav-upper-bound", what: str = "upper bound"):
         self.mode = concurrency_mode(background)
+        self.name, self.what = name, what
         self._jobs: dict[Side, _Job] = {}
         self._pipes: list = []  # (connection, child process, sides it owes), process mode
 
@@ -117,15 +125,23 @@ class BoundsInBackground:
                     pass
             ctx = multiprocessing.get_context("fork")
             receive, send = ctx.Pipe(duplex=False)
-            child = ctx.Process(target=_child, args=(new, send), name="endonav-upper-bound", daemon=True)
+            child = ctx.Process(target=_child, args=(new, send), name=self.name, daemon=True)
             child.start()
             send.close()  # the child holds the sending end: EOF here means it is gone
             self._pipes.append((receive, child, {job.side for job in new}))
             return
         for job in new:
             job.started = True
-        threading.Thread(target=lambda: [_compute(job) for job in new], name="endonav-upper-bound",
+        threading.Thread(target=lambda: [_compute(job) for job in new], name=self.name,
                          daemon=True).start()
+
+    def stop(self) -> None:
+        """End the children still computing (their answers are not wanted any more)."""
+        for _, child, owed in self._pipes:
+            if child.is_alive():
+                child.terminate()
+                child.join(timeout=5.0)
+            owed.clear()
 
     def _receive(self, side: Side) -> None:
         """Read the child's answers until ``side``'s arrives (or the child is gone)."""
@@ -170,5 +186,5 @@ class BoundsInBackground:
         if job.error is not None:
             if isinstance(job.error, EndoNavError):
                 raise job.error
-            raise RuntimeError(f"the {side} upper bound failed: {job.error!r}") from job.error
+            raise RuntimeError(f"the {side} {self.what} failed: {job.error!r}") from job.error
         return job.value, job.seconds

@@ -287,6 +287,14 @@ def _record_coverage(entry: dict, coverage: CoverageMap) -> None:
     entry["soft_coverage"] = _by_structure(coverage.soft_coverage())
 
 
+def _pass_line(side: Side, k: int, record: dict, entry: dict) -> str:
+    """The progress line that closes pass ``k``: done with the side's coverage so far, or why not."""
+    if pass_status(record) == "done":
+        so_far = ", ".join(f"{n} {v:.0f}%" for n, v in entry["coverage"].items() if n in EVALUATED)
+        return f"{side} pass {k}: done in {record['execution_s']:.0f} s simulated; coverage so far {so_far}"
+    return f"{side} pass {k}: {record['status']} ({record['stage']}): {record['reason']}"
+
+
 def examination_viewpoint(anatomy, scene, objective, scope, current, config: ExamConfig, intrinsics=None,
                           reachable=None):
     """The viewpoint an examination (or the web viewer) takes for an objective.
@@ -507,9 +515,12 @@ class Examination:
         The robot (:func:`~endonav.robot.model.arm_for`): ``auto`` mounts an angled
         scope on the roll adapter and a 0° scope on the bare arm.
     bound_in_background : bool
-        Compute each side's visibility upper bound in a background thread while the
-        passes run (:mod:`endonav.exam.bounds`; the same bound, sooner). False: after
-        each side's passes, so that nothing shares the CPU with planning (timing studies).
+        Compute each side's visibility upper bound in a background process while the
+        passes run (:mod:`endonav.exam.bounds`; the same bound, sooner), and the later
+        sides' passes in a second process beside the first side's (the same records,
+        reported in order; :meth:`_start_sides_ahead`). False: each bound after its side's
+        passes and the sides one after the other, so that nothing shares the CPU with
+        planning (timing studies).
     """
 
     def __init__(self, anatomy, head: str, out_dir: Path, sides=("left", "right"), protocol: Protocol | None = None,
@@ -562,6 +573,11 @@ class Examination:
         # The upper bound's search: the dense views' source and the bound, in this process or beside it
         # (endonav.exam.bounds), same result.
         self._bounds = BoundsInBackground(bound_in_background)
+        # The later sides' passes, run in a forked child while this process runs the first side's
+        # (:meth:`_start_sides_ahead`); process mode only: a thread would share the GIL with the passes.
+        self._sides_ahead = BoundsInBackground(bound_in_background, name="endonav-side-passes", what="passes")
+        self._ahead_sides: set = set()  # sides started in the child; those recorded from it:
+        self._ahead_recorded: set = set()
         from endonav.outputs import check_output_dir
 
         check_output_dir(self.out, "--out")
@@ -1082,6 +1098,89 @@ class Examination:
         for side in sides:  # one child each, but the side this process would wait for
             self._bounds.start({side: search(side, self.samples(side))}, in_line=side == here)
 
+    def _start_sides_ahead(self, state: dict) -> None:
+        """Start the passes of every later side in a forked child, beside the first side's passes.
+
+        A side's passes depend on nothing another side's do (each starts with the scope
+        withdrawn, on the one base placement, with coverage of its own), so on two cores the
+        second side is planned and executed while this process does the first: the same
+        computations, in another process (the demo head: the examination's passes take the
+        time of one side's instead of both). Each later side is prepared here first (its
+        bound's search waited for: a forked child must not read the bound's pipe). Not done
+        in line mode (timing studies, ``bound_in_background=False``), where no child can be
+        forked (a Dask worker), on one core, or for a side that has recorded passes (resumed:
+        it goes on where it stopped, in order).
+        """
+        if self._sides_ahead.mode != "process" or (os.cpu_count() or 1) < 2:
+            return
+        jobs = {}
+        for side in self.sides[1:]:
+            if state["sides"].get(side, {}).get("passes"):
+                continue
+            try:
+                self.prepare(side)
+            except PassInfeasible:
+                continue  # refused at once when its turn comes
+            jobs[side] = lambda s=side: self._side_passes(s)
+        if jobs:
+            self.say(f"{', '.join(jobs)}: passes planned and executed in a second process, beside the "
+                     f"{self.sides[0]} side's (reported in order)")
+            self._sides_ahead.start(jobs)
+            self._ahead_sides.update(jobs)
+
+    def _side_passes(self, side: Side):
+        """Every pass of ``side`` from the start, as :meth:`_run` runs them, its messages kept instead of said.
+
+        Returns
+        -------
+        records : list of dict
+            The passes' records, in order.
+        coverage : CoverageMap
+        messages : list of (str, str)
+            ``("say" | "warn", message)`` in the order they were made, each pass's closing line too.
+        error : EndoNavError or None
+            What stopped the side (a protocol command not understood), its message only; the
+            passes before it are in ``records``.
+        """
+        messages, say, warn = [], self.say, self.warn
+        self.say = lambda msg: messages.append(("say", msg))
+        self.warn = lambda msg: messages.append(("warn", msg))
+        entry, coverage, q, error = {"passes": []}, CoverageMap(self.samples(side)), None, None
+        try:
+            for k, exam_pass in enumerate(self.protocol.passes, start=1):
+                record, q = self.run_pass(side, k, exam_pass, coverage, q)
+                entry["passes"].append(record)
+                _record_coverage(entry, coverage)
+                self.say(_pass_line(side, k, record, entry))
+        except EndoNavError as exc:
+            error = EndoNavError(str(exc))  # a plain error: it must unpickle in the parent
+        finally:
+            self.say, self.warn = say, warn
+        return entry["passes"], coverage, messages, error
+
+    def _record_side_ahead(self, side: Side, entry: dict, cov_path: Path, state: dict, path: Path):
+        """The side's passes run ahead by the child, recorded as if run now; their coverage, or None.
+
+        The child's messages are said in order, its records and coverage written as the
+        passes' own would be. A child that died is replaced by running the side here; what
+        stopped the side in the child is raised (after its passes are written).
+        """
+        if side not in self._ahead_sides:
+            return None
+        (records, coverage, messages, error), _ = self._sides_ahead.result(side)
+        self._ahead_recorded.add(side)
+        entry["preparation_s"] = round(self.prepare(side), 3)
+        for kind, msg in messages:
+            (self.say if kind == "say" else self.warn)(msg)
+        entry["passes"] = list(records)
+        (self.out / side).mkdir(parents=True, exist_ok=True)
+        coverage.save(cov_path)
+        _record_coverage(entry, coverage)
+        _atomic_write_json(path, state)
+        if error is not None:
+            raise error
+        return coverage
+
     def run(self, resume: bool = False, fresh: bool = False, meanwhile: Callable[[], object] | None = None) -> dict:
         """Run (or resume) the whole examination; returns the content of ``exam.json``.
 
@@ -1120,7 +1219,26 @@ class Examination:
         # the bound's child shares the cores: a second BLAS thread would only spin; and the kernel would zero
         # fresh huge pages for every large temporary array (endonav.hugepages)
         with one_blas_thread(), no_hugepage_advice():
-            return self._run(resume, fresh, meanwhile)
+            try:
+                return self._run(resume, fresh, meanwhile)
+            finally:
+                self._drop_sides_ahead()
+
+    def _drop_sides_ahead(self) -> None:
+        """The examination stopped before a side run ahead was recorded: end its child, remove its pass folders.
+
+        (What the child wrote is in no ``exam.json``: a resumed examination runs that side anew.)
+        """
+        unrecorded = self._ahead_sides - self._ahead_recorded
+        if not unrecorded:
+            return
+        self._sides_ahead.stop()
+        for side in unrecorded:
+            for k in range(1, len(self.protocol.passes) + 1):
+                d = self.out / side / f"pass_{k}"
+                _clear_pass_dir(d)
+                if d.is_dir() and not any(d.iterdir()):
+                    d.rmdir()
 
     def _run(self, resume: bool, fresh: bool, meanwhile) -> dict:
         check_exam_out(self.out, resume, fresh)
@@ -1136,9 +1254,9 @@ class Examination:
             entry = state["sides"].setdefault(side, {"passes": []})
             samples = self.samples(side)
             cov_path = self.out / side / "coverage.npz"
+            coverage = self._record_side_ahead(side, entry, cov_path, state, path)
             done = len(entry["passes"])
-            coverage = None
-            if done:
+            if coverage is None and done:
                 coverage, problem = self._saved_coverage(side, samples)
                 if problem:
                     self.warn(f"{side}: {problem}; re-running the {side} side ({done} finished "
@@ -1157,7 +1275,11 @@ class Examination:
                     unprepared = exc
                 self.robot()  # placed once for the whole examination, before its first pass
                 state["robot_base"] = self._placement_json()
+                if side == self.sides[0] and unprepared is None:
+                    self._start_sides_ahead(state)
             for k, exam_pass in enumerate(self.protocol.passes, start=1):
+                if k <= done and side in self._ahead_sides:
+                    continue  # recorded just now, from the child (its messages said so)
                 if k <= done:
                     earlier = entry["passes"][k - 1]
                     status = pass_status(earlier)
@@ -1175,12 +1297,7 @@ class Examination:
                 coverage.save(cov_path)
                 _record_coverage(entry, coverage)
                 _atomic_write_json(path, state)
-                so_far = ", ".join(f"{n} {v:.0f}%" for n, v in entry["coverage"].items() if n in EVALUATED)
-                if pass_status(record) == "done":
-                    self.say(f"{side} pass {k}: done in {record['execution_s']:.0f} s simulated; coverage so far "
-                             + so_far)
-                else:
-                    self.say(f"{side} pass {k}: {record['status']} ({record['stage']}): {record['reason']}")
+                self.say(_pass_line(side, k, record, entry))
             _record_coverage(entry, coverage)
             if meanwhile is not None and side == self.sides[-1]:
                 try:  # every pass is on disk; the bound of this side may still be running
