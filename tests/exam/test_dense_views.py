@@ -192,6 +192,8 @@ def test_a_structure_whose_bound_is_under_the_needed_share_is_refused_without_a_
     from endonav.exam.run import side_samples
     from endonav.viewpoint import select
 
+    import dataclasses
+
     exam = _exam_with_the_bound(demo_head, base)
     objective = _objective(exam, "inspect the middle meatus")
     bound = np.load(base / "True" / "left" / "upper_bound.npz")["observed"]
@@ -200,8 +202,9 @@ def test_a_structure_whose_bound_is_under_the_needed_share_is_refused_without_a_
     asked = []
     real = select.target_viewpoint
     monkeypatch.setattr(select, "target_viewpoint", lambda *a, **k: asked.append(a) or real(*a, **k))
+    no_partial = dataclasses.replace(exam.config, partial_visible_fraction=0.0)  # (a partial view: below)
     with pytest.raises(NotVisibleError, match="cannot be seen well from any feasible pose") as refused:
-        exam_run.examination_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, None, exam.config,
+        exam_run.examination_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, None, no_partial,
                                        exam.intrinsics)
     assert not asked
     said = float(_re_search(r"upper bound through the left nostril is ([0-9.]+)%", str(refused.value)))
@@ -314,7 +317,8 @@ def test_a_refusal_names_what_the_dense_search_and_the_bound_see(runs, base, dem
     dense = exam_run._dense_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, exam.config, exam.intrinsics,
                                       None)
     need = dense.visible_fraction + 0.01
-    config = dataclasses.replace(exam.config, min_visible_fraction=need, preferred_visible_fraction=need + 0.05)
+    config = dataclasses.replace(exam.config, min_visible_fraction=need, preferred_visible_fraction=need + 0.05,
+                                 partial_visible_fraction=0.0)
     with pytest.raises(NotVisibleError) as refused:
         exam_run.examination_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, None, config,
                                        exam.intrinsics)
@@ -326,3 +330,36 @@ def test_a_refusal_names_what_the_dense_search_and_the_bound_see(runs, base, dem
     together = float(_re_search(r"bound's search together sees ([0-9.]+)%", message))
     saved = np.load(base / "True" / "left" / "upper_bound.npz")["observed"]  # the search's, with the pass's own
     assert best < together <= 100 * saved[side_samples(demo_head, "left").of("eustachian_tube_left")].mean() + 0.06
+
+
+def test_a_structure_no_pose_sees_enough_of_is_inspected_from_the_best_pose_said_so(runs, base, demo_head):
+    """A partial view: the left Eustachian tube with the 4 mm scope, the needed share set just over what its
+    best dense view sees. Where the examination would leave the command out it takes that view (what any
+    feasible pose shows most of), and its first note says it is partial, what it sees and what the bound's
+    poses together see. Under the partial floor it is refused as before."""
+    import dataclasses
+
+    from endonav.errors import NotVisibleError
+    from endonav.exam import run as exam_run
+    from endonav.exam.state import PARTIAL_VIEW
+
+    exam = _exam_with_the_bound(demo_head, base)
+    objective = _objective(exam, "inspect the Eustachian tube")
+    dense = exam_run._dense_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, exam.config, exam.intrinsics,
+                                      None)
+    need = dense.visible_fraction + 0.01
+    config = dataclasses.replace(exam.config, min_visible_fraction=need, preferred_visible_fraction=need + 0.05,
+                                 partial_visible_fraction=dense.visible_fraction - 0.01)
+    vp = exam_run.examination_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, None, config,
+                                        exam.intrinsics)
+    assert vp.visible_fraction == pytest.approx(dense.visible_fraction)
+    assert np.allclose(vp.pose.position_mm, dense.pose.position_mm) and np.allclose(vp.pose.shaft_axis, dense.pose.shaft_axis)
+    note = vp.notes[0]
+    assert note.startswith(PARTIAL_VIEW) and "\n" not in note, note
+    assert f"this one sees {100 * dense.visible_fraction:.1f}%" in note, note
+    assert f"no feasible pose sees {100 * need:.0f}% of the eustachian tube (left)" in note, note
+    assert "bound's search together sees" in note, note
+    above = dataclasses.replace(config, partial_visible_fraction=dense.visible_fraction + 0.005)
+    with pytest.raises(NotVisibleError, match="cannot be seen well from any feasible pose"):
+        exam_run.examination_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, None, above,
+                                       exam.intrinsics)

@@ -70,7 +70,12 @@ def undone_summary(exam: dict) -> str:
     n_left = sum(d.get("stage", "interpret") != "interpret" for side in exam.get("sides", {}).values()
                  for p in side.get("passes", []) if p.get("status", "done") == "done"
                  for d in p.get("skipped_commands", []))
-    partly = f" ({n_left} command{'s' if n_left > 1 else ''} left out)" if n_left else ""
+    from endonav.exam.state import seen_in_part
+
+    n_partial = len(seen_in_part(exam))  # structures no feasible pose sees enough of, inspected from the best one
+    notes = ([f"{n_left} command{'s' if n_left > 1 else ''} left out"] if n_left else []) + \
+        ([f"{n_partial} structure{'s' if n_partial > 1 else ''} seen only in part"] if n_partial else [])
+    partly = f" ({'; '.join(notes)})" if notes else ""
     if not undone:
         if not rows:
             return ""

@@ -37,6 +37,7 @@ followed (the examination is written in its target).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -66,6 +67,7 @@ from endonav.evaluation.samples import wall_samples
 from endonav.exam.protocol import Protocol, load_protocol
 from endonav.exam.state import (
     EXAM_FILE,
+    PARTIAL_VIEW,
     PASS_FILES,
     check_resumable,
     pass_status,
@@ -147,6 +149,13 @@ class ExamConfig:
         field is lowered by this much, i.e. hard clearance + margin and indentation limit − margin
         (``--robust`` of a cohort study, from the registration and calibration errors it is to
         withstand). Execution and the independent checks still judge by the model itself. 0: as before.
+    partial_visible_fraction : float
+        A structure no feasible pose sees ``min_visible_fraction`` of (a middle meatus under its
+        turbinate: every pose through the nostril together sees 2–9 % of it) is still inspected,
+        from the dense view search's pose that sees most of it, when that pose sees at least this
+        fraction: a *partial view*, said so in the viewpoint's notes and a warning, and its next-best
+        views show what else can be seen. 0: such a command is left out (before: with the three
+        phantom middle-meatus cells at 67–78 % of their bound).
     """
 
     sample_spacing_mm: float = 1.0
@@ -164,6 +173,7 @@ class ExamConfig:
     view_search: str = "bound"
     arm_in_planning: bool = True
     planning_margin_mm: float = 0.0
+    partial_visible_fraction: float = 0.01
 
 
 def side_keys(side: Side, structures=REPORTED) -> list[str]:
@@ -303,8 +313,10 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
     viewpoint stage's own threshold) where the viewpoint stage finds one; else
     the dense view search's best where that sees as much (without the stage's
     second search, at the lower threshold); else the better of the two,
-    down to ``config.min_visible_fraction``. With ``reachable``
-    (``ScopePose -> bool``), only poses the arm holds.
+    down to ``config.min_visible_fraction``; else, for a structure, a partial view: the dense
+    view search's best pose where it sees ``config.partial_visible_fraction`` (its first note
+    begins with :data:`PARTIAL_VIEW`). With ``reachable`` (``ScopePose -> bool``), only poses
+    the arm holds.
 
     With the dense views from the upper bound's search, a threshold a sided structure's bound
     does not reach (less :data:`BOUND_SLACK`) is not searched for: a search
@@ -319,10 +331,45 @@ def examination_viewpoint(anatomy, scene, objective, scope, current, config: Exa
     Raises
     ------
     NotVisibleError
-        No feasible pose sees ``config.min_visible_fraction``: the message gives the sided
-        structure's bound where that is under it, else the stage's best view, the dense view
-        search's best pose and the bound.
+        No feasible pose sees ``config.min_visible_fraction`` (nor, for a structure, the partial
+        fraction): the message gives the sided structure's bound where that is under it, else the
+        stage's best view, the dense view search's best pose and the bound.
     """
+    try:
+        return _examination_viewpoint(anatomy, scene, objective, scope, current, config, intrinsics, reachable)
+    except NotVisibleError as exc:
+        partial = _partial_viewpoint(anatomy, scene, objective, scope, config, intrinsics, reachable)
+        if partial is None:
+            raise exc from None
+        return partial
+
+
+def _partial_viewpoint(anatomy, scene, objective, scope, config: ExamConfig, intrinsics, reachable):
+    """The dense view search's best pose of a structure no feasible pose sees enough of, or None.
+
+    A partial view (``ExamConfig.partial_visible_fraction``): the pose that sees most of the
+    structure, when that is at least the partial fraction; its first note says it is partial,
+    what it sees and what every pose of the bound's search sees together.
+    """
+    floor = config.partial_visible_fraction
+    if objective.kind != "structure" or not config.dense_views or not 0 < floor < config.min_visible_fraction:
+        return None
+    seen = _bound_share(anatomy, objective, scope, config)
+    if seen is not None and seen < floor:
+        return None
+    try:
+        vp = _dense_viewpoint(anatomy, scene, objective, scope, config, intrinsics, reachable, floor)
+    except NotVisibleError:
+        return None
+    bound = "" if seen is None else f"; every pose of the bound's search together sees {100 * seen:.1f}%"
+    note = (f"{PARTIAL_VIEW}: no feasible pose sees {100 * config.min_visible_fraction:.0f}% of the "
+            f"{objective.structure.replace('_', ' ')} ({objective.side}); this one sees "
+            f"{100 * vp.visible_fraction:.1f}%{bound}")
+    return dataclasses.replace(vp, notes=(note, *vp.notes))
+
+
+def _examination_viewpoint(anatomy, scene, objective, scope, current, config: ExamConfig, intrinsics, reachable):
+    """:func:`examination_viewpoint` without the partial view."""
     from endonav.viewpoint.select import ViewpointConfig, target_viewpoint
 
     seen = _bound_share(anatomy, objective, scope, config)
@@ -409,8 +456,10 @@ def view_source(config: ExamConfig):
             ("n_proposals", int(config.upper_bound_proposals)))
 
 
-def _dense_viewpoint(anatomy, scene, objective, scope, config: ExamConfig, intrinsics, reachable):
-    """:func:`~endonav.exam.inspection.dense_viewpoint` of a structure objective.
+def _dense_viewpoint(anatomy, scene, objective, scope, config: ExamConfig, intrinsics, reachable,
+                    min_fraction: float | None = None):
+    """:func:`~endonav.exam.inspection.dense_viewpoint` of a structure objective (seeing at least
+    ``min_fraction``, default ``config.min_visible_fraction``).
 
     On the structure's whole surface, as its next-best views and its coverage count it: a
     shared structure's part facing the side (the viewpoint stage's target) can be the part no
@@ -425,7 +474,8 @@ def _dense_viewpoint(anatomy, scene, objective, scope, config: ExamConfig, intri
     node = scene.structure(objective.structure, side)
     target = target_surface(anatomy, structure_key(objective.structure, side), node.facing_vector)
     return dense_viewpoint(anatomy, side, objective, target, scope, caster_for(anatomy),
-                           intrinsics or CameraIntrinsics.default(), config.min_visible_fraction, reachable,
+                           intrinsics or CameraIntrinsics.default(),
+                           config.min_visible_fraction if min_fraction is None else min_fraction, reachable,
                            view_source(config))
 
 
@@ -1020,6 +1070,9 @@ class Examination:
             record["skipped_commands"] = skipped
             for left_out in skipped:
                 self.warn(f"{side} pass {k}: left out {left_out['command']!r}: {left_out['reason']}")
+        for o, v in zip(objectives, viewpoints):  # served, but only as much as any feasible pose shows
+            if v.notes and v.notes[0].startswith(PARTIAL_VIEW):
+                self.warn(f"{side} pass {k}: {o.describe()}: {v.notes[0]}")
         if plan.joints is not None:  # how close the planned joint path comes to the limits, and how dexterous
             record["joints"] = plan.joints.to_json()
         self.say(f"{side} pass {k}: executing ({len(plan.trajectory)} poses)")
