@@ -301,16 +301,13 @@ def test_next_best_views_are_chosen_on_what_the_bound_sees(runs, base, demo_head
     assert seen(now) > seen(before) + 0.01, (seen(now), seen(before))
 
 
-def test_a_refusal_names_what_the_dense_search_and_the_bound_see(runs, base, demo_head):
-    """Where neither the viewpoint stage nor the dense view search finds a pose that sees the needed share,
-    the refusal says what the dense search's best pose and the bound's poses together see, not only the
-    stage's best (which reads 0 % where its lattice misses the slits the views come from). The left
-    Eustachian tube with the 4 mm scope, the needed share set just over what its best dense view sees."""
+def _eustachian_tube_just_out_of_view(demo_head, base, partial: float):
+    """(examination, objective, best dense view, config) for the left Eustachian tube with the 4 mm scope, the
+    needed share set just over what its best dense view sees; the partial floor ``partial`` (0: none) or, when
+    negative, that much under the best view."""
     import dataclasses
 
-    from endonav.errors import NotVisibleError
     from endonav.exam import run as exam_run
-    from endonav.exam.run import side_samples
 
     exam = _exam_with_the_bound(demo_head, base)
     objective = _objective(exam, "inspect the Eustachian tube")
@@ -318,7 +315,20 @@ def test_a_refusal_names_what_the_dense_search_and_the_bound_see(runs, base, dem
                                       None)
     need = dense.visible_fraction + 0.01
     config = dataclasses.replace(exam.config, min_visible_fraction=need, preferred_visible_fraction=need + 0.05,
-                                 partial_visible_fraction=0.0)
+                                 partial_visible_fraction=partial if partial >= 0 else dense.visible_fraction + partial)
+    return exam, objective, dense, config
+
+
+def test_a_refusal_names_what_the_dense_search_and_the_bound_see(runs, base, demo_head):
+    """Where neither the viewpoint stage nor the dense view search finds a pose that sees the needed share,
+    the refusal says what the dense search's best pose and the bound's poses together see, not only the
+    stage's best (which reads 0 % where its lattice misses the slits the views come from). The left
+    Eustachian tube with the 4 mm scope, the needed share set just over what its best dense view sees."""
+    from endonav.errors import NotVisibleError
+    from endonav.exam import run as exam_run
+    from endonav.exam.run import side_samples
+
+    exam, objective, dense, config = _eustachian_tube_just_out_of_view(demo_head, base, partial=0.0)
     with pytest.raises(NotVisibleError) as refused:
         exam_run.examination_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, None, config,
                                        exam.intrinsics)
@@ -343,20 +353,15 @@ def test_a_structure_no_pose_sees_enough_of_is_inspected_from_the_best_pose_said
     from endonav.exam import run as exam_run
     from endonav.exam.state import PARTIAL_VIEW
 
-    exam = _exam_with_the_bound(demo_head, base)
-    objective = _objective(exam, "inspect the Eustachian tube")
-    dense = exam_run._dense_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, exam.config, exam.intrinsics,
-                                      None)
-    need = dense.visible_fraction + 0.01
-    config = dataclasses.replace(exam.config, min_visible_fraction=need, preferred_visible_fraction=need + 0.05,
-                                 partial_visible_fraction=dense.visible_fraction - 0.01)
+    exam, objective, dense, config = _eustachian_tube_just_out_of_view(demo_head, base, partial=-0.01)
+    need = config.min_visible_fraction
     vp = exam_run.examination_viewpoint(exam.plan_anatomy, exam.scene, objective, SCOPE, None, config,
                                         exam.intrinsics)
     assert vp.visible_fraction == pytest.approx(dense.visible_fraction)
     assert np.allclose(vp.pose.position_mm, dense.pose.position_mm) and np.allclose(vp.pose.shaft_axis, dense.pose.shaft_axis)
     note = vp.notes[0]
     assert note.startswith(PARTIAL_VIEW) and "\n" not in note, note
-    assert f"this one sees {100 * dense.visible_fraction:.1f}%" in note, note
+    assert f"this one sees {100 * dense.visible_fraction:.1f}% of its surface" in note, note
     assert f"no feasible pose sees {100 * need:.0f}% of the eustachian tube (left)" in note, note
     assert "bound's search together sees" in note, note
     above = dataclasses.replace(config, partial_visible_fraction=dense.visible_fraction + 0.005)

@@ -361,10 +361,13 @@ def _partial_viewpoint(anatomy, scene, objective, scope, config: ExamConfig, int
         vp = _dense_viewpoint(anatomy, scene, objective, scope, config, intrinsics, reachable, floor)
     except NotVisibleError:
         return None
-    bound = "" if seen is None else f"; every pose of the bound's search together sees {100 * seen:.1f}%"
+    # (the two shares are of different samples: the view's of the structure's surface, the bound's of its
+    # coverage samples, so a single view may read a little more than the bound)
+    bound = "" if seen is None else (f"; every pose of the bound's search together sees {100 * seen:.1f}% of "
+                                     "its coverage samples")
     note = (f"{PARTIAL_VIEW}: no feasible pose sees {100 * config.min_visible_fraction:.0f}% of the "
             f"{objective.structure.replace('_', ' ')} ({objective.side}); this one sees "
-            f"{100 * vp.visible_fraction:.1f}%{bound}")
+            f"{100 * vp.visible_fraction:.1f}% of its surface{bound}")
     return dataclasses.replace(vp, notes=(note, *vp.notes))
 
 
