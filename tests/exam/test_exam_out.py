@@ -290,3 +290,56 @@ def test_check_exam_out_accepts_new_empty_and_examination_folders(tmp_path):
     with pytest.raises(EndoNavError, match="already holds"):
         check_exam_out(tmp_path / "E")
     assert not np.any([p.name.startswith(".endonav-write-check") for p in tmp_path.rglob("*")])
+
+
+def test_resume_refuses_passes_planned_with_other_settings(tmp_path, demo_head, fake_passes):
+    """Passes planned with other views, another scope or another safety model are not this examination's:
+    resuming them says which settings differ; a setting the saved file predates does not count."""
+    import dataclasses
+
+    from endonav.anatomy.contact import DEFAULT_SAFETY
+    from endonav.endoscope.catalogue import scope_from_spec
+
+    out = tmp_path / "E"
+    proto = load_protocol(write_protocol(tmp_path / "p.yaml"))
+    first = Examination(demo_head, "demo", out, ("left",), proto, config=FAST, bound_in_background=False)
+    first.run()
+    saved = (out / "exam.json").read_text()
+    other = {"config": dict(config=dataclasses.replace(FAST, extra_views=8)),
+             "scope": dict(scope=scope_from_spec("4.0/30"), config=FAST),
+             "safety": dict(config=FAST, safety=dataclasses.replace(DEFAULT_SAFETY, hard_clearance_mm=0.8))}
+    said = {"config": "config.extra_views 14, now 8", "scope": "scope.optics_deg 0.0, now 30.0; arm 'panda', now 'panda+roll'",
+            "safety": "safety.hard_clearance_mm 0.5, now 0.8"}
+    for name, kw in other.items():
+        exam = Examination(demo_head, "demo", out, ("left",), proto, bound_in_background=False, **kw)
+        with pytest.raises(EndoNavError, match="was run with other settings") as refused:
+            exam.run(resume=True)
+        assert said[name] in str(refused.value) and "--fresh" in str(refused.value), str(refused.value)
+        assert "\n" not in str(refused.value) and (out / "exam.json").read_text() == saved
+    # written before a setting existed: resumed as it is
+    state = json.loads(saved)
+    del state["config"]["partial_visible_fraction"]
+    (out / "exam.json").write_text(json.dumps(state))
+    n = len(fake_passes)
+    again = Examination(demo_head, "demo", out, ("left",), proto, config=FAST, bound_in_background=False)
+    assert again.run(resume=True)["complete"] and len(fake_passes) == n
+
+
+def test_the_demo_starts_over_a_run_made_with_other_settings(tmp_path):
+    from endonav.exam.commands import cli_config, demo_settings_changed
+    from endonav.exam.run import exam_settings
+    from endonav.anatomy.contact import DEFAULT_SAFETY
+    from endonav.endoscope.catalogue import scope_from_spec
+
+    path = tmp_path / "exam.json"
+    same = exam_settings(scope_from_spec("2.7/0"), cli_config(), DEFAULT_SAFETY, "panda")
+    path.write_text(json.dumps(same))
+    assert demo_settings_changed(path, "2.7/0") == ""
+    assert demo_settings_changed(path, "4.0/0") == "scope.diameter_mm 2.7, now 4.0"
+    older = json.loads(json.dumps(same))
+    older["config"].update(extra_views=8, extra_view_min_gain=0.01, extra_view_enough=1.0)
+    path.write_text(json.dumps(older))
+    assert demo_settings_changed(path, "2.7/0") == ("config.extra_views 8, now 14; config.extra_view_enough 1.0, "
+                                                     "now 0.96 and 1 more")
+    path.write_text("[1, 2]")
+    assert demo_settings_changed(path, "2.7/0") == "cannot be read"

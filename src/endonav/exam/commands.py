@@ -21,6 +21,13 @@ def _sides(text: str) -> tuple[str, ...]:
     return sides
 
 
+def cli_config(upper_bound: bool = True, view_search: str = "bound"):
+    """The :class:`~endonav.exam.run.ExamConfig` of ``endonav exam`` and ``endonav demo``."""
+    from endonav.exam.run import ExamConfig
+
+    return ExamConfig(upper_bound=upper_bound, view_search=view_search)
+
+
 def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], scope: float, resume: bool,
                  labelmap: Optional[str] = None, upper_bound: bool = True, fresh: bool = False,
                  arm: str = "auto", view_search: str = "bound") -> dict:
@@ -39,7 +46,7 @@ def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], sco
     from endonav.endoscope.catalogue import scope_from_spec
     from endonav.exam.protocol import load_protocol
     from endonav.exam.reporting import draw_pictures, make_report
-    from endonav.exam.run import ExamConfig, Examination, check_exam_out, check_view_search
+    from endonav.exam.run import Examination, check_exam_out, check_view_search
 
     side_list = _sides(sides)
     endoscope = scope_from_spec(scope, "--scope")
@@ -67,7 +74,7 @@ def run_exam_cli(head: str, out: Path, sides: str, protocol: Optional[Path], sco
         def warn(msg: str) -> None:
             bar.console.print(f"warning: {msg}", markup=False, highlight=False, soft_wrap=True)
 
-        config = ExamConfig(upper_bound=upper_bound, view_search=view_search)
+        config = cli_config(upper_bound, view_search)
         exam = Examination(anatomy, head, out, side_list, proto, endoscope, config, say, warn=warn, arm=arm)
         pictures = {}
 
@@ -136,6 +143,25 @@ def exit_for_undone(state: dict) -> None:
               file=sys.stderr)
     if undone or partial:
         raise typer.Exit(1)
+
+
+def demo_settings_changed(earlier: Path, scope: str) -> str:
+    """How the demo run in ``earlier`` (an ``exam.json``) was set up otherwise than this one, or ``""``."""
+    from endonav.anatomy.contact import DEFAULT_SAFETY
+    from endonav.endoscope.catalogue import scope_from_spec
+    from endonav.exam.run import changed_settings, exam_settings
+    from endonav.robot.model import arm_for
+
+    endoscope = scope_from_spec(scope, "--scope")
+    now = exam_settings(endoscope, cli_config(), DEFAULT_SAFETY, arm_for("auto", endoscope.optics_deg))
+    try:
+        state = json.loads(earlier.read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return "cannot be read"
+    if not isinstance(state, dict):
+        return "cannot be read"
+    changed = changed_settings(state, now)
+    return "; ".join(changed[:2]) + (f" and {len(changed) - 2} more" if len(changed) > 2 else "")
 
 
 def register(app: typer.Typer) -> None:
@@ -231,6 +257,12 @@ def register(app: typer.Typer) -> None:
                 print(f"the earlier run in {earlier.parent} examined another version of the demo head (or cannot be "
                       "read); starting over")
                 resume, fresh = False, True
+            else:  # or one planned with other settings (an earlier version's, or another --scope)
+                changed = demo_settings_changed(earlier, scope)
+                if changed:
+                    print(f"the earlier run in {earlier.parent} was made with other settings ({changed}); "
+                          "starting over")
+                    resume, fresh = False, True
         state = run_exam_cli("demo", out / "exam", "left,right", None, scope, resume, fresh=fresh)
         _print_summary(state, out / "exam")
         exit_for_undone(state)

@@ -249,12 +249,50 @@ def check_exam_out(out_dir, resume: bool = False, fresh: bool = False, option: s
 _START_OVER = "use --fresh to start over"
 
 
+#: The parts of ``exam.json`` that say how its passes were planned and run: resumed only with the same.
+SETTINGS = ("scope", "config", "safety", "arm")
+
+
+def exam_settings(scope: Endoscope, config: ExamConfig, safety: SafetyModel, arm: str) -> dict:
+    """The :data:`SETTINGS` part of an ``exam.json``: how its passes are planned and run."""
+    return {"scope": {"diameter_mm": scope.diameter_mm, "optics_deg": scope.optics_deg},
+            "config": dict(config.__dict__), "safety": safety.to_json(), "arm": arm}
+
+
+def changed_settings(state: dict, settings: dict) -> list[str]:
+    """How a saved examination's settings differ from ``settings`` (those of :data:`SETTINGS` it gives).
+
+    One short phrase per difference (``"config.extra_views 8, now 14"``); empty when they agree. A
+    setting the saved file lacks (written before it existed) is not counted, nor a nested value
+    (the safety model's sources: documentation).
+    """
+    out = []
+    for part in SETTINGS:
+        if part not in settings or part not in state:
+            continue
+        was, now = json.loads(json.dumps(state[part])), json.loads(json.dumps(settings[part]))
+        if isinstance(was, dict) and isinstance(now, dict):
+            # (nested values are documentation, as the safety model's sources: not how anything ran)
+            out += [f"{part}.{k} {was[k]!r}, now {now[k]!r}" for k in now
+                    if k in was and not isinstance(now[k], dict) and was[k] != now[k]]
+        elif was != now:
+            out.append(f"{part} {was!r}, now {now!r}")
+    return out
+
+
 def _check_continuable(state: dict, path: Path, head: str | None, protocol: Protocol | None,
-                       fingerprint: str | None = None) -> None:
-    """Refuse to resume an examination of another head, anatomy or protocol, or whose passes do not fit it.
+                       fingerprint: str | None = None, settings: dict | None = None) -> None:
+    """Refuse to resume an examination of another head, anatomy, protocol or settings, or whose passes do not fit it.
 
     ``fingerprint`` is the anatomy's (:attr:`Anatomy.fingerprint`) once it is loaded; None before.
+    ``settings``: the examination's scope, configuration, safety model and arm (:data:`SETTINGS`), once
+    known: passes planned with others are not this examination's.
     """
+    changed = changed_settings(state, settings or {})
+    if changed:
+        more = f" and {len(changed) - 3} more" if len(changed) > 3 else ""
+        raise EndoNavError(f"{path} was run with other settings ({'; '.join(changed[:3])}{more}); expected the "
+                           f"same to resume, or {_START_OVER}")
     if head is not None and state["head"] != head:
         raise EndoNavError(f"{path} is an examination of head {state['head']!r}, not {head!r}; "
                            "expected the same --head to resume")
@@ -642,16 +680,15 @@ class Examination:
     # ----------------------------------------------------------- state
     def _fresh_state(self) -> dict:
         return {"head": self.head, "anatomy": self.anatomy.fingerprint, "protocol": self.protocol.to_json(),
-                "scope": {"diameter_mm": self.scope.diameter_mm, "optics_deg": self.scope.optics_deg},
-                "config": self.config.__dict__, "safety": self.safety.to_json(), "arm": self.arm_name, "sides": {},
-                "complete": False}
+                **exam_settings(self.scope, self.config, self.safety, self.arm_name), "sides": {}, "complete": False}
 
     def load_state(self, resume: bool) -> dict:
         """The ``exam.json`` to continue (validated) when resuming and there is one, else a fresh state."""
         path = self.out / EXAM_FILE
         if resume and path.is_file():
             state = _read_state(path)
-            _check_continuable(state, path, self.head, self.protocol, self.anatomy.fingerprint)
+            _check_continuable(state, path, self.head, self.protocol, self.anatomy.fingerprint,
+                               {k: v for k, v in self._fresh_state().items() if k in SETTINGS})
             return state
         return self._fresh_state()
 
@@ -1406,4 +1443,5 @@ def run_exam(anatomy, head: str, out_dir, sides=("left", "right"), protocol=None
                        bound_in_background=bound_in_background).run(resume, fresh)
 
 
-__all__ = ["ExamConfig", "Examination", "run_exam", "check_exam_out", "REPORTED", "STRUCTURES"]
+__all__ = ["ExamConfig", "Examination", "run_exam", "check_exam_out", "changed_settings", "exam_settings", "REPORTED",
+           "STRUCTURES"]
