@@ -1,7 +1,6 @@
 """The report's one-sentence summary: passes done, commands left out, structures seen only in part."""
 
-from endonav.evaluation.report import undone_summary
-from endonav.exam.state import PARTIAL_VIEW, seen_in_part
+from endonav.evaluation.report import PARTIAL_VIEW, seen_in_part, undone_summary
 
 
 def _state(status="done"):

@@ -351,7 +351,7 @@ def test_a_structure_no_pose_sees_enough_of_is_inspected_from_the_best_pose_said
 
     from endonav.errors import NotVisibleError
     from endonav.exam import run as exam_run
-    from endonav.exam.state import PARTIAL_VIEW
+    from endonav.evaluation.report import PARTIAL_VIEW
 
     exam, objective, dense, config = _eustachian_tube_just_out_of_view(demo_head, base, partial=-0.01)
     need = config.min_visible_fraction

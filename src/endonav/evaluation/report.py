@@ -62,6 +62,18 @@ def passes_rows(exam: dict) -> tuple[list[str], list[list[str]]]:
     return header, rows
 
 
+#: How the first note of a partial viewpoint begins: a structure no feasible pose sees enough of, inspected from
+#: the pose that sees most of it (``ExamConfig.partial_visible_fraction``).
+PARTIAL_VIEW = "a partial view"
+
+
+def seen_in_part(state: dict) -> list[tuple[str, int, dict]]:
+    """``(side, pass number, viewpoint record)`` of every partial viewpoint of a done pass, in order."""
+    return [(side, k, v) for side, entry in state.get("sides", {}).items()
+            for k, p in enumerate(entry.get("passes", []), start=1) if p.get("status", "done") == "done"
+            for v in p.get("viewpoints", []) if str((v.get("notes") or [""])[0]).startswith(PARTIAL_VIEW)]
+
+
 def undone_summary(exam: dict) -> str:
     """One sentence on what coverage counts: every pass done, or how many were left undone."""
     rows = passes_rows(exam)[1]
@@ -70,8 +82,6 @@ def undone_summary(exam: dict) -> str:
     n_left = sum(d.get("stage", "interpret") != "interpret" for side in exam.get("sides", {}).values()
                  for p in side.get("passes", []) if p.get("status", "done") == "done"
                  for d in p.get("skipped_commands", []))
-    from endonav.exam.state import seen_in_part
-
     n_partial = len(seen_in_part(exam))  # structures no feasible pose sees enough of, inspected from the best one
     notes = ([f"{n_left} command{'s' if n_left > 1 else ''} left out"] if n_left else []) + \
         ([f"{n_partial} structure{'s' if n_partial > 1 else ''} seen only in part"] if n_partial else [])

@@ -62,12 +62,11 @@ from endonav.endoscope.calibration import CameraIntrinsics
 from endonav.endoscope.scope import Endoscope
 from endonav.errors import EndoNavError, NotVisibleError, PassInfeasible
 from endonav.evaluation.coverage import CoverageMap
-from endonav.evaluation.report import EVALUATED
+from endonav.evaluation.report import EVALUATED, PARTIAL_VIEW
 from endonav.evaluation.samples import wall_samples
 from endonav.exam.protocol import Protocol, load_protocol
 from endonav.exam.state import (
     EXAM_FILE,
-    PARTIAL_VIEW,
     PASS_FILES,
     check_resumable,
     pass_status,

@@ -257,18 +257,6 @@ def pass_status(record: dict) -> str:
     return record.get("status", "done")
 
 
-#: How the first note of a partial viewpoint begins: a structure no feasible pose sees enough of, inspected from
-#: the pose that sees most of it (``ExamConfig.partial_visible_fraction``).
-PARTIAL_VIEW = "a partial view"
-
-
-def seen_in_part(state: dict) -> list[tuple[str, int, dict]]:
-    """``(side, pass number, viewpoint record)`` of every partial viewpoint of a done pass, in order."""
-    return [(side, k, v) for side, entry in state.get("sides", {}).items()
-            for k, p in enumerate(entry.get("passes", []), start=1) if pass_status(p) == "done"
-            for v in p.get("viewpoints", []) if str((v.get("notes") or [""])[0]).startswith(PARTIAL_VIEW)]
-
-
 def left_undone(state: dict) -> list[tuple[str, int, dict]]:
     """``(side, pass number, record)`` of every recorded pass that was refused or failed, in order."""
     return [(side, k, p) for side, entry in state.get("sides", {}).items()
@@ -283,7 +271,6 @@ def commands_left_out(state: dict) -> list[tuple[str, int, dict, dict]]:
             for d in p.get("skipped_commands", []) if d.get("stage", "interpret") != "interpret"]
 
 
-__all__ = ["EXAM_FILE", "ExamFile", "PASS_STATUSES", "PARTIAL_VIEW", "pass_status", "left_undone", "commands_left_out",
-           "seen_in_part", "validate_exam", "check_resumable",
+__all__ = ["EXAM_FILE", "ExamFile", "PASS_STATUSES", "pass_status", "left_undone", "commands_left_out", "validate_exam", "check_resumable",
            "exam_files", "remove_exam_files",
            "foreign_entries", "refuse_foreign"]
