@@ -687,7 +687,7 @@ class Examination:
         if resume and path.is_file():
             state = _read_state(path)
             _check_continuable(state, path, self.head, self.protocol, self.anatomy.fingerprint,
-                               {k: v for k, v in self._fresh_state().items() if k in SETTINGS})
+                               exam_settings(self.scope, self.config, self.safety, self.arm_name))
             return state
         return self._fresh_state()
 
