@@ -163,3 +163,25 @@ def test_what_the_caller_buffered_is_written_once(tmp_path):
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.splitlines() == ["before the fork", "after"]
 
+
+
+def test_busy_while_a_child_computes_and_always_in_a_forked_copy():
+    """What the examination asks before planning a pass's legs on the other core (``Examination._core_free``)."""
+    bounds = BoundsInBackground()
+    assert not bounds.busy()
+    go = multiprocessing.get_context("fork").Event()
+    bounds.start({"left": lambda: go.wait(30.0)})
+    assert bounds.busy()
+    # A forked copy (the child running a side's passes) must not ask the parent's children: the parent
+    # is computing there, so no core is free.
+    copy = BoundsInBackground(background=False)
+    ctx = multiprocessing.get_context("fork")
+    receive, send = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=lambda: send.send((bounds.busy(), copy.busy())))
+    child.start()
+    assert receive.recv() == (True, True)
+    child.join()
+    go.set()
+    bounds.result("left")
+    assert not bounds.busy()
+    assert not BoundsInBackground(background=False).busy()

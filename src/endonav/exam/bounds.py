@@ -26,6 +26,7 @@ computation, so a bound is never lost to the concurrency.
 from __future__ import annotations
 
 import multiprocessing
+import os
 import sys
 import threading
 import time
@@ -34,6 +35,7 @@ from dataclasses import dataclass, field
 
 from endonav.anatomy.ontology import Side
 from endonav.errors import EndoNavError
+from endonav.forking import fork_context
 
 
 @dataclass
@@ -105,6 +107,7 @@ class BoundsInBackground:
         self.name, self.what = name, what
         self._jobs: dict[Side, _Job] = {}
         self._pipes: list = []  # (connection, child process, sides it owes), process mode
+        self._pid = os.getpid()  # the process whose children those are
 
     def start(self, jobs: dict[Side, Callable[[], object]], in_line: bool = False) -> None:
         """Start computing ``jobs`` (side -> ``compute()``, in order) beside the caller; sides already started are kept.
@@ -118,12 +121,7 @@ class BoundsInBackground:
         if not new or self.mode == "inline" or in_line:
             return
         if self.mode == "process":
-            for stream in (sys.stdout, sys.stderr):  # else the child flushes a copy of what is buffered
-                try:
-                    stream.flush()
-                except (AttributeError, OSError, ValueError):
-                    pass
-            ctx = multiprocessing.get_context("fork")
+            ctx = fork_context()
             receive, send = ctx.Pipe(duplex=False)
             child = ctx.Process(target=_child, args=(new, send), name=self.name, daemon=True)
             child.start()
@@ -134,6 +132,14 @@ class BoundsInBackground:
             job.started = True
         threading.Thread(target=lambda: [_compute(job) for job in new], name=self.name,
                          daemon=True).start()
+
+    def busy(self) -> bool:
+        """Whether anything started here is still being computed beside the caller (a core taken)."""
+        if os.getpid() != self._pid:
+            return True  # a forked copy (a side's passes beside the first side's): the parent has the other core
+        if self.mode == "process":
+            return any(owed and child.is_alive() for _, child, owed in self._pipes)
+        return self.mode == "thread" and any(job.started and not job.done.is_set() for job in self._jobs.values())
 
     def stop(self) -> None:
         """End the children still computing (their answers are not wanted any more)."""

@@ -930,6 +930,12 @@ class Examination:
         return whole
 
     # ----------------------------------------------------------- one pass
+    def _core_free(self) -> bool:
+        """Whether a pass may plan its later legs on another core: none of this examination's children
+        (a bound, a side's passes) is computing, so the second core would otherwise be idle; never in the
+        child running a side's passes beside the first side's."""
+        return not (self._bounds.busy() or self._sides_ahead.busy())
+
     def plan_pass(self, side: Side, exam_pass, q_start=None, skipped: list | None = None):
         """Interpret, choose viewpoints and plan one pass; returns (objectives, viewpoints, plan, seconds).
 
@@ -987,7 +993,7 @@ class Examination:
                     self.plan_anatomy, self.scene, commands, self.scope, side,
                     choose_viewpoint=lambda obj, current: self._viewpoint(side, obj, current, reachable),
                     extra_views=lambda obj, pose: self._extra_views(side, obj, pose, reachable),
-                    stop_name=stop_name, arm=arm, q_start=q_start)
+                    stop_name=stop_name, arm=arm, q_start=q_start, ahead=self._core_free())
                 break
             except CommandFailed as exc:
                 if exc.stage == "interpret" and getattr(exc.reason, "category", None) != "not_in_head":

@@ -126,7 +126,8 @@ def plan_commands(anatomy, scene, commands: Sequence[str], scope: Endoscope, sid
                   extra_views: ExtraViews | None = None, stop_name: StopName | None = None,
                   config: PlannerConfig | None = None, viewpoint_config: ViewpointConfig | None = None,
                   withdraw: bool = True, on_objectives: Callable[[tuple], None] | None = None,
-                  on_viewpoint: Callable[[tuple], None] | None = None, arm=None, q_start=None) -> CommandPass:
+                  on_viewpoint: Callable[[tuple], None] | None = None, arm=None, q_start=None,
+                  ahead: bool = False) -> CommandPass:
     """Interpret commands, choose each objective's viewpoint and plan the pass through them.
 
     Parameters
@@ -165,6 +166,8 @@ def plan_commands(anatomy, scene, commands: Sequence[str], scope: Endoscope, sid
         given ``choose_viewpoint`` does its own asking).
     q_start : ndarray, optional
         With ``arm``: where the arm is.
+    ahead : bool
+        Plan later legs on a second core (:func:`~endonav.planning.pass_plan.plan_pass`).
 
     Returns
     -------
@@ -197,7 +200,7 @@ def plan_commands(anatomy, scene, commands: Sequence[str], scope: Endoscope, sid
             anatomy, side, scope, vcfg, interpreted, start, choose_viewpoint, extra_views, stop_name, on_viewpoint)
     with watch.lap("planning"):
         plan = plan_pass(anatomy, side, poses, scope, config, names=names, withdraw=withdraw,
-                         optional=optional, start=start, arm=arm, q_start=q_start)
+                         optional=optional, start=start, arm=arm, q_start=q_start, ahead=ahead)
     watch.times["total"] = watch.elapsed()
     return CommandPass(side, objectives, tuple(viewpoints), plan, watch.times)
 

@@ -29,6 +29,7 @@ from endonav.planning.planner import (
     shaft_line_pose,
     straight_trajectory,
 )
+from endonav.planning.legs_ahead import LEGS_AHEAD_MIN_STOPS, LegsAhead, legs_ahead_possible
 from endonav.planning.safety import PLANNER_TOLERANCE_MM, SafetyReport, UnsafePlanError, check_trajectory
 from endonav.planning.trajectory import PoseTrajectory
 from endonav.stopwatch import Stopwatch
@@ -301,7 +302,7 @@ def _retraced(arm, joints, entry: PoseTrajectory, legs: list[Plan], watch: Stopw
 def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope | None = None,
               config: PlannerConfig | None = None, names: list[str] | None = None,
               withdraw: bool = True, optional=(), start: ScopePose | None = None,
-              arm=None, q_start=None) -> PassPlan:
+              arm=None, q_start=None, ahead: bool = False) -> PassPlan:
     """Plan entry → each viewpoint in order → exit as one checked trajectory.
 
     Parameters
@@ -329,6 +330,12 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
         out). The plan then carries its joint trajectory (``joints``).
     q_start : ndarray, optional
         With ``arm``: where the arm is (tried first as the start configuration).
+    ahead : bool
+        Plan later legs on a second core while the arm follows the earlier ones
+        (:mod:`endonav.planning.legs_ahead`; the same plan, sooner), where a child
+        process can be made and the pass has at least
+        :data:`~endonav.planning.legs_ahead.LEGS_AHEAD_MIN_STOPS` stops. For a caller
+        with a core to spare: nothing else of its own computing meanwhile.
 
     Raises
     ------
@@ -355,7 +362,6 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
                                 max_orientation_step_deg=cfg.max_orientation_step_deg, tolerance_mm=PLANNER_TOLERANCE_MM)
 
     watch = Stopwatch()  # the legs' timings are summed into its times, the pass's own stages added
-    times = watch.times
     ent = entry_axis(side_context(anatomy, side, scope, d_min))
     if start is None:
         traj = straight_trajectory(ent.outside, ent.inside, cfg.waypoint_spacing_mm, "entry", side, scope)
@@ -363,16 +369,42 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
     else:
         traj = PoseTrajectory((start,), side, scope.optics_deg, ("start",), scope)
         begin = start
-    joints = None
-    if arm is not None:
-        with watch.lap("reach"):
-            try:
-                joints, _ = extend_path(arm, None, list(traj.poses), q_start)
-            except UnreachablePose as exc:
-                raise ArmCannotFollow(f"the arm cannot hold the {'entry' if start is None else 'start'} pose "
-                                      f"{exc.index}: {exc.reason}") from None
     stops = list(zip(names, viewpoints)) + ([("nostril", ent.inside)] if withdraw else [])
     optional = set(optional)
+
+    def leg_into(i_from: int, i_stop: int, strict_arm: bool = False) -> Plan:
+        """The leg from stop ``i_from`` (-1: where the pass begins) into stop ``i_stop``."""
+        name, vp = stops[i_stop]
+        current = stops[i_from][1] if i_from >= 0 else begin
+        # extra views (optional stops): on the graph only
+        return _leg(anatomy, side, current, vp, scope, cfg, f"to:{name}", arm, strict_arm=strict_arm,
+                    lines=i_stop not in optional)
+
+    legs_ahead = None
+    if ahead and len(stops) >= LEGS_AHEAD_MIN_STOPS and legs_ahead_possible():
+        legs_ahead = LegsAhead(leg_into, len(stops), optional)  # its first leg planned while the arm takes the entry
+    try:
+        joints = None
+        if arm is not None:
+            with watch.lap("reach"):
+                try:
+                    joints, _ = extend_path(arm, None, list(traj.poses), q_start)
+                except UnreachablePose as exc:
+                    raise ArmCannotFollow(f"the arm cannot hold the {'entry' if start is None else 'start'} pose "
+                                          f"{exc.index}: {exc.reason}") from None
+        return _plan_stops(anatomy, side, scope, cfg, names, stops, optional, start, traj, joints, arm,
+                           ent, withdraw, judged, watch, leg_into, legs_ahead)
+    finally:
+        if legs_ahead is not None:
+            legs_ahead.close()
+
+
+def _plan_stops(anatomy, side, scope, cfg, names, stops, optional, start, traj, joints, arm, ent,
+                withdraw, judged, watch, leg_into, legs_ahead) -> PassPlan:
+    """:func:`plan_pass` from its first stop on: each stop's leg, the exit, the check of the joined pass."""
+    from endonav.robot.reach import UnreachablePose, extend_path
+
+    times = watch.times
     start_traj, start_joints = traj, joints
     dropped: dict[int, str] = {}  # optional stops whose legs made the joined pass fail the check
     skipped, done = [], []  # skipped: (stop index, name, why); done: (stop index, leg, joint path after it)
@@ -388,17 +420,21 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
                 skipped.append((i_stop, name, dropped[i_stop]))
                 continue
             while True:
-                current = stops[done[-1][0]][1] if done else begin
+                i_from = done[-1][0] if done else -1
                 before = done[-1][2] if done else joints
                 try:
-                    lines = i_stop not in optional  # extra views: on the graph only
-                    leg = _leg(anatomy, side, current, vp, scope, cfg, f"to:{name}", arm, lines=lines)
+                    got = None
+                    if legs_ahead is not None and attempt == 0:  # the leg the child planned, or its failure
+                        legs_ahead.at(i_stop - 1, [i for i, _, _ in done])
+                        got = legs_ahead.take(i_from, i_stop)
+                    if got is not None and got[1] is not None:
+                        raise got[1]
+                    leg = got[0] if got is not None else leg_into(i_from, i_stop)
                     after = None
                     if arm is not None:
-                        leg, after = _arm_leg(
-                            arm, before, leg, name, watch, lambda c=current, v=vp, n=name, w=lines: _leg(
-                                anatomy, side, c, v, scope, cfg, f"to:{n}", arm, strict_arm=True, lines=w),
-                            lambda t: judged(t).ok)
+                        leg, after = _arm_leg(arm, before, leg, name, watch,
+                                              lambda a=i_from, b=i_stop: leg_into(a, b, strict_arm=True),
+                                              lambda t: judged(t).ok)
                 except UnsafePlanError:
                     raise
                 except EndoNavError as exc:  # say which objective failed
@@ -426,6 +462,8 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
                     times[k] = times.get(k, 0.0) + v
                 done.append((i_stop, leg, after))
                 break
+        if legs_ahead is not None:
+            legs_ahead.close()  # every stop planned: a repair plans in line (its stops are left out)
         legs = [leg for _, leg, _ in done]
         if arm is not None and done:
             joints = done[-1][2]

@@ -1,0 +1,123 @@
+"""Legs planned ahead on a second core: the same plan as in line, each outcome where the caller looks for it.
+
+The child is a real forked process; the legs of the first tests are stand-ins (strings) so the walk's
+bookkeeping can be followed exactly, the last test plans the demo head's nasal-cavity pass both ways.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+
+import numpy as np
+import pytest
+
+from endonav.endoscope.catalogue import scope_from_spec
+from endonav.errors import EndoNavError
+from endonav.exam.protocol import load_protocol
+from endonav.exam.run import ExamConfig, Examination
+from endonav.planning.legs_ahead import LEGS_AHEAD_MIN_STOPS, LegsAhead, legs_ahead_possible
+from tests.conftest import phantom_head
+
+pytestmark = pytest.mark.skipif(not legs_ahead_possible(), reason="needs fork and two CPUs")
+
+
+def _eventually(take, a, b, timeout_s: float = 10.0):
+    """``take(a, b)`` once the child has answered it (None until then)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        got = take(a, b)
+        if got is not None:
+            return got
+        time.sleep(0.01)
+    raise AssertionError(f"no answer for the leg {a} -> {b}")
+
+
+def _leg(a, b):
+    if (a, b) == (1, 2):
+        raise EndoNavError("no way from 1 into 2")
+    if (a, b) == (3, 4):
+        raise RuntimeError("a bug, not a planning outcome")
+    return f"{a}->{b}"
+
+
+def test_the_child_walks_the_stops_as_the_caller_does():
+    with LegsAhead(_leg, 6, optional={2}) as ahead:
+        ahead.at(-1, [])
+        assert _eventually(ahead.take, -1, 0) == ("-1->0", None)
+        ahead.at(0, [0])
+        assert _eventually(ahead.take, 0, 1) == ("0->1", None)
+        ahead.at(1, [0, 1])
+        leg, error = _eventually(ahead.take, 1, 2)
+        assert leg is None and isinstance(error, EndoNavError) and str(error) == "no way from 1 into 2"
+        ahead.at(2, [0, 1])  # stop 2 is optional: left out, the next leg starts at stop 1
+        assert _eventually(ahead.take, 1, 3) == ("1->3", None)
+        assert ahead.take(2, 3) is None  # never planned: the walk left stop 2 out
+        ahead.at(3, [0, 1, 3])
+        # Not a planning outcome: the child sends nothing usable and waits for the caller, who plans it.
+        time.sleep(0.2)
+        assert ahead.take(3, 4) is None
+        ahead.at(4, [0, 1, 3, 4])  # the caller planned 3 -> 4 itself: the child goes on from there
+        assert _eventually(ahead.take, 4, 5) == ("4->5", None)
+        assert ahead.taken == 4
+
+
+def test_the_child_starts_again_where_the_caller_went_another_way():
+    with LegsAhead(_leg, 6) as ahead:
+        ahead.at(-1, [])
+        assert _eventually(ahead.take, -1, 0) == ("-1->0", None)
+        # The caller left stop 0 out (its arm could not follow the leg, which the child cannot know).
+        ahead.at(0, [])
+        assert _eventually(ahead.take, -1, 1) == ("-1->1", None)
+        ahead.at(1, [1])
+        assert _eventually(ahead.take, 1, 2) is not None  # (its failure, stop 2 not being optional here)
+
+
+def _dies_at_3(a, b):
+    if b == 3:
+        os._exit(3)
+    return f"{a}->{b}"
+
+
+def test_a_child_that_dies_leaves_the_rest_to_the_caller():
+    with LegsAhead(_dies_at_3, 6) as ahead:
+        ahead.at(-1, [])
+        assert _eventually(ahead.take, -1, 0) == ("-1->0", None)
+        ahead._child.join(timeout=10.0)
+        assert not ahead._child.is_alive()
+        ahead.at(2, [0, 1, 2])
+        assert ahead.take(2, 3) is None  # answered at once: nothing to wait for
+    ahead.close()  # a second close does nothing
+
+
+def test_the_demo_pass_is_the_same_planned_ahead_and_in_line(monkeypatch):
+    """The nasal-cavity pass of the demo head's left side, with the arm: the same poses and joints bit for
+    bit, and most legs came from the child."""
+    head = phantom_head(0)
+    exam = Examination(head, "phantom:0", tempfile.mkdtemp(), ("left",), load_protocol(),
+                       scope=scope_from_spec("4.0/30"),
+                       config=ExamConfig(upper_bound=False, save_frames=0, view_search="light"),
+                       warn=lambda m: None, bound_in_background=False)
+    exam.prepare("left")
+    first = load_protocol().passes[0]
+    taken = []
+    close = LegsAhead.close
+
+    def counting_close(self):
+        if not self._receive.closed:
+            taken.append(self.taken)
+        close(self)
+
+    monkeypatch.setattr(LegsAhead, "close", counting_close)
+    _, _, ahead, _ = exam.plan_pass("left", first)
+    monkeypatch.setattr(Examination, "_core_free", lambda self: False)
+    _, _, in_line, _ = exam.plan_pass("left", first)
+    n_stops = len(ahead.legs)
+    assert n_stops >= LEGS_AHEAD_MIN_STOPS and len(taken) == 1
+    assert taken[0] >= n_stops // 2, (taken, n_stops)
+    assert ahead.names == in_line.names and ahead.skipped == in_line.skipped
+    frames = [np.array([p.world_T_tip for p in plan.trajectory.poses]) for plan in (ahead, in_line)]
+    assert np.array_equal(*frames)
+    assert np.array_equal(ahead.joints.q, in_line.joints.q)
+    assert ahead.safety.to_json() == in_line.safety.to_json()
