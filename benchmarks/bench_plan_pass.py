@@ -23,7 +23,10 @@ ahead of the pass and reused by it). It is broken down by stage:
   (its failed attempts), and the glue between the stages.
 
 ``cpu s`` is the process CPU time of :meth:`Examination.plan_pass` (without what was chosen
-ahead): on a shared machine it moves less with the load than the wall time.
+ahead): on a shared machine it moves less with the load than the wall time. It does not count
+the child that plans a pass's later legs on the other core (``--legs ahead``, the examination's
+default: :mod:`endonav.planning.legs_ahead`); ``--legs in-line`` plans every leg in this process,
+``--legs both`` runs each scope × side both ways, one after the other, and shows them side by side.
 
 Every scope × side is run ``--repeats`` times on a fresh head (nothing a run builds on the
 head makes the next one faster) and the median of each number is shown. A refused pass
@@ -101,7 +104,7 @@ def stages(planning_s: float, wall_s: float, command_times: dict, plan_times: di
     return out
 
 
-def run_side(spec: str, side: str) -> tuple[list[dict], dict]:
+def run_side(spec: str, side: str, legs_ahead: bool = True) -> tuple[list[dict], dict]:
     """Prepare one side of a fresh demo head and plan its passes; per pass a record, and the setup times."""
     from endonav.exam.run import ExamConfig, Examination
 
@@ -109,7 +112,8 @@ def run_side(spec: str, side: str) -> tuple[list[dict], dict]:
     anatomy = resolve_head("demo")
     with tempfile.TemporaryDirectory() as tmp:
         exam = Examination(anatomy, "demo", Path(tmp), (side,), scope=scope_from_spec(spec),
-                           config=ExamConfig(upper_bound=False, save_frames=0), progress=None)
+                           config=ExamConfig(upper_bound=False, save_frames=0), progress=None,
+                           legs_ahead=legs_ahead)
         setup = {"load_s": time.perf_counter() - t0}
         records = []
         try:
@@ -155,6 +159,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scopes", default="4.0/0,2.7/0,4.0/30", help="scope catalogue specs, comma-separated")
     ap.add_argument("--sides", default="left,right")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--legs", choices=("ahead", "in-line", "both"), default="ahead",
+                    help="plan later legs on the other core (the examination's default), in line, or both ways")
     ap.add_argument("--json", default="", help="also write the numbers to this JSON file")
     args = ap.parse_args(argv)
     scopes = [s.strip() for s in args.scopes.split(",") if s.strip()]
@@ -165,23 +171,25 @@ def main(argv=None) -> int:
     print(f"machine: {machine()}")
     print(f"load average before (1, 5, 15 min): {load_before[0]:.2f} {load_before[1]:.2f} {load_before[2]:.2f}",
           flush=True)
+    modes = {"ahead": ["ahead"], "in-line": ["in line"], "both": ["in line", "ahead"]}[args.legs]
     runs = {}
     t_all = time.perf_counter()
     for spec in scopes:
         for side in sides:
             for r in range(args.repeats):
-                recs, setup = run_side(spec, side)
-                runs.setdefault((spec, side), []).append((recs, setup))
-                done = ", ".join(_fmt(x["planning_s"], ".2f") for x in recs)
-                print(f"  {spec} {side} run {r + 1}: passes {done} s (preparation "
-                      f"{_fmt(setup.get('preparation_s'), '.1f')} s, "
-                      f"placement {_fmt(setup.get('placement_s'), '.1f')} s)", flush=True)
+                for mode in modes:
+                    recs, setup = run_side(spec, side, legs_ahead=mode == "ahead")
+                    runs.setdefault((spec, side, mode), []).append((recs, setup))
+                    done = ", ".join(_fmt(x["planning_s"], ".2f") for x in recs)
+                    print(f"  {spec} {side} legs {mode} run {r + 1}: passes {done} s (preparation "
+                          f"{_fmt(setup.get('preparation_s'), '.1f')} s, "
+                          f"placement {_fmt(setup.get('placement_s'), '.1f')} s)", flush=True)
     load_after = load()
 
-    header = ["scope", "side", "pass", "status", "planning s", "cpu s", *STAGES]
+    header = ["scope", "side", "legs", "pass", "status", "planning s", "cpu s", *STAGES]
     rows, out = [], []
     per_scope: dict[str, list] = {}
-    for (spec, side), reps in runs.items():
+    for (spec, side, mode), reps in runs.items():
         for k, first in enumerate(reps[0][0]):
             recs = [rep[0][k] for rep in reps]
             statuses = sorted({x["status"] for x in recs})
@@ -190,11 +198,11 @@ def main(argv=None) -> int:
             cpu = _median([x.get("cpu_s") for x in recs])
             st = {s: _median([x["stages"][s] for x in recs if "stages" in x]) for s in STAGES}
             if status == "planned":
-                per_scope.setdefault(spec, []).append(med)
+                per_scope.setdefault((spec, mode), []).append(med)
             elif status == "refused":
                 status = f"refused ({first.get('stage')})"
-            rows.append([spec, side, first["pass"], status, _fmt(med), _fmt(cpu), *(_fmt(st[s]) for s in STAGES)])
-            out.append({"scope": spec, "side": side, "pass": first["pass"], "status": status, "planning_s": med,
+            rows.append([spec, side, mode, first["pass"], status, _fmt(med), _fmt(cpu), *(_fmt(st[s]) for s in STAGES)])
+            out.append({"scope": spec, "side": side, "legs": mode, "pass": first["pass"], "status": status, "planning_s": med,
                         "cpu_s": cpu, "stages_s": st, "runs": recs})
     widths = [max(len(str(x)) for x in col) for col in zip(header, *rows)]
     line = lambda cells: "  ".join(str(c).ljust(w) for c, w in zip(cells, widths))  # noqa: E731
@@ -206,11 +214,11 @@ def main(argv=None) -> int:
         print(line(row))
     print()
     print("Mean planning per planned pass (target ≤ 1 s, goal ≤ 0.3 s):")
-    for spec, vals in per_scope.items():
+    for (spec, mode), vals in per_scope.items():
         m = sum(vals) / len(vals)
         target = "met" if m <= PLANNING_TARGET_S else "missed"
         goal = "met" if m <= PLANNING_GOAL_S else "missed"
-        print(f"  {spec}: {m:.3f} s over {len(vals)} passes, max {max(vals):.3f} s (target {target}, goal {goal})")
+        print(f"  {spec}, legs {mode}: {m:.3f} s over {len(vals)} passes, max {max(vals):.3f} s (target {target}, goal {goal})")
     print(f"load average before: {' '.join(f'{v:.2f}' for v in load_before)}; "
           f"after: {' '.join(f'{v:.2f}' for v in load_after)} (1, 5, 15 min; {os.cpu_count()} cores)")
     print(f"wall time {time.perf_counter() - t_all:.0f} s")
@@ -219,7 +227,7 @@ def main(argv=None) -> int:
         Path(args.json).write_text(json.dumps({
             "machine": machine(), "load_before": load_before, "load_after": load_after, "repeats": args.repeats,
             "passes": out,
-            "setup": [{"scope": spec, "side": side, **setup} for (spec, side), reps in runs.items()
+            "setup": [{"scope": spec, "side": side, "legs": mode, **setup} for (spec, side, mode), reps in runs.items()
                       for _, setup in reps],
         }, indent=2))
     return 0

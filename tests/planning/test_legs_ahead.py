@@ -111,7 +111,7 @@ def test_the_demo_pass_is_the_same_planned_ahead_and_in_line(monkeypatch):
 
     monkeypatch.setattr(LegsAhead, "close", counting_close)
     _, _, ahead, _ = exam.plan_pass("left", first)
-    monkeypatch.setattr(Examination, "_core_free", lambda self: False)
+    exam.legs_ahead = False
     _, _, in_line, _ = exam.plan_pass("left", first)
     n_stops = len(ahead.legs)
     assert n_stops >= LEGS_AHEAD_MIN_STOPS and len(taken) == 1
@@ -121,3 +121,41 @@ def test_the_demo_pass_is_the_same_planned_ahead_and_in_line(monkeypatch):
     assert np.array_equal(*frames)
     assert np.array_equal(ahead.joints.q, in_line.joints.q)
     assert ahead.safety.to_json() == in_line.safety.to_json()
+
+
+def _slow_leg(a, b):
+    time.sleep(0.05)
+    if (a, b) == (5, 6):
+        raise EndoNavError("no way from 5 into 6")
+    return f"{a}->{b} in {os.getpid()}"
+
+
+def test_a_caller_that_catches_up_plans_legs_from_the_end_and_the_child_takes_its_outcomes():
+    """Geometry (50 ms a leg) slower than the arm (10 ms a leg, after 200 ms for the entry): the caller catches
+    the child up, plans the last legs itself while it would wait, and the child, reaching them, goes on with the
+    caller's outcomes (the failure into stop 6 included: stop 6 is optional, so the leg into 7 starts at 5)."""
+    n = 12
+    with LegsAhead(_slow_leg, n, optional={6}) as ahead:
+        reached, planners = [], set()
+        time.sleep(0.2)  # the arm takes the entry
+        for b in range(n):
+            a = reached[-1] if reached else -1
+            ahead.at(b - 1, reached)
+            got = ahead.take(a, b)
+            leg, error = got if got is not None else (None, None)
+            if got is None:  # the caller plans it itself, as the pass does
+                try:
+                    leg = _slow_leg(a, b)
+                except EndoNavError as exc:
+                    error = exc
+            if error is not None:
+                assert (a, b) == (5, 6) and b in {6}
+                continue
+            assert leg.startswith(f"{a}->{b} in ")
+            planners.add(leg.rsplit(" ", 1)[1])
+            reached.append(b)
+            time.sleep(0.01)  # the arm follows the leg
+        assert reached == [0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11]
+        assert planners == {str(os.getpid()), str(ahead._child.pid)}  # both planned legs
+        assert ahead._child.exitcode is None  # and the child is still there, not dead of an error
+        assert ahead.taken >= n - 3

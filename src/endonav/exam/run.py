@@ -611,13 +611,17 @@ class Examination:
         reported in order; :meth:`_start_sides_ahead`). False: each bound after its side's
         passes and the sides one after the other, so that nothing shares the CPU with
         planning (timing studies).
+    legs_ahead : bool
+        While no bound or side is computed beside the passes, plan each pass's later legs
+        on the other core as the arm follows the earlier ones
+        (:mod:`endonav.planning.legs_ahead`; the same plan, sooner). False: in line.
     """
 
     def __init__(self, anatomy, head: str, out_dir: Path, sides=("left", "right"), protocol: Protocol | None = None,
                  scope: Endoscope | None = None, config: ExamConfig | None = None,
                  progress: Callable[[str], None] | None = None, scene=None,
                  warn: Callable[[str], None] | None = None, safety: SafetyModel | None = None,
-                 arm: str = "auto", robot=None, bound_in_background: bool = True):
+                 arm: str = "auto", robot=None, bound_in_background: bool = True, legs_ahead: bool = True):
         from endonav.access.tissue import DEFAULT_SLACK_MM, tissue_view
         from endonav.exam.bounds import BoundsInBackground
         from endonav.scene.graph import build_scene_graph
@@ -666,6 +670,7 @@ class Examination:
         # The later sides' passes, run in a forked child while this process runs the first side's
         # (:meth:`_start_sides_ahead`); process mode only: a thread would share the GIL with the passes.
         self._sides_ahead = BoundsInBackground(bound_in_background, name="endonav-side-passes", what="passes")
+        self.legs_ahead = bool(legs_ahead)
         self._ahead_sides: set = set()  # sides started in the child; those recorded from it:
         self._ahead_recorded: set = set()
         from endonav.outputs import check_output_dir
@@ -934,7 +939,7 @@ class Examination:
         """Whether a pass may plan its later legs on another core: none of this examination's children
         (a bound, a side's passes) is computing, so the second core would otherwise be idle; never in the
         child running a side's passes beside the first side's."""
-        return not (self._bounds.busy() or self._sides_ahead.busy())
+        return self.legs_ahead and not (self._bounds.busy() or self._sides_ahead.busy())
 
     def plan_pass(self, side: Side, exam_pass, q_start=None, skipped: list | None = None):
         """Interpret, choose viewpoints and plan one pass; returns (objectives, viewpoints, plan, seconds).

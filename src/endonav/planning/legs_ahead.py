@@ -57,7 +57,7 @@ _IDLE_POLL_S = 0.002
 #: ``(from, to)`` of a leg as one integer (``from`` is -1 for the pass's start).
 _STRIDE = 4096
 
-# The caller's outcome of a leg it claimed (``LegsAhead._theirs``).
+# The caller's outcome of a leg it claimed (``LegsAhead._outcomes``).
 _PENDING, _PLANNED, _FAILED, _UNKNOWN = 0, 1, 2, 3
 
 
@@ -88,16 +88,16 @@ def _read_place(place) -> tuple[int, tuple[int, ...]]:
     return int(place[0]), tuple(int(v) for v in place[2:2 + n])
 
 
-def _their_outcome(b: int, theirs, place, f: int) -> bool | None:
+def _callers_outcome(b: int, outcomes, place, f: int) -> bool | None:
     """The caller's outcome of the leg into ``b`` from ``b - 1`` (waiting for it); None: plan it here."""
-    while theirs[b] == _PENDING:
+    while outcomes[b] == _PENDING:
         if int(place[0]) != f:
             return None  # the caller moved on meanwhile: look again where it is
         time.sleep(_IDLE_POLL_S)
-    return {_PLANNED: True, _FAILED: False}.get(int(theirs[b]))
+    return {_PLANNED: True, _FAILED: False}.get(int(outcomes[b]))
 
 
-def _walk(plan_leg, n_stops: int, optional: frozenset, conn, place, busy, claimed, theirs) -> None:
+def _walk(plan_leg, n_stops: int, optional: frozenset, conn, place, busy, claimed, callers) -> None:
     """The child: walk the stops as the caller does, sending ``((from, to), leg, error)`` for each leg."""
     outcome: dict[tuple[int, int], bool] = {}  # (from, to) -> whether the leg was planned
     about_to: dict[int, tuple[int, ...]] = {}  # stop j -> the stops reached when the leg into j + 1 was next
@@ -114,9 +114,9 @@ def _walk(plan_leg, n_stops: int, optional: frozenset, conn, place, busy, claime
             about_to[j - 1] = tuple(reached)
             key = (reached[-1] if reached else -1, j)
             if key not in outcome and key[0] == j - 1 and j >= claimed.value:
-                mine = _their_outcome(j, theirs, place, f)  # the caller planned this one
-                if mine is not None:
-                    outcome[key] = mine
+                theirs_ok = _callers_outcome(j, callers, place, f)  # the caller planned this one
+                if theirs_ok is not None:
+                    outcome[key] = theirs_ok
             if key not in outcome:
                 busy.value = _code(*key)
                 leg = error = None
@@ -168,12 +168,12 @@ class LegsAhead:
         self._place = ctx.Array("i", [-2, 0] + [0] * n_stops, lock=False)
         self._busy = ctx.Value("q", -1, lock=False)  # the leg the child is planning (``_code``)
         # The caller's legs from the end: stop b >= claimed has its leg from b - 1 planned by the caller,
-        # with the outcome in theirs[b].
+        # with the outcome in outcomes[b].
         self._claimed = ctx.Value("i", n_stops, lock=False)
-        self._theirs = ctx.Array("b", n_stops, lock=False)
+        self._outcomes = ctx.Array("b", n_stops, lock=False)
         self._receive, send = ctx.Pipe(duplex=False)
         self._child = ctx.Process(target=_walk, args=(plan_leg, n_stops, frozenset(optional), send, self._place,
-                                                      self._busy, self._claimed, self._theirs),
+                                                      self._busy, self._claimed, self._outcomes),
                                   name="endonav-legs-ahead", daemon=True)
         self._plan_leg = plan_leg
         self._mine: dict[tuple[int, int], tuple[object, object]] = {}
@@ -240,7 +240,7 @@ class LegsAhead:
             outcome = _FAILED
         except Exception:  # noqa: BLE001 - met again in line if the pass ever asks for this leg
             pass
-        self._theirs[b] = outcome
+        self._outcomes[b] = outcome
         return True
 
     def close(self) -> None:
