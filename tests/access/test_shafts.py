@@ -241,3 +241,25 @@ def test_what_a_denser_shaft_search_found_does_not_open_nodes_to_a_sparser_one(h
     assert (reached_dense & ~reached_sparse).any()  # the two searches differ at some node
     np.testing.assert_array_equal(ctx.shaft_status(3)[nodes], np.where(reached_sparse, 1, -1))
     np.testing.assert_array_equal(ctx.shaft_status(48)[nodes], np.where(reached_dense, 1, 0))
+
+
+def test_shaft_knowledge_is_put_back_and_what_was_found_learned_again(head, tips):
+    """What a pass's legs plan from (:func:`endonav.planning.pass_plan.plan_pass`): the knowledge before a leg,
+    put back after it, with what the leg found returned and added again once the pass keeps the leg."""
+    ctx = side_context(head, "right", SCOPE, D_MIN)
+    nodes = np.unique(ctx.free_space.kdtree.query(tips["right"])[1])
+    probe_nodes(ctx, nodes[:5], 3)
+    before = ctx.shaft_status(3).copy()
+    known = ctx.shaft_knowledge()
+    probe_nodes(ctx, nodes, 3)
+    node_shafts(ctx, nodes[:3], 7)  # a count of opening points not known before
+    found = ctx.restore_shaft_knowledge(known)
+    np.testing.assert_array_equal(ctx.shaft_status(3), before)
+    assert not ctx.shaft_status(7).any()
+    idx, status = found[3]
+    assert set(idx.tolist()) == set(nodes[5:].tolist()) - set(np.flatnonzero(before).tolist())
+    expect = np.where([len(p) > 0 for p in shaft_proposals_batch(ctx, ctx.free_space.nodes_mm[idx], 3)], 1, -1)
+    np.testing.assert_array_equal(status, expect)
+    ctx.learn_shafts(found)
+    np.testing.assert_array_equal(ctx.shaft_status(3)[nodes], np.where(
+        [len(p) > 0 for p in shaft_proposals_batch(ctx, ctx.free_space.nodes_mm[nodes], 3)], 1, -1))

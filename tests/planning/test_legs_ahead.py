@@ -13,11 +13,13 @@ import time
 import numpy as np
 import pytest
 
+from endonav.access.context import side_context
 from endonav.endoscope.catalogue import scope_from_spec
 from endonav.errors import EndoNavError
 from endonav.exam.protocol import load_protocol
 from endonav.exam.run import ExamConfig, Examination
 from endonav.planning.legs_ahead import LEGS_AHEAD_MIN_STOPS, LegsAhead, legs_ahead_possible
+from endonav.planning.planner import PlannerConfig
 from tests.conftest import phantom_head
 
 pytestmark = pytest.mark.skipif(not legs_ahead_possible(), reason="needs fork and two CPUs")
@@ -92,8 +94,8 @@ def test_a_child_that_dies_leaves_the_rest_to_the_caller():
 
 
 def test_the_demo_pass_is_the_same_planned_ahead_and_in_line(monkeypatch):
-    """The nasal-cavity pass of the demo head's left side, with the arm: the same poses and joints bit for
-    bit, and most legs came from the child."""
+    """The nasal-cavity pass of the demo head's left side, with the arm and the 30° scope, from the same
+    knowledge of the shafts: the same poses and joints bit for bit, and most legs came from the child."""
     head = phantom_head(0)
     exam = Examination(head, "phantom:0", tempfile.mkdtemp(), ("left",), load_protocol(),
                        scope=scope_from_spec("4.0/30"),
@@ -110,7 +112,11 @@ def test_the_demo_pass_is_the_same_planned_ahead_and_in_line(monkeypatch):
         close(self)
 
     monkeypatch.setattr(LegsAhead, "close", counting_close)
+    # Both from the same knowledge of the nodes' shafts (a pass keeps what its legs found, for the next)
+    ctx = side_context(exam.plan_anatomy, "left", exam.scope, PlannerConfig().clearance_mm(exam.scope))
+    known = ctx.shaft_knowledge()
     _, _, ahead, _ = exam.plan_pass("left", first)
+    assert ctx.restore_shaft_knowledge(known)  # the pass kept what its legs found
     exam.legs_ahead = False
     _, _, in_line, _ = exam.plan_pass("left", first)
     n_stops = len(ahead.legs)

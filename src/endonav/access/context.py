@@ -88,6 +88,34 @@ class SideContext:
         shafts = self._shafts
         return shafts.status.setdefault(int(n_proposals), np.zeros(shafts.n_nodes, dtype=np.int8))
 
+    def shaft_knowledge(self) -> dict[int, np.ndarray]:
+        """A copy of what is known so far of every node's :meth:`shaft_status`, per count of opening points."""
+        return {n: a.copy() for n, a in self._shafts.status.items()}
+
+    def restore_shaft_knowledge(self, known: dict[int, np.ndarray]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Put back ``known`` (from :meth:`shaft_knowledge`); returns what was learned since.
+
+        Returns
+        -------
+        dict
+            ``n_proposals -> (nodes, status)``: the nodes whose status was found since, and what it is
+            (for :meth:`learn_shafts`).
+        """
+        learned = {}
+        for n, a in self._shafts.status.items():
+            before = known.get(n)
+            before = np.zeros_like(a) if before is None else before
+            idx = np.flatnonzero(a != before)
+            if len(idx):
+                learned[n] = (idx, a[idx].copy())
+            a[:] = before
+        return learned
+
+    def learn_shafts(self, learned: dict[int, tuple[np.ndarray, np.ndarray]]) -> None:
+        """Add what :meth:`restore_shaft_knowledge` said was learned (a node's status depends on nothing else)."""
+        for n, (idx, status) in learned.items():
+            self.shaft_status(n)[idx] = status
+
     @property
     def shaft_axes_cache(self) -> dict[int, dict[int, np.ndarray]]:
         """``n_proposals → node → shaft axes (K, 3)`` found so far (filled by :func:`~endonav.access.shafts.node_shafts`)."""

@@ -23,9 +23,12 @@ know) or has overtaken it. Legs the child planned once are not planned again
 (a restart walks through what it knows).
 
 Same inputs, same code, same plan as planning every leg in line: the child is
-forked with everything the caller has built and sends each finished
-:class:`~endonav.planning.planner.Plan` back pickled (floats exact), or the
-:class:`~endonav.errors.EndoNavError` it raised. A leg the child could not plan
+forked with everything the caller has built and sends each finished leg back
+pickled (floats exact), or the :class:`~endonav.errors.EndoNavError` it raised.
+That holds because a leg depends on nothing the legs planned before it found:
+``plan_pass`` plans every leg from what was known of the nodes' shaft
+reachability when the pass began (A*'s detours follow what is known) and keeps
+what the legs it uses found once the pass ends, whoever planned them and when. A leg the child could not plan
 for another reason, or could not send, is planned by the caller, which then
 meets what the child met; a child that dies leaves the caller to plan the rest.
 
@@ -88,13 +91,12 @@ def _read_place(place) -> tuple[int, tuple[int, ...]]:
     return int(place[0]), tuple(int(v) for v in place[2:2 + n])
 
 
-def _callers_outcome(b: int, outcomes, place, f: int) -> bool | None:
-    """The caller's outcome of the leg into ``b`` from ``b - 1`` (waiting for it); None: plan it here."""
-    while outcomes[b] == _PENDING:
-        if int(place[0]) != f:
-            return None  # the caller moved on meanwhile: look again where it is
+def _callers_outcome(b: int, outcomes, place, f: int) -> int:
+    """The caller's outcome of the leg into ``b`` from ``b - 1``, waiting while it is pending but only as long
+    as the caller stays where it was (``f``): else :data:`_PENDING` (look again where the caller is)."""
+    while outcomes[b] == _PENDING and int(place[0]) == f:
         time.sleep(_IDLE_POLL_S)
-    return {_PLANNED: True, _FAILED: False}.get(int(outcomes[b]))
+    return int(outcomes[b])
 
 
 def _walk(plan_leg, n_stops: int, optional: frozenset, conn, place, busy, claimed, callers) -> None:
@@ -114,9 +116,11 @@ def _walk(plan_leg, n_stops: int, optional: frozenset, conn, place, busy, claime
             about_to[j - 1] = tuple(reached)
             key = (reached[-1] if reached else -1, j)
             if key not in outcome and key[0] == j - 1 and j >= claimed.value:
-                theirs_ok = _callers_outcome(j, callers, place, f)  # the caller planned this one
-                if theirs_ok is not None:
-                    outcome[key] = theirs_ok
+                theirs_ok = _callers_outcome(j, callers, place, f)  # the caller plans this one
+                if theirs_ok == _PENDING:
+                    continue  # the caller moved on meanwhile: first see whether its way is still this one
+                if theirs_ok != _UNKNOWN:
+                    outcome[key] = theirs_ok == _PLANNED
             if key not in outcome:
                 busy.value = _code(*key)
                 leg = error = None

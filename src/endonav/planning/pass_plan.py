@@ -89,6 +89,16 @@ def _leg(anatomy, side: Side, current: ScopePose, goal: ScopePose, scope: Endosc
     raise first
 
 
+def _together(a: dict, b: dict) -> dict:
+    """Two legs' findings of the shafts (:meth:`~endonav.access.context.SideContext.restore_shaft_knowledge`) as one."""
+    out = dict(a)
+    for n, (idx, status) in b.items():
+        if n in out:
+            idx, status = np.concatenate([out[n][0], idx]), np.concatenate([out[n][1], status])
+        out[n] = (idx, status)
+    return out
+
+
 @dataclass(frozen=True)
 class PassPlan:
     """A planned examination pass.
@@ -372,13 +382,23 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
     stops = list(zip(names, viewpoints)) + ([("nostril", ent.inside)] if withdraw else [])
     optional = set(optional)
 
-    def leg_into(i_from: int, i_stop: int, strict_arm: bool = False) -> Plan:
-        """The leg from stop ``i_from`` (-1: where the pass begins) into stop ``i_stop``."""
+    # Every leg is planned from what was known of the nodes' shaft reachability when the pass began, not from
+    # what the legs before it found (A*'s detours follow what is known): so a leg is the same whoever plans it
+    # and whenever (a child planning ahead, or in line), and what the pass's legs found is kept when it ends.
+    ctx = side_context(anatomy, side, scope, d_min, cfg.grid_step_mm)
+    known = ctx.shaft_knowledge()
+    learned: dict[int, dict] = {}  # stop -> what the leg into it found (the legs the pass keeps)
+
+    def leg_into(i_from: int, i_stop: int, strict_arm: bool = False) -> tuple[Plan, dict]:
+        """The leg from stop ``i_from`` (-1: where the pass begins) into stop ``i_stop``, and what it found."""
         name, vp = stops[i_stop]
         current = stops[i_from][1] if i_from >= 0 else begin
-        # extra views (optional stops): on the graph only
-        return _leg(anatomy, side, current, vp, scope, cfg, f"to:{name}", arm, strict_arm=strict_arm,
-                    lines=i_stop not in optional)
+        try:  # extra views (optional stops): on the graph only
+            leg = _leg(anatomy, side, current, vp, scope, cfg, f"to:{name}", arm, strict_arm=strict_arm,
+                       lines=i_stop not in optional)
+        finally:
+            found = ctx.restore_shaft_knowledge(known)
+        return leg, found
 
     legs_ahead = None
     if ahead and len(stops) >= LEGS_AHEAD_MIN_STOPS and legs_ahead_possible():
@@ -393,15 +413,20 @@ def plan_pass(anatomy, side: Side, viewpoints: list[ScopePose], scope: Endoscope
                     raise ArmCannotFollow(f"the arm cannot hold the {'entry' if start is None else 'start'} pose "
                                           f"{exc.index}: {exc.reason}") from None
         return _plan_stops(anatomy, side, scope, cfg, names, stops, optional, start, traj, joints, arm,
-                           ent, withdraw, judged, watch, leg_into, legs_ahead)
+                           ent, withdraw, judged, watch, leg_into, legs_ahead, learned)
     finally:
         if legs_ahead is not None:
             legs_ahead.close()
+        for i in sorted(learned):
+            ctx.learn_shafts(learned[i])
 
 
 def _plan_stops(anatomy, side, scope, cfg, names, stops, optional, start, traj, joints, arm, ent,
-                withdraw, judged, watch, leg_into, legs_ahead) -> PassPlan:
-    """:func:`plan_pass` from its first stop on: each stop's leg, the exit, the check of the joined pass."""
+                withdraw, judged, watch, leg_into, legs_ahead, learned) -> PassPlan:
+    """:func:`plan_pass` from its first stop on: each stop's leg, the exit, the check of the joined pass.
+
+    ``learned`` receives, per stop whose leg the pass keeps, what planning that leg found of the shafts.
+    """
     from endonav.robot.reach import UnreachablePose, extend_path
 
     times = watch.times
@@ -413,6 +438,8 @@ def _plan_stops(anatomy, side, scope, cfg, names, stops, optional, start, traj, 
         traj, joints = start_traj, start_joints
         skipped = [x for x in skipped if x[0] < resume]
         done = [x for x in done if x[0] < resume]
+        for i in [i for i in learned if i >= resume]:
+            del learned[i]
         for i_stop, (name, vp) in enumerate(stops):
             if i_stop < resume:
                 continue
@@ -429,12 +456,19 @@ def _plan_stops(anatomy, side, scope, cfg, names, stops, optional, start, traj, 
                         got = legs_ahead.take(i_from, i_stop)
                     if got is not None and got[1] is not None:
                         raise got[1]
-                    leg = got[0] if got is not None else leg_into(i_from, i_stop)
+                    leg, found = got[0] if got is not None else leg_into(i_from, i_stop)
                     after = None
                     if arm is not None:
-                        leg, after = _arm_leg(arm, before, leg, name, watch,
-                                              lambda a=i_from, b=i_stop: leg_into(a, b, strict_arm=True),
-                                              lambda t: judged(t).ok)
+                        replanned = []
+
+                        def replan(a=i_from, b=i_stop):
+                            again, more = leg_into(a, b, strict_arm=True)
+                            replanned.append(more)
+                            return again
+
+                        leg, after = _arm_leg(arm, before, leg, name, watch, replan, lambda t: judged(t).ok)
+                        for more in replanned:
+                            found = _together(found, more)
                 except UnsafePlanError:
                     raise
                 except EndoNavError as exc:  # say which objective failed
@@ -444,6 +478,7 @@ def _plan_stops(anatomy, side, scope, cfg, names, stops, optional, start, traj, 
                     if done and done[-1][0] in optional:
                         # An extra view from which the next objective cannot be reached is left out instead.
                         j, _, _ = done.pop()
+                        learned.pop(j, None)
                         skipped.append((j, stops[j][0], f"no leg from it reaches {name}: {exc}"))
                         continue
                     if (isinstance(exc, ArmCannotFollow) and withdraw and i_stop == len(stops) - 1
@@ -461,6 +496,7 @@ def _plan_stops(anatomy, side, scope, cfg, names, stops, optional, start, traj, 
                 for k, v in leg.timings_s.items():
                     times[k] = times.get(k, 0.0) + v
                 done.append((i_stop, leg, after))
+                learned[i_stop] = found
                 break
         if legs_ahead is not None:
             legs_ahead.close()  # every stop planned: a repair plans in line (its stops are left out)
