@@ -157,7 +157,10 @@ class LegsAhead:
     ----------
     plan_leg : callable
         ``plan_leg(a, b)``: the leg from stop ``a`` (-1: the pass's start) into stop ``b``,
-        raising what planning it raises; called in the child only.
+        raising what planning it raises; called in the child, and in the caller for the legs
+        it plans from the end while it would wait. Its answer must not depend on which legs
+        were planned before it in the process (``plan_pass`` plans each from the pass's
+        starting knowledge of the shafts).
     n_stops : int
     optional : collection of int
         The stops that are left out when no leg reaches them.
