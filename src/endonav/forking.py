@@ -10,7 +10,12 @@ from __future__ import annotations
 import multiprocessing
 import sys
 
-__all__ = ["fork_context"]
+__all__ = ["can_fork", "fork_context"]
+
+
+def can_fork() -> bool:
+    """Whether a child can be forked here: Linux, and not a daemonic process (a Dask worker may have none)."""
+    return sys.platform.startswith("linux") and not multiprocessing.current_process().daemon
 
 
 def fork_context():

@@ -25,9 +25,7 @@ computation, so a bound is never lost to the concurrency.
 
 from __future__ import annotations
 
-import multiprocessing
 import os
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -35,7 +33,7 @@ from dataclasses import dataclass, field
 
 from endonav.anatomy.ontology import Side
 from endonav.errors import EndoNavError
-from endonav.forking import fork_context
+from endonav.forking import can_fork, fork_context
 
 
 @dataclass
@@ -53,7 +51,7 @@ def concurrency_mode(background: bool) -> str:
     """``"process"``, ``"thread"`` or ``"inline"``: how :class:`BoundsInBackground` runs here."""
     if not background:
         return "inline"
-    if sys.platform.startswith("linux") and not multiprocessing.current_process().daemon:
+    if can_fork():
         return "process"  # fork: the child starts with the head's caches, nothing is pickled to it
     return "thread"
 

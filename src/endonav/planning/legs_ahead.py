@@ -38,15 +38,13 @@ worker): :func:`legs_ahead_possible`.
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import pickle
-import sys
 import time
 from collections.abc import Callable, Collection
 
 from endonav.errors import EndoNavError
-from endonav.forking import fork_context
+from endonav.forking import can_fork, fork_context
 
 __all__ = ["LEGS_AHEAD_MIN_STOPS", "LegsAhead", "legs_ahead_possible"]
 
@@ -70,8 +68,7 @@ def _code(a: int, b: int) -> int:
 
 def legs_ahead_possible() -> bool:
     """Whether a child can plan legs here: Linux, at least two CPUs, not a daemonic process."""
-    return (sys.platform.startswith("linux") and (os.cpu_count() or 1) >= 2
-            and not multiprocessing.current_process().daemon)
+    return can_fork() and (os.cpu_count() or 1) >= 2
 
 
 def _sendable(exc: BaseException) -> EndoNavError | None:
